@@ -1,0 +1,14 @@
+"""jaxfdi: a pure-JAX, differentiable batch simulator for blocked-actuator FDI in a planar arm."""
+
+from .arm import Arm, absolute_angles, forward_kinematics, jacobian, joint_positions
+from .faults import (
+    Lock,
+    all_fault_matrices,
+    blocked_command,
+    fault_code,
+    fault_label,
+    fault_matrix,
+    validate_lock,
+)
+
+__version__ = "0.1.0"

@@ -1,0 +1,94 @@
+"""Input checks that run on concrete host values, before anything is traced.
+
+Every check raises ``ValueError`` naming the field and the allowed range, so a bad
+number never turns into a silent NaN deep inside a compiled scan.
+"""
+
+from __future__ import annotations
+
+import numbers
+
+import jax
+import numpy as np
+
+
+def is_concrete(*values) -> bool:
+    """True when every value is a host number/array (not a tracer or a pytree sentinel)."""
+    for v in values:
+        if isinstance(v, jax.core.Tracer):
+            return False
+        if isinstance(v, (np.ndarray, jax.Array, numbers.Number)):
+            continue
+        if isinstance(v, (list, tuple)) and all(isinstance(e, numbers.Number) for e in np.ravel(np.asarray(v, dtype=object))):
+            continue
+        return False
+    return True
+
+
+def as_float_array(name: str, value, shape: tuple | None = None) -> np.ndarray:
+    """Converts ``value`` to a float64 numpy array, checking it is finite and of ``shape``."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be numeric, got {value!r}") from exc
+    if shape is not None and arr.shape != tuple(shape):
+        raise ValueError(f"{name} must have shape {tuple(shape)}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite (no NaN or inf), got {arr}")
+    return arr
+
+
+def check_range(name: str, arr, lo=None, hi=None, *, lo_open=False, hi_open=False) -> None:
+    """Checks ``lo <= arr <= hi`` elementwise (open ends where asked)."""
+    arr = np.asarray(arr)
+    bad = np.zeros(arr.shape, bool)
+    if lo is not None:
+        bad |= (arr <= lo) if lo_open else (arr < lo)
+    if hi is not None:
+        bad |= (arr >= hi) if hi_open else (arr > hi)
+    bad |= np.isnan(arr)
+    if np.any(bad):
+        left = "(" if lo_open else "["
+        right = ")" if hi_open else "]"
+        lo_s = "-inf" if lo is None else f"{lo:g}"
+        hi_s = "inf" if hi is None else f"{hi:g}"
+        first = np.unravel_index(int(np.argmax(bad)), arr.shape) if arr.ndim else ()
+        raise ValueError(
+            f"{name} must lie in {left}{lo_s}, {hi_s}{right}; "
+            f"got {float(arr[first] if arr.ndim else arr):.6g} at index {tuple(int(i) for i in first)}"
+        )
+
+
+def check_within_limits(name: str, theta, lower, upper, tol: float = 1e-9) -> None:
+    """Checks joint angles ``theta (..., J)`` against limits ``lower, upper (J,)``."""
+    theta = np.asarray(theta, dtype=np.float64)
+    if not np.all(np.isfinite(theta)):
+        raise ValueError(f"{name} must be finite (no NaN or inf)")
+    below = theta < np.asarray(lower) - tol
+    above = theta > np.asarray(upper) + tol
+    if np.any(below | above):
+        idx = np.argwhere(below | above)[0]
+        j = int(idx[-1])
+        raise ValueError(
+            f"{name}: joint {j + 1} angle {theta[tuple(idx)]:.6g} rad is outside its limits "
+            f"[{float(np.asarray(lower)[j]):.6g}, {float(np.asarray(upper)[j]):.6g}] rad"
+        )
+
+
+def check_positive(name: str, value) -> float:
+    """A finite strictly positive scalar."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a positive number, got {value!r}") from exc
+    if not np.isfinite(v) or v <= 0:
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    return v
+
+
+def check_positive_int(name: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, (numbers.Integral, np.integer)):
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    if int(value) <= 0:
+        raise ValueError(f"{name} must be a positive integer (>= 1), got {value!r}")
+    return int(value)
