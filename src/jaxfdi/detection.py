@@ -1,0 +1,178 @@
+"""Detection and isolation on the corrective control ``x_c1``, and per-scenario metrics.
+
+Per joint statistic ``s = |x_c1|`` (optionally smoothed by a first-order filter); a joint
+is in alarm once ``s > h`` for ``m`` consecutive samples, and the alarm latches. The
+detection time is the first alarm after onset, the isolated set is the joints in alarm,
+and the estimated blocking position is the measured joint angle at isolation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class DetectorSettings:
+    """Thresholds of the alarm logic.
+
+    Attributes:
+      threshold: (J,) alarm level ``h`` on ``s`` in V.
+      hold: () int, consecutive samples ``m`` above ``h`` needed for an alarm (>= 1).
+      smoothing: () in [0, 1); ``s_n = smoothing s_{n-1} + (1 - smoothing) |x_c1,n|`` (0: raw).
+      excite_tol: () rad; a blocked joint counts as excited when its set point moves farther
+        than this from the blocking position after onset (else the fault is undetectable).
+      drive_level: () V; samples with ``|u| >= drive_level`` feed the estimate ``k_hat``.
+    """
+
+    threshold: jax.Array
+    hold: jax.Array
+    smoothing: jax.Array
+    excite_tol: jax.Array
+    drive_level: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class DetectorState:
+    """Streaming state of the alarm logic for one scenario (all (J,)).
+
+    ``alarm_step`` is the sample index of each joint's first alarm, ``n_steps`` if none.
+    """
+
+    stat: jax.Array
+    count: jax.Array
+    alarm_step: jax.Array
+    theta0_hat: jax.Array
+
+
+def detector_init(n_joints: int, n_steps: int, dtype) -> DetectorState:
+    return DetectorState(
+        stat=jnp.zeros(n_joints, dtype),
+        count=jnp.zeros(n_joints, jnp.int32),
+        alarm_step=jnp.full(n_joints, n_steps, jnp.int32),
+        theta0_hat=jnp.full(n_joints, jnp.nan, dtype),
+    )
+
+
+def detector_update(settings: DetectorSettings, state: DetectorState, x_c1, y, n, n_steps: int) -> DetectorState:
+    """One sample of the alarm logic on ``x_c1 (J,)`` with measured angles ``y (J,)`` at sample ``n``."""
+    stat = settings.smoothing * state.stat + (1 - settings.smoothing) * jnp.abs(x_c1)
+    count = jnp.where(stat > settings.threshold, state.count + 1, 0)
+    newly = (count >= settings.hold) & (state.alarm_step == n_steps)
+    return DetectorState(
+        stat=stat,
+        count=count,
+        alarm_step=jnp.where(newly, n, state.alarm_step),
+        theta0_hat=jnp.where(newly, y, state.theta0_hat),
+    )
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Metrics:
+    """FDI outcome of each scenario (leading batch axis ``B`` when batched).
+
+    Times are in s (``inf``: never), angles in rad, ``nan`` where a value does not apply.
+
+    Attributes:
+      faulty: (B,) any joint with ``k > 0`` whose onset falls inside the horizon.
+      excited: (B, J) faulty joint commanded to move after onset (see ``excite_tol``).
+      undetectable: (B,) faulty, but no faulty joint was ever excited.
+      alarm: (B, J) joint in alarm at the end (the isolated set).
+      alarm_time: (B, J) time of each joint's first alarm.
+      detected: (B,) faulty and an alarm at or after onset.
+      detection_time: (B,) first alarm at or after onset.
+      detection_delay: (B,) ``detection_time - onset`` (onset = first sample at or after ``t_f``).
+      isolation_correct: (B,) detected and the alarm set equals the excited faulty joints.
+      isolation_delay: (B,) time from onset until the last excited faulty joint alarmed,
+        where isolation is correct.
+      false_alarm: (B,) an alarm before onset or on a healthy joint.
+      missed: (B,) an excited fault that raised no alarm.
+      theta0_true: (B, J) true blocking positions (nan on healthy joints).
+      theta0_hat: (B, J) measured angle at each joint's alarm (nan where no alarm).
+      k_hat: (B, J) least-squares ``-x_c1 / u`` over driven samples after onset.
+      peak_healthy_stat: (B, J) largest ``s`` while the joint was healthy (margin to ``h``).
+      final_theta: (B, J) true joint angles at the end.
+      final_tip: (B, 2) tip position at the end, m.
+      final_tip_error: (B,) distance from the goal's tip, m.
+    """
+
+    faulty: jax.Array
+    excited: jax.Array
+    undetectable: jax.Array
+    alarm: jax.Array
+    alarm_time: jax.Array
+    detected: jax.Array
+    detection_time: jax.Array
+    detection_delay: jax.Array
+    isolation_correct: jax.Array
+    isolation_delay: jax.Array
+    false_alarm: jax.Array
+    missed: jax.Array
+    theta0_true: jax.Array
+    theta0_hat: jax.Array
+    k_hat: jax.Array
+    peak_healthy_stat: jax.Array
+    final_theta: jax.Array
+    final_tip: jax.Array
+    final_tip_error: jax.Array
+
+
+def summarize(
+    *,
+    fault,
+    onset_step,
+    det: DetectorState,
+    excited,
+    theta_block,
+    khat_num,
+    khat_den,
+    peak_healthy,
+    dt,
+    n_steps: int,
+    final_theta,
+    final_tip,
+    goal_tip,
+) -> Metrics:
+    """Turns one scenario's streamed accumulators into ``Metrics`` (unbatched)."""
+    dtype = final_tip.dtype
+    onset_time = onset_step.astype(dtype) * dt
+    faulty_joint = (fault > 0) & (onset_step < n_steps)
+    faulty = jnp.any(faulty_joint)
+    alarm = det.alarm_step < n_steps
+    inf = jnp.asarray(jnp.inf, dtype)
+    alarm_time = jnp.where(alarm, det.alarm_step.astype(dtype) * dt, inf)
+    after = alarm & (det.alarm_step >= onset_step)
+    detection_time = jnp.min(jnp.where(after, alarm_time, inf))
+    detected = faulty & jnp.any(after)
+    excited = excited & faulty_joint
+    target_set = excited
+    isolation_correct = detected & jnp.all(alarm == target_set)
+    last_isolated = jnp.max(jnp.where(target_set, alarm_time, -inf))
+    false_joint = alarm & ((~faulty_joint) | (det.alarm_step < onset_step))
+    nan = jnp.asarray(jnp.nan, dtype)
+    return Metrics(
+        faulty=faulty,
+        excited=excited,
+        undetectable=faulty & ~jnp.any(excited),
+        alarm=alarm,
+        alarm_time=alarm_time,
+        detected=detected,
+        detection_time=detection_time,
+        detection_delay=jnp.where(detected, detection_time - onset_time, nan),
+        isolation_correct=isolation_correct,
+        isolation_delay=jnp.where(isolation_correct, last_isolated - onset_time, nan),
+        false_alarm=jnp.any(false_joint),
+        missed=jnp.any(excited) & ~detected,
+        theta0_true=jnp.where(faulty_joint, theta_block, nan),
+        theta0_hat=det.theta0_hat,
+        k_hat=jnp.where(khat_den > 0, khat_num / jnp.where(khat_den > 0, khat_den, 1), nan),
+        peak_healthy_stat=peak_healthy,
+        final_theta=final_theta,
+        final_tip=final_tip,
+        final_tip_error=jnp.linalg.norm(final_tip - goal_tip),
+    )

@@ -1,0 +1,391 @@
+"""One scenario's pure step and rollout (``lax.scan``), batched with ``vmap`` at the edge.
+
+Order of one sample ``n`` (DESIGN.md section 2): measure ``y_n``; set point ``v_n``;
+controller ``u_n``; observer ``x_c1,n``; plant and model step to ``n + 1``; detection logic
+on ``x_c1,n``. Metrics are streamed in the carry, so a metrics-only run uses memory
+independent of the number of steps; ``record=True`` also returns the trajectories.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._validation import as_float_array, check_positive, check_positive_int, check_range, check_within_limits
+from .arm import Arm, forward_kinematics
+from .control import PIGains, minimum_jerk, pi_control
+from .detection import DetectorSettings, DetectorState, Metrics, detector_init, detector_update, summarize
+from .observer import ObserverGains, observer_output, observer_update
+from .plant import DEFAULT_DT, DEFAULT_GAIN, DEFAULT_TAU, JointModel, plant_step, servo_zoh, split
+from .sensors import GRIPPER_CHANNELS, normals, stream_key
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class SimParams:
+    """Everything shared by the scenarios of a batch: sample time, controller, observer, detector.
+
+    Attributes:
+      dt: () sample time ``Ts`` in s (the plant and model matrices are discretised with it).
+      controller: the real PI controller of eq. 2.
+      observer: the FDI structure of fig. 2 (gains ``K_R``, ``K_I`` and the nominal model).
+      detector: alarm thresholds.
+    """
+
+    dt: jax.Array
+    controller: PIGains
+    observer: ObserverGains
+    detector: DetectorSettings
+
+
+def default_params(
+    dt: float = DEFAULT_DT,
+    *,
+    tau=DEFAULT_TAU,
+    gain=DEFAULT_GAIN,
+    kp=(10.0, 10.0, 10.0),
+    ki=(30.0, 30.0, 30.0),
+    u_max=(12.0, 12.0, 12.0),
+    k_r=(20.0, 20.0, 20.0),
+    k_i=(200.0, 200.0, 200.0),
+    threshold=(0.6, 0.6, 0.6),
+    hold: int = 5,
+    smoothing: float = 0.0,
+    excite_tol: float = 1e-3,
+    drive_level: float = 1.0,
+) -> SimParams:
+    """The default parameters: the nominal DC servos of DESIGN.md and gains for which the
+    default demo batch raises no false alarm. Every argument can be overridden."""
+    dt = check_positive("dt (sample time)", dt)
+    n = len(np.atleast_1d(tau))
+
+    def vec(name, value, lo=None, lo_open=False):
+        arr = as_float_array(name, np.broadcast_to(value, (n,)) if np.ndim(value) == 0 else value, (n,))
+        check_range(name, arr, lo, None, lo_open=lo_open)
+        return arr
+
+    hold = check_positive_int("hold (consecutive samples)", hold)
+    smoothing = float(as_float_array("smoothing", smoothing, ()))
+    check_range("smoothing", smoothing, 0.0, 1.0, hi_open=True)
+    return SimParams(
+        dt=np.float64(dt),
+        controller=PIGains(kp=vec("kp", kp, 0.0, True), ki=vec("ki", ki, 0.0), u_max=vec("u_max", u_max, 0.0, True)),
+        observer=ObserverGains(k_r=vec("k_r", k_r, 0.0, True), k_i=vec("k_i", k_i, 0.0), model=servo_zoh(vec("tau", tau), vec("gain", gain), dt)),
+        detector=DetectorSettings(
+            threshold=vec("threshold", threshold, 0.0, True),
+            hold=np.int32(hold),
+            smoothing=np.float64(smoothing),
+            excite_tol=np.float64(check_positive("excite_tol", excite_tol)),
+            drive_level=np.float64(check_positive("drive_level", drive_level)),
+        ),
+    )
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """One arm + observer pair (or a batch: every field with a leading axis ``B``).
+
+    Attributes:
+      theta_start: (J,) start configuration in rad (plant and model start at rest there).
+      theta_goal: (J,) goal configuration in rad.
+      move_start: () start of the minimum-jerk move in s.
+      move_duration: () its duration in s (> 0).
+      fault: (J,) diagonal ``k`` of the fault matrix ``K_D``, each in [0, 1].
+      onset: () fault onset ``t_f`` in s (``inf``: never).
+      plant: the real joints (discretised at ``SimParams.dt``); differs from the model by
+        the plant mismatch.
+      encoder_noise: () standard deviation of the joint encoders in rad (0: off).
+      gripper_noise: () standard deviation of the gripper position sensor in m (0: off).
+      seed: () uint32 seed of the sensor noise.
+    """
+
+    theta_start: jax.Array
+    theta_goal: jax.Array
+    move_start: jax.Array
+    move_duration: jax.Array
+    fault: jax.Array
+    onset: jax.Array
+    plant: JointModel
+    encoder_noise: jax.Array
+    gripper_noise: jax.Array
+    seed: jax.Array
+
+    @property
+    def batch_shape(self) -> tuple:
+        return tuple(np.shape(self.theta_start)[:-1])
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Trajectory:
+    """Recorded signals, (B, N, ...) for a batch of ``B`` scenarios over ``N`` samples.
+
+    Attributes:
+      t: (N,) sample times in s.
+      setpoint: (B, N, J) set points ``v`` in rad.
+      theta: (B, N, J) true joint angles in rad.
+      measured: (B, N, J) encoder readings ``y`` in rad.
+      theta_model: (B, N, J) model angles ``y_m`` in rad.
+      u: (B, N, J) controller commands in V.
+      x_c1: (B, N, J) corrective control in V.
+      stat: (B, N, J) detection statistic ``s`` in V.
+      alarm: (B, N, J) joint in alarm.
+      tip: (B, N, 2) true tip position in m.
+      gripper: (B, N, 2) measured gripper position in m.
+    """
+
+    t: jax.Array
+    setpoint: jax.Array
+    theta: jax.Array
+    measured: jax.Array
+    theta_model: jax.Array
+    u: jax.Array
+    x_c1: jax.Array
+    stat: jax.Array
+    alarm: jax.Array
+    tip: jax.Array
+    gripper: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class SimState:
+    """Carry of one scenario's scan."""
+
+    x: tuple  # n plant state components, each (J,); x[0] is the joint angle
+    z: jax.Array  # (J,) controller integral
+    xm: tuple  # n model state components, each (J,)
+    q: jax.Array  # (J,) observer residual integral
+    det: DetectorState
+    onset_step: jax.Array  # () first sample with t_n >= t_f, n_steps if none yet
+    theta_block: jax.Array  # (J,) true angle at onset
+    excited: jax.Array  # (J,) bool
+    khat_num: jax.Array  # (J,)
+    khat_den: jax.Array  # (J,)
+    peak_healthy: jax.Array  # (J,)
+    # y_n and v_n ride in the carry, computed at the end of the previous sample: XLA would
+    # otherwise recompute them inside every fusion that reads them (measured: 25 % slower).
+    y: jax.Array  # (J,) encoder reading of this sample
+    v: jax.Array  # (J,) set point of this sample
+
+
+def sample_inputs(params: SimParams, scenario: Scenario, key, theta, n):
+    """Encoder reading ``y_n`` and set point ``v_n`` of sample ``n`` for true angles ``theta (J,)``."""
+    dtype = theta.dtype
+    y = theta + scenario.encoder_noise * normals(key, n, 0, theta.shape[0], dtype)
+    t = jnp.asarray(n).astype(dtype) * params.dt
+    v = minimum_jerk(scenario.theta_start, scenario.theta_goal, scenario.move_start, scenario.move_duration, t)
+    return y, v
+
+
+def init_state(params: SimParams, scenario: Scenario, key, n_steps: int) -> SimState:
+    """Plant and model at rest at the start configuration (unbatched scenario)."""
+    theta = scenario.theta_start
+    n_joints = theta.shape[-1]
+    zeros = jnp.zeros(n_joints, theta.dtype)
+    x = (theta,) + (zeros,) * (scenario.plant.order - 1)
+    y, v = sample_inputs(params, scenario, key, theta, 0)
+    return SimState(
+        x=x,
+        z=zeros,
+        xm=x,
+        q=zeros,
+        det=detector_init(n_joints, n_steps, theta.dtype),
+        onset_step=jnp.asarray(n_steps, jnp.int32),
+        theta_block=jnp.full(n_joints, jnp.nan, theta.dtype),
+        excited=jnp.zeros(n_joints, bool),
+        khat_num=zeros,
+        khat_den=zeros,
+        peak_healthy=zeros,
+        y=y,
+        v=v,
+    )
+
+
+def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_steps: int):
+    """One sample of one scenario: returns ``(next_state, signals)`` (signals as a dict).
+
+    ``consts = (noise key, split plant coefficients, split model coefficients)``, computed
+    once per rollout outside the scan.
+    """
+    key, plant_coeffs, model_coeffs = consts
+    dt = params.dt
+    theta = state.x[0]
+    t = n.astype(theta.dtype) * dt
+    y, v = state.y, state.v
+    u, z = pi_control(params.controller, v - y, state.z, dt)
+    x_c1 = observer_output(params.observer, y, state.xm, state.q)
+
+    active = t >= scenario.onset
+    k_active = jnp.where(active, scenario.fault, 0.0)
+    x = plant_step(plant_coeffs, state.x, u, k_active)
+    xm, q = observer_update(model_coeffs, y, state.xm, state.q, u, x_c1, dt)
+    det = detector_update(params.detector, state.det, x_c1, y, n, n_steps)
+
+    first = active & (state.onset_step == n_steps)
+    theta_block = jnp.where(first, theta, state.theta_block)
+    excited = state.excited | (active & (jnp.abs(v - theta_block) > params.detector.excite_tol))
+    driven = active & (jnp.abs(u) >= params.detector.drive_level)
+    healthy = (~active) | (scenario.fault == 0)
+    y_next, v_next = sample_inputs(params, scenario, key, x[0], n + 1)
+    next_state = SimState(
+        x=x,
+        z=z,
+        xm=xm,
+        q=q,
+        det=det,
+        onset_step=jnp.where(first, n, state.onset_step),
+        theta_block=theta_block,
+        excited=excited,
+        khat_num=state.khat_num + jnp.where(driven, -x_c1 * u, 0.0),
+        khat_den=state.khat_den + jnp.where(driven, u * u, 0.0),
+        peak_healthy=jnp.maximum(state.peak_healthy, jnp.where(healthy, det.stat, 0.0)),
+        y=y_next,
+        v=v_next,
+    )
+    signals = dict(setpoint=v, theta=theta, measured=y, theta_model=state.xm[0], u=u, x_c1=x_c1, stat=det.stat, alarm=det.alarm_step <= n)
+    return next_state, signals
+
+
+def rollout(arm: Arm, params: SimParams, scenario: Scenario, n_steps: int, record: bool):
+    """Runs one (unbatched) scenario for ``n_steps`` samples: ``Metrics`` and, if ``record``,
+    the per-sample signals of ``Trajectory`` (without the batch axis)."""
+    consts = (stream_key(scenario.seed), split(scenario.plant), split(params.observer.model))
+
+    def body(state, n):
+        state, signals = step(params, scenario, consts, state, n, n_steps)
+        if not record:
+            return state, None
+        signals["tip"] = forward_kinematics(arm, signals["theta"])
+        grip_noise = normals(consts[0], n, GRIPPER_CHANNELS, 2, signals["theta"].dtype)
+        signals["gripper"] = signals["tip"] + scenario.gripper_noise * grip_noise
+        return state, signals
+
+    init = init_state(params, scenario, consts[0], n_steps)
+    final, signals = jax.lax.scan(body, init, jnp.arange(n_steps, dtype=jnp.int32))
+    final_theta = final.x[0]
+    final_tip = forward_kinematics(arm, final_theta)
+    metrics = summarize(
+        fault=scenario.fault,
+        onset_step=final.onset_step,
+        det=final.det,
+        excited=final.excited,
+        theta_block=final.theta_block,
+        khat_num=final.khat_num,
+        khat_den=final.khat_den,
+        peak_healthy=final.peak_healthy,
+        dt=params.dt,
+        n_steps=n_steps,
+        final_theta=final_theta,
+        final_tip=final_tip,
+        goal_tip=forward_kinematics(arm, scenario.theta_goal),
+    )
+    return metrics, signals
+
+
+@functools.partial(jax.jit, static_argnames=("n_steps", "record"))
+def _simulate_batch(arm, params, scenarios, n_steps: int, record: bool):
+    run = jax.vmap(rollout, in_axes=(None, None, 0, None, None))
+    return run(arm, params, scenarios, n_steps, record)
+
+
+def validate_inputs(arm: Arm, params: SimParams, scenarios: Scenario, n_steps) -> tuple[int, tuple]:
+    """Checks concrete inputs before tracing; returns ``(n_steps, batch_shape)``."""
+    n_steps = check_positive_int("n_steps (horizon)", n_steps)
+    check_positive("params.dt (sample time)", np.asarray(params.dt))
+    n_joints = arm.n_joints
+    start = as_float_array("scenario.theta_start", scenarios.theta_start)
+    if start.ndim not in (1, 2) or start.shape[-1] != n_joints:
+        raise ValueError(f"scenario.theta_start must have shape (J,) or (B, J) with J = {n_joints}, got {start.shape}")
+    batch = start.shape[:-1]
+    order = np.shape(scenarios.plant.b)[-1]
+    expected = {
+        "theta_goal": batch + (n_joints,),
+        "move_start": batch,
+        "move_duration": batch,
+        "fault": batch + (n_joints,),
+        "encoder_noise": batch,
+        "gripper_noise": batch,
+        "seed": batch,
+        "plant.a": batch + (n_joints, order, order),
+        "plant.b": batch + (n_joints, order),
+    }
+    for name, shape in expected.items():
+        value = scenarios.plant.a if name == "plant.a" else scenarios.plant.b if name == "plant.b" else getattr(scenarios, name)
+        if np.shape(value) != shape:
+            raise ValueError(f"scenario.{name} has shape {np.shape(value)}; expected {shape} to match theta_start {start.shape}")
+    onset = np.asarray(scenarios.onset, np.float64)
+    if onset.shape != batch:
+        raise ValueError(f"scenario.onset has shape {onset.shape}; expected {batch} to match theta_start {start.shape}")
+    if np.any(np.isnan(onset)) or np.any(onset < 0):
+        raise ValueError("scenario.onset must be >= 0 s (inf for a fault that never starts), not NaN")
+    check_within_limits("scenario.theta_start", start, arm.lower, arm.upper)
+    check_within_limits("scenario.theta_goal", scenarios.theta_goal, arm.lower, arm.upper)
+    check_range("scenario.fault", as_float_array("scenario.fault", scenarios.fault), 0.0, 1.0)
+    check_range("scenario.move_start", as_float_array("scenario.move_start", scenarios.move_start), 0.0, None)
+    check_range("scenario.move_duration", as_float_array("scenario.move_duration", scenarios.move_duration), 0.0, None, lo_open=True)
+    check_range("scenario.encoder_noise", as_float_array("scenario.encoder_noise", scenarios.encoder_noise), 0.0, None)
+    check_range("scenario.gripper_noise", as_float_array("scenario.gripper_noise", scenarios.gripper_noise), 0.0, None)
+    as_float_array("scenario.plant.a", scenarios.plant.a)
+    as_float_array("scenario.plant.b", scenarios.plant.b)
+    for name in ("kp", "ki", "u_max"):
+        if np.shape(getattr(params.controller, name)) != (n_joints,):
+            raise ValueError(f"params.controller.{name} must have shape ({n_joints},)")
+    for name in ("k_r", "k_i"):
+        if np.shape(getattr(params.observer, name)) != (n_joints,):
+            raise ValueError(f"params.observer.{name} must have shape ({n_joints},)")
+    if np.shape(params.observer.model.b) != (n_joints, order):
+        raise ValueError(f"params.observer.model must have order {order} like the plant, shape ({n_joints}, {order})")
+    return n_steps, batch
+
+
+def _cast(tree, dtype):
+    """Floating leaves to ``dtype``; integer and boolean leaves keep their kind."""
+
+    def cast(x):
+        x = jnp.asarray(x)
+        return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
+
+    return jax.tree_util.tree_map(cast, tree)
+
+
+def simulate(scenarios: Scenario, *, arm: Arm | None = None, params: SimParams | None = None, n_steps: int = 3000, record: bool = False, dtype=jnp.float32):
+    """Simulates a batch of scenarios (jit-compiled, vmapped over the leading axis).
+
+    Args:
+      scenarios: a ``Scenario`` with fields of shape (B, ...) (or unbatched, (...)).
+      arm: the arm (default ``Arm()``); used for limits, tip and gripper.
+      params: shared parameters (default ``default_params()``).
+      n_steps: horizon in samples (static: a new value compiles once).
+      record: also return the ``Trajectory``.
+      dtype: ``jnp.float32`` (default) or ``jnp.float64`` (needs ``jax_enable_x64``).
+    Returns:
+      ``Metrics`` with leading axis B, or ``(Metrics, Trajectory)`` when ``record``.
+    """
+    arm = Arm() if arm is None else arm
+    params = default_params() if params is None else params
+    n_steps, batch = validate_inputs(arm, params, scenarios, n_steps)
+    dtype = jnp.dtype(dtype)
+    if dtype == jnp.float64 and not jax.config.jax_enable_x64:
+        raise ValueError("dtype float64 needs jax.config.update('jax_enable_x64', True) before any JAX work")
+    if dtype not in (jnp.float32, jnp.float64):
+        raise ValueError(f"dtype must be float32 or float64, got {dtype}")
+    scen = scenarios
+    if not batch:
+        scen = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], scenarios)
+    scen = dataclasses.replace(_cast(scen, dtype), seed=jnp.asarray(scen.seed).astype(jnp.uint32))
+    metrics, signals = _simulate_batch(_cast(arm, dtype), _cast(params, dtype), scen, n_steps, record)
+    if not batch:
+        metrics = jax.tree_util.tree_map(lambda x: x[0], metrics)
+    if not record:
+        return metrics
+    t = jnp.arange(n_steps, dtype=dtype) * jnp.asarray(params.dt, dtype)
+    traj = Trajectory(t=t, **signals)
+    if not batch:
+        traj = dataclasses.replace(jax.tree_util.tree_map(lambda x: x[0], traj), t=t)
+    return metrics, traj

@@ -1,0 +1,85 @@
+"""An independent plain-numpy implementation of DESIGN.md section 2, written from the
+design text (not from jaxfdi's code): a loop over samples, vectorised over scenarios.
+
+The tests compare jaxfdi's recorded trajectories and metrics with it; the benchmark uses it
+as the "vectorised numpy batch of the same model".
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+M1, M2, GOLDEN = np.uint32(0x21F0AAAD), np.uint32(0x735A2D97), np.uint32(0x9E3779B9)
+
+
+def hash32(x):
+    x = x ^ (x >> np.uint32(16))
+    x = x * M1
+    x = x ^ (x >> np.uint32(15))
+    x = x * M2
+    return x ^ (x >> np.uint32(15))
+
+
+def gaussian(keys, n, first_channel, count, dtype):
+    with np.errstate(over="ignore"):
+        return _gaussian(keys, n, first_channel, count, dtype)
+
+
+def _gaussian(keys, n, first_channel, count, dtype):
+    out = []
+    for c in range(first_channel, first_channel + count):
+        base = hash32(keys + np.uint32(n) * GOLDEN)
+        u1 = ((hash32(base + np.uint32(2 * c) * M2) >> np.uint32(8)).astype(dtype) + dtype(0.5)) * dtype(2.0**-24)
+        u2 = ((hash32(base + np.uint32(2 * c + 1) * M2) >> np.uint32(8)).astype(dtype) + dtype(0.5)) * dtype(2.0**-24)
+        out.append(np.sqrt(dtype(-2.0) * np.log(u1)) * np.cos(dtype(2 * np.pi) * (u2 - dtype(0.5))))
+    return np.stack(out, axis=-1)
+
+
+def simulate_numpy(s, lengths, dt, kp, ki, umax, kr, kint, model_a, model_b, h, hold, n_steps, dtype=np.float64, record=True):
+    """Runs a batch; ``s`` has numpy arrays theta_start (B,J), theta_goal, move_start (B,),
+    move_duration, fault (B,J), onset (B,), plant_a (B,J,2,2), plant_b (B,J,2), encoder_noise (B,),
+    seed (B,). Returns dict of trajectories (B, N, J) and first alarm steps (B, J)."""
+    f = lambda x: np.asarray(x, dtype)  # noqa: E731
+    th0, goal = f(s["theta_start"]), f(s["theta_goal"])
+    B, J = th0.shape
+    pa, pb, ma, mb = f(s["plant_a"]), f(s["plant_b"]), f(model_a), f(model_b)
+    kp, ki, umax, kr, kint, h, dt = f(kp), f(ki), f(umax), f(kr), f(kint), f(h), f(dt)
+    onset, k, enc = f(s["onset"]), f(s["fault"]), f(s["encoder_noise"])
+    t0, T = f(s["move_start"]), f(s["move_duration"])
+    keys = hash32(np.asarray(s["seed"], np.uint32) ^ GOLDEN)
+    th, om = th0.copy(), np.zeros_like(th0)
+    thm, omm = th0.copy(), np.zeros_like(th0)
+    z, q = np.zeros_like(th0), np.zeros_like(th0)
+    count = np.zeros((B, J), np.int64)
+    alarm_step = np.full((B, J), n_steps)
+    rec = {name: [] for name in ("setpoint", "theta", "measured", "theta_model", "u", "x_c1")}
+    for n in range(n_steps):
+        t = dtype(n) * dt
+        y = th + enc[:, None] * gaussian(keys, n, 0, J, dtype)
+        tau = np.clip((t - t0) / T, 0, 1)[:, None]
+        v = th0 + (goal - th0) * (10 * tau**3 - 15 * tau**4 + 6 * tau**5)
+        e = v - y
+        raw = kp * e + ki * z
+        u = np.clip(raw, -umax, umax)
+        hold_int = ((raw > umax) & (e > 0)) | ((raw < -umax) & (e < 0))
+        z = z + np.where(hold_int, 0, dt * e)
+        xc1 = kr * (y - thm) + kint * q
+        q = q + dt * (y - thm)
+        if record:
+            for name, val in zip(rec, (v, th, y, thm, u, xc1)):
+                rec[name].append(val.copy())
+        kk = np.where((t >= onset)[:, None], k, 0)
+        th_free = pa[..., 0, 0] * th + pa[..., 0, 1] * om + pb[..., 0] * u
+        om_free = pa[..., 1, 0] * th + pa[..., 1, 1] * om + pb[..., 1] * u
+        th, om = (1 - kk) * th_free + kk * th, (1 - kk) * om_free
+        um = u + xc1
+        thm, omm = (
+            ma[:, 0, 0] * thm + ma[:, 0, 1] * omm + mb[:, 0] * um,
+            ma[:, 1, 0] * thm + ma[:, 1, 1] * omm + mb[:, 1] * um,
+        )
+        count = np.where(np.abs(xc1) > h, count + 1, 0)
+        alarm_step = np.where((count >= hold) & (alarm_step == n_steps), n, alarm_step)
+    out = {name: np.stack(vals, axis=1) for name, vals in rec.items()} if record else {}
+    out["alarm_step"] = alarm_step
+    out["final_theta"] = th
+    return out
