@@ -12,3 +12,14 @@ from .faults import (
 )
 
 __version__ = "0.1.0"
+from .workspace import (
+    NearestResult,
+    ZoneArcs,
+    border_samples,
+    distance_criterion,
+    is_reachable,
+    motion_criterion,
+    nearest_reachable,
+    optimal_reachable,
+    zone_arcs,
+)

@@ -1,0 +1,391 @@
+"""Exact kinematics (workspace.py) against an independent brute force, properties, gradients."""
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from jax.test_util import check_grads
+from scipy.optimize import minimize
+
+jax.config.update("jax_enable_x64", True)
+
+import jaxfdi  # noqa: E402
+from jaxfdi import Arm, Lock  # noqa: E402
+from jaxfdi.workspace import BLOCKED, MOVING, border_samples, describe_arc  # noqa: E402
+
+ARM = Arm()
+L = np.asarray(ARM.lengths)
+LO = np.asarray(ARM.lower)
+HI = np.asarray(ARM.upper)
+N = 12  # one batch size for most calls: each new shape is a fresh compile
+MASKS = [np.array([(code >> i) & 1 for i in range(3)], bool) for code in range(8)]
+
+
+# ----------------------------------------------------------------------------- brute force
+
+
+def fk_np(theta):
+    phi = np.cumsum(theta, axis=-1)
+    return np.stack([np.sum(L * np.cos(phi), -1), np.sum(L * np.sin(phi), -1)], -1)
+
+
+def brute_nearest(mask, theta0, target, n_grid=41, n_refine=3):
+    """Dense grid over the free joints, then bounded L-BFGS-B from the best grid points."""
+    free = [i for i in range(3) if not mask[i]]
+    full = lambda x: np.where(mask, theta0, 0.0) + np.zeros(3)  # noqa: E731
+
+    def theta_of(x):
+        th = np.array(theta0, float)
+        th[free] = x
+        return th
+
+    if not free:
+        th = np.array(theta0, float)
+        return np.linalg.norm(fk_np(th) - target), th
+    grids = np.meshgrid(*[np.linspace(LO[i], HI[i], n_grid) for i in free], indexing="ij")
+    X = np.stack([g.ravel() for g in grids], -1)
+    TH = np.broadcast_to(np.asarray(theta0, float), (len(X), 3)).copy()
+    TH[:, free] = X
+    d = np.linalg.norm(fk_np(TH) - target, axis=-1)
+    best = np.argsort(d)[:n_refine]
+    del full
+
+    def f(x):
+        th = theta_of(x)
+        phi = np.cumsum(th)
+        T = fk_np(th)
+        r = T - target
+        # dT/dtheta_i = sum_{j>=i} l_j (-sin phi_j, cos phi_j)
+        jac = np.stack(
+            [np.cumsum((-L * np.sin(phi))[::-1])[::-1], np.cumsum((L * np.cos(phi))[::-1])[::-1]], 0
+        )
+        return float(r @ r), 2 * (jac.T @ r)[free]
+
+    out_d, out_th = np.inf, None
+    for k in best:
+        res = minimize(f, X[k], jac=True, method="L-BFGS-B", bounds=[(LO[i], HI[i]) for i in free],
+                       options={"ftol": 1e-20, "gtol": 1e-14, "maxiter": 500})
+        dd = float(np.sqrt(max(res.fun, 0.0)))
+        if dd < out_d:
+            out_d, out_th = dd, theta_of(res.x)
+    return out_d, out_th
+
+
+def random_lock(rng, mask):
+    return Lock(mask, np.where(mask, rng.uniform(LO, HI), 0.0))
+
+
+# ----------------------------------------------------------------------------- exactness
+
+
+@pytest.mark.parametrize("code", range(8))
+def test_nearest_matches_brute_force(code):
+    rng = np.random.default_rng(100 + code)
+    mask = MASKS[code]
+    for _ in range(2):
+        lock = random_lock(rng, mask)
+        targets = rng.uniform([-1.5, -1.0], [2.6, 2.6], (N, 2))
+        res = jaxfdi.nearest_reachable(ARM, lock, targets)
+        theta = np.asarray(res.theta)
+        assert np.all(theta >= LO - 1e-12) and np.all(theta <= HI + 1e-12)
+        np.testing.assert_allclose(theta[:, mask], np.broadcast_to(lock.theta0[mask], theta[:, mask].shape), atol=1e-15)
+        np.testing.assert_allclose(fk_np(theta), np.asarray(res.point), atol=1e-12)
+        np.testing.assert_allclose(np.linalg.norm(np.asarray(res.point) - targets, axis=-1), res.distance, atol=1e-12)
+        for t, d, reach in zip(targets, np.asarray(res.distance), np.asarray(res.reachable)):
+            bd, _ = brute_nearest(mask, lock.theta0, t)
+            assert d <= bd + 1e-9, (code, t, d, bd)
+            assert abs(d - bd) <= 1e-9, (code, t, d, bd)
+            if bd > 1e-6:
+                assert not reach
+            if reach:
+                assert d <= 1e-9
+
+
+@pytest.mark.parametrize("code", range(8))
+def test_reachable_flag_and_ik(code):
+    """FK of random free configurations is reachable; targets far from the zone are not."""
+    rng = np.random.default_rng(200 + code)
+    mask = MASKS[code]
+    lock = random_lock(rng, mask)
+    th = np.where(mask, lock.theta0, rng.uniform(LO, HI, (N, 3)))
+    inside = fk_np(th)
+    assert bool(jnp.all(jaxfdi.is_reachable(ARM, lock, inside)))
+    current = np.clip(th + rng.normal(0, 0.05, th.shape), LO, HI)
+    res = jaxfdi.nearest_reachable(ARM, lock, inside, current)
+    assert bool(jnp.all(res.reachable))
+    np.testing.assert_allclose(res.point, inside, atol=1e-10)
+    np.testing.assert_allclose(res.distance, 0.0, atol=1e-10)
+    if 1 <= (~mask).sum() <= 2:
+        # at most 2 IK branches: the answer moves the joints no more than the generating one
+        motion = np.sum((np.asarray(res.theta) - current) ** 2, -1)
+        assert np.all(motion <= np.sum((th - current) ** 2, -1) + 1e-12)
+    far = rng.uniform([-1.5, -1.0], [2.6, 2.6], (N, 2))
+    bd = np.array([brute_nearest(mask, lock.theta0, t, n_grid=25, n_refine=2)[0] for t in far])
+    flags = np.asarray(jaxfdi.is_reachable(ARM, lock, far))
+    assert not np.any(flags[bd > 1e-6])
+
+
+def test_redundant_reachability_is_exact_near_inner_border():
+    """Fault-free: points just inside and just outside a border arc (not a grid artefact)."""
+    lock = Lock.free()
+    rng = np.random.default_rng(3)
+    th = rng.uniform(LO + 0.1, HI - 0.1, (N, 3))
+    for j in range(3):  # put one joint at a limit: a point on a candidate border surface
+        th_j = th.copy()
+        th_j[:, j] = LO[j]
+        p = fk_np(th_j)
+        res = jaxfdi.nearest_reachable(ARM, lock, p)
+        assert bool(jnp.all(res.reachable))
+    # targets outside: brute force and exact agree to 1e-9 (checked above); here the sweep's
+    # intervals: a point reachable only for a narrow theta_1 window
+    p = fk_np(np.array([np.pi / 2, 1e-4, 1e-4]))
+    assert bool(jaxfdi.is_reachable(ARM, lock, p))
+    assert not bool(jaxfdi.is_reachable(ARM, lock, p * 1.001))
+
+
+def test_nearest_theta_blocked_and_float_mask_and_batching():
+    rng = np.random.default_rng(5)
+    masks = np.stack([MASKS[c] for c in rng.integers(0, 8, N)])
+    theta0 = rng.uniform(LO, HI, (N, 3))
+    targets = rng.uniform(-1, 2.5, (N, 2))
+    batched = jaxfdi.nearest_reachable(ARM, Lock(masks, theta0), targets)
+    floats = jaxfdi.nearest_reachable(ARM, Lock(masks.astype(float), theta0), targets)
+    np.testing.assert_allclose(batched.distance, floats.distance, atol=0)
+    for i in range(N):
+        one = jaxfdi.nearest_reachable(ARM, Lock(masks[i], theta0[i]), targets[i])
+        np.testing.assert_allclose(one.distance, batched.distance[i], atol=1e-14)
+        np.testing.assert_allclose(one.theta, batched.theta[i], atol=1e-12)
+    # leading axes broadcast: one lock, (4, 6) targets
+    grid = targets.reshape(2, N // 2, 2)
+    out = jaxfdi.nearest_reachable(ARM, Lock(masks[0], theta0[0]), grid)
+    assert out.point.shape == (2, N // 2, 2) and out.theta.shape == (2, N // 2, 3) and out.distance.shape == (2, N // 2)
+    np.testing.assert_allclose(out.distance.reshape(-1), jaxfdi.nearest_reachable(ARM, Lock(masks[0], theta0[0]), targets).distance, atol=1e-14)
+
+
+def test_traced_lock_inside_jit_vmap_scan_and_float32():
+    rng = np.random.default_rng(6)
+    masks = np.stack([MASKS[c] for c in range(8)])
+    theta0 = rng.uniform(LO, HI, (8, 3))
+    targets = rng.uniform(-1, 2.5, (8, 2))
+    expect = jaxfdi.nearest_reachable(ARM, Lock(masks, theta0), targets)
+
+    @jax.jit
+    def run(masks, theta0, targets):
+        def step(carry, x):
+            m, t0, p = x
+            r = jaxfdi.nearest_reachable(ARM, Lock(m, t0), p)
+            return carry + r.distance, (r.distance, jaxfdi.is_reachable(ARM, Lock(m, t0), p))
+
+        return jax.lax.scan(step, 0.0, (masks, theta0, targets))[1]
+
+    d, reach = jax.vmap(run)(masks[None], theta0[None], targets[None])
+    np.testing.assert_allclose(d[0], expect.distance, atol=1e-12)
+    np.testing.assert_array_equal(reach[0], expect.reachable)
+    arm32 = Arm()
+    r32 = jax.jit(lambda m, t0, p: jaxfdi.nearest_reachable(arm32, Lock(m, t0), p))(
+        masks, theta0.astype(np.float32), targets.astype(np.float32)
+    )
+    assert r32.distance.dtype == jnp.float32
+    np.testing.assert_allclose(r32.distance, expect.distance, atol=2e-5)
+
+
+def test_ties_broken_by_least_motion():
+    """Joint 1 blocked at 0, target far below the x axis... use a symmetric case: one free joint
+    whose circle is equidistant; here two free joints reach the target with two elbows."""
+    lock = Lock.from_joints({1: 0.0})
+    p = fk_np(np.array([0.0, 0.6, 0.5]))
+    near_a = jaxfdi.nearest_reachable(ARM, lock, p, current=np.array([0.0, 0.6, 0.5]))
+    np.testing.assert_allclose(near_a.theta, [0.0, 0.6, 0.5], atol=1e-10)
+
+
+# ----------------------------------------------------------------------------- properties
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    code=st.integers(0, 7),
+    t0=st.lists(st.floats(0, np.pi / 2), min_size=3, max_size=3),
+    x=st.floats(-2.5, 2.5),
+    y=st.floats(-2.5, 2.5),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_property_nearest_never_farther_than_sampled(code, t0, x, y, seed):
+    mask = MASKS[code]
+    lock = Lock(mask, np.where(mask, t0, 0.0))
+    target = np.array([x, y])
+    res = jaxfdi.nearest_reachable(ARM, lock, target)
+    th = np.where(mask, lock.theta0, np.random.default_rng(seed).uniform(LO, HI, (256, 3)))
+    sampled = np.linalg.norm(fk_np(th) - target, axis=-1)
+    assert float(res.distance) <= sampled.min() + 1e-12
+    assert np.all(np.asarray(res.theta) >= LO - 1e-12) and np.all(np.asarray(res.theta) <= HI + 1e-12)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    code=st.integers(0, 7),
+    th=st.lists(st.floats(0, np.pi / 2), min_size=3, max_size=3),
+)
+def test_property_reachable_target_returns_itself(code, th):
+    mask = MASKS[code]
+    th = np.asarray(th)
+    lock = Lock(mask, np.where(mask, th, 0.0))
+    p = fk_np(th)
+    res = jaxfdi.nearest_reachable(ARM, lock, p)
+    assert bool(res.reachable)
+    np.testing.assert_allclose(res.point, p, atol=1e-9)
+    assert bool(jaxfdi.is_reachable(ARM, lock, p))
+
+
+# ----------------------------------------------------------------------------- gradients
+
+
+def _dist(target, theta0, mask):
+    return jaxfdi.nearest_reachable(ARM, Lock(mask, theta0), target).distance
+
+
+@pytest.mark.parametrize(
+    "target, mask, theta0",
+    [
+        ([0.0, 0.0], [False, False, False], [0.0, 0.0, 0.0]),  # the origin
+        ([0.0, 0.0], [True, False, False], [0.3, 0.0, 0.0]),
+        ([2.4, 0.0], [False, False, False], [0.0, 0.0, 0.0]),  # fully stretched (singular)
+        ([2.4, 0.0], [False, False, True], [0.0, 0.0, 0.0]),
+        ([1.8, 0.0], [False, False, True], [0.0, 0.0, 0.0]),  # on the border (l1 + l2)
+        (list(fk_np(np.array([0.0, 0.0, 0.4]))), [True, False, False], [0.0, 0.0, 0.0]),
+        (list(fk_np(np.array([0.5, 0.0, 0.0]))), [False, True, True], [0.0, 0.0, 0.0]),  # border + singular
+        ([1.0, 0.0], [True, True, True], [0.0, 0.0, 0.0]),  # on the joint-2 position
+        ([1.0, 0.8], [True, False, False], [0.0, 0.0, 0.0]),
+    ],
+)
+def test_gradients_finite_everywhere(target, mask, theta0):
+    target, theta0, mask = np.asarray(target, float), np.asarray(theta0, float), np.asarray(mask)
+    g_t, g_0 = jax.grad(_dist, argnums=(0, 1))(target, theta0, mask)
+    assert np.all(np.isfinite(g_t)) and np.all(np.isfinite(g_0))
+
+
+def test_gradients_match_finite_differences_where_smooth():
+    rng = np.random.default_rng(9)
+    for code in (1, 2, 4, 3, 6, 7, 0):
+        mask = MASKS[code]
+        theta0 = np.where(mask, rng.uniform(0.2, 1.3, 3), 0.0)
+        for target in ([2.2, 1.4], [-0.6, 0.4], [1.2, -0.7]):
+            target = np.asarray(target)
+            if float(_dist(target, theta0, mask)) < 1e-3:
+                continue
+            check_grads(lambda t, a: _dist(t, a, mask), (target, theta0), order=1, modes=["rev"], eps=1e-6)
+    # the distance gradient of an unreachable target is the unit vector from the point to it
+    res = jaxfdi.nearest_reachable(ARM, Lock.from_joints({3: 0.0}), np.array([2.5, 1.5]))
+    g = jax.grad(lambda t: _dist(t, np.zeros(3), np.array([False, False, True])))(np.array([2.5, 1.5]))
+    np.testing.assert_allclose(g, (np.array([2.5, 1.5]) - res.point) / res.distance, atol=1e-10)
+
+
+# ----------------------------------------------------------------------------- zones
+
+
+def test_zone_arcs_paper_zones():
+    # zone III (J3 blocked at 0): quarter arcs around the base of radius l1+l2 and others
+    arcs = jaxfdi.zone_arcs(ARM, Lock.from_joints({3: 0.0}))
+    valid = np.asarray(arcs.valid)
+    radius = np.asarray(arcs.radius)[valid]
+    status = np.asarray(arcs.status)[valid]
+    assert np.all(status[:, 2] == BLOCKED)
+    assert np.any(np.isclose(radius, 2.4) & (status[:, 0] == MOVING))  # outer arc
+    np.testing.assert_allclose(np.asarray(arcs.span)[valid][radius > 0], np.pi / 2)
+    # every arc's points are reachable (arcs are images of the box)
+    pts, on, arcs = border_samples(ARM, Lock.from_joints({3: 0.0}), n_samples=9)
+    assert bool(jnp.all(jaxfdi.is_reachable(ARM, Lock.from_joints({3: 0.0}), pts[np.asarray(arcs.valid)])))
+    # two blocked joints: one arc of radius |w| around joint 1 = origin (J2, J3 blocked)
+    arcs2 = jaxfdi.zone_arcs(ARM, Lock.from_joints({2: 0.0, 3: 0.0}))
+    v2 = np.asarray(arcs2.valid) & (np.asarray(arcs2.radius) > 0)
+    assert v2.sum() == 1
+    np.testing.assert_allclose(np.asarray(arcs2.radius)[v2], 2.4)
+    np.testing.assert_allclose(np.asarray(arcs2.center)[v2], [[0.0, 0.0]], atol=1e-15)
+    # three blocked: a single valid point, the tip
+    arcs3 = jaxfdi.zone_arcs(ARM, Lock.from_joints({1: 0.1, 2: 0.2, 3: 0.3}))
+    v3 = np.asarray(arcs3.valid)
+    assert v3.sum() == 1 and float(np.asarray(arcs3.radius)[v3][0]) == 0.0
+    np.testing.assert_allclose(np.asarray(arcs3.center)[v3][0], fk_np(np.array([0.1, 0.2, 0.3])), atol=1e-14)
+    outer = np.flatnonzero(valid & np.isclose(np.asarray(arcs.radius), 2.4))[0]
+    assert describe_arc(np.asarray(arcs.status)[outer]) == "J1 moving; J2 at lower limit; J3 blocked"
+
+
+def test_border_samples_cover_the_nearest_points():
+    """Nearest points of unreachable targets lie on a valid border arc."""
+    lock = Lock.from_joints({1: 0.0})
+    pts, on, arcs = border_samples(ARM, lock, n_samples=33)
+    assert bool(jnp.any(on))
+    border = np.asarray(pts)[np.asarray(on)]
+    rng = np.random.default_rng(11)
+    res = jaxfdi.nearest_reachable(ARM, lock, rng.uniform(-1, 2.5, (N, 2)))
+    far = ~np.asarray(res.reachable)
+    # each nearest point is on one of the arcs (distance to the circle 0, angle in span)
+    c, r = np.asarray(arcs.center), np.asarray(arcs.radius)
+    ok = np.asarray(arcs.valid)
+    for p in np.asarray(res.point)[far]:
+        on_circle = np.abs(np.linalg.norm(p - c, axis=-1) - r) < 1e-9
+        assert np.any(on_circle & ok)
+    assert border.shape[0] > 0
+
+
+# ----------------------------------------------------------------------------- gradient route
+
+
+def test_optimal_reachable_matches_exact_distance():
+    rng = np.random.default_rng(12)
+    for code in (0, 1, 4, 6):
+        lock = random_lock(rng, MASKS[code])
+        targets = rng.uniform(-1, 2.5, (N, 2))
+        exact = jaxfdi.nearest_reachable(ARM, lock, targets)
+        opt = jaxfdi.optimal_reachable(ARM, lock, targets, n_starts=8, steps=300)
+        assert np.all(np.asarray(opt.distance) >= np.asarray(exact.distance) - 1e-9)
+        np.testing.assert_allclose(opt.distance, exact.distance, atol=1e-8)
+        th = np.asarray(opt.theta)
+        assert np.all(th >= LO) and np.all(th <= HI)
+        np.testing.assert_allclose(th[:, MASKS[code]], np.broadcast_to(lock.theta0[MASKS[code]], th[:, MASKS[code]].shape))
+
+
+def test_optimal_reachable_motion_criterion_moves_less():
+    lock = Lock.from_joints({3: 0.3})
+    current = np.array([0.2, 1.2, 0.3])
+    target = np.array([1.5, 1.2])
+    plain = jaxfdi.optimal_reachable(ARM, lock, target, n_starts=8, steps=300)
+    crit = jaxfdi.workspace.motion_criterion(0.05, current)
+    soft = jaxfdi.optimal_reachable(ARM, lock, target, crit, n_starts=8, steps=300)
+    assert np.sum((np.asarray(soft.theta) - current) ** 2) <= np.sum((np.asarray(plain.theta) - current) ** 2) + 1e-9
+
+
+# ----------------------------------------------------------------------------- bad input
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(target=[np.nan, 0.0]), "target must be finite"),
+        (dict(target=[np.inf, 0.0]), "target must be finite"),
+        (dict(target=[1.0, 0.0, 0.0]), "target must have shape"),
+        (dict(lock=Lock(np.array([True, False, False]), np.array([2.0, 0, 0]))), "outside its limits"),
+        (dict(current=[0.0, 0.0]), "current must have shape"),
+        (dict(current=[np.nan, 0.0, 0.0]), "current must be finite"),
+    ],
+)
+def test_bad_input(kwargs, match):
+    args = dict(lock=Lock.free(), target=[1.0, 1.0], current=None)
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        jaxfdi.nearest_reachable(ARM, args["lock"], args["target"], args["current"])
+    if args["current"] is None:
+        with pytest.raises(ValueError, match=match):
+            jaxfdi.is_reachable(ARM, args["lock"], args["target"])
+
+
+def test_bad_joint_index_and_arm_size():
+    with pytest.raises(ValueError, match=r"lock joint must be an integer in \[1, 3\]"):
+        Lock.from_joints({4: 0.0})
+    with pytest.raises(ValueError, match="1 to 3 joints"):
+        jaxfdi.nearest_reachable(Arm(lengths=(1.0, 1, 1, 1), lower=0.0, upper=1.0), Lock.free(4), [1.0, 0.0])
+    with pytest.raises(ValueError, match=r"lock.mask and lock.theta0 must have shape \(\.\.\., 3\)"):
+        jaxfdi.is_reachable(ARM, Lock.free(2), [1.0, 0.0])
