@@ -20,6 +20,7 @@ from .arm import Arm, forward_kinematics
 from .control import PIGains, minimum_jerk, pi_control
 from .detection import DetectorSettings, DetectorState, Metrics, detector_init, detector_update, summarize
 from .observer import ObserverGains, observer_output, observer_update
+from .parallel import pad_batch, scenario_mesh, shard_scenarios
 from .plant import DEFAULT_DT, DEFAULT_GAIN, DEFAULT_TAU, JointModel, plant_step, servo_zoh, split
 from .sensors import GRIPPER_CHANNELS, normals, stream_key
 
@@ -55,7 +56,7 @@ def default_params(
     threshold=(0.6, 0.6, 0.6),
     hold: int = 5,
     smoothing: float = 0.0,
-    excite_tol: float = 1e-3,
+    excite_tol: float = 0.02,
     drive_level: float = 1.0,
 ) -> SimParams:
     """The default parameters: the nominal DC servos of DESIGN.md and gains for which the
@@ -354,6 +355,25 @@ def _cast(tree, dtype):
     return jax.tree_util.tree_map(cast, tree)
 
 
+def run_batch(arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, record: bool, dtype, devices=None):
+    """Runs a validated (B, ...) batch, sharded over ``devices`` (default: all local ones).
+
+    The batch is padded to a multiple of the device count and the padding dropped again,
+    so results do not depend on how many devices there are.
+    """
+    devices = jax.local_devices() if devices is None else devices
+    scen = dataclasses.replace(scenarios, seed=np.asarray(scenarios.seed).astype(np.uint32))
+    size = int(np.shape(scen.theta_start)[0])
+    if len(devices) > 1:
+        scen, size = pad_batch(scen, len(devices))
+        scen = shard_scenarios(_cast(scen, dtype), scenario_mesh(devices))
+    else:
+        scen = _cast(scen, dtype)
+    metrics, signals = _simulate_batch(_cast(arm, dtype), _cast(params, dtype), scen, n_steps, record)
+    trim = lambda x: x[:size]  # noqa: E731
+    return jax.tree_util.tree_map(trim, metrics), (jax.tree_util.tree_map(trim, signals) if record else None)
+
+
 def simulate(scenarios: Scenario, *, arm: Arm | None = None, params: SimParams | None = None, n_steps: int = 3000, record: bool = False, dtype=jnp.float32):
     """Simulates a batch of scenarios (jit-compiled, vmapped over the leading axis).
 
@@ -378,8 +398,7 @@ def simulate(scenarios: Scenario, *, arm: Arm | None = None, params: SimParams |
     scen = scenarios
     if not batch:
         scen = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], scenarios)
-    scen = dataclasses.replace(_cast(scen, dtype), seed=jnp.asarray(scen.seed).astype(jnp.uint32))
-    metrics, signals = _simulate_batch(_cast(arm, dtype), _cast(params, dtype), scen, n_steps, record)
+    metrics, signals = run_batch(arm, params, scen, n_steps, record, dtype)
     if not batch:
         metrics = jax.tree_util.tree_map(lambda x: x[0], metrics)
     if not record:

@@ -1,0 +1,83 @@
+"""Plots of simulated runs (matplotlib, Agg backend: files only, no screen needed)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+JOINT_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")
+
+
+def _save(fig, path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    tmp.replace(path)
+    return path
+
+
+def plot_cases(traj, metrics, threshold, titles, path, onsets=None) -> Path:
+    """Joint angles (top row) and residuals ``x_c1`` (bottom row), one column per case.
+
+    Args:
+      traj: ``Trajectory`` with a leading axis of C cases.
+      metrics: ``Metrics`` of the same C cases (alarm times are marked).
+      threshold: (J,) alarm threshold in V (drawn as dashed lines).
+      titles: C column titles.
+      onsets: (C,) fault onset times in s (drawn as a grey line), optional.
+    """
+    t = np.asarray(traj.t)
+    n_cases = len(titles)
+    fig, axes = plt.subplots(2, n_cases, figsize=(3.1 * n_cases, 5.6), sharex=True, squeeze=False)
+    alarm_time = np.asarray(metrics.alarm_time)
+    for c in range(n_cases):
+        top, bottom = axes[0, c], axes[1, c]
+        for j in range(np.shape(traj.theta)[-1]):
+            col = JOINT_COLOURS[j % len(JOINT_COLOURS)]
+            top.plot(t, np.degrees(np.asarray(traj.setpoint)[c, :, j]), color=col, lw=0.8, ls=":")
+            top.plot(t, np.degrees(np.asarray(traj.theta)[c, :, j]), color=col, lw=1.2, label=f"J{j + 1}")
+            bottom.plot(t, np.asarray(traj.x_c1)[c, :, j], color=col, lw=1.0)
+            if np.isfinite(alarm_time[c, j]):
+                bottom.axvline(alarm_time[c, j], color=col, lw=0.8, ls="--")
+        h = float(np.max(threshold))
+        bottom.axhspan(-h, h, color="0.9", zorder=0)
+        if onsets is not None and np.isfinite(onsets[c]):
+            for ax in (top, bottom):
+                ax.axvline(onsets[c], color="0.4", lw=1.0)
+        top.set_title(titles[c], fontsize=10)
+        bottom.set_xlabel("time (s)")
+        if c == 0:
+            top.set_ylabel("joint angle (deg)\nsolid: real, dotted: set point")
+            bottom.set_ylabel("corrective control $x_{c1}$ (V)\nshaded: |x| < threshold")
+            top.legend(fontsize=8, loc="best")
+    fig.suptitle("One case per fault matrix: grey line = onset, dashed = alarm of that joint", fontsize=11)
+    return _save(fig, path)
+
+
+def plot_delay_histograms(rows_delays: dict, path) -> Path:
+    """Histograms of detection delays (ms), one panel per fault matrix label."""
+    labels = [k for k, v in rows_delays.items() if len(v)]
+    if not labels:
+        labels = list(rows_delays)
+    cols = min(4, max(1, len(labels)))
+    rows = int(np.ceil(len(labels) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.6 * rows), squeeze=False, sharex=True)
+    finite = [np.asarray(v) for v in rows_delays.values() if len(v)]
+    top = max(float(np.percentile(np.concatenate(finite), 99.5)), 1.0) if finite else 1.0
+    bins = np.linspace(0, top, 40)
+    for ax, label in zip(axes.flat, labels):
+        d = np.asarray(rows_delays[label])
+        ax.hist(np.clip(d, 0, top), bins=bins, color="tab:blue")
+        ax.set_title(f"{label}  (n={d.size}, mean {d.mean():.0f} ms)" if d.size else f"{label} (none)", fontsize=9)
+        ax.set_xlabel("detection delay (ms)")
+    for ax in list(axes.flat)[len(labels):]:
+        ax.axis("off")
+    fig.tight_layout()
+    return _save(fig, path)
