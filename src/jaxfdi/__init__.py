@@ -1,5 +1,16 @@
 """jaxfdi: a pure-JAX, differentiable batch simulator for blocked-actuator FDI in a planar arm."""
 
+import os as _os
+import sys as _sys
+
+# XLA reads XLA_FLAGS when jax is first imported. Single-threaded CPU kernels make the
+# small per-sample kernels of the scan ~1.5x faster (benchmarks/bench_simulate.py); cores
+# are used through one device each instead (jaxfdi.configure_cpu). Set
+# JAXFDI_KEEP_XLA_FLAGS=1, or import jax first, to leave XLA's defaults alone.
+if "jax" not in _sys.modules and not _os.environ.get("JAXFDI_KEEP_XLA_FLAGS"):
+    if "xla_cpu_multi_thread_eigen" not in _os.environ.get("XLA_FLAGS", ""):
+        _os.environ["XLA_FLAGS"] = (_os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
+
 from .arm import Arm, absolute_angles, forward_kinematics, jacobian, joint_positions
 from .faults import (
     Lock,
@@ -10,6 +21,13 @@ from .faults import (
     fault_matrix,
     validate_lock,
 )
+from .control import PIGains, minimum_jerk, pi_control
+from .detection import DetectorSettings, Metrics
+from .observer import ObserverGains, loop_matrix, spectral_radius
+from .parallel import configure_cpu
+from .plant import JointModel, lti_joints, servo_matrices, servo_zoh, zoh
+from .scenarios import make_scenarios, sample_scenarios
+from .simulate import Scenario, SimParams, Trajectory, default_params, simulate
 
 __version__ = "0.1.0"
 from .workspace import (
