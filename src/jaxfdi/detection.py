@@ -87,7 +87,7 @@ class Metrics:
       detected: (B,) faulty and an alarm at or after onset.
       detection_time: (B,) first alarm at or after onset.
       detection_delay: (B,) ``detection_time - onset`` (onset = first sample at or after ``t_f``).
-      isolation_correct: (B,) detected and the alarm set equals the excited faulty joints.
+      isolation_correct: (B,) detected, every excited faulty joint in alarm and no healthy one.
       isolation_delay: (B,) time from onset until the last excited faulty joint alarmed,
         where isolation is correct.
       false_alarm: (B,) an alarm before onset or on a healthy joint.
@@ -150,9 +150,10 @@ def summarize(
     detection_time = jnp.min(jnp.where(after, alarm_time, inf))
     detected = faulty & jnp.any(after)
     excited = excited & faulty_joint
-    target_set = excited
-    isolation_correct = detected & jnp.all(alarm == target_set)
-    last_isolated = jnp.max(jnp.where(target_set, alarm_time, -inf))
+    # every excited faulty joint in alarm, no healthy one; a faulty joint that was never
+    # excited may be isolated or not (nothing could reveal it)
+    isolation_correct = detected & jnp.all(alarm <= faulty_joint) & jnp.all(excited <= alarm)
+    last_isolated = jnp.max(jnp.where(excited, alarm_time, -inf))
     false_joint = alarm & ((~faulty_joint) | (det.alarm_step < onset_step))
     nan = jnp.asarray(jnp.nan, dtype)
     return Metrics(

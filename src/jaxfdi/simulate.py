@@ -48,8 +48,8 @@ def default_params(
     *,
     tau=DEFAULT_TAU,
     gain=DEFAULT_GAIN,
-    kp=(10.0, 10.0, 10.0),
-    ki=(30.0, 30.0, 30.0),
+    kp=(30.0, 30.0, 30.0),
+    ki=(150.0, 150.0, 150.0),
     u_max=(12.0, 12.0, 12.0),
     k_r=(20.0, 20.0, 20.0),
     k_i=(200.0, 200.0, 200.0),
@@ -258,17 +258,18 @@ def rollout(arm: Arm, params: SimParams, scenario: Scenario, n_steps: int, recor
     the per-sample signals of ``Trajectory`` (without the batch axis)."""
     consts = (stream_key(scenario.seed), split(scenario.plant), split(params.observer.model))
 
-    def body(state, n):
+    def body(carry, _):
+        state, n = carry  # the sample counter rides in the carry: no (n_steps,) input array
         state, signals = step(params, scenario, consts, state, n, n_steps)
         if not record:
-            return state, None
+            return (state, n + 1), None
         signals["tip"] = forward_kinematics(arm, signals["theta"])
         grip_noise = normals(consts[0], n, GRIPPER_CHANNELS, 2, signals["theta"].dtype)
         signals["gripper"] = signals["tip"] + scenario.gripper_noise * grip_noise
-        return state, signals
+        return (state, n + 1), signals
 
-    init = init_state(params, scenario, consts[0], n_steps)
-    final, signals = jax.lax.scan(body, init, jnp.arange(n_steps, dtype=jnp.int32))
+    init = (init_state(params, scenario, consts[0], n_steps), jnp.asarray(0, jnp.int32))
+    (final, _), signals = jax.lax.scan(body, init, None, length=n_steps)
     final_theta = final.x[0]
     final_tip = forward_kinematics(arm, final_theta)
     metrics = summarize(

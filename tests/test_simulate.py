@@ -1,0 +1,351 @@
+"""The batched simulator against an independent numpy implementation and closed forms."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.signal
+import scipy.stats
+from reference_numpy import simulate_numpy
+
+import jaxfdi
+from jaxfdi.control import PIGains, minimum_jerk, pi_control
+from jaxfdi.sensors import normals, stream_key
+from jaxfdi.simulate import _simulate_batch
+
+ARM = jaxfdi.Arm()
+PARAMS = jaxfdi.default_params()
+
+
+def reference_run(sc, params, n_steps, record=True):
+    s = dict(
+        theta_start=sc.theta_start, theta_goal=sc.theta_goal, move_start=sc.move_start, move_duration=sc.move_duration,
+        fault=sc.fault, onset=sc.onset, plant_a=sc.plant.a, plant_b=sc.plant.b, encoder_noise=sc.encoder_noise, seed=sc.seed,
+    )
+    p = params
+    return simulate_numpy(
+        s, ARM.lengths, p.dt, p.controller.kp, p.controller.ki, p.controller.u_max, p.observer.k_r, p.observer.k_i,
+        p.observer.model.a, p.observer.model.b, p.detector.threshold, int(p.detector.hold), n_steps, record=record,
+    )
+
+
+# --- plant ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("dt", [1e-3, 5e-3])
+def test_servo_zoh_matches_scipy_cont2discrete(dt):
+    tau, gain = np.array([0.05, 0.04, 0.03]), np.array([1.0, 1.2, 1.5])
+    model = jaxfdi.servo_zoh(tau, gain, dt)
+    a, b = jaxfdi.servo_matrices(tau, gain)
+    for j in range(3):
+        ad, bd, *_ = scipy.signal.cont2discrete((a[j], b[j][:, None], np.eye(2), np.zeros((2, 1))), dt, method="zoh")
+        np.testing.assert_allclose(model.a[j], ad, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(model.b[j], bd[:, 0], rtol=1e-12, atol=1e-16)
+    ad_gen, bd_gen = jaxfdi.zoh(a, b, dt)
+    np.testing.assert_allclose(ad_gen, model.a, atol=1e-14)
+    np.testing.assert_allclose(bd_gen, model.b, rtol=1e-11, atol=1e-16)
+
+
+def test_lti_joints_third_order_with_angle_last():
+    # velocity, current, angle: the angle is state 2 and must be moved to position 0
+    a = np.array([[-2.0, 5.0, 0.0], [-1.0, -50.0, 0.0], [1.0, 0.0, 0.0]])
+    b = np.array([0.0, 40.0, 0.0])
+    c = np.array([0.0, 0.0, 1.0])
+    model = jaxfdi.lti_joints(np.stack([a] * 3), np.stack([b] * 3), c, 1e-3)
+    ad, bd, *_ = scipy.signal.cont2discrete((a, b[:, None], c[None], np.zeros((1, 1))), 1e-3, method="zoh")
+    perm = [2, 0, 1]
+    np.testing.assert_allclose(model.a[0], ad[np.ix_(perm, perm)], atol=1e-13)
+    np.testing.assert_allclose(model.b[0], bd[perm, 0], atol=1e-15)
+    with pytest.raises(ValueError, match="unit vector"):
+        jaxfdi.lti_joints(a, b, np.array([0.5, 0.0, 0.5]), 1e-3)
+
+
+def test_third_order_plant_runs_and_matches_its_healthy_model():
+    a = np.array([[0.0, 1.0, 0.0], [0.0, -2.0, 5.0], [0.0, -1.0, -50.0]])
+    b = np.array([0.0, 0.0, 40.0])
+    model = jaxfdi.lti_joints(np.stack([a] * 3), np.stack([b] * 3), np.array([1.0, 0.0, 0.0]), 1e-3)
+    params = dataclasses.replace(PARAMS, observer=dataclasses.replace(PARAMS.observer, model=model))
+    sc = jaxfdi.make_scenarios([0.1, 0.2, 0.3], [0.5, 0.6, 0.7], plant=model)
+    m, tr = jaxfdi.simulate(sc, params=params, n_steps=800, record=True, dtype=jnp.float64)
+    assert np.max(np.abs(np.asarray(tr.x_c1))) < 1e-12  # model == plant: no correction needed
+    assert abs(float(tr.theta[-1, 2]) - float(tr.setpoint[-1, 2])) < 0.05
+    assert not bool(m.false_alarm)
+
+
+# --- kinematics and faults -----------------------------------------------------------
+
+
+def test_forward_kinematics_and_jacobian():
+    rng = np.random.default_rng(0)
+    theta = rng.uniform(-1, 2, (5, 3))
+    tip = np.asarray(jaxfdi.forward_kinematics(ARM, theta))
+    pts = np.asarray(jaxfdi.joint_positions(ARM, theta))
+    assert pts.shape == (5, 4, 2)
+    np.testing.assert_allclose(pts[:, -1], tip, atol=1e-14)
+    np.testing.assert_allclose(np.linalg.norm(np.diff(pts, axis=1), axis=-1), np.broadcast_to(ARM.lengths, (5, 3)), atol=1e-14)
+    phi = np.cumsum(theta, -1)
+    np.testing.assert_allclose(tip[:, 0], (ARM.lengths * np.cos(phi)).sum(-1), atol=1e-14)
+    jac = np.asarray(jaxfdi.jacobian(ARM, theta))
+    eps = 1e-6
+    for i in range(3):
+        d = np.zeros(3)
+        d[i] = eps
+        fd = (np.asarray(jaxfdi.forward_kinematics(ARM, theta + d)) - np.asarray(jaxfdi.forward_kinematics(ARM, theta - d))) / (2 * eps)
+        np.testing.assert_allclose(jac[..., i], fd, atol=1e-8)
+    np.testing.assert_allclose(jac, np.asarray(jax.vmap(jax.jacfwd(lambda t: jaxfdi.forward_kinematics(ARM, t)))(theta)), atol=1e-13)
+    assert np.allclose(np.asarray(jaxfdi.forward_kinematics(ARM, np.zeros(3))), [2.4, 0.0])
+
+
+def test_fault_matrices_and_blocked_command():
+    k = jaxfdi.all_fault_matrices()
+    assert k.shape == (8, 3) and len({tuple(r) for r in k}) == 8
+    np.testing.assert_array_equal(jaxfdi.fault_code(k), np.arange(8))
+    assert [jaxfdi.fault_label(r) for r in k[[0, 1, 6, 7]]] == ["none", "J1", "J2+J3", "J1+J2+J3"]
+    theta = np.array([0.3, 0.6, 0.9])
+    lock = jaxfdi.Lock(np.array([True, False, True]), np.array([0.1, 0.0, 1.2]))
+    np.testing.assert_allclose(jaxfdi.blocked_command(theta, lock), [0.1, 0.6, 1.2])
+    kd = np.asarray(jaxfdi.fault_matrix(np.array([1.0, 0.0, 1.0])))
+    np.testing.assert_allclose((np.eye(3) - kd) @ theta + kd @ lock.theta0, [0.1, 0.6, 1.2])
+    partial = jaxfdi.Lock(np.array([0.25, 0.0, 1.0]), np.array([0.1, 0.0, 1.2]))
+    np.testing.assert_allclose(jaxfdi.blocked_command(theta, partial), [0.75 * 0.3 + 0.25 * 0.1, 0.6, 1.2])
+
+
+# --- controller --------------------------------------------------------------------
+
+
+def test_minimum_jerk_profile():
+    t = np.linspace(0, 2, 2001)
+    v = np.asarray(jax.vmap(lambda tt: minimum_jerk(jnp.zeros(1), jnp.ones(1), 0.5, 1.0, tt))(t))[:, 0]
+    assert v[0] == 0 and v[-1] == 1 and np.all(np.diff(v) >= -1e-15)
+    mid = np.argmin(np.abs(t - 1.0))
+    assert abs(v[mid] - 0.5) < 1e-12
+    vel = np.gradient(v, t)
+    assert abs(vel[np.argmin(np.abs(t - 0.5))]) < 1e-3 and abs(vel[np.argmin(np.abs(t - 1.5))]) < 1e-3
+    assert abs(vel.max() - 1.875) < 1e-3  # peak speed 15/8 of the mean
+
+
+def test_pi_anti_windup_clamps_integrator():
+    gains = PIGains(kp=jnp.array([10.0]), ki=jnp.array([30.0]), u_max=jnp.array([12.0]))
+    u, z = pi_control(gains, jnp.array([2.0]), jnp.array([0.5]), 1e-3)  # unsat = 35 V, error pushes up
+    assert float(u[0]) == 12.0 and float(z[0]) == 0.5
+    u, z = pi_control(gains, jnp.array([-0.1]), jnp.array([0.5]), 1e-3)  # error pulls back: integrate
+    assert float(u[0]) == 12.0 and np.isclose(float(z[0]), 0.5 - 1e-4)
+    u, z = pi_control(gains, jnp.array([0.1]), jnp.array([0.0]), 1e-3)
+    assert np.isclose(float(u[0]), 1.0) and np.isclose(float(z[0]), 1e-4)
+
+
+def test_default_loops_are_stable():
+    rho = np.asarray(jaxfdi.spectral_radius(PARAMS.observer, PARAMS.dt))
+    assert np.all(rho < 1) and np.all(rho > 0.9)
+    # explicit check of the loop matrix against the update equations
+    m = np.asarray(jaxfdi.loop_matrix(PARAMS.observer, PARAMS.dt))[0]
+    a, b = PARAMS.observer.model.a[0], PARAMS.observer.model.b[0]
+    kr, ki = PARAMS.observer.k_r[0], PARAMS.observer.k_i[0]
+    xm, q = np.array([0.3, -1.0]), 0.2
+    nxt = a @ xm + b * (kr * (0 - xm[0]) + ki * q)
+    np.testing.assert_allclose(m @ np.r_[xm, q], np.r_[nxt, q - PARAMS.dt * xm[0]], atol=1e-14)
+
+
+# --- sensor noise --------------------------------------------------------------------
+
+
+def test_counter_noise_is_standard_normal_and_independent():
+    keys = stream_key(jnp.arange(400, dtype=jnp.uint32))
+    steps = jnp.arange(500)
+    z = np.asarray(jax.vmap(lambda k: jax.vmap(lambda n: normals(k, n, 0, 3, jnp.float64))(steps))(keys))  # (400, 500, 3)
+    flat = z.reshape(-1)
+    assert abs(flat.mean()) < 0.01 and abs(flat.std() - 1) < 0.01
+    assert abs(scipy.stats.kurtosis(flat, fisher=False) - 3) < 0.05
+    assert scipy.stats.kstest(flat, "norm").pvalue > 1e-3
+    assert abs(np.corrcoef(z[..., 0].ravel(), z[..., 1].ravel())[0, 1]) < 0.01
+    assert abs(np.corrcoef(z[:, :-1, 0].ravel(), z[:, 1:, 0].ravel())[0, 1]) < 0.01  # consecutive samples
+    assert abs(np.corrcoef(z[:-1, :, 0].ravel(), z[1:, :, 0].ravel())[0, 1]) < 0.01  # neighbouring seeds
+    assert np.abs(flat).max() < 6.0
+
+
+# --- simulation against the numpy reference -----------------------------------------
+
+
+def test_recorded_trajectory_equals_numpy_reference_noise_off():
+    sc = jaxfdi.sample_scenarios(24, seed=11, encoder_noise=0.0, gripper_noise=0.0)
+    m, tr = jaxfdi.simulate(sc, record=True, dtype=jnp.float64, n_steps=1500)
+    ref = reference_run(sc, PARAMS, 1500)
+    for name in ("setpoint", "theta", "measured", "theta_model", "u", "x_c1"):
+        np.testing.assert_allclose(np.asarray(getattr(tr, name)), ref[name], rtol=0, atol=1e-9, err_msg=name)
+    np.testing.assert_array_equal(np.where(np.isfinite(m.alarm_time), np.round(np.asarray(m.alarm_time) / 1e-3), 1500), ref["alarm_step"])
+    assert np.sum(ref["alarm_step"] < 1500) > 10  # the comparison covers real alarms
+    np.testing.assert_allclose(m.final_theta, ref["final_theta"], atol=1e-9)
+
+
+def test_recorded_trajectory_equals_numpy_reference_with_noise():
+    sc = jaxfdi.sample_scenarios(8, seed=5, encoder_noise=2e-4)
+    _, tr = jaxfdi.simulate(sc, record=True, dtype=jnp.float64, n_steps=800)
+    ref = reference_run(sc, PARAMS, 800)
+    noise = np.asarray(tr.measured) - np.asarray(tr.theta)
+    assert 1.5e-4 < noise.std() < 2.5e-4
+    # the only difference: numpy's cos against the simulator's bounded-range polynomial
+    for name in ("measured", "u", "x_c1"):
+        np.testing.assert_allclose(np.asarray(getattr(tr, name)), ref[name], rtol=0, atol=1e-7, err_msg=name)
+
+
+def test_streamed_metrics_equal_recorded_and_are_batch_invariant():
+    sc = jaxfdi.sample_scenarios(40, seed=2)
+    m1 = jaxfdi.simulate(sc, n_steps=1200, dtype=jnp.float64)
+    m2, tr = jaxfdi.simulate(sc, n_steps=1200, record=True, dtype=jnp.float64)
+    for f in dataclasses.fields(m1):
+        np.testing.assert_array_equal(np.asarray(getattr(m1, f.name)), np.asarray(getattr(m2, f.name)), err_msg=f.name)
+    perm = np.random.default_rng(0).permutation(40)
+    sub = jax.tree_util.tree_map(lambda x: np.asarray(x)[perm[:13]], sc)
+    m3 = jaxfdi.simulate(sub, n_steps=1200, dtype=jnp.float64)
+    for f in dataclasses.fields(m1):
+        np.testing.assert_array_equal(np.asarray(getattr(m1, f.name))[perm[:13]], np.asarray(getattr(m3, f.name)), err_msg=f.name)
+    # the recorded alarm signal and statistic agree with the streamed alarm times
+    first = np.where(np.asarray(tr.alarm).any(1), np.asarray(tr.alarm).argmax(1) * 1e-3, np.inf)
+    np.testing.assert_allclose(first, m1.alarm_time)
+
+
+def test_float32_close_to_float64():
+    sc = jaxfdi.sample_scenarios(64, seed=4)
+    m32 = jaxfdi.simulate(sc, n_steps=2500)
+    m64 = jaxfdi.simulate(sc, n_steps=2500, dtype=jnp.float64)
+    assert np.asarray(m32.final_theta).dtype == np.float32
+    np.testing.assert_allclose(m32.final_theta, m64.final_theta, atol=2e-4)
+    assert np.mean(np.asarray(m32.detected) == np.asarray(m64.detected)) > 0.97
+    both = np.asarray(m32.detected & m64.detected)
+    np.testing.assert_allclose(np.asarray(m32.detection_delay)[both], np.asarray(m64.detection_delay)[both], atol=3e-3)
+
+
+# --- fault semantics on hand-built scenarios -------------------------------------------
+
+
+def test_healthy_exact_model_gives_zero_residual():
+    sc = jaxfdi.make_scenarios([0.1, 0.2, 0.3], [1.2, 1.0, 0.4], move_duration=1.0)
+    m, tr = jaxfdi.simulate(sc, n_steps=2000, record=True, dtype=jnp.float64)
+    assert np.max(np.abs(np.asarray(tr.x_c1))) < 1e-12
+    assert not bool(m.faulty) and not bool(m.false_alarm) and not bool(m.detected)
+    assert float(m.final_tip_error) < 1e-3  # the PI servo settles on the goal
+    np.testing.assert_allclose(m.final_theta, [1.2, 1.0, 0.4], atol=5e-4)
+    np.testing.assert_allclose(tr.gripper, tr.tip)  # gripper noise off
+
+
+def test_blocked_joint_is_detected_isolated_and_estimated():
+    sc = jaxfdi.make_scenarios([0.1, 0.2, 0.3], [1.2, 1.0, 0.4], move_duration=1.0, fault=[0, 1, 0], onset=0.5, encoder_noise=2e-4, seed=3)
+    m, tr = jaxfdi.simulate(sc, n_steps=2000, record=True, dtype=jnp.float64)
+    theta = np.asarray(tr.theta)
+    n_f = 500
+    assert np.all(theta[n_f:, 1] == theta[n_f, 1])  # the blocked joint holds theta(t_f)
+    assert bool(m.detected) and bool(m.isolation_correct) and not bool(m.false_alarm)
+    np.testing.assert_array_equal(m.alarm, [False, True, False])
+    assert 0.0 < float(m.detection_delay) < 0.1
+    np.testing.assert_allclose(float(m.theta0_true[1]), theta[n_f, 1])
+    assert abs(float(m.theta0_hat[1]) - theta[n_f, 1]) < 1e-3  # measured angle, within noise
+    assert abs(float(m.k_hat[1]) - 1) < 0.05 and abs(float(m.k_hat[0])) < 0.05
+    # x_c1 tends to -u on the blocked joint (eq. 9)
+    tail = slice(1500, 2000)
+    np.testing.assert_allclose(np.asarray(tr.x_c1)[tail, 1], -np.asarray(tr.u)[tail, 1], rtol=0.02)
+
+
+def test_fault_after_motion_is_undetectable_and_never_onset_is_healthy():
+    sc = jaxfdi.make_scenarios([0.1, 0.2, 0.3], [1.2, 1.0, 0.4], move_duration=1.0, fault=[[1, 0, 0], [1, 0, 0]], onset=[1.5, np.inf])
+    m = jaxfdi.simulate(sc, n_steps=2500, dtype=jnp.float64)
+    assert bool(m.faulty[0]) and bool(m.undetectable[0]) and not bool(m.missed[0]) and not bool(m.detected[0])
+    assert not bool(m.faulty[1]) and not bool(m.false_alarm[1])
+
+
+def test_partial_fault_slows_the_joint():
+    sc = jaxfdi.make_scenarios([0.1, 0.1, 0.1], [1.0, 1.0, 1.0], move_duration=1.0, fault=[[0, 0, 0], [0.5, 0, 0]], onset=0.3)
+    _, tr = jaxfdi.simulate(sc, n_steps=1000, record=True, dtype=jnp.float64)
+    v_healthy = np.diff(np.asarray(tr.theta)[0, 300:320, 0])
+    v_partial = np.diff(np.asarray(tr.theta)[1, 300:320, 0])
+    assert np.all(v_partial < v_healthy)
+
+
+def test_false_alarm_before_onset_is_counted():
+    params = jaxfdi.default_params(threshold=0.01)  # far too low for 5 % mismatch
+    sc = jaxfdi.sample_scenarios(16, seed=1)
+    m = jaxfdi.simulate(sc, params=params, n_steps=1500)
+    assert np.all(np.asarray(m.false_alarm)[np.asarray(jaxfdi.fault_code(sc.fault)) == 0])
+    assert np.mean(np.asarray(m.false_alarm)) > 0.5
+
+
+# --- compilation and memory ----------------------------------------------------------------
+
+
+def test_changing_numbers_does_not_recompile():
+    sc = jaxfdi.sample_scenarios(8, seed=0)
+    jaxfdi.simulate(sc, n_steps=300)
+    size = _simulate_batch._cache_size()
+    jaxfdi.simulate(jaxfdi.sample_scenarios(8, seed=9, mismatch=0.1), params=jaxfdi.default_params(k_r=35.0, threshold=0.4, hold=9), n_steps=300)
+    assert _simulate_batch._cache_size() == size
+
+
+def test_streamed_memory_does_not_grow_with_horizon():
+    sc = jaxfdi.sample_scenarios(64, seed=0)
+    args = (jaxfdi.Arm(), PARAMS, dataclasses.replace(sc, seed=np.asarray(sc.seed, np.uint32)))
+    temps = [_simulate_batch.lower(*args, n_steps=n, record=False).compile().memory_analysis().temp_size_in_bytes for n in (100, 20000)]
+    assert temps[0] == temps[1]
+
+
+# --- input validation ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(lengths=(1.0, -0.8, 0.6)), "arm.lengths"),
+        (dict(lengths=(1.0, np.nan, 0.6)), "arm.lengths"),
+        (dict(lower=(0.0, 1.0, 0.0), upper=(1.0, 0.5, 1.0)), "joint 2 has lower"),
+    ],
+)
+def test_bad_arm(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        jaxfdi.Arm(**kwargs)
+
+
+def test_bad_lock():
+    with pytest.raises(ValueError, match="lock.mask"):
+        jaxfdi.Lock(np.array([0.0, 1.5, 0.0]), np.zeros(3))
+    with pytest.raises(ValueError, match="blocking position"):
+        jaxfdi.validate_lock(ARM, jaxfdi.Lock.from_joints({2: 2.0}))
+    with pytest.raises(ValueError, match="lock joint"):
+        jaxfdi.Lock.from_joints({4: 0.0})
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        (dict(fault=np.array([0.0, 1.2, 0.0])), "scenario.fault"),
+        (dict(fault=np.array([0.0, np.nan, 0.0])), "scenario.fault"),
+        (dict(theta_start=np.array([0.1, 2.0, 0.1])), "theta_start: joint 2"),
+        (dict(theta_goal=np.array([-0.5, 0.2, 0.1])), "theta_goal: joint 1"),
+        (dict(move_duration=np.array(0.0)), "move_duration"),
+        (dict(onset=np.array(np.nan)), "onset"),
+        (dict(encoder_noise=np.array(-1.0)), "encoder_noise"),
+    ],
+)
+def test_bad_scenario_fields(change, match):
+    sc = dataclasses.replace(jaxfdi.make_scenarios([0.1, 0.2, 0.3], [0.5, 0.6, 0.7]), **change)
+    with pytest.raises(ValueError, match=match):
+        jaxfdi.simulate(sc, n_steps=10)
+
+
+def test_bad_horizon_dt_shapes_dtype():
+    sc = jaxfdi.make_scenarios([0.1, 0.2, 0.3], [0.5, 0.6, 0.7])
+    for n in (0, -5, 2.5):
+        with pytest.raises(ValueError, match="n_steps"):
+            jaxfdi.simulate(sc, n_steps=n)
+    with pytest.raises(ValueError, match="dt"):
+        jaxfdi.default_params(dt=0.0)
+    with pytest.raises(ValueError, match="dt"):
+        jaxfdi.simulate(sc, params=dataclasses.replace(PARAMS, dt=np.float64(-1e-3)), n_steps=10)
+    batch = jaxfdi.make_scenarios(np.full((4, 3), 0.2), np.full((4, 3), 0.5))
+    with pytest.raises(ValueError, match="fault has shape"):
+        jaxfdi.simulate(dataclasses.replace(batch, fault=np.zeros((3, 3))), n_steps=10)
+    with pytest.raises(ValueError, match="broadcast"):
+        jaxfdi.make_scenarios(np.full((4, 3), 0.2), np.full((5, 3), 0.5))
+    with pytest.raises(ValueError, match="dtype"):
+        jaxfdi.simulate(sc, n_steps=10, dtype=jnp.int32)
+    with pytest.raises(ValueError, match="hold"):
+        jaxfdi.default_params(hold=0)
