@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-COMMAND_MODULES = ("jaxfdi.cli_demo", "jaxfdi.cli_kinematics")
+COMMAND_MODULES = ("jaxfdi.cli_demo", "jaxfdi.cli_kinematics", "jaxfdi.cli_tune", "jaxfdi.cli_sweep")
 
 
 def build_parser() -> argparse.ArgumentParser:

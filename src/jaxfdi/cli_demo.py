@@ -24,6 +24,7 @@ def register(sub) -> None:
     p.add_argument("--mismatch", type=float, default=0.05, help="relative plant/model mismatch (default 0.05)")
     p.add_argument("--encoder-noise", type=float, default=2e-4, help="encoder noise std in rad (default 2e-4)")
     p.add_argument("--chunks", type=int, default=4, help="chunks the batch is run in, for progress (default 4)")
+    p.add_argument("--params", type=Path, default=None, help="gains/thresholds file from `jaxfdi tune` (default: built-in defaults)")
     p.add_argument("--no-plots", action="store_true", help="skip the plots")
     p.set_defaults(func=run)
 
@@ -45,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--scenarios must be >= 1, got {args.scenarios}")
     if args.chunks < 1:
         raise ValueError(f"--chunks must be >= 1, got {args.chunks}")
-    params = default_params()
+    params = io.load_params(args.params) if args.params else default_params()
     scen = sample_scenarios(args.scenarios, seed=args.seed, mismatch=args.mismatch, encoder_noise=args.encoder_noise)
     n_chunks = min(args.chunks, args.scenarios)
     bounds = np.linspace(0, args.scenarios, n_chunks + 1).astype(int)

@@ -53,3 +53,64 @@ def save_text(path, text: str) -> Path:
 def metrics_arrays(metrics, prefix: str = "") -> dict:
     """A dataclass pytree of arrays (e.g. ``Metrics``) as a flat ``{name: ndarray}``."""
     return {prefix + f.name: np.asarray(getattr(metrics, f.name)) for f in dataclasses.fields(metrics)}
+
+
+def params_to_dict(params) -> dict:
+    """``SimParams`` as nested plain lists (JSON-ready)."""
+    import jax
+
+    def conv(node):
+        if dataclasses.is_dataclass(node):
+            return {f.name: conv(getattr(node, f.name)) for f in dataclasses.fields(node)}
+        return np.asarray(jax.device_get(node)).tolist()
+
+    return conv(params)
+
+
+def save_params(path, params, **extra) -> Path:
+    """Writes ``SimParams`` (and any JSON-ready ``extra`` entries, e.g. a tuning history)
+    to a JSON file that ``load_params`` and ``jaxfdi demo --params`` read back."""
+    return save_json(path, dict(format="jaxfdi-params-1", params=params_to_dict(params), **extra))
+
+
+def load_params(path):
+    """Reads ``SimParams`` written by ``save_params``; a missing or unknown field is an error."""
+    from .control import PIGains
+    from .detection import DetectorSettings
+    from .observer import ObserverGains
+    from .plant import JointModel
+    from .simulate import SimParams
+
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError as exc:
+        raise ValueError(f"params file {path} does not exist") from exc
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"params file {path} is not valid JSON: {exc}") from exc
+    if not isinstance(data, dict) or data.get("format") != "jaxfdi-params-1":
+        raise ValueError(f"{path} is not a jaxfdi params file (format 'jaxfdi-params-1')")
+
+    def build(cls, d, where):
+        if not isinstance(d, dict):
+            raise ValueError(f"params file {path}: '{where}' must be a table")
+        names = {f.name for f in dataclasses.fields(cls)}
+        if set(d) != names:
+            raise ValueError(f"params file {path}: '{where}' needs fields {sorted(names)}, got {sorted(d)}")
+        return d
+
+    p = build(SimParams, data["params"], "params")
+    c = build(PIGains, p["controller"], "controller")
+    o = build(ObserverGains, p["observer"], "observer")
+    m = build(JointModel, o["model"], "observer.model")
+    d = build(DetectorSettings, p["detector"], "detector")
+    f64 = lambda v: np.asarray(v, np.float64)  # noqa: E731
+    return SimParams(
+        dt=f64(p["dt"]),
+        controller=PIGains(**{k: f64(v) for k, v in c.items()}),
+        observer=ObserverGains(k_r=f64(o["k_r"]), k_i=f64(o["k_i"]), model=JointModel(a=f64(m["a"]), b=f64(m["b"]))),
+        detector=DetectorSettings(
+            threshold=f64(d["threshold"]), hold=np.int32(d["hold"]), smoothing=f64(d["smoothing"]),
+            excite_tol=f64(d["excite_tol"]), drive_level=f64(d["drive_level"]),
+        ),
+    )
