@@ -156,6 +156,15 @@ def _safe_div(a, b):
     return jnp.where(ok, a / jnp.where(ok, b, 1.0), 0.0)
 
 
+def _argmin_take(score, *values):
+    """``values[argmin(score)]`` along the leading axis by one-hot masking, not a gather (gathers
+    under vmap are slow on CPU). Returns (min score, taken values...)."""
+    k = jnp.argmin(score)
+    hot = jnp.arange(score.shape[0]) == k
+    out = [jnp.sum(jnp.where(hot.reshape(hot.shape + (1,) * (v.ndim - 1)), v, 0), axis=0) for v in values]
+    return (jnp.min(score), *out)
+
+
 def _tolerances(dtype):
     """(angle tol in rad, distance tol per m of arm reach): rounding headroom, not physics.
 
@@ -259,7 +268,7 @@ def _group_chain(lengths, lo, hi, blocked, theta0, ref, tol, interior, combos, f
         c = sum((th[j] for j in range(a + 1, b)), zero)
         s = jnp.asarray(folds[:, m - 1], lo.dtype)
         # joint b puts its outer chain along u (s = +1) or against it (s = -1)
-        ang = _safe_arg(u) - c - _safe_arg(w) + jnp.where(s > 0, 0.0, np.pi)
+        ang = _safe_arg(u * jnp.conj(w)) - c + jnp.where(s > 0, 0.0, np.pi)
         ang, ok = _wrap(ang, lo[b], hi[b], ref[b], tol)
         th[b] = ang
         valid = valid & ok
@@ -273,56 +282,65 @@ def _group_chain(lengths, lo, hi, blocked, theta0, ref, tol, interior, combos, f
 
 
 def _nearest_candidates(lengths, lo, hi, blocked, theta0, target, ref, tol):
-    """All closed-form stationary configurations of the distance: (C, J) angles, (C,) valid."""
+    """All closed-form stationary configurations of the distance.
+
+    Returns (C, J) angles, (C,) valid, (C,) tip-target distances in m.
+    """
     n = lengths.shape[0]
     P = jax.lax.complex(target[0], target[1])
-    thetas, valids = [], []
+    thetas, valids, dists = [], [], []
     for interior, combos, folds in _groups(n):
         th, valid, p, phi, w = _group_chain(lengths, lo, hi, blocked, theta0, ref, tol, interior, combos, folds)
         if interior:
             i1 = interior[0]
             # the first interior joint swings the (now rigid) outer chain towards the target
-            ang = _safe_arg(P - p) - phi - _safe_arg(w)
+            ang = _safe_arg((P - p) * jnp.conj(w)) - phi
             ang, ok = _wrap(ang, lo[i1], hi[i1], ref[i1], tol)
             th[i1] = ang
             valid = valid & ok
+            # tip = p + |w| unit(P - p) (clipping moved it by a rounding at most)
+            dist = jnp.abs(_safe_abs(P - p) - _safe_abs(w))
+        else:
+            dist = _safe_abs(_tip(lengths, jnp.stack(th, -1)) - P)
         thetas.append(jnp.stack(th, -1))
         valids.append(valid)
-    return jnp.concatenate(thetas), jnp.concatenate(valids)
+        dists.append(dist)
+    return jnp.concatenate(thetas), jnp.concatenate(valids), jnp.concatenate(dists)
 
 
-def _ik2(q, u, w, c, lo_a, hi_a, lo_b, hi_b, ref_a, ref_b, tol):
+def _ik2(q, u, w, duw, c, lo_a, hi_a, lo_b, hi_b, ref_a, ref_b, tol):
     """Two free joints a < b: ``e^{i th_a} (u + e^{i (c + th_b)} w) = q`` (complex, broadcast).
 
-    Returns th_a, th_b, ok with a trailing branch axis of 2 (elbow signs); ok includes the
-    limits and the law-of-cosines domain (with rounding headroom).
+    ``duw = arg u - arg w`` (precomputed: it is often the same for every target). Returns
+    th_a, th_b, ok, resid with a trailing branch axis of 2 (elbow signs); ok covers the limits
+    and the law-of-cosines domain (with rounding headroom), resid is the tip miss in m with
+    the clipped angles.
     """
     nu, nw, nq2 = _safe_abs(u), _safe_abs(w), _abs2(q)
     cosv = _safe_div(nq2 - nu * nu - nw * nw, 2 * nu * nw)
     x = _safe_arccos(jnp.clip(cosv, -1.0, 1.0))
     in_domain = jnp.abs(cosv) <= 1 + 10 * tol
-    tas, tbs, oks = [], [], []
+    tas, tbs, oks, res = [], [], [], []
     for s in (1.0, -1.0):
-        tb = s * x - _safe_arg(w) + _safe_arg(u) - c
-        tb, ok_b = _wrap(tb, lo_b, hi_b, ref_b, tol)
+        tb, ok_b = _wrap(s * x + duw - c, lo_b, hi_b, ref_b, tol)
         v = u + _cis(c + tb) * w
-        ta = _safe_arg(q) - _safe_arg(v)
-        ta, ok_a = _wrap(ta, lo_a, hi_a, ref_a, tol)
+        ta, ok_a = _wrap(_safe_arg(q * jnp.conj(v)), lo_a, hi_a, ref_a, tol)  # arg q - arg v
         tas.append(ta)
         tbs.append(tb)
         oks.append(ok_a & ok_b & in_domain)
-    return jnp.stack(tas, -1), jnp.stack(tbs, -1), jnp.stack(oks, -1)
+        res.append(_safe_abs(_cis(ta) * v - q))
+    return jnp.stack(tas, -1), jnp.stack(tbs, -1), jnp.stack(oks, -1), jnp.stack(res, -1)
 
 
 def _sweep_samples(lengths, lo, hi, P, ref, tol):
-    """Joint-1 samples that decide the redundant (3 free joints) case exactly, (3E,).
+    """Joint-1 samples that decide the redundant (3 free joints) case exactly, (E,).
 
     For a fixed theta_1 the sub-problem of joints 2, 3 is closed form; its feasibility can
     only change where ``e^{-i theta_1} P`` crosses one of its border circles
     ``|e^{-i theta_1} P - C| = rho``: joint 3 at a limit or folded (C = l1), joint 2 at a limit
     (C = l1 + l2 e^{i lim}). Those crossings (closed form) and the limits cut
-    ``[lo_1, hi_1]`` into gaps of constant feasibility; the samples are the cut points, the gap
-    midpoints and ``ref_1`` clamped into each gap (least joint-1 motion in that gap).
+    ``[lo_1, hi_1]`` into gaps of constant feasibility; the samples are the interior points
+    of each gap nearest ``ref_1`` (least joint-1 motion in that gap), (E,).
     """
     l0, l1, l2 = lengths[0], lengths[1], lengths[2]
     C = jnp.stack([_real_to_complex(l0)] * 4 + [l0 + l1 * _cis(lo[1]), l0 + l1 * _cis(hi[1])])
@@ -335,11 +353,13 @@ def _sweep_samples(lengths, lo, hi, P, ref, tol):
     t = _safe_arg(P) - _safe_arg(C)
     t, ok = _wrap(jnp.concatenate([t + x, t - x]), lo[0], hi[0], ref[0], tol)
     e = jnp.concatenate([jnp.stack([lo[0], hi[0]]), jnp.where(jnp.concatenate([exists, exists]) & ok, t, lo[0])])
-    # next cut above each one (sort-free, E is small)
+    # next cut above each one (sort-free, E is small); one sample strictly inside each gap,
+    # as near ref_1 as that allows (feasibility is constant on the open gap)
     above = jnp.where(e[None, :] > e[:, None], e[None, :], jnp.inf)
     nxt = jnp.min(above, axis=1)
     nxt = jnp.where(jnp.isfinite(nxt), nxt, e)
-    return jnp.concatenate([e, 0.5 * (e + nxt), jnp.clip(ref[0], e, nxt)])
+    margin = 1e-3 * (nxt - e)
+    return jnp.clip(ref[0], e + margin, nxt - margin)
 
 
 def _ik_all(lengths, lo, hi, blocked, theta0, target, ref, tol, dtol):
@@ -362,6 +382,7 @@ def _ik_all(lengths, lo, hi, blocked, theta0, target, ref, tol, dtol):
         c = sum((th[j] for j in range(a + 1, b)), jnp.zeros_like(lo[0]))
         rows.append(((P - p) * _cis(-phi), _chain(lengths, th, a, b), _chain(lengths, th, b, n), c))
     q, u, w, c = (jnp.stack(x) for x in zip(*rows))
+    duw = _safe_arg(u * jnp.conj(w))
     ia = np.array([a for a, _ in pairs])
     ib = np.array([b for _, b in pairs])
     n_pairs = len(pairs)
@@ -372,51 +393,59 @@ def _ik_all(lengths, lo, hi, blocked, theta0, target, ref, tol, dtol):
         u = jnp.concatenate([u, jnp.broadcast_to(_real_to_complex(lengths[1]), (m,))])
         w = jnp.concatenate([w, jnp.broadcast_to(_real_to_complex(lengths[2]), (m,))])
         c = jnp.concatenate([c, jnp.zeros((m,), lo.dtype)])
+        # arg l2 - arg l3 = 0 for the sweep rows: computed once, not per target
+        duw = jnp.concatenate([duw, jnp.zeros((m,), lo.dtype)])
         ia = np.concatenate([ia, np.ones(m, int)])
         ib = np.concatenate([ib, np.full(m, 2)])
-    ta, tb, ok = _ik2(q, u, w, c, lo[ia], hi[ia], lo[ib], hi[ib], ref[ia], ref[ib], tol)  # (R, 2)
+    ta, tb, ok, resid = _ik2(q, u, w, duw, c, lo[ia], hi[ia], lo[ib], hi[ib], ref[ia], ref[ib], tol)  # (R, 2)
     R = q.shape[0]
-    cand = jnp.broadcast_to(theta0, (R, 2, n))
-    onehot_a = jnp.asarray(np.eye(n)[ia][:, None, :], bool)
-    onehot_b = jnp.asarray(np.eye(n)[ib][:, None, :], bool)
-    cand = jnp.where(onehot_a, ta[..., None], jnp.where(onehot_b, tb[..., None], cand))
-    if n == 3:
-        cand = cand.at[n_pairs:, :, 0].set(jnp.broadcast_to(samples[:, None], (R - n_pairs, 2)))
-    resid = _safe_abs(_tip(lengths, cand) - P)
     hit = ok & (resid <= dtol)
-    motion = jnp.sum((cand - ref) ** 2, axis=-1)
+    # least motion from ref over the free joints: the others sit at theta0 = ref
+    motion = (ta - ref[ia][:, None]) ** 2 + (tb - ref[ib][:, None]) ** 2
+    if n == 3:
+        motion = motion.at[n_pairs:].add(((samples - ref[0]) ** 2)[:, None])
     score = jnp.where(hit, motion, jnp.inf)  # (R, 2)
 
-    def pick(rows_):
-        sc = score[rows_].reshape(-1)
-        k = jnp.argmin(sc)
-        return cand[rows_].reshape(-1, n)[k], jnp.isfinite(sc[k])
+    t1 = jnp.broadcast_to(samples[:, None], (R - n_pairs, 2)) if n == 3 else None
+
+    def pick(start, stop):
+        vals = [ta[start:stop].reshape(-1), tb[start:stop].reshape(-1)]
+        if start >= n_pairs:
+            vals.append(t1.reshape(-1))
+        best, *taken = _argmin_take(score[start:stop].reshape(-1), *vals)
+        return taken, jnp.isfinite(best)
 
     code = jnp.sum(blocked.astype(jnp.int32) * (2 ** jnp.arange(n, dtype=jnp.int32)))
-    cases_th, cases_ok = [], []
+    theta = theta0
+    found = jnp.asarray(False)
     for fault in range(2**n):
         free = tuple(i for i in range(n) if not (fault >> i) & 1)
         if len(free) == 2:
-            t_, o_ = pick(slice(pairs.index(free), pairs.index(free) + 1))
+            r = pairs.index(free)
+            (t_a, t_b), o_ = pick(r, r + 1)
+            t_ = theta0.at[free[0]].set(t_a).at[free[1]].set(t_b)
         elif len(free) == 3:
-            t_, o_ = pick(slice(n_pairs, R))
+            (t_a, t_b, t_1), o_ = pick(n_pairs, R)
+            t_ = jnp.stack([t_1, t_a, t_b])
         else:
-            t_, o_ = theta0, jnp.asarray(False)
-        cases_th.append(t_)
-        cases_ok.append(o_)
-    return jnp.stack(cases_th)[code], jnp.stack(cases_ok)[code]
+            continue
+        sel = code == fault
+        theta = jnp.where(sel, t_, theta)
+        found = jnp.where(sel, o_, found)
+    return theta, found
 
 
 def _nearest_one(lengths, lo, hi, blocked, theta0, target, ref, tol, dtol):
+    ctol = 1e-12 if jnp.finfo(lo.dtype).bits >= 64 else 1e-6
     th_ik, ik_hit = _ik_all(lengths, lo, hi, blocked, theta0, target, ref, tol, dtol)
-    cands, valid = _nearest_candidates(lengths, lo, hi, blocked, theta0, target, ref, tol)
+    # no arccos among the candidates: a tight angle tolerance keeps clipping negligible
+    cands, valid, d = _nearest_candidates(lengths, lo, hi, blocked, theta0, target, ref, ctol)
     P = jax.lax.complex(target[0], target[1])
-    d = _safe_abs(_tip(lengths, cands) - P)
     dmin = jnp.min(jnp.where(valid, d, jnp.inf))
     # ties (several equally near points) go to the least joint motion from ref
     tie = valid & (d <= dmin + dtol)
     motion = jnp.sum((cands - ref) ** 2, axis=-1)
-    th_c = cands[jnp.argmin(jnp.where(tie, motion, jnp.inf))]
+    _, th_c = _argmin_take(jnp.where(tie, motion, jnp.inf), cands)
     # a candidate hitting the target is an IK solution too (0 or 1 free joint: the only one)
     reachable = ik_hit | (dmin <= dtol)
     theta = jnp.where(ik_hit, th_ik, th_c)
