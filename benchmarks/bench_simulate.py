@@ -36,14 +36,10 @@ sys.path.insert(0, str(ROOT / "tests"))
 def jax_run(n, steps, repeats=3):
     import jax
 
-    from jaxfdi.simulate import _simulate_batch
-
     scen = jaxfdi.sample_scenarios(n, seed=1)
-    before = _simulate_batch._cache_size()
     t0 = time.perf_counter()
     jax.block_until_ready(jaxfdi.simulate(scen, n_steps=steps))
     first = time.perf_counter() - t0
-    assert _simulate_batch._cache_size() == before + 1
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()

@@ -13,7 +13,8 @@ from reference_numpy import simulate_numpy
 import jaxfdi
 from jaxfdi.control import PIGains, minimum_jerk, pi_control
 from jaxfdi.sensors import normals, stream_key
-from jaxfdi.simulate import _simulate_batch
+from jaxfdi.simulate import _compiled
+from jaxfdi.supervisor import Supervisor
 
 ARM = jaxfdi.Arm()
 PARAMS = jaxfdi.default_params()
@@ -276,15 +277,17 @@ def test_false_alarm_before_onset_is_counted():
 def test_changing_numbers_does_not_recompile():
     sc = jaxfdi.sample_scenarios(8, seed=0)
     jaxfdi.simulate(sc, n_steps=300)
-    size = _simulate_batch._cache_size()
+    fn = _compiled(tuple(jax.local_devices()), 300, False, False)
+    size = fn._cache_size()
     jaxfdi.simulate(jaxfdi.sample_scenarios(8, seed=9, mismatch=0.1), params=jaxfdi.default_params(k_r=35.0, threshold=0.4, hold=9), n_steps=300)
-    assert _simulate_batch._cache_size() == size
+    assert fn._cache_size() == size == 1
 
 
 def test_streamed_memory_does_not_grow_with_horizon():
     sc = jaxfdi.sample_scenarios(64, seed=0)
-    args = (jaxfdi.Arm(), PARAMS, dataclasses.replace(sc, seed=np.asarray(sc.seed, np.uint32)))
-    temps = [_simulate_batch.lower(*args, n_steps=n, record=False).compile().memory_analysis().temp_size_in_bytes for n in (100, 20000)]
+    args = (jaxfdi.Arm(), PARAMS, dataclasses.replace(sc, seed=np.asarray(sc.seed, np.uint32)), Supervisor())
+    devices = tuple(jax.local_devices())
+    temps = [_compiled(devices, n, False, False).lower(*args).compile().memory_analysis().temp_size_in_bytes for n in (100, 20000)]
     assert temps[0] == temps[1]
 
 

@@ -98,7 +98,17 @@ class Metrics:
       peak_healthy_stat: (B, J) largest ``s`` while the joint was healthy (margin to ``h``).
       final_theta: (B, J) true joint angles at the end.
       final_tip: (B, 2) tip position at the end, m.
-      final_tip_error: (B,) distance from the goal's tip, m.
+      final_tip_error: (B,) distance from the target tip (the goal's tip), m.
+      optimal_tip_error: (B,) exact nearest distance to the target with the truly blocked
+        joints (``k = 1``) at their true blocking positions, m (0 when reachable); filled in
+        with the supervisor on or by ``simulate.with_optimal_error``, else nan.
+      excess_error: (B,) ``final_tip_error - optimal_tip_error``, m.
+      replanned: (B,) the supervisor re-planned at least once.
+      alarm_unreachable: (B,) the alarm "can't reach the final position" was raised.
+      truly_unreachable: (B,) ``optimal_tip_error`` above 0.1 mm (False while it is nan).
+      alarm_correct: (B,) ``alarm_unreachable == truly_unreachable``.
+      recovery_time: (B,) from onset to the end of the last re-planned move, s (nan if none).
+      joint_motion: (B, J) total travel of each joint, rad.
     """
 
     faulty: jax.Array
@@ -120,6 +130,14 @@ class Metrics:
     final_theta: jax.Array
     final_tip: jax.Array
     final_tip_error: jax.Array
+    optimal_tip_error: jax.Array
+    excess_error: jax.Array
+    replanned: jax.Array
+    alarm_unreachable: jax.Array
+    truly_unreachable: jax.Array
+    alarm_correct: jax.Array
+    recovery_time: jax.Array
+    joint_motion: jax.Array
 
 
 def summarize(
@@ -137,6 +155,10 @@ def summarize(
     final_theta,
     final_tip,
     goal_tip,
+    optimal_error,
+    plan,
+    motion,
+    unreachable_tol: float = 1e-4,
 ) -> Metrics:
     """Turns one scenario's streamed accumulators into ``Metrics`` (unbatched)."""
     dtype = final_tip.dtype
@@ -156,6 +178,9 @@ def summarize(
     last_isolated = jnp.max(jnp.where(excited, alarm_time, -inf))
     false_joint = alarm & ((~faulty_joint) | (det.alarm_step < onset_step))
     nan = jnp.asarray(jnp.nan, dtype)
+    final_error = jnp.linalg.norm(final_tip - goal_tip)
+    truly_unreachable = optimal_error > unreachable_tol
+    replanned = plan.count > 0
     return Metrics(
         faulty=faulty,
         excited=excited,
@@ -175,5 +200,13 @@ def summarize(
         peak_healthy_stat=peak_healthy,
         final_theta=final_theta,
         final_tip=final_tip,
-        final_tip_error=jnp.linalg.norm(final_tip - goal_tip),
+        final_tip_error=final_error,
+        optimal_tip_error=optimal_error,
+        excess_error=final_error - optimal_error,
+        replanned=replanned,
+        alarm_unreachable=plan.unreachable,
+        truly_unreachable=truly_unreachable,
+        alarm_correct=plan.unreachable == truly_unreachable,
+        recovery_time=jnp.where(replanned, plan.t0 + plan.duration - onset_time, nan),
+        joint_motion=motion,
     )

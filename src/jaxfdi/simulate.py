@@ -17,12 +17,15 @@ import numpy as np
 
 from ._validation import as_float_array, check_positive, check_positive_int, check_range, check_within_limits
 from .arm import Arm, forward_kinematics
-from .control import PIGains, minimum_jerk, pi_control
+from .control import PIGains, pi_control
 from .detection import DetectorSettings, DetectorState, Metrics, detector_init, detector_update, summarize
 from .observer import ObserverGains, observer_output, observer_update
-from .parallel import pad_batch, scenario_mesh, shard_scenarios
+from .faults import Lock
+from .parallel import SCENARIO_AXIS, pad_batch, scenario_mesh, shard_scenarios
+from .workspace import nearest_reachable
 from .plant import DEFAULT_DT, DEFAULT_GAIN, DEFAULT_TAU, JointModel, plant_step, servo_zoh, split
 from .sensors import GRIPPER_CHANNELS, normals, stream_key
+from .supervisor import Plan, Supervisor, initial_plan, setpoint, supervise
 
 
 @jax.tree_util.register_dataclass
@@ -173,14 +176,17 @@ class SimState:
     # otherwise recompute them inside every fusion that reads them (measured: 25 % slower).
     y: jax.Array  # (J,) encoder reading of this sample
     v: jax.Array  # (J,) set point of this sample
+    plan: Plan  # the move being followed (changed by the supervisor)
+    motion: jax.Array  # (J,) joint travel so far, rad
 
 
-def sample_inputs(params: SimParams, scenario: Scenario, key, theta, n):
-    """Encoder reading ``y_n`` and set point ``v_n`` of sample ``n`` for true angles ``theta (J,)``."""
+def sample_inputs(params: SimParams, scenario: Scenario, key, theta, n, plan: Plan | None = None):
+    """Encoder reading ``y_n`` and set point ``v_n`` of sample ``n`` for true angles ``theta (J,)``
+    (set point from ``plan``, default the scenario's own move)."""
     dtype = theta.dtype
     y = theta + scenario.encoder_noise * normals(key, n, 0, theta.shape[0], dtype)
     t = jnp.asarray(n).astype(dtype) * params.dt
-    v = minimum_jerk(scenario.theta_start, scenario.theta_goal, scenario.move_start, scenario.move_duration, t)
+    v = setpoint(initial_plan(scenario) if plan is None else plan, t)
     return y, v
 
 
@@ -205,6 +211,8 @@ def init_state(params: SimParams, scenario: Scenario, key, n_steps: int) -> SimS
         peak_healthy=zeros,
         y=y,
         v=v,
+        plan=initial_plan(scenario),
+        motion=zeros,
     )
 
 
@@ -233,7 +241,7 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
     excited = state.excited | (active & (jnp.abs(v - theta_block) > params.detector.excite_tol))
     driven = active & (jnp.abs(u) >= params.detector.drive_level)
     healthy = (~active) | (scenario.fault == 0)
-    y_next, v_next = sample_inputs(params, scenario, key, x[0], n + 1)
+    y_next, v_next = sample_inputs(params, scenario, key, x[0], n + 1, state.plan)
     next_state = SimState(
         x=x,
         z=z,
@@ -248,31 +256,60 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
         peak_healthy=jnp.maximum(state.peak_healthy, jnp.where(healthy, det.stat, 0.0)),
         y=y_next,
         v=v_next,
+        plan=state.plan,
+        motion=state.motion + jnp.abs(x[0] - theta),
     )
     signals = dict(setpoint=v, theta=theta, measured=y, theta_model=state.xm[0], u=u, x_c1=x_c1, stat=det.stat, alarm=det.alarm_step <= n)
     return next_state, signals
 
 
-def rollout(arm: Arm, params: SimParams, scenario: Scenario, n_steps: int, record: bool):
-    """Runs one (unbatched) scenario for ``n_steps`` samples: ``Metrics`` and, if ``record``,
-    the per-sample signals of ``Trajectory`` (without the batch axis)."""
-    consts = (stream_key(scenario.seed), split(scenario.plant), split(params.observer.model))
+def rollout(arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, record: bool, supervisor: Supervisor | None = None):
+    """Runs a local batch of ``b`` scenarios (leading axis) for ``n_steps`` samples.
+
+    The time loop is outside the ``vmap`` of the per-scenario ``step``, so the supervisor
+    can act at batch level on its own ticks. Returns ``Metrics`` (b, ...) and, if ``record``,
+    the per-sample signals of ``Trajectory`` as (b, N, ...) arrays.
+    """
+    consts = jax.vmap(lambda sc: (stream_key(sc.seed), split(sc.plant), split(params.observer.model)))(scenarios)
+    keys = consts[0]
+    targets = jax.vmap(forward_kinematics, in_axes=(None, 0))(arm, scenarios.theta_goal)
+    batched_step = jax.vmap(step, in_axes=(None, 0, 0, 0, None, None))
+    state0 = jax.vmap(init_state, in_axes=(None, 0, 0, None))(params, scenarios, keys, n_steps)
+
+    def tick(state, n):
+        """Supervisor after sample n: re-plan, restart the move at sample n + 1."""
+        t_next = (n + 1).astype(state.y.dtype) * params.dt
+        isolated = state.det.alarm_step < n_steps
+        plans, done = supervise(arm, supervisor, state.plan, isolated, state.det.theta0_hat, state.y, targets, t_next)
+        v_next = jax.vmap(setpoint, in_axes=(0, None))(plans, t_next)
+        # a blocked joint's controller is switched off: no integral wind-up against the stop
+        z = jnp.where(done[:, None] & plans.mask, 0.0, state.z)
+        return dataclasses.replace(state, plan=plans, v=jnp.where(done[:, None], v_next, state.v), z=z)
 
     def body(carry, _):
         state, n = carry  # the sample counter rides in the carry: no (n_steps,) input array
-        state, signals = step(params, scenario, consts, state, n, n_steps)
+        state, signals = batched_step(params, scenarios, consts, state, n, n_steps)
+        if supervisor is not None:
+            state = jax.lax.cond(n % supervisor.period == supervisor.period - 1, tick, lambda s, _: s, state, n)
         if not record:
             return (state, n + 1), None
-        signals["tip"] = forward_kinematics(arm, signals["theta"])
-        grip_noise = normals(consts[0], n, GRIPPER_CHANNELS, 2, signals["theta"].dtype)
-        signals["gripper"] = signals["tip"] + scenario.gripper_noise * grip_noise
+        signals["tip"] = jax.vmap(forward_kinematics, in_axes=(None, 0))(arm, signals["theta"])
+        grip_noise = jax.vmap(normals, in_axes=(0, None, None, None, None))(keys, n, GRIPPER_CHANNELS, 2, signals["theta"].dtype)
+        signals["gripper"] = signals["tip"] + scenarios.gripper_noise[:, None] * grip_noise
         return (state, n + 1), signals
 
-    init = (init_state(params, scenario, consts[0], n_steps), jnp.asarray(0, jnp.int32))
-    (final, _), signals = jax.lax.scan(body, init, None, length=n_steps)
+    (final, _), signals = jax.lax.scan(body, (state0, jnp.asarray(0, jnp.int32)), None, length=n_steps)
+    metrics = jax.vmap(finish, in_axes=(None, None, 0, 0, 0, None))(arm, params, scenarios, final, targets, n_steps)
+    if record:
+        signals = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), signals)
+    return metrics, signals
+
+
+def finish(arm: Arm, params: SimParams, scenario: Scenario, final: SimState, target, n_steps: int) -> Metrics:
+    """Metrics of one scenario from its final carry (the optimal error is filled in later by
+    ``with_optimal_error``: it needs the exact kinematics, which take long to compile)."""
     final_theta = final.x[0]
-    final_tip = forward_kinematics(arm, final_theta)
-    metrics = summarize(
+    return summarize(
         fault=scenario.fault,
         onset_step=final.onset_step,
         det=final.det,
@@ -284,16 +321,62 @@ def rollout(arm: Arm, params: SimParams, scenario: Scenario, n_steps: int, recor
         dt=params.dt,
         n_steps=n_steps,
         final_theta=final_theta,
-        final_tip=final_tip,
-        goal_tip=forward_kinematics(arm, scenario.theta_goal),
+        final_tip=forward_kinematics(arm, final_theta),
+        goal_tip=target,
+        optimal_error=jnp.asarray(jnp.nan, final_theta.dtype),
+        plan=final.plan,
+        motion=final.motion,
     )
-    return metrics, signals
 
 
-@functools.partial(jax.jit, static_argnames=("n_steps", "record"))
-def _simulate_batch(arm, params, scenarios, n_steps: int, record: bool):
-    run = jax.vmap(rollout, in_axes=(None, None, 0, None, None))
-    return run(arm, params, scenarios, n_steps, record)
+@jax.jit
+def _optimal_error(arm, fault, theta0_true, final_theta, theta_goal):
+    blocked = (fault >= 1) & jnp.isfinite(theta0_true)
+    lock = Lock(blocked, jnp.where(blocked, theta0_true, jnp.asarray(arm.lower, final_theta.dtype)))
+    target = forward_kinematics(arm, theta_goal)
+    return nearest_reachable(arm, lock, target, final_theta).distance
+
+
+def with_optimal_error(metrics: Metrics, scenarios: Scenario, arm: Arm | None = None, unreachable_tol: float = 1e-4) -> Metrics:
+    """Fills ``optimal_tip_error`` (exact nearest distance to the target with the truly
+    blocked joints, ``k = 1``, at their true blocking positions), ``excess_error``,
+    ``truly_unreachable`` (optimal error above ``unreachable_tol`` m) and ``alarm_correct``.
+
+    ``simulate`` does this itself when the supervisor is on; call it for plain runs.
+    """
+    arm = Arm() if arm is None else arm
+    dtype = jnp.asarray(metrics.final_theta).dtype
+    opt = _optimal_error(_cast(arm, dtype), *(_cast(x, dtype) for x in (scenarios.fault, metrics.theta0_true, metrics.final_theta, scenarios.theta_goal)))
+    truly = opt > unreachable_tol
+    return dataclasses.replace(
+        metrics,
+        optimal_tip_error=opt,
+        excess_error=metrics.final_tip_error - opt,
+        truly_unreachable=truly,
+        alarm_correct=metrics.alarm_unreachable == truly,
+    )
+
+
+@functools.lru_cache(maxsize=None)
+def _compiled(devices: tuple, n_steps: int, record: bool, supervised: bool):
+    """The jitted batch run for a device set; the scenario axis is split with ``shard_map``
+    so each device steps its own scenarios with no communication inside the loop."""
+    mesh = scenario_mesh(list(devices))
+    spec = jax.sharding.PartitionSpec(SCENARIO_AXIS)
+    rep = jax.sharding.PartitionSpec()
+
+    def local(arm, params, scenarios, supervisor):
+        return rollout(arm, params, scenarios, n_steps, record, supervisor if supervised else None)
+
+    # check_vma=False: the carry starts from replicated zeros and becomes per-device data
+    return jax.jit(jax.shard_map(local, mesh=mesh, in_specs=(rep, rep, spec, rep), out_specs=spec, check_vma=False))
+
+
+def _simulate_batch(arm, params, scenarios, n_steps: int, record: bool, supervisor: Supervisor | None = None, devices=None):
+    """Runs a (B, ...) batch whose size is a multiple of the number of ``devices``."""
+    devices = tuple(jax.local_devices() if devices is None else devices)
+    fn = _compiled(devices, n_steps, record, supervisor is not None)
+    return fn(arm, params, scenarios, Supervisor() if supervisor is None else supervisor)
 
 
 def validate_inputs(arm: Arm, params: SimParams, scenarios: Scenario, n_steps) -> tuple[int, tuple]:
@@ -356,7 +439,7 @@ def _cast(tree, dtype):
     return jax.tree_util.tree_map(cast, tree)
 
 
-def run_batch(arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, record: bool, dtype, devices=None):
+def run_batch(arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, record: bool, dtype, devices=None, supervisor: Supervisor | None = None):
     """Runs a validated (B, ...) batch, sharded over ``devices`` (default: all local ones).
 
     The batch is padded to a multiple of the device count and the padding dropped again,
@@ -364,18 +447,24 @@ def run_batch(arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, re
     """
     devices = jax.local_devices() if devices is None else devices
     scen = dataclasses.replace(scenarios, seed=np.asarray(scenarios.seed).astype(np.uint32))
-    size = int(np.shape(scen.theta_start)[0])
-    if len(devices) > 1:
-        scen, size = pad_batch(scen, len(devices))
-        scen = shard_scenarios(_cast(scen, dtype), scenario_mesh(devices))
-    else:
-        scen = _cast(scen, dtype)
-    metrics, signals = _simulate_batch(_cast(arm, dtype), _cast(params, dtype), scen, n_steps, record)
+    scen, size = pad_batch(scen, len(devices))
+    scen = shard_scenarios(_cast(scen, dtype), scenario_mesh(devices))
+    sup = None if supervisor is None else _cast(supervisor, dtype)
+    metrics, signals = _simulate_batch(_cast(arm, dtype), _cast(params, dtype), scen, n_steps, record, sup, tuple(devices))
     trim = lambda x: x[:size]  # noqa: E731
     return jax.tree_util.tree_map(trim, metrics), (jax.tree_util.tree_map(trim, signals) if record else None)
 
 
-def simulate(scenarios: Scenario, *, arm: Arm | None = None, params: SimParams | None = None, n_steps: int = 3000, record: bool = False, dtype=jnp.float32):
+def simulate(
+    scenarios: Scenario,
+    *,
+    arm: Arm | None = None,
+    params: SimParams | None = None,
+    n_steps: int = 3000,
+    record: bool = False,
+    dtype=jnp.float32,
+    supervisor: Supervisor | bool | None = None,
+):
     """Simulates a batch of scenarios (jit-compiled, vmapped over the leading axis).
 
     Args:
@@ -385,6 +474,8 @@ def simulate(scenarios: Scenario, *, arm: Arm | None = None, params: SimParams |
       n_steps: horizon in samples (static: a new value compiles once).
       record: also return the ``Trajectory``.
       dtype: ``jnp.float32`` (default) or ``jnp.float64`` (needs ``jax_enable_x64``).
+      supervisor: the fault-tolerant supervisor (steps 1-4): a ``Supervisor``, ``True`` for
+        the default one, or ``None``/``False`` (default) for plain FDI without re-planning.
     Returns:
       ``Metrics`` with leading axis B, or ``(Metrics, Trajectory)`` when ``record``.
     """
@@ -399,7 +490,17 @@ def simulate(scenarios: Scenario, *, arm: Arm | None = None, params: SimParams |
     scen = scenarios
     if not batch:
         scen = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], scenarios)
-    metrics, signals = run_batch(arm, params, scen, n_steps, record, dtype)
+    if supervisor is True:
+        supervisor = Supervisor()
+    elif supervisor is False:
+        supervisor = None
+    if supervisor is not None:
+        check_positive("supervisor.speed", np.asarray(supervisor.speed))
+        check_positive("supervisor.min_duration", np.asarray(supervisor.min_duration))
+        check_positive_int("supervisor.period", supervisor.period)
+    metrics, signals = run_batch(arm, params, scen, n_steps, record, dtype, supervisor=supervisor)
+    if supervisor is not None:
+        metrics = with_optimal_error(metrics, scen, arm)
     if not batch:
         metrics = jax.tree_util.tree_map(lambda x: x[0], metrics)
     if not record:
