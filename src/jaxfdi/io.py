@@ -114,3 +114,57 @@ def load_params(path):
             excite_tol=f64(d["excite_tol"]), drive_level=f64(d["drive_level"]),
         ),
     )
+
+
+def _csv_strings(col: np.ndarray) -> list:
+    col = np.asarray(col)
+    if col.dtype == np.bool_:
+        return np.where(col, "1", "0").tolist()
+    if np.issubdtype(col.dtype, np.integer):
+        return col.astype(str).tolist()
+    if np.issubdtype(col.dtype, np.floating):
+        # repr-exact for float64 needs 17 digits; float32 round-trips with 9
+        fmt = "%.9g" if col.dtype == np.float32 else "%.17g"
+        return np.char.mod(fmt, col).tolist()
+    return [str(v).replace(",", ";") for v in col.tolist()]
+
+
+def save_csv(path, columns: dict) -> Path:
+    """Writes equal-length 1-D columns ``{name: (N,) array}`` as a CSV with a header row.
+
+    Booleans are written 0/1, floats so that they read back exactly (9 significant digits
+    for float32, 17 for float64; ``inf``/``nan`` as such), strings with commas replaced by
+    ``;``.
+    """
+    names = list(columns)
+    lengths = {len(np.asarray(columns[k])) for k in names}
+    if len(lengths) > 1:
+        raise ValueError(f"save_csv: columns have different lengths {sorted(lengths)}")
+    cols = [_csv_strings(columns[k]) for k in names]
+
+    def write(fh):
+        fh.write(",".join(names) + "\n")
+        for start in range(0, lengths.pop() if lengths else 0, 65536):
+            block = [c[start:start + 65536] for c in cols]
+            fh.write("".join(",".join(row) + "\n" for row in zip(*block)))
+
+    return _atomic(path, write, "w")
+
+
+def load_csv(path) -> dict:
+    """Reads a CSV written by :func:`save_csv` back as ``{name: ndarray}`` (numbers as float64
+    where every entry parses, else strings)."""
+    import csv
+
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    if not rows:
+        raise ValueError(f"{path} is empty")
+    out = {}
+    for i, name in enumerate(rows[0]):
+        vals = [r[i] for r in rows[1:]]
+        try:
+            out[name] = np.asarray(vals, np.float64)
+        except ValueError:
+            out[name] = np.asarray(vals)
+    return out

@@ -71,3 +71,57 @@ def pad_batch(tree, multiple: int):
         return tree, size
     pad = lambda x: np.concatenate([np.asarray(x), np.repeat(np.asarray(x)[-1:], extra, axis=0)])  # noqa: E731
     return jax.tree_util.tree_map(pad, tree), size
+
+
+def pad_to(tree, size: int):
+    """Pads the leading axis of a pytree of arrays to exactly ``size`` rows by repeating the
+    last row (a fixed chunk shape: no recompilation for a short last chunk).
+
+    Args:
+      tree: arrays with a common leading axis ``n <= size``.
+      size: the target number of rows.
+    Returns:
+      the padded tree (numpy arrays); rows ``n:`` are copies of row ``n - 1``.
+    """
+    n = int(np.shape(jax.tree_util.tree_leaves(tree)[0])[0])
+    if n > size:
+        raise ValueError(f"pad_to: batch of {n} rows is larger than the chunk size {size}")
+    if n == size:
+        return tree
+    return jax.tree_util.tree_map(lambda x: np.concatenate([np.asarray(x), np.repeat(np.asarray(x)[-1:], size - n, axis=0)]), tree)
+
+
+def process_share(n_items: int, process_id: int, num_processes: int) -> list[int]:
+    """The items (e.g. sweep chunks) of one process: item ``i`` goes to ``i % num_processes``."""
+    if isinstance(num_processes, bool) or int(num_processes) < 1:
+        raise ValueError(f"num_processes must be >= 1, got {num_processes}")
+    if not 0 <= int(process_id) < int(num_processes):
+        raise ValueError(f"process_id must be in [0, {int(num_processes) - 1}], got {process_id}")
+    return list(range(int(process_id), int(n_items), int(num_processes)))
+
+
+def init_distributed(coordinator: str | None = None, num_processes: int | None = None, process_id: int | None = None,
+                     auto: bool = False) -> tuple[int, int]:
+    """Starts ``jax.distributed`` (several hosts, one process each) and returns
+    ``(process_id, num_processes)``.
+
+    With ``coordinator`` (``host:port`` of process 0), ``num_processes`` and ``process_id``
+    given, they are passed on; with ``auto`` the cluster is detected from the environment
+    (SLURM, Open MPI, ``JAX_COORDINATOR_ADDRESS``/``JAX_NUM_PROCESSES``/``JAX_PROCESS_ID``;
+    see ``jax.distributed.initialize``). Without either, nothing starts and ``(0, 1)`` is
+    returned (or the given id/count: independent processes that share out work by index
+    need no coordinator). Call before any JAX computation, after :func:`configure_cpu`.
+    """
+    if coordinator is None and not auto:
+        n = 1 if num_processes is None else int(num_processes)
+        i = 0 if process_id is None else int(process_id)
+        process_share(0, i, n)  # validates
+        return i, n
+    if coordinator is not None and (num_processes is None or process_id is None):
+        raise ValueError("--coordinator needs --num-processes and --process-id too")
+    kwargs = {}
+    if coordinator is not None:
+        process_share(0, process_id, num_processes)
+        kwargs = dict(coordinator_address=coordinator, num_processes=int(num_processes), process_id=int(process_id))
+    jax.distributed.initialize(**kwargs)
+    return jax.process_index(), jax.process_count()
