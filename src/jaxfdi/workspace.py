@@ -631,11 +631,11 @@ def describe_arc(status) -> str:
     return "; ".join(f"J{i + 1} {STATUS_NAMES[int(s)]}" for i, s in enumerate(np.asarray(status)))
 
 
-def border_samples(arm: Arm, lock: Lock, n_samples: int = 129, offset: float = 1e-6):
+def border_samples(arm: Arm, lock: Lock, n_samples: int = 129, offset: float | None = None):
     """Points along the valid zone arcs and whether each lies on the zone's border.
 
     A sample is on the border when exactly one of the two points ``offset`` m off the arc
-    (along its normal) is reachable; radius-0 arcs (points) count as border when valid.
+    (along its normal; default 1e-6 m in float64, 1e-3 m in float32) is reachable; radius-0 arcs (points) count as border when valid.
     Concrete (unbatched) lock only; this is for plots and tables.
 
     Returns:
@@ -643,6 +643,8 @@ def border_samples(arm: Arm, lock: Lock, n_samples: int = 129, offset: float = 1
     """
     n_samples = check_positive_int("n_samples", n_samples)
     arcs = zone_arcs(arm, lock)
+    if offset is None:  # well above the reachability headroom of the dtype
+        offset = 1e-6 if jnp.finfo(arcs.radius.dtype).bits >= 64 else 1e-3
     t = arcs.start[:, None] + arcs.span[:, None] * jnp.linspace(0.0, 1.0, n_samples)
     dirs = jnp.stack([jnp.cos(t), jnp.sin(t)], -1)
     pts = arcs.center[:, None, :] + arcs.radius[:, None, None] * dirs
