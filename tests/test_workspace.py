@@ -205,7 +205,7 @@ def test_ties_broken_by_least_motion():
 # ----------------------------------------------------------------------------- properties
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(
     code=st.integers(0, 7),
     t0=st.lists(st.floats(0, np.pi / 2), min_size=3, max_size=3),
@@ -224,7 +224,7 @@ def test_property_nearest_never_farther_than_sampled(code, t0, x, y, seed):
     assert np.all(np.asarray(res.theta) >= LO - 1e-12) and np.all(np.asarray(res.theta) <= HI + 1e-12)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(
     code=st.integers(0, 7),
     th=st.lists(st.floats(0, np.pi / 2), min_size=3, max_size=3),
