@@ -241,7 +241,9 @@ def test_blocked_joint_is_detected_isolated_and_estimated():
     np.testing.assert_array_equal(m.alarm, [False, True, False])
     assert 0.0 < float(m.detection_delay) < 0.1
     np.testing.assert_allclose(float(m.theta0_true[1]), theta[n_f, 1])
-    assert abs(float(m.theta0_hat[1]) - theta[n_f, 1]) < 1e-3  # measured angle, within noise
+    k = int(round(float(m.alarm_time[1]) / 1e-3))
+    np.testing.assert_allclose(float(m.theta0_hat[1]), np.asarray(tr.measured)[k - 4 : k + 1, 1].mean(), atol=1e-12)
+    assert abs(float(m.theta0_hat[1]) - theta[n_f, 1]) < 4e-4  # mean of 5 readings, sigma 2e-4
     assert abs(float(m.k_hat[1]) - 1) < 0.05 and abs(float(m.k_hat[0])) < 0.05
     # x_c1 tends to -u on the blocked joint (eq. 9)
     tail = slice(1500, 2000)

@@ -26,7 +26,41 @@ def register(sub) -> None:
     p.add_argument("--chunks", type=int, default=4, help="chunks the batch is run in, for progress (default 4)")
     p.add_argument("--params", type=Path, default=None, help="gains/thresholds file from `jaxfdi tune` (default: built-in defaults)")
     p.add_argument("--no-plots", action="store_true", help="skip the plots")
+    p.add_argument("--no-supervisor", action="store_true", help="FDI only: skip the fault-tolerant supervisor run")
     p.set_defaults(func=run)
+
+
+def run_chunked(scen, n_chunks: int, desc: str, **simulate_kwargs):
+    """``simulate`` in equal chunks (the last one padded, so one compilation serves all) with
+    a progress bar. Returns ``(metrics as numpy, seconds of the first chunk, throughput of
+    the others in scenario-steps/s or nan)``."""
+    import jax
+    import numpy as np
+    from tqdm import tqdm
+
+    from .parallel import pad_batch
+    from .simulate import simulate
+
+    total = int(np.shape(scen.theta_start)[0])
+    n_chunks = max(1, min(n_chunks, total))
+    size = -(-total // n_chunks)
+    padded, _ = pad_batch(scen, size)
+    steps = simulate_kwargs.get("n_steps", 3000)
+    parts, first, later, later_n = [], 0.0, 0.0, 0
+    with tqdm(total=total, unit="scen", desc=desc, dynamic_ncols=True) as bar:
+        for i in range(0, total, size):
+            start = time.perf_counter()
+            chunk = jax.tree_util.tree_map(lambda x: np.asarray(x)[i : i + size], padded)
+            parts.append(jax.device_get(simulate(chunk, **simulate_kwargs)))
+            took = time.perf_counter() - start
+            if i == 0:
+                first = took
+            else:
+                later, later_n = later + took, later_n + size
+            bar.update(min(size, total - i))
+            bar.set_postfix(scen_steps_per_s=f"{size * steps / took:.3g}")
+    metrics = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs)[:total], *parts)
+    return metrics, first, (later_n * steps / later if later > 0 else float("nan"))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -38,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from . import io, report
-    from .faults import all_fault_matrices, fault_code, fault_label
+    from .faults import Lock, all_fault_matrices, fault_code, fault_label
     from .scenarios import sample_scenarios
     from .simulate import default_params, simulate
 
@@ -46,54 +80,81 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--scenarios must be >= 1, got {args.scenarios}")
     if args.chunks < 1:
         raise ValueError(f"--chunks must be >= 1, got {args.chunks}")
+    if args.steps < 1:
+        raise ValueError(f"--steps must be >= 1, got {args.steps}")
     params = io.load_params(args.params) if args.params else default_params()
     scen = sample_scenarios(args.scenarios, seed=args.seed, mismatch=args.mismatch, encoder_noise=args.encoder_noise)
-    n_chunks = min(args.chunks, args.scenarios)
-    bounds = np.linspace(0, args.scenarios, n_chunks + 1).astype(int)
-    take = lambda tree, a, b: jax.tree_util.tree_map(lambda x: np.asarray(x)[a:b], tree)  # noqa: E731
-
+    out = Path(args.out)
     print(f"jaxfdi demo: {args.scenarios} scenarios x {args.steps} steps of {float(params.dt) * 1e3:g} ms on {len(jax.devices())} {jax.default_backend()} device(s)")
-    parts, t0 = [], time.perf_counter()
-    sim_time = 0.0
-    with tqdm(total=args.scenarios, unit="scen", desc="simulate", dynamic_ncols=True) as bar:
-        for i, (a, b) in enumerate(zip(bounds[:-1], bounds[1:])):
-            start = time.perf_counter()
-            parts.append(jax.device_get(simulate(take(scen, a, b), params=params, n_steps=args.steps)))
-            if i == 0:
-                compile_and_first = time.perf_counter() - start
-            else:
-                sim_time += time.perf_counter() - start
-            bar.update(b - a)
-            bar.set_postfix(scen_steps_per_s=f"{(b - a) * args.steps / (time.perf_counter() - start):.3g}")
-    metrics = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *parts)
-    total = time.perf_counter() - t0
-
+    t0 = time.perf_counter()
+    metrics, first, rate = run_chunked(scen, args.chunks, "FDI", params=params, n_steps=args.steps)
     rows = report.summary_by_fault(metrics, scen.fault)
-    print()
+    print("\nFault detection and isolation (supervisor off):")
     print(report.format_table(rows))
     fa = np.asarray(metrics.false_alarm)
-    print(f"\nfalse alarms: {int(fa.sum())} of {fa.size} runs; simulation {total:.1f} s "
-          f"(first chunk with compile {compile_and_first:.1f} s"
-          + (f", then {(args.scenarios - bounds[1]) * args.steps / sim_time:.3g} scenario-steps/s" if sim_time > 0 else "") + ")")
-
-    out = Path(args.out)
+    print(f"false alarms: {int(fa.sum())} of {fa.size} runs; first chunk with compile {first:.1f} s"
+          + (f", then {rate:.3g} scenario-steps/s" if np.isfinite(rate) else ""))
     io.save_npz(out / "metrics.npz", fault=scen.fault, onset=scen.onset, **io.metrics_arrays(metrics))
-    io.save_json(out / "summary.json", dict(scenarios=args.scenarios, steps=args.steps, seed=args.seed, rows=rows, seconds=total))
-    io.save_text(out / "summary.txt", report.format_table(rows) + "\n")
+    summary = dict(scenarios=args.scenarios, steps=args.steps, seed=args.seed, fdi=rows)
+
+    sup_metrics = None
+    if not args.no_supervisor:
+        sup_metrics, first_s, rate_s = run_chunked(scen, args.chunks, "supervised", params=params, n_steps=args.steps, supervisor=True)
+        outcome = report.outcome_by_fault(sup_metrics, scen.fault, plain_metrics=metrics)
+        print("\nFault-tolerant positioning (supervisor on), over correctly isolated scenarios:")
+        print(report.format_table(outcome, report.OUTCOME_COLUMNS))
+        ok = np.asarray(sup_metrics.detected & sup_metrics.isolation_correct)
+        ex = np.asarray(sup_metrics.excess_error)[ok]
+        print(f"excess error <= 1 mm in {np.mean(ex <= 1e-3):.2%} of {ok.sum()} isolated scenarios; "
+              f"alarm right in {np.mean(np.asarray(sup_metrics.alarm_correct)[ok]):.2%}; first chunk with compile {first_s:.1f} s"
+              + (f", then {rate_s:.3g} scenario-steps/s" if np.isfinite(rate_s) else ""))
+        io.save_npz(out / "metrics_supervised.npz", fault=scen.fault, onset=scen.onset, **io.metrics_arrays(sup_metrics))
+        summary["supervisor"] = outcome
+    summary["seconds"] = time.perf_counter() - t0
+    io.save_json(out / "summary.json", summary)
+    io.save_text(out / "summary.txt", report.format_table(rows) + "\n" + ("" if sup_metrics is None else "\n" + report.format_table(summary["supervisor"], report.OUTCOME_COLUMNS) + "\n"))
+
+    written = ["summary.txt", "summary.json", "metrics.npz"] + ([] if sup_metrics is None else ["metrics_supervised.npz"])
     if not args.no_plots:
-        from .plotting import plot_cases, plot_delay_histograms
+        from .plotting import plot_cases, plot_delay_histograms, plot_tip_paths
 
         codes = fault_code(scen.fault)
         faults = all_fault_matrices(np.shape(scen.fault)[-1])
         picks = [int(np.argmax(codes == c)) for c in range(len(faults)) if np.any(codes == c)]
-        with tqdm(total=2, desc="plots", dynamic_ncols=True) as bar:
-            cases = jax.tree_util.tree_map(lambda x: np.asarray(x)[picks], scen)
-            case_metrics, traj = simulate(cases, params=params, n_steps=args.steps, record=True)
+        paths = []
+        if sup_metrics is not None:  # single-joint faults, correctly isolated: 3 recovered, 3 alarmed
+            single = np.isin(codes, [1, 2, 4]) & np.asarray(sup_metrics.isolation_correct)
+            alarmed = np.asarray(sup_metrics.alarm_unreachable)
+            paths = list(np.where(single & ~alarmed)[0][:3]) + list(np.where(single & alarmed)[0][:3])
+        with tqdm(total=3, desc="plots", dynamic_ncols=True) as bar:
+            cases = jax.tree_util.tree_map(lambda x: np.asarray(x)[picks + paths], scen)
+            case_metrics, traj = simulate(cases, params=params, n_steps=args.steps, record=True, supervisor=sup_metrics is not None)
             titles = [f"K_D = diag({', '.join(f'{k:g}' for k in scen.fault[i])})  [{fault_label(scen.fault[i])}]" for i in picks]
-            plot_cases(traj, case_metrics, params.detector.threshold, titles, out / "cases.png", onsets=np.asarray(scen.onset)[picks])
+            traj_cases = jax.tree_util.tree_map(lambda x: np.asarray(x)[: len(picks)], traj)
+            traj_cases = type(traj)(**{**vars(traj_cases), "t": np.asarray(traj.t)})
+            plot_cases(traj_cases, jax.tree_util.tree_map(lambda x: np.asarray(x)[: len(picks)], case_metrics),
+                       params.detector.threshold, titles, out / "cases.png", onsets=np.asarray(scen.onset)[picks])
+            written.append("cases.png")
             bar.update()
             delays = {fault_label(faults[c]): np.asarray(metrics.detection_delay)[(codes == c) & np.asarray(metrics.detected)] * 1e3 for c in range(1, len(faults))}
             plot_delay_histograms(delays, out / "delay_histograms.png")
+            written.append("delay_histograms.png")
             bar.update()
-    print(f"results and plots in {out}/ (summary.txt, summary.json, metrics.npz" + ("" if args.no_plots else ", cases.png, delay_histograms.png") + ")")
+            if paths:
+                from .arm import Arm, forward_kinematics
+
+                sel = np.arange(len(picks), len(picks) + len(paths))
+                traj_p = type(traj)(**{**vars(jax.tree_util.tree_map(lambda x: np.asarray(x)[sel], traj)), "t": np.asarray(traj.t)})
+                locks = [Lock(scen.fault[i] >= 1, np.nan_to_num(np.asarray(sup_metrics.theta0_true)[i])) for i in paths]
+                targets = np.asarray(forward_kinematics(Arm(), scen.theta_goal[paths]))
+                titles_p = [
+                    f"{fault_label(scen.fault[i])} blocked at {np.degrees(np.nanmax(np.asarray(sup_metrics.theta0_true)[i])):.0f} deg: "
+                    + ("alarm, nearest point" if sup_metrics.alarm_unreachable[i] else "recovered")
+                    + f"\nfinal error {float(sup_metrics.final_tip_error[i]) * 1e3:.1f} mm (optimal {float(sup_metrics.optimal_tip_error[i]) * 1e3:.1f})"
+                    for i in paths
+                ]
+                plot_tip_paths(Arm(), traj_p, targets, locks, titles_p, out / "tip_paths.png")
+                written.append("tip_paths.png")
+            bar.update()
+    print(f"results and plots in {out}/ ({', '.join(written)})")
     return 0

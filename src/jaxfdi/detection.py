@@ -3,7 +3,8 @@
 Per joint statistic ``s = |x_c1|`` (optionally smoothed by a first-order filter); a joint
 is in alarm once ``s > h`` for ``m`` consecutive samples, and the alarm latches. The
 detection time is the first alarm after onset, the isolated set is the joints in alarm,
-and the estimated blocking position is the measured joint angle at isolation.
+and the estimated blocking position is the measured joint angle at isolation, averaged over
+the ``m`` samples that confirmed the alarm.
 """
 
 from __future__ import annotations
@@ -40,13 +41,15 @@ class DetectorSettings:
 class DetectorState:
     """Streaming state of the alarm logic for one scenario (all (J,)).
 
-    ``alarm_step`` is the sample index of each joint's first alarm, ``n_steps`` if none.
+    ``alarm_step`` is the sample index of each joint's first alarm, ``n_steps`` if none;
+    ``y_sum`` the sum of the measured angles over the current run of samples above ``h``.
     """
 
     stat: jax.Array
     count: jax.Array
     alarm_step: jax.Array
     theta0_hat: jax.Array
+    y_sum: jax.Array
 
 
 def detector_init(n_joints: int, n_steps: int, dtype) -> DetectorState:
@@ -55,19 +58,25 @@ def detector_init(n_joints: int, n_steps: int, dtype) -> DetectorState:
         count=jnp.zeros(n_joints, jnp.int32),
         alarm_step=jnp.full(n_joints, n_steps, jnp.int32),
         theta0_hat=jnp.full(n_joints, jnp.nan, dtype),
+        y_sum=jnp.zeros(n_joints, dtype),
     )
 
 
 def detector_update(settings: DetectorSettings, state: DetectorState, x_c1, y, n, n_steps: int) -> DetectorState:
     """One sample of the alarm logic on ``x_c1 (J,)`` with measured angles ``y (J,)`` at sample ``n``."""
     stat = settings.smoothing * state.stat + (1 - settings.smoothing) * jnp.abs(x_c1)
-    count = jnp.where(stat > settings.threshold, state.count + 1, 0)
+    over = stat > settings.threshold
+    count = jnp.where(over, state.count + 1, 0)
+    y_sum = jnp.where(over, state.y_sum + y, 0.0)
     newly = (count >= settings.hold) & (state.alarm_step == n_steps)
     return DetectorState(
         stat=stat,
         count=count,
         alarm_step=jnp.where(newly, n, state.alarm_step),
-        theta0_hat=jnp.where(newly, y, state.theta0_hat),
+        # the m confirming samples all see the blocked joint: their mean divides the
+        # encoder noise by sqrt(m)
+        theta0_hat=jnp.where(newly, y_sum / jnp.maximum(count, 1), state.theta0_hat),
+        y_sum=y_sum,
     )
 
 
@@ -93,7 +102,8 @@ class Metrics:
       false_alarm: (B,) an alarm before onset or on a healthy joint.
       missed: (B,) an excited fault that raised no alarm.
       theta0_true: (B, J) true blocking positions (nan on healthy joints).
-      theta0_hat: (B, J) measured angle at each joint's alarm (nan where no alarm).
+      theta0_hat: (B, J) measured angle at each joint's alarm, mean over the ``m`` confirming
+        samples (nan where no alarm).
       k_hat: (B, J) least-squares ``-x_c1 / u`` over driven samples after onset.
       peak_healthy_stat: (B, J) largest ``s`` while the joint was healthy (margin to ``h``).
       final_theta: (B, J) true joint angles at the end.

@@ -81,3 +81,42 @@ def plot_delay_histograms(rows_delays: dict, path) -> Path:
         ax.axis("off")
     fig.tight_layout()
     return _save(fig, path)
+
+
+def plot_tip_paths(arm, traj, targets, locks, titles, path) -> Path:
+    """Tip paths of supervised runs over the fault zone of their (true) lock.
+
+    Args:
+      traj: ``Trajectory`` of C cases; targets: (C, 2) target tips in m;
+      locks: C ``Lock`` values (true blocked joints and blocking positions);
+      titles: C panel titles.
+    """
+    from .workspace import border_samples
+
+    n = len(titles)
+    cols = min(3, n)
+    rows = int(np.ceil(n / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.0 * rows), squeeze=False)
+    tip = np.asarray(traj.tip)
+    for c, ax in enumerate(axes.flat):
+        if c >= n:
+            ax.axis("off")
+            continue
+        pts, on, _ = border_samples(arm, locks[c], n_samples=97)
+        pts, on = np.asarray(pts), np.asarray(on)
+        for a in range(pts.shape[0]):
+            seg = np.where(on[a][:, None], pts[a], np.nan)
+            ax.plot(seg[:, 0], seg[:, 1], color="0.55", lw=1.0)
+        ax.plot(tip[c, :, 0], tip[c, :, 1], color="tab:blue", lw=1.4, label="tip path")
+        ax.plot(*tip[c, 0], "o", color="tab:blue", ms=5, label="start")
+        ax.plot(*tip[c, -1], "s", color="tab:green", ms=6, label="end")
+        ax.plot(*targets[c], "x", color="tab:red", ms=9, mew=2, label="target")
+        ax.set_title(titles[c], fontsize=9)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        if c == 0:
+            ax.legend(fontsize=7, loc="lower left")
+    fig.suptitle("Supervised runs: tip path over the border of the fault zone (grey)", fontsize=11)
+    fig.tight_layout()
+    return _save(fig, path)
