@@ -8,9 +8,9 @@ from pathlib import Path
 
 # option name -> (type, default, help); a --config JSON file may set any of these keys
 OPTIONS = {
-    "iterations": (int, 120, "maximum optimiser steps (default 120)"),
+    "iterations": (int, 100, "maximum optimiser steps (default 100)"),
     "budget": (float, 420.0, "wall-clock limit of the optimisation in s, compile included (default 420)"),
-    "batch_size": (int, 128, "scenarios per fresh minibatch (default 128)"),
+    "batch_size": (int, 512, "scenarios per fresh minibatch (default 512)"),
     "steps": (int, 3000, "horizon in samples of 1 ms (default 3000)"),
     "seed": (int, 0, "seed of the minibatches (default 0)"),
     "learning_rate": (float, 0.05, "Adam step in log space (default 0.05)"),

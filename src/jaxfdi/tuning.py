@@ -185,7 +185,7 @@ def default_radius(params: SimParams, rho_max: float = 0.999, speed_ratio: float
     return np.minimum(rho_max, rho_c**speed_ratio)
 
 
-def make_settings(params: SimParams, *, temperature=0.02, fa_weight=1e4, stability_weight=1e3, stability_delta=1e-3, rho_max=0.999, speed_ratio=1.0) -> SurrogateSettings:
+def make_settings(params: SimParams, *, temperature=0.02, fa_weight=1e4, stability_weight=1e3, stability_delta=2e-4, rho_max=0.999, speed_ratio=1.0) -> SurrogateSettings:
     """``SurrogateSettings`` with checked values and the radius bound of ``default_radius``."""
     return SurrogateSettings(
         temperature=np.float64(check_positive("temperature", temperature)),
@@ -331,9 +331,9 @@ def tune(
     base: SimParams | None = None,
     *,
     arm: Arm | None = None,
-    iterations: int = 200,
+    iterations: int = 100,
     budget: float | None = None,
-    batch_size: int = 256,
+    batch_size: int = 512,
     n_steps: int = 3000,
     seed: int = 0,
     learning_rate: float = 0.05,
@@ -360,7 +360,8 @@ def tune(
         adds more fault-free runs on top when larger than that).
       n_steps: horizon in samples; seed: minibatch ``i`` uses ``seed * 100003 + i``.
       learning_rate: Adam step in log space (0.05: about 5 % per step).
-      temperature: ``(T_start, T_end)`` in V, geometric schedule over ``iterations``.
+      temperature: ``(T_start, T_end)`` in V, geometric schedule over the run's progress
+        ``max(i / (iterations - 1), elapsed / budget)``, so a budget-limited run still ends cold.
       fa_weight, stability_weight, rho_max, speed_ratio: see ``make_settings``.
       block: checkpoint block length in samples.
       mismatch, encoder_noise: scenario randomisation (as ``sample_scenarios``).
@@ -422,6 +423,8 @@ def tune(
     try:
         for i in range(iterations):
             frac = i / max(iterations - 1, 1)
+            if budget is not None:
+                frac = min(1.0, max(frac, (time.perf_counter() - start) / budget))
             temp = t0 * (t1 / t0) ** frac
             sett = _cast(dataclasses.replace(settings, temperature=np.float64(temp)), dtype)
             sc = minibatch(i)
@@ -473,9 +476,11 @@ def hard_statistics(m_faulty, m_free) -> dict:
     detectable faulty runs.
     """
     g = lambda m, k: np.asarray(getattr(m, k))  # noqa: E731
-    iso = g(m_faulty, "isolation_delay")[g(m_faulty, "isolation_correct")] * 1e3
-    det = g(m_faulty, "detection_delay")[g(m_faulty, "detected")] * 1e3
     detectable = g(m_faulty, "faulty") & ~g(m_faulty, "undetectable")
+    # a run whose faulty joints were never excited has no isolation delay (summarize gives
+    # -inf there when an unexcited faulty joint alarmed): only detectable runs count
+    iso = g(m_faulty, "isolation_delay")[g(m_faulty, "isolation_correct") & detectable] * 1e3
+    det = g(m_faulty, "detection_delay")[g(m_faulty, "detected") & detectable] * 1e3
     fa_free = g(m_free, "false_alarm")
     stat = lambda x, f: float(f(x)) if x.size else float("nan")  # noqa: E731
     return dict(

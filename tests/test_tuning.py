@@ -1,0 +1,244 @@
+"""Gain tuning: the surrogate against the hard detector, its gradients against central
+finite differences (float64), the Schur-Cohn stability test against eigenvalues, and the
+``jaxfdi tune`` command (optimiser run, params file, bad input)."""
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxfdi
+from jaxfdi import tuning
+from jaxfdi.cli import main
+from jaxfdi.simulate import _cast
+
+PARAMS = jaxfdi.default_params()
+N_STEPS = 500
+HOLD = int(PARAMS.detector.hold)
+# a point where every term is active: low thresholds (healthy peaks near h), joint 1 and 2
+# loops slower than the plant's PI loop (speed penalty on)
+POINT = tuning.with_gains(PARAMS, (20.0, 30.0, 25.0), (200.0, 300.0, 250.0), (0.15, 0.2, 0.25))
+
+
+def short_batch(n=12, seed=3):
+    """Short moves, onsets early enough that every fault falls inside ``N_STEPS``."""
+    sc = jaxfdi.sample_scenarios(n, seed=seed, duration_range=(0.25, 0.35), onset_range=(0.2, 0.5))
+    return _cast(sc, jnp.float64)
+
+
+BATCH = short_batch()
+
+
+def settings(temperature):
+    return _cast(tuning.make_settings(PARAMS, temperature=temperature), jnp.float64)
+
+
+_terms = jax.jit(tuning.objective_terms, static_argnums=(3, 4, 5))
+
+
+def terms_of_log(log_params, base, scen, sett, block=50):
+    return _terms(tuning.from_log(base, log_params), scen, sett, N_STEPS, HOLD, block)
+
+
+# --- stability test -----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("d", [2, 3, 4])
+def test_char_poly_matches_numpy(d):
+    m = np.random.default_rng(d).normal(size=(50, d, d))
+    np.testing.assert_allclose(tuning.char_poly(jnp.asarray(m)), np.stack([np.poly(x) for x in m]), atol=1e-11)
+
+
+@pytest.mark.parametrize("radius", [1.0, 0.9, 0.999])
+def test_schur_cohn_agrees_with_eigenvalues(radius):
+    rng = np.random.default_rng(7)
+    m = rng.normal(size=(400, 3, 3)) * 0.55
+    rho = np.abs(np.linalg.eigvals(m)).max(-1)
+    c = np.asarray(tuning.char_poly(jnp.asarray(m)))
+    k = np.asarray(tuning.schur_cohn(jnp.asarray(c / radius ** np.arange(4))))
+    stable = np.all(1 - k**2 > 0, -1)
+    assert 0.2 < stable.mean() < 0.8  # both kinds present
+    np.testing.assert_array_equal(stable, rho < radius)
+
+
+def test_stability_margins_of_observer_loops_match_spectral_radius():
+    dt = PARAMS.dt
+    for k_r, k_i in [(20, 200), (20, 100), (100, 600), (20, 420), (2000, 20000), (300, 3000)]:
+        p = tuning.with_gains(PARAMS, k_r, k_i, 0.6)
+        rho = np.asarray(jaxfdi.spectral_radius(p.observer, dt))
+        for r in (0.999, 0.9943, 1.0):
+            margins = np.asarray(tuning.stability_margins(p.observer, dt, r))
+            np.testing.assert_array_equal(np.all(margins > 0, -1), rho < r, err_msg=f"{k_r}, {k_i}, r={r}")
+
+
+def test_controller_radius_is_the_plant_pi_loop():
+    # state (theta, omega, z) with v = 0: u = -kp theta + ki z, z+ = z - Ts theta
+    a, b = np.asarray(PARAMS.observer.model.a), np.asarray(PARAMS.observer.model.b)
+    kp, ki, dt = np.asarray(PARAMS.controller.kp), np.asarray(PARAMS.controller.ki), float(PARAMS.dt)
+    expect = []
+    for j in range(3):
+        m = np.zeros((3, 3))
+        m[:2, :2] = a[j] - np.outer(b[j], [kp[j], 0.0])
+        m[:2, 2] = b[j] * ki[j]
+        m[2] = [-dt, 0.0, 1.0]
+        expect.append(np.abs(np.linalg.eigvals(m)).max())
+    np.testing.assert_allclose(tuning.controller_radius(PARAMS), expect, rtol=1e-12)
+    # the default observer of joint 1 is slower than the plant loop: the speed bound binds
+    assert jaxfdi.spectral_radius(PARAMS.observer, PARAMS.dt)[0] > tuning.default_radius(PARAMS)[0]
+    assert np.all(tuning.default_radius(PARAMS, rho_max=0.99) == 0.99)
+
+
+# --- surrogate against the hard detector ----------------------------------------------------
+
+
+def test_cold_surrogate_is_the_hard_alarm_delay_and_false_alarm():
+    p = _cast(tuning.with_gains(PARAMS, 20.0, 200.0, (0.3, 0.25, 0.2)), jnp.float64)
+    run = jax.jit(jax.vmap(tuning.surrogate_rollout, in_axes=(None, 0, None, None, None, None)), static_argnums=(3, 4, 5))
+    terms = jax.device_get(run(p, BATCH, 1e-6, N_STEPS, HOLD, 50))
+    m = jax.device_get(jaxfdi.simulate(BATCH, params=p, n_steps=N_STEPS, dtype=jnp.float64))
+    onset_step = np.ceil(np.asarray(BATCH.onset) / float(PARAMS.dt) - 1e-9).astype(int)
+    alarm_step = np.where(np.isfinite(m.alarm_time), np.round(m.alarm_time / float(PARAMS.dt)), N_STEPS).astype(int)
+    faulty = np.asarray(BATCH.fault) > 0
+    np.testing.assert_array_equal(terms.delay_mask, m.excited)
+    checked = 0
+    for b, j in zip(*np.nonzero(terms.delay_mask)):
+        if alarm_step[b, j] >= onset_step[b]:  # not a false alarm before onset
+            assert terms.delay[b, j] == pytest.approx(alarm_step[b, j] - onset_step[b], abs=1e-6)
+            checked += 1
+    assert checked >= 5
+    # healthy joints: peak of the window minimum above h <=> the hard alarm went off
+    h = np.asarray(p.detector.threshold)
+    healthy = ~faulty
+    np.testing.assert_array_equal((terms.peak > h)[healthy], m.alarm[healthy])
+    assert m.alarm[healthy].any() and not m.alarm[healthy].all()
+
+
+def test_checkpoint_block_length_changes_nothing():
+    sett = settings(0.05)
+    lp = tuning.to_log(_cast(POINT, jnp.float64))
+    base = _cast(POINT, jnp.float64)
+    vg = jax.jit(jax.value_and_grad(lambda lp, blk: tuning.objective(lp, base, BATCH, sett, N_STEPS, HOLD, blk), has_aux=True), static_argnums=1)
+    (v_ref, _), g_ref = vg(lp, 50)
+    for blk in (7, N_STEPS):
+        (v, _), g = vg(lp, blk)
+        assert float(v) == pytest.approx(float(v_ref), rel=1e-12)
+        for k in g:
+            np.testing.assert_allclose(g[k], g_ref[k], rtol=1e-9)
+
+
+@pytest.mark.parametrize("term", ["delay_ms", "fa_hazard", "stability"])
+def test_gradients_match_central_differences(term):
+    sett = settings(0.05)
+    base = _cast(POINT, jnp.float64)
+    lp = tuning.to_log(base)
+    grad = jax.jit(jax.grad(lambda lp: terms_of_log(lp, base, BATCH, sett)[term]))(lp)
+    value = float(terms_of_log(lp, base, BATCH, sett)[term])
+    assert value > 1e-6  # the term is active at this point
+    eps = 1e-5
+    nonzero = 0
+    for k in tuning.TRAINABLE:
+        for j in range(3):
+            d = jnp.zeros(3).at[j].set(eps)
+            fp = float(terms_of_log({**lp, k: lp[k] + d}, base, BATCH, sett)[term])
+            fm = float(terms_of_log({**lp, k: lp[k] - d}, base, BATCH, sett)[term])
+            fd = (fp - fm) / (2 * eps)
+            g = float(grad[k][j])
+            assert g == pytest.approx(fd, rel=1e-4, abs=1e-9 * max(abs(value), 1.0)), (term, k, j, g, fd)
+            nonzero += abs(fd) > 1e-6 * abs(value)
+    assert nonzero >= 3
+
+
+def test_objective_trades_delay_against_false_alarms():
+    # lower thresholds: faster expected isolation, larger false-alarm hazard
+    sett = settings(0.02)
+    lo = terms_of_log(tuning.to_log(tuning.with_gains(PARAMS, 20.0, 200.0, 0.15)), _cast(PARAMS, jnp.float64), BATCH, sett)
+    hi = terms_of_log(tuning.to_log(tuning.with_gains(PARAMS, 20.0, 200.0, 0.6)), _cast(PARAMS, jnp.float64), BATCH, sett)
+    assert float(lo["delay_ms"]) < 0.8 * float(hi["delay_ms"])
+    assert float(lo["fa_hazard"]) > 20 * float(hi["fa_hazard"])
+
+
+# --- hard statistics --------------------------------------------------------------------------
+
+
+def test_hard_score_and_statistics_on_hand_made_metrics():
+    nan, inf = np.nan, np.inf
+    m = dict(
+        faulty=np.array([True, True, True, False]), undetectable=np.array([False, False, True, False]),
+        isolation_correct=np.array([True, False, False, False]), isolation_delay=np.array([0.05, nan, nan, nan]),
+        detected=np.array([True, True, False, False]), detection_delay=np.array([0.04, 0.03, nan, nan]),
+        false_alarm=np.array([False, False, False, False]), missed=np.array([False, False, False, False]),
+    )
+    ns = type("M", (), {})()
+    vars(ns).update(m)
+    # the second detectable run was not isolated: it costs the 3 s horizon
+    assert tuning.hard_score(ns, 3000, 1e-3) == pytest.approx((50.0 + 3000.0) / 2)
+    free = type("M", (), {})()
+    vars(free).update(false_alarm=np.array([False, True, False, False]))
+    s = tuning.hard_statistics(ns, free)
+    assert s["isolation_delay_mean_ms"] == pytest.approx(50.0) and s["detection_delay_mean_ms"] == pytest.approx(35.0)
+    assert s["false_alarm_rate"] == 0.25 and s["false_alarms_fault_free"] == 1 and s["isolation_accuracy"] == 0.5
+    vars(ns)["false_alarm"] = np.array([False, False, False, True])
+    assert tuning.hard_score(ns, 3000, 1e-3) == inf
+
+
+# --- optimiser and command line -------------------------------------------------------------
+
+
+def run_cli(capsys, *argv):
+    code = main(list(argv))
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_tune_cli_writes_loadable_params_and_reduces_objective(tmp_path, capsys):
+    out = tmp_path / "tuned.json"
+    code, text, err = run_cli(capsys, "tune", "--iterations", "8", "--batch-size", "8", "--steps", "300", "--learning-rate", "0.1",
+                              "--eval-scenarios", "8", "--no-progress", "--out", str(out))
+    assert code == 0, err
+    assert "spectral radius" in text and "held-out check" in text
+    data = json.loads(out.read_text())
+    hist = data["history"]
+    assert len(hist) == 8 and hist[0]["iteration"] == 0
+    # the start violates the speed bound (stability penalty ~ 1e5): the steps remove most of it
+    assert hist[-1]["objective"] < 0.1 * hist[0]["objective"]
+    p = jaxfdi.io.load_params(out)
+    np.testing.assert_allclose(p.observer.k_r, data["params"]["observer"]["k_r"])
+    assert np.all(np.asarray(p.observer.k_r) > 0) and np.all(np.asarray(p.detector.threshold) > 0)
+    assert not np.allclose(p.observer.k_i, PARAMS.observer.k_i)
+    np.testing.assert_allclose(data["spectral_radius"], jaxfdi.spectral_radius(p.observer, p.dt), rtol=1e-6)
+    code, text, err = run_cli(capsys, "demo", "--params", str(out), "--scenarios", "8", "--steps", "300", "--chunks", "1", "--no-plots", "--out", str(tmp_path / "demo"))
+    assert code == 0, err
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--budget", "-5"], "--budget must be > 0"),
+        (["--iterations", "0"], "--iterations must be >= 1"),
+        (["--config", "CONFIG_UNKNOWN"], "unknown keys ['itrations']"),
+        (["--config", "CONFIG_BADTYPE"], "'batch_size' must be an integer"),
+        (["--start", "UNSTABLE"], "unstable"),
+    ],
+)
+def test_tune_cli_bad_configuration(tmp_path, capsys, argv, message):
+    (tmp_path / "unknown.json").write_text(json.dumps({"itrations": 3}))
+    (tmp_path / "badtype.json").write_text(json.dumps({"batch_size": 2.5}))
+    jaxfdi.io.save_params(tmp_path / "unstable.json", tuning.with_gains(PARAMS, 5000.0, 1e5, 0.6))
+    subst = {"CONFIG_UNKNOWN": tmp_path / "unknown.json", "CONFIG_BADTYPE": tmp_path / "badtype.json", "UNSTABLE": tmp_path / "unstable.json"}
+    argv = [str(subst.get(a, a)) for a in argv]
+    code, _, err = run_cli(capsys, "tune", *argv, "--no-progress", "--out", str(tmp_path / "x.json"))
+    assert code == 2
+    assert err.startswith("error: ") and message in err
+    assert not (tmp_path / "x.json").exists()
+
+
+def test_tune_api_rejects_bad_input():
+    with pytest.raises(ValueError, match="budget"):
+        tuning.tune(budget=-1.0)
+    with pytest.raises(ValueError, match="unstable"):
+        tuning.tune(tuning.with_gains(PARAMS, 20.0, 500.0, 0.6))  # K_I > K_R / tau on joint 1
+    with pytest.raises(ValueError, match="temperature"):
+        tuning.tune(temperature=(0.1, 0.0))
