@@ -92,12 +92,16 @@ SWEEP_KEYS = {"name", "kind", "seed", "samples", "steps", "chunk_size", "dtype",
 OUTPUT_KEYS = {"scenario_csv", "plots"}
 ARM_KEYS = {"lengths", "lower", "upper"}
 PLOT_KEYS = {"kind", "x", "y", "group", "facet", "title", "file", "logx", "logy"}
-TOP_KEYS = {"sweep", "arm", "scenario", "params", "outputs", "plot", "zone_area", "reach_map"}
+TOP_KEYS = {"sweep", "arm", "scenario", "params", "supervisor", "outputs", "plot", "zone_area", "reach_map"}
+SUPERVISOR_KEYS = {"speed", "min_duration", "period", "slots"}
+RECOVER_TOL = 5e-3  # m: a faulty run "recovers" when it ends this close to the target with no alarm
 KINDS = ("simulate", "zone_area", "reach_map")
 
 SUMMARY_COLUMNS = (
     "n", "faulty", "undetectable", "detection_rate", "delay_mean_ms", "delay_p50_ms", "delay_p95_ms",
     "isolation_accuracy", "isolation_delay_mean_ms", "false_alarm_rate", "missed_rate", "final_tip_error_mean_m",
+    "target_reachable_rate", "replanned_rate", "alarm_rate", "alarm_correct_rate", "recovered_rate", "optimal_error_mean_m",
+    "excess_error_mean_m",
 )
 
 
@@ -157,6 +161,7 @@ class SweepSpec:
     plots: tuple
     outputs: dict
     extra: dict  # kind-specific tables (zone_area, reach_map)
+    supervisor: dict | None  # Supervisor fields, or None: plain FDI without re-planning
     config_hash: str
     config: dict
 
@@ -426,10 +431,27 @@ def load_sweep(source, *, base_dir=None) -> SweepSpec:
                 raise ValueError(f"[{section}] is for sweep.kind = 'simulate'; a '{kind}' sweep is purely kinematic")
         extra = _parse_kinematic(kind, config.get(kind, {}), arm)
 
+    supervisor = None
+    if "supervisor" in config:
+        if kind != "simulate":
+            raise ValueError(f"[supervisor] is for sweep.kind = 'simulate', not '{kind}'")
+        sup = config["supervisor"]
+        _check_keys("supervisor", sup, SUPERVISOR_KEYS)
+        supervisor = {}
+        for k, lo, open_, unit in (("speed", 0.0, True, "rad/s"), ("min_duration", 0.0, True, "s")):
+            if k in sup:
+                _range_check(f"supervisor.{k}", np.asarray(_numbers(f"supervisor.{k}", sup[k], 1)[0]), (False, lo, INF, open_, True, unit, ""))
+                supervisor[k] = float(sup[k])
+        for k, lo in (("period", 1), ("slots", 0)):
+            if k in sup:
+                v = sup[k]
+                if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                    raise ValueError(f"supervisor.{k} must be an integer >= {lo}, got {v!r}")
+                supervisor[k] = v
     plots = tuple(_parse_plot(i, p, factors, kind) for i, p in enumerate(config.get("plot", [])))
     spec = SweepSpec(
         name=name, kind=kind, seed=seed, samples=samples, steps=steps, chunk_size=chunk_size, dtype=dtype, dt=float(dt),
-        arm=arm, params_file=params_file, factors=factors, plots=plots, outputs=outputs, extra=extra,
+        arm=arm, params_file=params_file, factors=factors, plots=plots, outputs=outputs, extra=extra, supervisor=supervisor,
         config_hash=config_hash(config, params_text), config=config,
     )
     if kind == "simulate":
@@ -596,7 +618,6 @@ def chunk_scenarios(spec: SweepSpec, chunk: int):
       (``index``, ``cell``, ``param_cell``, ``sample``, the factor values, realised onset,
       start and goal).
     """
-    from .faults import Lock
     from .scenarios import make_scenarios
 
     p, first, stop = chunk_rows(spec, chunk)
@@ -636,9 +657,8 @@ def chunk_scenarios(spec: SweepSpec, chunk: int):
         goal = vals["theta_goal"]
     elif "target_x" in vals:
         target = np.stack([vals["target_x"], vals["target_y"]], -1)
-        res = __import__("jaxfdi.workspace", fromlist=["nearest_reachable"]).nearest_reachable(
-            arm, Lock(np.zeros((n, J), bool), np.zeros((n, J))), target, current=start)
-        goal = np.clip(np.asarray(res.theta, np.float64), lower, upper)
+        theta, target_reachable, _ = _nearest_fixed(arm, np.zeros((n, J), bool), np.zeros((n, J)), target, start)
+        goal = np.clip(theta, lower, upper)
     else:
         need = np.minimum(vals["min_move"][:, None], 0.45 * span)
         goal = lower + span * rng.random((n, J))
@@ -673,6 +693,8 @@ def chunk_scenarios(spec: SweepSpec, chunk: int):
             v = np.broadcast_to(pf.values[i], (n, len(pf.values[i])))
             _put(cols, f"params_{pf.name}", v if pf.per_joint else v[:, 0])
     cols["onset_time"] = scen.onset
+    if "target_x" in vals:
+        cols["target_reachable"] = target_reachable
     _put(cols, "theta_start", scen.theta_start)
     _put(cols, "theta_goal", scen.theta_goal)
     return scen, _default_params(spec, p), cols
@@ -715,7 +737,12 @@ def start_chunk(spec: SweepSpec, chunk: int):
     scen, params, cols = chunk_scenarios(spec, chunk)
     size = len(cols["index"])
     padded = pad_to(scen, spec.chunk_size)
-    metrics = simulate(padded, arm=spec.arm, params=params, n_steps=spec.steps, dtype=jnp.dtype(spec.dtype))
+    sup = None
+    if spec.supervisor is not None:
+        from .supervisor import Supervisor
+
+        sup = Supervisor(**spec.supervisor)
+    metrics = simulate(padded, arm=spec.arm, params=params, n_steps=spec.steps, dtype=jnp.dtype(spec.dtype), supervisor=sup)
     return metrics, cols, size
 
 
@@ -914,7 +941,7 @@ def summarize_cells(spec: SweepSpec, res: dict) -> dict:
         detectable = faulty & ~und
         det = res["detected"].astype(bool)
         n_detectable = cnt(detectable)
-        delay = np.where(det, res["detection_delay"], 0.0) * 1e3
+        delay = np.where(det, res["detection_delay"].astype(np.float64), 0.0) * 1e3
         n_det = cnt(det)
         iso = res["isolation_correct"].astype(bool)
         table = cell_table(spec)
@@ -925,11 +952,25 @@ def summarize_cells(spec: SweepSpec, res: dict) -> dict:
             detection_rate=cnt(det & detectable) / n_detectable,
             delay_mean_ms=np.bincount(cell, weights=delay, minlength=n_cells) / n_det,
             isolation_accuracy=cnt(iso & detectable) / n_detectable,
-            isolation_delay_mean_ms=np.bincount(cell, weights=np.where(iso, res["isolation_delay"], 0.0) * 1e3, minlength=n_cells) / cnt(iso),
+            isolation_delay_mean_ms=np.bincount(cell, weights=np.where(iso, res["isolation_delay"].astype(np.float64), 0.0) * 1e3, minlength=n_cells) / cnt(iso),
             false_alarm_rate=cnt(res["false_alarm"].astype(bool)) / n,
             missed_rate=cnt(res["missed"].astype(bool)) / n,
-            final_tip_error_mean_m=np.bincount(cell, weights=res["final_tip_error"], minlength=n_cells) / n,
+            final_tip_error_mean_m=np.bincount(cell, weights=res["final_tip_error"].astype(np.float64), minlength=n_cells) / n,
+            target_reachable_rate=cnt(res["target_reachable"].astype(bool)) / n if "target_reachable" in res else np.ones(n_cells),
         )
+        if "alarm_unreachable" in res:
+            alarm = res["alarm_unreachable"].astype(bool)
+            recovered = faulty & ~alarm & (res["final_tip_error"] <= RECOVER_TOL)
+            opt = res["optimal_tip_error"]
+            has = np.isfinite(opt)
+            table.update(
+                replanned_rate=cnt(res["replanned"].astype(bool)) / n,
+                alarm_rate=cnt(alarm) / n,
+                alarm_correct_rate=cnt(res["alarm_correct"].astype(bool) & has) / cnt(has),
+                recovered_rate=cnt(recovered) / cnt(faulty),
+                optimal_error_mean_m=np.bincount(cell, weights=np.where(has, opt, 0.0), minlength=n_cells) / cnt(has),
+                excess_error_mean_m=np.bincount(cell, weights=np.where(has, res["excess_error"], 0.0), minlength=n_cells) / cnt(has),
+            )
     # percentiles: sort once by (cell, delay)
     order = np.lexsort((delay, cell))
     sel = order[det[order]]
@@ -1069,7 +1110,7 @@ def zone_areas(arm: Arm, lock_mask, lock_theta0, *, offset: float = 1e-7):
       (L,) areas in m^2 (0 for a zone that is an arc or a point).
     """
     from .faults import Lock
-    from .workspace import is_reachable, zone_arcs
+    from .workspace import zone_arcs
 
     mask = np.asarray(lock_mask, bool)
     th0 = np.asarray(lock_theta0, np.float64)
@@ -1089,17 +1130,8 @@ def zone_areas(arm: Arm, lock_mask, lock_theta0, *, offset: float = 1e-7):
     tm = 0.5 * (t1 + t2)
     n = np.stack([np.cos(tm), np.sin(tm)], -1)
     mid = np.stack([cx, cy], -1) + rad[:, None] * n
-    # one fixed-size call per 4096 pieces (no recompilation for each lock)
-    size = 4096
-    inner, outer = [], []
-    for a in range(0, len(R), size):
-        sl = slice(a, a + size)
-        k = len(R[sl])
-        pad = lambda x: np.concatenate([x, np.repeat(x[-1:], size - k, 0)])  # noqa: E731
-        lock = Lock(pad(mask[lk[sl]]), pad(th0[lk[sl]]))
-        inner.append(np.asarray(is_reachable(arm, lock, pad(mid[sl] - offset * n[sl])))[:k])
-        outer.append(np.asarray(is_reachable(arm, lock, pad(mid[sl] + offset * n[sl])))[:k])
-    inner, outer = np.concatenate(inner), np.concatenate(outer)
+    inner = _reachable_fixed(arm, mask[lk], th0[lk], mid - offset * n)
+    outer = _reachable_fixed(arm, mask[lk], th0[lk], mid + offset * n)
     sign = np.where(inner & ~outer, 1.0, np.where(outer & ~inner, -1.0, 0.0))
     contrib = 0.5 * (rad**2 * (t2 - t1) + rad * (cx * (np.sin(t2) - np.sin(t1)) - cy * (np.cos(t2) - np.cos(t1))))
     return np.bincount(lk, weights=sign * contrib, minlength=mask.shape[0])
@@ -1109,18 +1141,44 @@ def grid_area(arm: Arm, lock_mask, lock_theta0, n: int = 300) -> np.ndarray:
     """Area of each lock's reachable set by counting an ``n x n`` grid of cell centres over
     the base's reach disc bounding box (a check of :func:`zone_areas`; error ~ perimeter x
     cell size). Returns (L,) m^2."""
-    from .faults import Lock
-    from .workspace import is_reachable
-
     R = float(np.sum(np.asarray(arm.lengths)))
     h = 2 * R / n
     g = -R + h * (np.arange(n) + 0.5)
     pts = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)
     out = []
     for m, t in zip(np.asarray(lock_mask, bool), np.asarray(lock_theta0, np.float64)):
-        lock = Lock(np.broadcast_to(m, (len(pts), len(m))).copy(), np.broadcast_to(t, (len(pts), len(t))).copy())
-        out.append(float(np.sum(np.asarray(is_reachable(arm, lock, pts)))) * h * h)
+        count = np.sum(_reachable_fixed(arm, np.broadcast_to(m, (len(pts), len(m))), np.broadcast_to(t, (len(pts), len(t))), pts))
+        out.append(float(count) * h * h)
     return np.asarray(out)
+
+
+def _nearest_fixed(arm, mask, theta0, points, current=None, size: int = 4096):
+    """``workspace.nearest_reachable`` row by row in fixed-size blocks: one compiled shape
+    for any number of rows (``is_reachable`` is the same compiled function).
+
+    Args: mask (M, J) bool, theta0 (M, J) rad, points (M, 2) m, current (M, J) rad or None
+    (the middle of the limits). Returns numpy ``theta (M, J)``, ``reachable (M,)``,
+    ``distance (M,)``."""
+    from .faults import Lock
+    from .workspace import nearest_reachable
+
+    M, J = len(points), np.shape(mask)[-1]
+    if current is None:
+        current = np.broadcast_to(0.5 * (np.asarray(arm.lower) + np.asarray(arm.upper)), (M, J))
+    dt = np.float64 if __import__("jax").config.jax_enable_x64 else np.float32
+    args = [np.asarray(mask, bool), np.asarray(theta0, dt), np.asarray(points, dt), np.asarray(current, dt)]
+    theta, reach, dist = np.zeros((M, J)), np.zeros(M, bool), np.zeros(M)
+    for a in range(0, M, size):
+        k = min(size, M - a)
+        m, t, p, c = (np.concatenate([x[a:a + k], np.repeat(x[a + k - 1:a + k], size - k, 0)]) for x in args)
+        r = nearest_reachable(arm, Lock(m, t), p, c)
+        theta[a:a + k], reach[a:a + k], dist[a:a + k] = (np.asarray(v)[:k] for v in (r.theta, r.reachable, r.distance))
+    return theta, reach, dist
+
+
+def _reachable_fixed(arm, mask, theta0, points):
+    """Exact reachability of ``points (M, 2)`` for locks ``mask, theta0 (M, J)``: (M,) bool."""
+    return _nearest_fixed(arm, mask, theta0, points)[1]
 
 
 def run_zone_area(spec: SweepSpec, out) -> dict:
@@ -1174,9 +1232,6 @@ def reach_map(spec: SweepSpec):
     (R, R)`` the exact nearest distance in m (the least final error any supervisor can get,
     0 where reachable). A prediction from exact kinematics, not a simulated result.
     """
-    from .faults import Lock
-    from .workspace import is_reachable, nearest_reachable
-
     arm, ex = spec.arm, spec.extra
     J = arm.n_joints
     R = float(np.sum(np.asarray(arm.lengths)))
@@ -1188,12 +1243,10 @@ def reach_map(spec: SweepSpec):
     m[ex["joint"] - 1] = True
     t = np.zeros(J)
     t[ex["joint"] - 1] = ex["angle"]
-    free = np.asarray(is_reachable(arm, Lock(np.zeros((len(pts), J), bool), np.zeros((len(pts), J))), pts))
-    lock = Lock(np.broadcast_to(m, (len(pts), J)).copy(), np.broadcast_to(t, (len(pts), J)).copy())
-    res = nearest_reachable(arm, lock, pts)
-    reach = np.asarray(res.reachable)
+    free = _reachable_fixed(arm, np.zeros((len(pts), J), bool), np.zeros((len(pts), J)), pts)
+    _, reach, dist = _nearest_fixed(arm, np.broadcast_to(m, (len(pts), J)), np.broadcast_to(t, (len(pts), J)), pts)
     cat = np.where(~free, 0, np.where(reach, 1, 2))
-    dist = np.where(free, np.asarray(res.distance), np.nan)
+    dist = np.where(free, dist, np.nan)
     return dict(x=x, y=y, category=cat.reshape(n, n), optimal_error=dist.reshape(n, n), joint=ex["joint"], angle=ex["angle"])
 
 
@@ -1235,6 +1288,9 @@ YLABELS = {
     "detection_rate": "detection rate", "isolation_accuracy": "isolation accuracy", "false_alarm_rate": "false-alarm rate",
     "missed_rate": "missed-detection rate", "final_tip_error_mean_m": "mean final tip error (m)", "isolation_delay_mean_ms": "mean isolation delay (ms)",
     "n": "scenarios", "faulty": "faulty scenarios", "undetectable": "undetectable scenarios",
+    "recovered_rate": f"recovered (< {RECOVER_TOL * 1e3:g} mm, no alarm)", "alarm_rate": "alarm \"can't reach\" rate",
+    "excess_error_mean_m": "mean excess error (m)", "optimal_error_mean_m": "mean optimal error (m)", "replanned_rate": "re-planned rate",
+    "alarm_correct_rate": "alarm correct rate", "target_reachable_rate": "target in zone 0",
 }
 
 
@@ -1317,6 +1373,8 @@ def plot_sweep(spec: SweepSpec, cells: dict, out) -> list:
                         if fp_:
                             key[fp_] = fi
                         z[gi, xi] = _mean_over(cells, key, col)
+                        if "target_reachable_rate" in cells and _mean_over(cells, key, "target_reachable_rate") == 0:
+                            z[gi, xi] = np.nan  # target outside zone 0: no valid target
                 im = ax.pcolormesh(np.arange(len(xv) + 1) - 0.5, np.arange(len(gv) + 1) - 0.5, z, shading="flat", cmap="viridis")
                 ax.set_xticks(np.arange(len(xv))[:: max(1, len(xv) // 8)], [xl[i] for i in range(0, len(xv), max(1, len(xv) // 8))], rotation=30)
                 ax.set_yticks(np.arange(len(gv))[:: max(1, len(gv) // 8)], [gl[i] for i in range(0, len(gv), max(1, len(gv) // 8))])

@@ -1,0 +1,326 @@
+"""Sweeps: config validation, deterministic chunks, sharded = single device, kill + resume,
+process shares, summaries, exact fault-zone areas."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+import jaxfdi
+from jaxfdi import io
+from jaxfdi import sweep as sw
+from jaxfdi.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# 2 fault matrices x 3 onsets x 8 samples = 48 scenarios in 3 chunks of 16 (last one full
+# here; SMALL_ODD below has a short last chunk)
+SMALL = """
+[sweep]
+name = "small"
+seed = 7
+samples = 8
+steps = 700
+chunk_size = 16
+
+[scenario]
+fault = [[0, 1, 0], [1, 0, 1]]
+duration = {low = 0.3, high = 0.5}
+move_start = 0.05
+onset = [0.1, 0.2, 0.3]
+mismatch = {low = 0.0, high = 0.1}
+encoder_noise = 3e-4
+
+[[plot]]
+x = "onset"
+group = "fault"
+y = ["delay_mean_ms", "false_alarm_rate"]
+file = "small.png"
+"""
+SMALL_ODD = SMALL.replace("samples = 8", "samples = 7")  # 42 scenarios: chunks of 16, 16, 10
+
+
+def write(tmp_path, text, name="cfg.toml"):
+    p = Path(tmp_path) / name
+    p.write_text(text)
+    return p
+
+
+def subprocess_env(**extra):
+    env = dict(os.environ)
+    env.update(JAX_PLATFORMS="cpu", JAX_ENABLE_X64="1", PYTHONPATH=str(ROOT / "src"))
+    env.pop("XLA_FLAGS", None)
+    env.update(extra)
+    return env
+
+
+def cli(*args, **env):
+    return subprocess.Popen([sys.executable, "-m", "jaxfdi.cli", "sweep", *map(str, args), "--no-progress"],
+                            env=subprocess_env(**env), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    """The reference: SMALL_ODD run in this process (one device), merged."""
+    d = tmp_path_factory.mktemp("ref")
+    cfg = write(d, SMALL_ODD)
+    spec = sw.load_sweep(cfg)
+    timing = sw.run_sweep(spec, d / "out", progress=False)
+    sw.merge(spec, d / "out")
+    return spec, cfg, d / "out", timing
+
+
+def load(out):
+    with np.load(Path(out) / "results.npz") as z:
+        return {k: z[k] for k in z.files}
+
+
+def assert_bitwise(a, b):
+    assert sorted(a) == sorted(b)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+        assert a[k].dtype == b[k].dtype, k
+
+
+# --- config ------------------------------------------------------------------------
+
+
+BAD = [
+    ("[sweep]\nsamples = 4\n[scenaro]\nonset = 0.2\n", "unknown key 'scenaro'"),
+    ("[scenario]\nonsett = 0.2\n", "unknown key 'scenario.onsett'"),
+    ("[sweep]\nsampels = 3\n", "unknown key 'sweep.sampels'"),
+    ("[scenario]\nonset = [-0.1, 0.2]\n", "scenario.onset = -0.1 is outside its allowed range [0, inf] s"),
+    ("[scenario]\nmismatch = {low = 0.2, high = 0.1}\n", "scenario.mismatch: impossible range"),
+    ("[scenario]\nmismatch = 1.5\n", "scenario.mismatch = 1.5 is outside its allowed range [0, 0.9]"),
+    ("[scenario]\nencoder_noise = {start = 1e-4, stop = 0, num = 3, log = true}\n", "log grid needs start > 0"),
+    ("[scenario]\ntheta_start = [0.1, 2.0, 0.1]\n", "joint 2 angle 2 rad is outside its limits [0, 1.5708]"),
+    ("[scenario]\nfault = [0, 1, 0]\nblocking_angle = [0.2, 1.8]\n", "scenario.blocking_angle = 1.8 is outside its allowed range [0, 1.5708]"),
+    ("[scenario]\nfault = [0, 0, 0]\nblocking_angle = 0.3\n", "needs a fault with some k > 0"),
+    ("[scenario]\nonset = 0.3\nblocking_angle = 0.3\n", "give only one of onset, onset_fraction, blocking_angle"),
+    ("[scenario]\ntarget_x = 1.0\n", "target_x and scenario.target_y must be given together"),
+    ("[scenario]\nfault = [0.5, 2, 0]\n", "scenario.fault = 2 is outside its allowed range [0, 1]"),
+    ("[scenario]\nduration = {low = 0, high = 1}\n", "scenario.duration = 0 is outside its allowed range (0, inf) s"),
+    ("[scenario]\nmin_move = [0.1, 0.2]\n", "scenario.min_move can only be fixed"),
+    ("[params]\nthreshold = {low = 0.1, high = 0.5}\n", "params.threshold: params are shared"),
+    ("[params]\nthreshold = {values = [0.5, 0.0]}\n", "params.threshold = 0 is outside its allowed range (0, inf) V"),
+    ("[params]\nhold = [2, 3.5]\n", "params.hold must be an integer"),
+    ("[sweep]\nchunk_size = 0\n", "sweep.chunk_size (scenarios per chunk) must be a positive integer"),
+    ("[sweep]\ndtype = 'float16'\n", "sweep.dtype must be 'float32' or 'float64'"),
+    ("[scenario]\nonset = [0.2, 0.4]\n[[plot]]\nx = 'mismatch'\n", "plot[0].x = 'mismatch' is not a grid factor"),
+    ("[scenario]\nonset = [0.2, 0.4]\n[[plot]]\nx = 'onset'\ny = 'delay'\n", "plot[0].y = 'delay' is not a summary column"),
+    ("[supervisor]\nperiod = 0\n", "supervisor.period must be an integer >= 1"),
+    ("[supervisor]\nspeeed = 1\n", "unknown key 'supervisor.speeed'"),
+    ("[sweep]\nkind = 'zone_area'\n[zone_area]\njoints = [4]\n", "zone_area.joints must be a list of joint numbers in [1, 3]"),
+    ("[sweep]\nkind = 'reach_map'\n[reach_map]\nangle = 3.0\n", "reach_map.angle = 3 is outside its allowed range [0, 1.5708]"),
+]
+
+
+@pytest.mark.parametrize("text, message", BAD, ids=[m[:30] for _, m in BAD])
+def test_bad_configs_name_the_key(tmp_path, text, message):
+    with pytest.raises(ValueError) as exc:
+        sw.load_sweep(write(tmp_path, text))
+    assert message in str(exc.value)
+
+
+def test_cli_rejects_before_running(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["sweep", str(write(tmp_path, BAD[1][0])), "--out", str(out)]) == 2
+    assert "error: unknown key 'scenario.onsett'" in capsys.readouterr().err
+    assert not out.exists()  # nothing ran, nothing written
+    assert main(["sweep", str(tmp_path / "missing.toml")]) == 2
+
+
+def test_expansion_and_dry_run(tmp_path, capsys):
+    spec = sw.load_sweep(write(tmp_path, SMALL_ODD))
+    assert (spec.n_cells, spec.n_scenarios, spec.n_chunks) == (6, 42, 3)
+    assert [sw.chunk_rows(spec, c) for c in range(3)] == [(0, 0, 16), (0, 16, 32), (0, 32, 42)]
+    assert main(["sweep", str(write(tmp_path, SMALL_ODD)), "--dry-run"]) == 0
+    assert "6 cells x 7 samples = 42 scenarios x 700 steps; 3 chunks of 16" in capsys.readouterr().out
+    # params grids multiply the cells; each params cell gets its own chunks
+    spec2 = sw.load_sweep(write(tmp_path, SMALL_ODD + "[params]\nthreshold = {values = [0.5, 0.7]}\nhold = [3, 5, 8]\n"))
+    assert (spec2.n_param_cells, spec2.n_cells, spec2.n_chunks) == (6, 36, 18)
+    p = sw._default_params(spec2, 5)  # last params cell: threshold 0.7, hold 8 (C order)
+    np.testing.assert_array_equal(p.detector.threshold, [0.7, 0.7, 0.7])
+    assert int(p.detector.hold) == 8
+
+
+def test_chunks_are_deterministic_and_cells_get_their_grid_values(tmp_path):
+    spec = sw.load_sweep(write(tmp_path, SMALL_ODD))
+    s1, _, c1 = sw.chunk_scenarios(spec, 2)
+    sw.chunk_scenarios(spec, 0)  # another chunk in between changes nothing
+    s2, _, c2 = sw.chunk_scenarios(spec, 2)
+    for a, b in zip(jax.tree_util.tree_leaves(s1), jax.tree_util.tree_leaves(s2)):
+        np.testing.assert_array_equal(a, b)
+    assert c1.keys() == c2.keys() and all(np.array_equal(c1[k], c2[k]) for k in c1)
+    # cell = scenario index mod 6; fault axis first, onset second (C order)
+    np.testing.assert_array_equal(c1["cell"], np.arange(32, 42) % 6)
+    onsets = np.array([0.1, 0.2, 0.3])
+    np.testing.assert_array_equal(s1.onset, onsets[c1["cell"] % 3])
+    np.testing.assert_array_equal(s1.fault, np.array([[0, 1, 0], [1, 0, 1.0]])[c1["cell"] // 3])
+    assert np.all((s1.move_duration >= 0.3) & (s1.move_duration <= 0.5))
+    assert np.all(np.abs(s1.theta_goal - s1.theta_start) >= 0.2 - 1e-12)  # min_move default
+    # a different seed gives different scenarios
+    other = sw.load_sweep(write(tmp_path, SMALL_ODD.replace("seed = 7", "seed = 8"), "b.toml"))
+    assert not np.array_equal(sw.chunk_scenarios(other, 2)[0].theta_start, s1.theta_start)
+
+
+def test_blocking_angle_and_target_mappings(tmp_path):
+    text = """
+[sweep]
+samples = 3
+[scenario]
+fault = [[1, 0, 0], [0, 0, 1]]
+blocking_angle = [0.0, 0.7, 1.5]
+target_x = [1.2, 3.0]
+target_y = 1.3
+"""
+    spec = sw.load_sweep(write(tmp_path, text))
+    scen, _, cols = sw.chunk_scenarios(spec, 0)
+    k = scen.fault > 0
+    np.testing.assert_array_equal(scen.theta_start[k], cols["blocking_angle"])  # faulty joint starts at the angle
+    np.testing.assert_array_equal(scen.onset, 0.0)  # ... blocked from t = 0
+    tips = np.asarray(jaxfdi.forward_kinematics(jaxfdi.Arm(), scen.theta_goal))
+    near = cols["target_x"] == 1.2
+    assert np.all(cols["target_reachable"][near]) and not np.any(cols["target_reachable"][~near])
+    np.testing.assert_allclose(tips[near], np.broadcast_to([1.2, 1.3], tips[near].shape), atol=1e-9)
+    assert np.all(np.linalg.norm(tips[~near] - [3.0, 1.3], axis=1) > 0.5)  # (3, 1.3) is out of reach: nearest point
+
+
+# --- runs ----------------------------------------------------------------------------
+
+
+def test_run_equals_direct_simulation_and_summaries(small_run):
+    spec, _, out, timing = small_run
+    res = load(out)
+    assert timing["chunks_run"] == 3 and len(res["index"]) == 42
+    np.testing.assert_array_equal(res["index"], np.arange(42))
+    # the padded short last chunk gives what an unpadded direct simulation gives
+    scen, params, _ = sw.chunk_scenarios(spec, 2)
+    m = jaxfdi.simulate(scen, params=params, n_steps=spec.steps)
+    for k, v in sw.metrics_columns(m).items():
+        np.testing.assert_array_equal(res[k][32:], np.asarray(v), err_msg=k)
+    cells = io.load_csv(out / "cells.csv")
+    npz = np.load(out / "cells.npz")
+    for c in range(6):
+        sel = res["cell"] == c
+        det = res["detected"][sel].astype(bool)
+        assert cells["n"][c] == sel.sum() == 7
+        np.testing.assert_allclose(cells["delay_mean_ms"][c], 1e3 * res["detection_delay"][sel][det].astype(np.float64).mean(), rtol=1e-12)
+        np.testing.assert_allclose(npz["false_alarm_rate"][c], res["false_alarm"][sel].mean())
+        np.testing.assert_allclose(npz["delay_p95_ms"][c], np.percentile(1e3 * res["detection_delay"][sel][det], 95))
+    assert set(cells["fault_label"]) == {"J2", "J1+J3"}
+    assert np.nanmean(npz["detection_rate"]) > 0.5  # the faults are found
+    csv = io.load_csv(out / "results.csv")
+    np.testing.assert_array_equal(csv["detection_delay"].astype(np.float32), res["detection_delay"])  # 9 digits round-trip float32
+    np.testing.assert_array_equal(csv["theta_goal_2"], res["theta_goal_2"])  # 17 digits round-trip float64
+    assert (out / "small.png").stat().st_size > 10_000
+
+
+def test_sharded_four_devices_equals_single_device(small_run, tmp_path):
+    spec, cfg, ref, _ = small_run
+    p = cli(cfg, "--out", tmp_path / "out4", "--no-plots", XLA_FLAGS="--xla_force_host_platform_device_count=4")
+    log = p.communicate(timeout=120)[0]
+    assert p.returncode == 0, log
+    assert json.loads((tmp_path / "out4" / "timing" / "process_0.json").read_text())["n_devices"] == 4
+    four, one = load(tmp_path / "out4"), load(ref)
+    # XLA emits different vector code for 4 vs 16 rows per device; two streamed float
+    # statistics (sums/peaks of the observer signal) can then differ in the last bits of
+    # float32. Everything else (every event, time, angle, count) is bitwise equal.
+    rounding = [k for k in one if k.startswith(("k_hat_", "peak_healthy_stat_"))]
+    assert len(rounding) == 6
+    for k in rounding:
+        np.testing.assert_allclose(four.pop(k), one.pop(k), rtol=1e-4, atol=1e-5, err_msg=k)
+    assert len(one) > 60
+    assert_bitwise(four, one)
+
+
+def test_sigkill_then_resume_is_bitwise_identical(small_run, tmp_path):
+    spec, cfg, ref, _ = small_run
+    out = tmp_path / "killed"
+    p = cli(cfg, "--out", out, "--no-plots", JAXFDI_SWEEP_PAUSE="1.5")
+    t0 = time.time()
+    while not list((out / "chunks").glob("chunk_*.npz")):
+        assert p.poll() is None, p.communicate()[0]
+        assert time.time() - t0 < 120
+        time.sleep(0.05)
+    os.kill(p.pid, signal.SIGKILL)
+    p.wait()
+    done = sorted((out / "chunks").glob("chunk_*.npz"))
+    assert 1 <= len(done) < spec.n_chunks  # killed mid-run
+    assert not list((out / "chunks").glob(".*tmp"))  # no half-written chunk visible
+    stamps = {f.name: f.stat().st_mtime_ns for f in done}
+    # resuming without --resume is refused, and so is resuming another sweep
+    other = write(tmp_path, SMALL_ODD.replace("seed = 7", "seed = 9"), "other.toml")
+    assert main(["sweep", str(cfg), "--out", str(out)]) == 2
+    assert main(["sweep", str(other), "--out", str(out), "--resume"]) == 2
+    p = cli(cfg, "--out", out, "--resume", "--no-plots")
+    log = p.communicate(timeout=120)[0]
+    assert p.returncode == 0, log
+    assert f"skipped {len(done)} finished chunks" in log
+    assert {f.name: f.stat().st_mtime_ns for f in done} == stamps  # finished chunks untouched
+    assert_bitwise(load(out), load(ref))
+
+
+def test_process_shares_then_merge(small_run, tmp_path):
+    spec, cfg, ref, _ = small_run
+    out = tmp_path / "multi"
+    sw.run_sweep(spec, out, process_id=0, num_processes=2, progress=False)  # process 0 writes the manifest
+    assert sorted(f.name for f in (out / "chunks").iterdir()) == ["chunk_0000000.npz", "chunk_0000002.npz"]
+    with pytest.raises(ValueError, match="1 of 3 chunks are missing"):
+        sw.merge(spec, out)
+    sw.run_sweep(spec, out, process_id=1, num_processes=2, progress=False)
+    assert main(["sweep", str(cfg), "--out", str(out), "--merge-only", "--no-plots", "--no-progress"]) == 0
+    assert_bitwise(load(out), load(ref))
+    assert jaxfdi.parallel.process_share(7, 2, 3) == [2, 5]
+    with pytest.raises(ValueError, match="process_id must be in"):
+        jaxfdi.parallel.process_share(7, 3, 3)
+
+
+# --- kinematic sweeps ------------------------------------------------------------------
+
+
+def closed_form_area(joint, angle, l=(1.0, 0.8, 0.6)):
+    """One joint blocked, the other two in [0, pi/2]: the zone is a curve of monotonic radius
+    rotated by a quarter turn, so its area is (pi/4) (r_max^2 - r_min^2)."""
+    l1, l2, l3 = l
+    if joint == 1:
+        return np.pi / 2 * l2 * l3
+    if joint == 2:
+        P = l1 + l2 * np.exp(1j * angle)
+        g = angle - np.angle(P)
+        return np.pi / 2 * abs(P) * l3 * (np.cos(g) + np.sin(g))
+    w = l2 + l3 * np.exp(1j * angle)
+    d = np.angle(w)
+    return np.pi / 2 * l1 * abs(w) * (np.cos(d) + np.sin(d))
+
+
+def test_zone_areas_exact_against_closed_form_and_grid_count():
+    arm = jaxfdi.Arm()
+    joints = np.repeat([1, 2, 3], 4)
+    angles = np.tile([0.0, 0.4, 1.1, np.pi / 2], 3)
+    mask = np.eye(3, dtype=bool)[joints - 1]
+    th = np.where(mask, angles[:, None], 0.0)
+    # one zone_arcs batch (one compile): the 12 locks, zone 0 and two joints blocked
+    mask = np.concatenate([mask, [[False] * 3, [True, True, False]]])
+    th = np.concatenate([th, [[0.0] * 3, [0.3, 0.2, 0.0]]])
+    area = sw.zone_areas(arm, mask, th)
+    np.testing.assert_allclose(area[:12], [closed_form_area(j, a) for j, a in zip(joints, angles)], rtol=1e-7)
+    assert area[13] == 0.0  # two joints blocked: the zone is an arc
+    grid = sw.grid_area(arm, mask[[12, 5]], th[[12, 5]], n=256)
+    np.testing.assert_allclose(grid, area[[12, 5]], rtol=0.01)
+    assert area[12] > area[:12].max()  # zone 0 holds every fault zone
+
+
+def test_shipped_sweeps_parse():
+    files = sorted((ROOT / "sweeps").glob("*.toml"))
+    assert len(files) >= 4
+    for f in files:
+        spec = sw.load_sweep(f)
+        assert spec.plots, f.name  # every shipped sweep has its plot
