@@ -26,8 +26,9 @@ from .detection import DetectorSettings, Metrics
 from .observer import ObserverGains, loop_matrix, spectral_radius
 from .parallel import configure_cpu
 from .plant import JointModel, lti_joints, servo_matrices, servo_zoh, zoh
-from .scenarios import make_scenarios, sample_scenarios
-from .simulate import Scenario, SimParams, Trajectory, default_params, simulate
+from .scenarios import joints_for_tip, make_scenarios, sample_scenarios
+from .supervisor import CANT_REACH, Supervisor
+from .simulate import Scenario, SimParams, Trajectory, default_params, simulate, with_optimal_error
 
 __version__ = "0.1.0"
 from .workspace import (

@@ -4,17 +4,46 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._validation import as_float_array, check_positive, check_positive_int, check_range
+from ._validation import as_float_array, check_positive, check_positive_int, check_range, check_within_limits
 from .arm import Arm
 from .faults import all_fault_matrices
 from .plant import DEFAULT_DT, DEFAULT_GAIN, DEFAULT_TAU, JointModel, servo_zoh
 from .simulate import Scenario
 
 
+def joints_for_tip(tip, *, arm: Arm | None = None, current=None) -> np.ndarray:
+    """Fault-free inverse kinematics: joint angles (..., J) that put the tip at ``tip (..., 2)`` m,
+    the solution nearest ``current`` (default: the middle of the limits). Exact.
+
+    Raises ``ValueError`` for NaN/inf tips, tips beyond the arm's total reach, and tips
+    outside the fault-free workspace (the joint limits).
+    """
+    from .faults import Lock
+    from .workspace import nearest_reachable
+
+    arm = Arm() if arm is None else arm
+    tip = as_float_array("target tip", tip)
+    if tip.ndim < 1 or tip.shape[-1] != 2:
+        raise ValueError(f"target tip must have shape (..., 2) (x, y in m), got {tip.shape}")
+    dist = np.linalg.norm(tip, axis=-1)
+    if np.any(dist > arm.reach + 1e-12):
+        raise ValueError(f"target tip at {float(dist.max()):.4g} m from the base is outside any conceivable reach (total link length {arm.reach:.4g} m)")
+    n = arm.n_joints
+    lock = Lock(np.zeros(tip.shape[:-1] + (n,), bool), np.zeros(tip.shape[:-1] + (n,)))
+    res = nearest_reachable(arm, lock, tip, current)
+    if not np.all(np.asarray(res.reachable)):
+        bad = np.argwhere(~np.asarray(res.reachable).reshape(-1))[0, 0]
+        raise ValueError(f"target tip {tip.reshape(-1, 2)[bad].tolist()} is outside the fault-free workspace of the arm (joint limits)")
+    return np.clip(np.asarray(res.theta, np.float64), arm.lower, arm.upper)
+
+
 def make_scenarios(
-    theta_start,
-    theta_goal,
+    theta_start=None,
+    theta_goal=None,
     *,
+    start_tip=None,
+    goal_tip=None,
+    arm: Arm | None = None,
     move_start=0.1,
     move_duration=1.5,
     fault=(0.0, 0.0, 0.0),
@@ -30,7 +59,9 @@ def make_scenarios(
     """A scenario batch from hand-set fields, broadcast against each other.
 
     Args:
-      theta_start, theta_goal: (..., J) joint angles in rad.
+      theta_start, theta_goal: (..., J) joint angles in rad; or
+      start_tip, goal_tip: (..., 2) tip positions in m instead, turned into joint angles by
+        exact fault-free IK on ``arm`` (the goal's solution nearest the start).
       move_start, move_duration: (...) minimum-jerk move timing in s.
       fault: (..., J) fault matrix diagonal ``k`` in [0, 1]; onset: (...) ``t_f`` in s.
       tau, gain: (..., J) real DC-servo parameters (s, rad/s/V), discretised at ``dt``;
@@ -40,8 +71,18 @@ def make_scenarios(
     Returns:
       ``Scenario`` with leading axes the broadcast batch shape (numpy float64 arrays).
     """
+    for name, joints, tip in (("start", theta_start, start_tip), ("goal", theta_goal, goal_tip)):
+        if (joints is None) == (tip is None):
+            raise ValueError(f"give exactly one of theta_{name} (joint angles) and {name}_tip (tip position)")
+    if start_tip is not None:
+        theta_start = joints_for_tip(start_tip, arm=arm)
+    if goal_tip is not None:
+        theta_goal = joints_for_tip(goal_tip, arm=arm, current=np.broadcast_to(theta_start, np.shape(goal_tip)[:-1] + np.shape(theta_start)[-1:]))
     start = as_float_array("theta_start", theta_start)
     goal = as_float_array("theta_goal", theta_goal)
+    if arm is not None:
+        check_within_limits("theta_start", start, arm.lower, arm.upper)
+        check_within_limits("theta_goal", goal, arm.lower, arm.upper)
     fault = as_float_array("fault", fault)
     n_joints = start.shape[-1]
     per_joint = [start, goal, fault]

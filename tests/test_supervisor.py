@@ -1,0 +1,120 @@
+"""The fault-tolerant supervisor (steps 1-4) inside the batched simulation."""
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxfdi
+
+ARM = jaxfdi.Arm()
+
+
+def hand_batch():
+    """Row 0: J3 blocks mid-move, target reachable with J1, J2. Row 1: J1 blocks early, far
+    from the goal: unreachable. Row 2: fault-free. Row 3: J2 blocks after the move (never excited)."""
+    start = np.array([[0.2, 0.3, 0.4], [0.1, 0.2, 0.3], [0.2, 0.2, 0.2], [0.3, 0.6, 0.2]])
+    goal = np.array([[0.9, 1.0, 1.2], [1.4, 0.3, 0.2], [1.0, 0.5, 1.1], [0.9, 0.9, 0.9]])
+    return jaxfdi.make_scenarios(
+        start, goal, move_duration=1.0, fault=[[0, 0, 1], [1, 0, 0], [0, 0, 0], [0, 1, 0]],
+        onset=[0.5, 0.3, np.inf, 1.5], encoder_noise=2e-4, seed=[1, 2, 3, 4],
+    )
+
+
+@pytest.fixture(scope="module")
+def runs():
+    sc = hand_batch()
+    sup = jaxfdi.simulate(sc, n_steps=3000, dtype=jnp.float64, supervisor=True)
+    plain = jaxfdi.simulate(sc, n_steps=3000, dtype=jnp.float64)
+    return sc, sup, plain
+
+
+def test_reachable_target_is_recovered_with_healthy_joints(runs):
+    sc, m, plain = runs
+    assert bool(m.isolation_correct[0]) and bool(m.replanned[0])
+    assert not bool(m.alarm_unreachable[0]) and not bool(m.truly_unreachable[0])
+    assert float(m.final_tip_error[0]) < 1e-3  # reached the target with J1, J2
+    assert float(m.final_tip_error[0]) < 0.01 * float(plain.final_tip_error[0])
+    np.testing.assert_allclose(float(m.final_theta[0, 2]), float(m.theta0_true[0, 2]))  # J3 never moved again
+    assert 0.0 < float(m.recovery_time[0]) < 1.5
+
+
+def test_unreachable_target_raises_alarm_and_goes_to_nearest_point(runs):
+    sc, m, _ = runs
+    assert bool(m.alarm_unreachable[1]) and bool(m.truly_unreachable[1]) and bool(m.alarm_correct[1])
+    lock = jaxfdi.Lock(np.array([True, False, False]), np.array([float(m.theta0_true[1, 0]), 0.0, 0.0]))
+    target = np.asarray(jaxfdi.forward_kinematics(ARM, sc.theta_goal[1]))
+    best = jaxfdi.nearest_reachable(ARM, lock, target, np.asarray(m.final_theta[1]))
+    assert float(best.distance) > 0.05  # a real alarm, far from the zone
+    np.testing.assert_allclose(float(m.optimal_tip_error[1]), float(best.distance), atol=1e-9)
+    assert np.linalg.norm(np.asarray(m.final_tip[1]) - np.asarray(best.point)) < 1e-3
+    assert float(m.excess_error[1]) < 1e-3
+
+
+def test_fault_free_and_unexcited_rows_are_left_alone(runs):
+    sc, m, plain = runs
+    for i in (2, 3):
+        assert not bool(m.replanned[i]) and not bool(m.alarm_unreachable[i])
+        np.testing.assert_allclose(m.final_theta[i], plain.final_theta[i], atol=1e-12)
+    assert float(m.optimal_tip_error[2]) < 1e-12
+    # the unexcited blocked joint ends where it blocked; the target is then unreachable, and
+    # no alarm was raised because nothing revealed the fault (counted as undetectable)
+    assert bool(m.undetectable[3]) and not bool(m.detected[3])
+
+
+def test_fdi_metrics_before_replanning_match_plain_run(runs):
+    _, m, plain = runs
+    for name in ("detected", "detection_delay", "false_alarm", "theta0_true"):
+        np.testing.assert_array_equal(np.asarray(getattr(m, name)), np.asarray(getattr(plain, name)), err_msg=name)
+    assert np.isnan(np.asarray(plain.optimal_tip_error)).all()  # not computed without the supervisor
+    filled = jaxfdi.with_optimal_error(plain, hand_batch())
+    np.testing.assert_allclose(filled.optimal_tip_error, m.optimal_tip_error, atol=1e-9)
+
+
+def test_slots_limit_replans_per_tick_but_all_get_served():
+    sc = jaxfdi.sample_scenarios(48, seed=7, faults=[[0, 0, 1], [0, 1, 0]])
+    few = jaxfdi.simulate(sc, n_steps=3000, supervisor=jaxfdi.Supervisor(slots=1, period=5))
+    many = jaxfdi.simulate(sc, n_steps=3000, supervisor=jaxfdi.Supervisor(slots=64, period=5))
+    iso = np.asarray(many.isolation_correct)
+    assert iso.sum() > 40
+    np.testing.assert_array_equal(np.asarray(few.replanned)[iso], True)
+    np.testing.assert_array_equal(np.asarray(many.replanned)[iso], True)
+    # one slot delays some re-plans, so recoveries end no earlier on average
+    assert np.nanmean(np.asarray(few.recovery_time)[iso]) >= np.nanmean(np.asarray(many.recovery_time)[iso]) - 1e-6
+
+
+def test_replan_starts_on_a_supervisor_tick():
+    sc = dataclasses.replace(hand_batch(), encoder_noise=np.zeros(4))
+    sup = jaxfdi.Supervisor(period=20)
+    m, tr = jaxfdi.simulate(jax_take(sc, [0]), n_steps=2000, record=True, dtype=jnp.float64, supervisor=sup)
+    v = np.asarray(tr.setpoint)[0]
+    alarm_step = int(round(float(m.alarm_time[0, 2]) / 1e-3))
+    # J3's set point follows the old move until the re-plan, then holds the blocking position
+    moving = np.nonzero(np.abs(np.diff(v[:, 2])) > 0)[0]
+    replan_step = moving[-1] + 1
+    assert replan_step % 20 == 0 and 0 < replan_step - alarm_step <= 20
+    np.testing.assert_allclose(v[replan_step, 2], float(m.theta0_hat[0, 2]), atol=1e-12)
+
+
+def jax_take(sc, rows):
+    import jax
+
+    return jax.tree_util.tree_map(lambda x: np.asarray(x)[rows], sc)
+
+
+def test_tip_targets_and_bad_input():
+    sc = jaxfdi.make_scenarios(start_tip=[1.5, 1.0], goal_tip=[0.5, 1.8])
+    np.testing.assert_allclose(np.asarray(jaxfdi.forward_kinematics(ARM, sc.theta_goal)), [0.5, 1.8], atol=1e-9)
+    with pytest.raises(ValueError, match="conceivable reach"):
+        jaxfdi.make_scenarios(start_tip=[1.5, 1.0], goal_tip=[3.0, 0.0])
+    with pytest.raises(ValueError, match="finite"):
+        jaxfdi.make_scenarios(start_tip=[1.5, 1.0], goal_tip=[np.inf, 0.0])
+    with pytest.raises(ValueError, match="fault-free workspace"):
+        jaxfdi.make_scenarios(start_tip=[1.5, 1.0], goal_tip=[0.1, 0.1])
+    with pytest.raises(ValueError, match="theta_goal"):
+        jaxfdi.make_scenarios([0.1, 0.1, 0.1], [0.1, 2.0, 0.1], arm=ARM)
+    with pytest.raises(ValueError, match="exactly one"):
+        jaxfdi.make_scenarios([0.1, 0.1, 0.1], [0.1, 0.2, 0.1], goal_tip=[1.0, 1.0])
+    with pytest.raises(ValueError, match="supervisor.speed"):
+        jaxfdi.simulate(hand_batch(), n_steps=10, supervisor=jaxfdi.Supervisor(speed=-1.0))
