@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import jaxfdi
-from jaxfdi import tuning
+from jaxfdi import io, tuning
 from jaxfdi.cli import main
 from jaxfdi.simulate import _cast
 
@@ -204,7 +204,7 @@ def test_tune_cli_writes_loadable_params_and_reduces_objective(tmp_path, capsys)
     assert len(hist) == 8 and hist[0]["iteration"] == 0
     # the start violates the speed bound (stability penalty ~ 1e5): the steps remove most of it
     assert hist[-1]["objective"] < 0.1 * hist[0]["objective"]
-    p = jaxfdi.io.load_params(out)
+    p = io.load_params(out)
     np.testing.assert_allclose(p.observer.k_r, data["params"]["observer"]["k_r"])
     assert np.all(np.asarray(p.observer.k_r) > 0) and np.all(np.asarray(p.detector.threshold) > 0)
     assert not np.allclose(p.observer.k_i, PARAMS.observer.k_i)
@@ -226,7 +226,7 @@ def test_tune_cli_writes_loadable_params_and_reduces_objective(tmp_path, capsys)
 def test_tune_cli_bad_configuration(tmp_path, capsys, argv, message):
     (tmp_path / "unknown.json").write_text(json.dumps({"itrations": 3}))
     (tmp_path / "badtype.json").write_text(json.dumps({"batch_size": 2.5}))
-    jaxfdi.io.save_params(tmp_path / "unstable.json", tuning.with_gains(PARAMS, 5000.0, 1e5, 0.6))
+    io.save_params(tmp_path / "unstable.json", tuning.with_gains(PARAMS, 5000.0, 1e5, 0.6))
     subst = {"CONFIG_UNKNOWN": tmp_path / "unknown.json", "CONFIG_BADTYPE": tmp_path / "badtype.json", "UNSTABLE": tmp_path / "unstable.json"}
     argv = [str(subst.get(a, a)) for a in argv]
     code, _, err = run_cli(capsys, "tune", *argv, "--no-progress", "--out", str(tmp_path / "x.json"))

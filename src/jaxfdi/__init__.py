@@ -42,3 +42,14 @@ from .workspace import (
     optimal_reachable,
     zone_arcs,
 )
+from .tuning import (
+    SurrogateSettings,
+    TuneResult,
+    hard_statistics,
+    make_settings,
+    objective,
+    objective_terms,
+    stability_margins,
+    surrogate_rollout,
+    tune,
+)

@@ -1,0 +1,149 @@
+"""Gain tuning experiment: gradient tuning of K_R, K_I, h against the defaults, random search
+and grid search at the same wall-clock budget, judged with hard thresholds on held-out runs.
+
+    python experiments/gain_tuning.py [--iterations 100] [--batch-size 512] [--heldout 4096]
+
+1. ``jaxfdi.tuning.tune`` (Adam on the surrogate, fresh minibatches); its wall time ``W``
+   (compilation included) is the budget of the two baselines.
+2. Random search (log-uniform, per joint, 9 numbers) and grid search (``n^3`` log grid of
+   gains shared by the joints, ``n`` the largest that fits ``W`` at the measured cost of one
+   evaluation) on one fixed search batch, scored by ``tuning.hard_score`` (mean isolation
+   delay, a failed isolation costing the horizon, any false alarm disqualifies).
+3. The four parameter sets on held-out batches (other seeds): ``heldout`` faulty runs over
+   the 7 non-zero fault matrices and ``heldout`` noisy fault-free runs.
+
+Outputs in ``experiments/results/gain_tuning/``: ``results.json`` (table, radii, budgets),
+``tuned_params.json`` (``jaxfdi demo --params``), ``table.txt``, ``tuning.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import jaxfdi
+
+OUT = Path(__file__).resolve().parent / "results" / "gain_tuning"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--iterations", type=int, default=100)
+    ap.add_argument("--batch-size", type=int, default=512)
+    ap.add_argument("--search-batch", type=int, default=1024)
+    ap.add_argument("--heldout", type=int, default=4096)
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--out", type=Path, default=OUT)
+    a = ap.parse_args()
+    jaxfdi.configure_cpu()
+    import jax
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from jaxfdi import io, report, tuning
+
+    base = jaxfdi.default_params()
+    bound = tuning.default_radius(base)
+
+    # 1. gradient tuning
+    result = tuning.tune(base, iterations=a.iterations, batch_size=a.batch_size, n_steps=a.steps, seed=0)
+    budget = result.seconds
+    print(f"gradient tuning: {len(result.history)} iterations in {budget:.1f} s")
+    io.save_params(a.out / "tuned_params.json", result.params, history=result.history, spectral_radius=result.spectral_radius, seconds=budget)
+
+    # 2. baselines at the same wall clock, on one fixed search batch (1/8 fault-free)
+    search_batch = jaxfdi.sample_scenarios(a.search_batch, seed=777)
+    rnd = tuning.search(tuning.random_candidates(seed=1), base, search_batch, n_steps=a.steps, budget=budget, desc="random search")
+    t_eval = rnd["seconds"] / max(rnd["evaluated"], 1)
+    n = 2
+    while n < 12 and tuning.n_stable(tuning.grid_candidates(n + 1), base) * t_eval <= budget:
+        n += 1
+    grid = tuning.search(tuning.grid_candidates(n), base, search_batch, n_steps=a.steps, budget=budget, desc=f"grid search {n}^3")
+    print(f"random search: {rnd['evaluated']} candidates in {rnd['seconds']:.1f} s, best score {rnd['score']:.1f} ms")
+    print(f"grid search: {n}^3 grid, {grid['evaluated']} stable candidates in {grid['seconds']:.1f} s, best score {grid['score']:.1f} ms")
+
+    # 3. held-out evaluation with hard thresholds
+    faulty, free = tuning.evaluation_batches(a.heldout, a.heldout, seed=12345)
+    sets = {"default": base, "tuned (gradient)": result.params, "random search": rnd["params"], "grid search": grid["params"]}
+    rows, per_fault, delays = {}, {}, {}
+    for name, p in sets.items():
+        if p is None:
+            continue
+        t0 = time.perf_counter()
+        m_f = jax.device_get(jaxfdi.simulate(faulty, params=p, n_steps=a.steps))
+        m_0 = jax.device_get(jaxfdi.simulate(free, params=p, n_steps=a.steps))
+        stats = tuning.hard_statistics(m_f, m_0)
+        stats.update(
+            k_r=np.asarray(p.observer.k_r).tolist(), k_i=np.asarray(p.observer.k_i).tolist(), threshold=np.asarray(p.detector.threshold).tolist(),
+            spectral_radius=np.asarray(jaxfdi.spectral_radius(p.observer, p.dt)).tolist(),
+            peak_healthy_stat_fault_free=np.asarray(m_0.peak_healthy_stat).max(0).tolist(),
+        )
+        rows[name] = stats
+        per_fault[name] = report.summary_by_fault(m_f, faulty.fault)
+        ok = np.asarray(m_f.isolation_correct) & ~np.asarray(m_f.undetectable)
+        delays[name] = np.asarray(m_f.isolation_delay)[ok] * 1e3
+        print(f"{name}: evaluated in {time.perf_counter() - t0:.1f} s")
+
+    cols = [("isolation_delay_mean_ms", "iso mean ms", "{:.1f}"), ("isolation_delay_p95_ms", "iso p95 ms", "{:.1f}"),
+            ("detection_delay_mean_ms", "det mean ms", "{:.1f}"), ("detection_delay_p95_ms", "det p95 ms", "{:.1f}"),
+            ("isolation_accuracy", "isolated", "{:.2%}"), ("false_alarms_fault_free", "FA fault-free", "{:d}"),
+            ("false_alarm_rate_faulty", "FA faulty", "{:.2%}"), ("missed", "missed", "{:d}")]
+    table_rows = [dict(fault=name, **s) for name, s in rows.items()]
+    table = report.format_table(table_rows, columns=[("fault", "gains", "{}")] + cols)
+    gains = "\n".join(f"{name}: K_R {np.round(s['k_r'], 2).tolist()}, K_I {np.round(s['k_i'], 1).tolist()}, h {np.round(s['threshold'], 3).tolist()}, "
+                      f"rho {np.round(s['spectral_radius'], 5).tolist()}" for name, s in rows.items())
+    header = (f"held-out: {a.heldout} faulty runs (7 fault matrices) + {a.heldout} noisy fault-free runs, {a.steps} steps; "
+              f"budget {budget:.0f} s each (gradient {len(result.history)} it x {a.batch_size}; random {rnd['evaluated']}; grid {n}^3 -> {grid['evaluated']} stable)\n"
+              f"observer radius bound (min(0.999, plant PI loop)) {np.round(bound, 5).tolist()}\n")
+    text = header + "\n" + table + "\n\n" + gains + "\n"
+    print("\n" + text)
+    io.save_text(a.out / "table.txt", text)
+    memory = json.loads((a.out / "memory.json").read_text()) if (a.out / "memory.json").exists() else None
+    io.save_json(a.out / "results.json", dict(
+        budget_s=budget, iterations=len(result.history), batch_size=a.batch_size, steps=a.steps, heldout=a.heldout, radius_bound=bound,
+        random=dict(evaluated=rnd["evaluated"], seconds=rnd["seconds"], score=rnd["score"]),
+        grid=dict(n_per_axis=n, evaluated=grid["evaluated"], seconds=grid["seconds"], score=grid["score"]),
+        rows=rows, per_fault=per_fault, memory=memory,
+    ))
+
+    # plots: the surrogate over iterations; isolation delays before and after
+    h = result.history
+    it = [r["iteration"] for r in h]
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4.2))
+    ax[0].semilogy(it, [r["objective"] for r in h], label="objective")
+    ax[0].semilogy(it, [r["delay_ms"] for r in h], label="expected delay (ms)")
+    ax[0].semilogy(it, [max(r["stability"] * 1e3, 1e-3) for r in h], label="stability penalty x weight", lw=0.8)
+    ax[0].set_xlabel("iteration")
+    ax[0].set_title(f"surrogate, T {h[0]['temperature']:.2g} -> {h[-1]['temperature']:.2g} V")
+    ax[0].legend(fontsize=8)
+    for j in range(3):
+        ax[1].plot(it, [r["k_r"][j] for r in h], color=f"C{j}", label=f"K_R joint {j + 1}")
+        ax[1].plot(it, [r["k_i"][j] / 10 for r in h], color=f"C{j}", ls="--", label=f"K_I/10 joint {j + 1}")
+    ax1b = ax[1].twinx()
+    for j in range(3):
+        ax1b.plot(it, [r["threshold"][j] for r in h], color=f"C{j}", ls=":")
+    ax1b.set_ylabel("h (V), dotted")
+    ax[1].set_xlabel("iteration")
+    ax[1].set_title("gains (V/rad, V/(rad s)/10) and thresholds")
+    ax[1].legend(fontsize=7, ncol=2)
+    every = np.concatenate(list(delays.values()))
+    bins = np.linspace(0, max(float(np.percentile(every, 99)) if every.size else 0.0, 20.0), 60)
+    for name, d in delays.items():
+        if d.size:
+            ax[2].hist(d, bins=bins, histtype="step", lw=1.5, label=f"{name}: mean {d.mean():.1f} ms")
+    ax[2].set_xlabel("isolation delay on held-out runs (ms)")
+    ax[2].set_ylabel("runs")
+    ax[2].set_title("hard thresholds, held-out batch")
+    ax[2].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(a.out / "tuning.png", dpi=90)
+    print(f"results in {a.out}/")
+
+
+if __name__ == "__main__":
+    main()
