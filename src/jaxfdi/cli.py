@@ -33,9 +33,26 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def enable_compilation_cache() -> None:
+    """Keeps compiled programs on disk (``$JAXFDI_CACHE`` or ``~/.cache/jaxfdi/xla``), so a
+    second run of a command skips most of XLA's compile time."""
+    import os
+
+    import jax
+
+    path = os.environ.get("JAXFDI_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "jaxfdi", "xla")
+    try:
+        os.makedirs(path, exist_ok=True)
+        jax.config.update("jax_compilation_cache_dir", path)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    except (OSError, AttributeError):  # read-only home or an older jax: run without the cache
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    enable_compilation_cache()
     try:
         return int(args.func(args) or 0)
     except ValueError as exc:
