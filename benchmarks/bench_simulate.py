@@ -4,8 +4,7 @@ Compares, on the same model in float32:
   * jaxfdi.simulate (jit + vmap + scan, scenario axis sharded over one CPU device per core);
   * the same, in a subprocess with XLA's default CPU set-up (one device, threaded kernels);
   * a vectorised plain-numpy batch (tests/reference_numpy.py: loop over samples, arrays
-    over scenarios; it runs the model and the alarm logic only, fewer operations than the
-    JAX run's full metrics, so the ratio is conservative);
+    over scenarios, the same model and the same streamed metrics);
   * a per-scenario Python loop with scipy (``scipy.signal.cont2discrete`` per scenario,
     numpy vectors over the 3 joints), as a user would write without batching.
 Also: first-call compile time, and peak memory of a 65,536 x 3000 metrics-only run

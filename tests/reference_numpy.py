@@ -35,10 +35,13 @@ def _gaussian(keys, n, first_channel, count, dtype):
     return np.stack(out, axis=-1)
 
 
-def simulate_numpy(s, lengths, dt, kp, ki, umax, kr, kint, model_a, model_b, h, hold, n_steps, dtype=np.float64, record=True):
+def simulate_numpy(s, lengths, dt, kp, ki, umax, kr, kint, model_a, model_b, h, hold, n_steps, dtype=np.float64, record=True,
+                   excite_tol=0.02, drive_level=1.0):
     """Runs a batch; ``s`` has numpy arrays theta_start (B,J), theta_goal, move_start (B,),
     move_duration, fault (B,J), onset (B,), plant_a (B,J,2,2), plant_b (B,J,2), encoder_noise (B,),
-    seed (B,). Returns dict of trajectories (B, N, J) and first alarm steps (B, J)."""
+    seed (B,). Returns dict of trajectories (B, N, J) (when ``record``) and the streamed
+    per-scenario quantities of DESIGN.md (alarm steps, blocking positions true and estimated,
+    excitation, k_hat, peak healthy statistic, joint travel, final angles)."""
     f = lambda x: np.asarray(x, dtype)  # noqa: E731
     th0, goal = f(s["theta_start"]), f(s["theta_goal"])
     B, J = th0.shape
@@ -52,6 +55,12 @@ def simulate_numpy(s, lengths, dt, kp, ki, umax, kr, kint, model_a, model_b, h, 
     z, q = np.zeros_like(th0), np.zeros_like(th0)
     count = np.zeros((B, J), np.int64)
     alarm_step = np.full((B, J), n_steps)
+    y_sum = np.zeros_like(th0)
+    theta0_hat = np.full_like(th0, np.nan)
+    theta_block = np.full_like(th0, np.nan)
+    onset_step = np.full(B, n_steps)
+    excited = np.zeros((B, J), bool)
+    num, den, peak, motion = (np.zeros_like(th0) for _ in range(4))
     rec = {name: [] for name in ("setpoint", "theta", "measured", "theta_model", "u", "x_c1")}
     for n in range(n_steps):
         t = dtype(n) * dt
@@ -68,7 +77,16 @@ def simulate_numpy(s, lengths, dt, kp, ki, umax, kr, kint, model_a, model_b, h, 
         if record:
             for name, val in zip(rec, (v, th, y, thm, u, xc1)):
                 rec[name].append(val.copy())
-        kk = np.where((t >= onset)[:, None], k, 0)
+        active = t >= onset
+        first = active & (onset_step == n_steps)
+        onset_step = np.where(first, n, onset_step)
+        theta_block = np.where(first[:, None], th, theta_block)
+        excited |= active[:, None] & (np.abs(v - theta_block) > excite_tol)
+        driven = active[:, None] & (np.abs(u) >= drive_level)
+        num += np.where(driven, -xc1 * u, 0)
+        den += np.where(driven, u * u, 0)
+        th_prev = th
+        kk = np.where(active[:, None], k, 0)
         th_free = pa[..., 0, 0] * th + pa[..., 0, 1] * om + pb[..., 0] * u
         om_free = pa[..., 1, 0] * th + pa[..., 1, 1] * om + pb[..., 1] * u
         th, om = (1 - kk) * th_free + kk * th, (1 - kk) * om_free
@@ -77,9 +95,17 @@ def simulate_numpy(s, lengths, dt, kp, ki, umax, kr, kint, model_a, model_b, h, 
             ma[:, 0, 0] * thm + ma[:, 0, 1] * omm + mb[:, 0] * um,
             ma[:, 1, 0] * thm + ma[:, 1, 1] * omm + mb[:, 1] * um,
         )
-        count = np.where(np.abs(xc1) > h, count + 1, 0)
-        alarm_step = np.where((count >= hold) & (alarm_step == n_steps), n, alarm_step)
+        motion += np.abs(th - th_prev)
+        over = np.abs(xc1) > h
+        count = np.where(over, count + 1, 0)
+        y_sum = np.where(over, y_sum + y, 0)
+        newly = (count >= hold) & (alarm_step == n_steps)
+        theta0_hat = np.where(newly, y_sum / np.maximum(count, 1), theta0_hat)
+        alarm_step = np.where(newly, n, alarm_step)
+        healthy = ~active[:, None] | (k == 0)
+        peak = np.maximum(peak, np.where(healthy, np.abs(xc1), 0))
     out = {name: np.stack(vals, axis=1) for name, vals in rec.items()} if record else {}
-    out["alarm_step"] = alarm_step
-    out["final_theta"] = th
+    out.update(alarm_step=alarm_step, final_theta=th, theta0_hat=theta0_hat, theta_block=theta_block, onset_step=onset_step,
+               excited=excited & (k > 0) & (onset_step < n_steps)[:, None], k_hat=np.where(den > 0, num / np.where(den > 0, den, 1), np.nan),
+               peak_healthy_stat=peak, joint_motion=motion)
     return out

@@ -178,6 +178,10 @@ def test_recorded_trajectory_equals_numpy_reference_noise_off():
     np.testing.assert_array_equal(np.where(np.isfinite(m.alarm_time), np.round(np.asarray(m.alarm_time) / 1e-3), 1500), ref["alarm_step"])
     assert np.sum(ref["alarm_step"] < 1500) > 10  # the comparison covers real alarms
     np.testing.assert_allclose(m.final_theta, ref["final_theta"], atol=1e-9)
+    for name in ("theta0_hat", "k_hat", "peak_healthy_stat", "joint_motion"):
+        np.testing.assert_allclose(np.asarray(getattr(m, name)), ref[name], atol=1e-9, err_msg=name)
+    np.testing.assert_allclose(np.asarray(m.theta0_true), np.where(sc.fault > 0, ref["theta_block"], np.nan), atol=1e-12)
+    np.testing.assert_array_equal(np.asarray(m.excited), ref["excited"])
 
 
 def test_recorded_trajectory_equals_numpy_reference_with_noise():
