@@ -53,3 +53,12 @@ from .tuning import (
     surrogate_rollout,
     tune,
 )
+from .sweep import (
+    SweepSpec,
+    grid_area,
+    load_sweep,
+    merge as merge_sweep,
+    run_sweep,
+    summarize_cells,
+    zone_areas,
+)

@@ -522,8 +522,6 @@ def _parse_plot(i, p, factors, kind):
     out["y"] = ys
     if pkind == "heatmap":
         out["group"] = axis("group", True)  # the heatmap's vertical axis
-        if len(ys) != 1:
-            raise ValueError(f"{where}.y of a heatmap must be one column")
     else:
         out["group"] = axis("group", False)
     out["facet"] = axis("facet", False)
@@ -727,14 +725,15 @@ def run_chunk(spec: SweepSpec, chunk: int) -> dict:
     return finish_chunk(spec, *start_chunk(spec, chunk))
 
 
-def start_chunk(spec: SweepSpec, chunk: int):
-    """Generates and dispatches one chunk (asynchronously); see :func:`finish_chunk`."""
+def start_chunk(spec: SweepSpec, chunk: int, generated=None):
+    """Generates (unless ``generated = chunk_scenarios(spec, chunk)`` is given) and
+    dispatches one chunk; see :func:`finish_chunk`."""
     import jax.numpy as jnp
 
     from .parallel import pad_to
     from .simulate import simulate
 
-    scen, params, cols = chunk_scenarios(spec, chunk)
+    scen, params, cols = chunk_scenarios(spec, chunk) if generated is None else generated
     size = len(cols["index"])
     padded = pad_to(scen, spec.chunk_size)
     sup = None
@@ -810,8 +809,10 @@ def run_sweep(spec: SweepSpec, out, *, resume: bool = False, process_id: int = 0
     writing the last one) overlaps the device's work on the current chunk: JAX dispatch is
     asynchronous. ``pause`` sleeps after each chunk (tests of kill-and-resume only).
 
-    Returns timing: ``chunks_run``, ``chunks_skipped``, ``scenarios_run``, ``wall_s``,
-    ``wait_s`` (blocked on the devices), ``write_s``.
+    Returns timing in s: ``wall_s``; ``gen_s`` (generating scenarios on the host),
+    ``sim_s`` (dispatching and waiting for the devices: the simulation), ``write_s``
+    (columns and atomic chunk files); and ``chunks_run``, ``chunks_skipped``,
+    ``scenarios_run``. The host overhead is ``wall_s - sim_s``.
     """
     from tqdm import tqdm
 
@@ -822,7 +823,7 @@ def run_sweep(spec: SweepSpec, out, *, resume: bool = False, process_id: int = 0
     size = lambda c: chunk_rows(spec, c)[2] - chunk_rows(spec, c)[1]  # noqa: E731
     total = sum(size(c) for c in mine)
     t0 = time.perf_counter()
-    wait_s = write_s = 0.0
+    wait_s = write_s = gen_s = dispatch_s = 0.0
     run_scen = 0
     bar = tqdm(total=total, initial=total - sum(size(c) for c in todo), unit="scen", desc=spec.name, dynamic_ncols=True, disable=not progress)
     pending = None
@@ -845,7 +846,12 @@ def run_sweep(spec: SweepSpec, out, *, resume: bool = False, process_id: int = 0
 
     try:
         for c in todo:
-            handle = start_chunk(spec, c)
+            t = time.perf_counter()
+            generated = chunk_scenarios(spec, c)
+            t2 = time.perf_counter()
+            handle = start_chunk(spec, c, generated)
+            gen_s += t2 - t
+            dispatch_s += time.perf_counter() - t2
             if pending is not None:
                 finish(pending)
             pending = (c, handle)
@@ -854,7 +860,8 @@ def run_sweep(spec: SweepSpec, out, *, resume: bool = False, process_id: int = 0
     finally:
         bar.close()
     wall = time.perf_counter() - t0
-    return dict(chunks_run=len(todo), chunks_skipped=skipped, scenarios_run=run_scen, wall_s=wall, wait_s=wait_s, write_s=write_s,
+    return dict(chunks_run=len(todo), chunks_skipped=skipped, scenarios_run=run_scen, wall_s=wall, gen_s=gen_s,
+                sim_s=dispatch_s + wait_s, wait_s=wait_s, write_s=write_s,
                 process_id=process_id, num_processes=num_processes)
 
 
@@ -1352,6 +1359,8 @@ def plot_sweep(spec: SweepSpec, cells: dict, out) -> list:
                     if p["logy"]:
                         ax.set_yscale("log")
                     ax.grid(alpha=0.3)
+                    if col.endswith(("_rate", "_accuracy")) and not p["logy"]:
+                        ax.set_ylim(-0.03, 1.03)
                     if c == 0:
                         ax.set_ylabel(YLABELS.get(col, col))
                     if r == nr - 1:
@@ -1360,29 +1369,41 @@ def plot_sweep(spec: SweepSpec, cells: dict, out) -> list:
                         ax.set_title(f"{p['facet']} = {fl[fi]}", fontsize=10)
             if p["group"]:
                 axes[0, -1].legend(title=p["group"], fontsize=8, title_fontsize=8, loc="best")
-        else:  # heatmap: x horizontal, group vertical
+        else:  # heatmap: x horizontal, group vertical; one row per y column, one column per facet
             gp, gv, gl, gname, gnum = _axis_info(spec, p["group"])
-            col = p["y"][0]
-            fig, axes = plt.subplots(1, len(facets), figsize=(4.6 * len(facets) + 0.8, 4.0), squeeze=False)
-            for c, (fp_, fi) in enumerate(facets):
-                ax = axes[0, c]
-                z = np.full((len(gv), len(xv)), np.nan)
-                for gi in range(len(gv)):
-                    for xi in range(len(xv)):
-                        key = {xp: xi, gp: gi}
-                        if fp_:
-                            key[fp_] = fi
-                        z[gi, xi] = _mean_over(cells, key, col)
-                        if "target_reachable_rate" in cells and _mean_over(cells, key, "target_reachable_rate") == 0:
-                            z[gi, xi] = np.nan  # target outside zone 0: no valid target
-                im = ax.pcolormesh(np.arange(len(xv) + 1) - 0.5, np.arange(len(gv) + 1) - 0.5, z, shading="flat", cmap="viridis")
-                ax.set_xticks(np.arange(len(xv))[:: max(1, len(xv) // 8)], [xl[i] for i in range(0, len(xv), max(1, len(xv) // 8))], rotation=30)
-                ax.set_yticks(np.arange(len(gv))[:: max(1, len(gv) // 8)], [gl[i] for i in range(0, len(gv), max(1, len(gv) // 8))])
-                ax.set_xlabel(xname)
-                ax.set_ylabel(gname)
-                if fp_:
-                    ax.set_title(f"{p['facet']} = {fl[fi]}", fontsize=10)
-                fig.colorbar(im, ax=ax, label=YLABELS.get(col, col))
+            nr, nc = len(p["y"]), len(facets)
+            flat = nc == 1  # no facets: the y columns side by side
+            if flat:
+                nr, nc = 1, nr
+            fig, axes = plt.subplots(nr, nc, figsize=(4.8 * nc + 0.8, 3.6 * nr + 0.6), squeeze=False)
+            for r, col in enumerate(p["y"]):
+                for c, (fp_, fi) in enumerate(facets):
+                    ax = axes[0, r] if flat else axes[r, c]
+                    z = np.full((len(gv), len(xv)), np.nan)
+                    for gi in range(len(gv)):
+                        for xi in range(len(xv)):
+                            key = {xp: xi, gp: gi}
+                            if fp_:
+                                key[fp_] = fi
+                            z[gi, xi] = _mean_over(cells, key, col)
+                            if "target_reachable_rate" in cells and _mean_over(cells, key, "target_reachable_rate") == 0:
+                                z[gi, xi] = np.nan  # target outside zone 0: no valid target
+                    if xnum and gnum:  # numeric axes: cells centred on the grid values
+                        ex = lambda v: np.concatenate([[v[0] - (v[1] - v[0]) / 2 if len(v) > 1 else v[0] - 0.5], (v[1:] + v[:-1]) / 2, [v[-1] + (v[-1] - v[-2]) / 2 if len(v) > 1 else v[0] + 0.5]])  # noqa: E731
+                        im = ax.pcolormesh(ex(np.asarray(xv, float)), ex(np.asarray(gv, float)), z, shading="flat", cmap="viridis")
+                        if spec.factors[p["x"]].name == "target_x" and spec.factors[p["group"]].name == "target_y":
+                            ax.set_aspect("equal")
+                            ax.plot(0, 0, "k^", ms=6)
+                    else:
+                        im = ax.pcolormesh(np.arange(len(xv) + 1) - 0.5, np.arange(len(gv) + 1) - 0.5, z, shading="flat", cmap="viridis")
+                        step_x, step_g = max(1, len(xv) // 8), max(1, len(gv) // 8)
+                        ax.set_xticks(np.arange(len(xv))[::step_x], xl[::step_x], rotation=30)
+                        ax.set_yticks(np.arange(len(gv))[::step_g], gl[::step_g])
+                    ax.set_xlabel(xname)
+                    ax.set_ylabel(gname)
+                    if fp_:
+                        ax.set_title(f"{p['facet']} = {fl[fi]}", fontsize=10)
+                    fig.colorbar(im, ax=ax, label=YLABELS.get(col, col))
         fig.suptitle(p["title"] or f"{spec.name}: {spec.n_scenarios} scenarios, {spec.samples} per cell", fontsize=11)
         paths.append(_save_fig(fig, Path(out) / p["file"]))
     return paths
@@ -1424,5 +1445,12 @@ def _plot_reach_map(spec, m, p, out) -> Path:
         ax.set_aspect("equal")
         ax.plot(0, 0, "k^", ms=6)
     fig.suptitle(p.get("title") or f"KINEMATIC PREDICTION (exact is_reachable / nearest_reachable, not simulated): J{m['joint']} blocked at "
-                 f"{np.degrees(m['angle']):.1f} deg; the simulated map waits for the supervisor (issue 4)", fontsize=10)
+                 f"{np.degrees(m['angle']):.1f} deg ({m['angle']:g} rad); simulated: sweeps/supervisor_map.toml", fontsize=10)
+    inside = np.argwhere(m["category"] > 0)
+    if inside.size:
+        (r0, c0), (r1, c1) = inside.min(0), inside.max(0)
+        pad = 2 * (m["x"][1] - m["x"][0])
+        for ax in axes:
+            ax.set_xlim(m["x"][c0] - pad, m["x"][c1] + pad)
+            ax.set_ylim(min(m["y"][r0] - pad, -pad), m["y"][r1] + pad)
     return _save_fig(fig, Path(out) / p["file"])
