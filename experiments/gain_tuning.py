@@ -30,7 +30,8 @@ OUT = Path(__file__).resolve().parent / "results" / "gain_tuning"
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--iterations", type=int, default=100)
+    ap.add_argument("--iterations", type=int, default=160)
+    ap.add_argument("--speed-ratio", type=float, default=1.0, help="0: only rho <= 0.999 (no faster-than-plant bound), for gradient and baselines alike")
     ap.add_argument("--batch-size", type=int, default=512)
     ap.add_argument("--search-batch", type=int, default=1024)
     ap.add_argument("--heldout", type=int, default=4096)
@@ -48,24 +49,24 @@ def main() -> None:
     from jaxfdi import io, report, tuning
 
     base = jaxfdi.default_params()
-    bound = tuning.default_radius(base)
+    bound = tuning.default_radius(base, speed_ratio=a.speed_ratio)
 
     # 1. gradient tuning
-    result = tuning.tune(base, iterations=a.iterations, batch_size=a.batch_size, n_steps=a.steps, seed=0)
+    result = tuning.tune(base, iterations=a.iterations, batch_size=a.batch_size, n_steps=a.steps, seed=0, speed_ratio=a.speed_ratio)
     budget = result.seconds
     print(f"gradient tuning: {len(result.history)} iterations in {budget:.1f} s")
     io.save_params(a.out / "tuned_params.json", result.params, history=result.history, spectral_radius=result.spectral_radius, seconds=budget)
 
     # 2. baselines at the same wall clock, on one fixed search batch (1/8 fault-free)
     search_batch = jaxfdi.sample_scenarios(a.search_batch, seed=777)
-    rnd = tuning.search(tuning.random_candidates(seed=1), base, search_batch, n_steps=a.steps, budget=budget, desc="random search")
+    rnd = tuning.search(tuning.random_candidates(seed=1), base, search_batch, n_steps=a.steps, budget=budget, radius=bound, desc="random search")
     t_eval = rnd["seconds"] / max(rnd["evaluated"], 1)
     n = 2
-    while n < 12 and tuning.n_stable(tuning.grid_candidates(n + 1), base) * t_eval <= budget:
+    while n < 16 and tuning.n_feasible(tuning.grid_candidates(n + 1), base, bound) * t_eval <= budget:
         n += 1
-    grid = tuning.search(tuning.grid_candidates(n), base, search_batch, n_steps=a.steps, budget=budget, desc=f"grid search {n}^3")
-    print(f"random search: {rnd['evaluated']} candidates in {rnd['seconds']:.1f} s, best score {rnd['score']:.1f} ms")
-    print(f"grid search: {n}^3 grid, {grid['evaluated']} stable candidates in {grid['seconds']:.1f} s, best score {grid['score']:.1f} ms")
+    grid = tuning.search(tuning.grid_candidates(n), base, search_batch, n_steps=a.steps, budget=budget, radius=bound, desc=f"grid search {n}^3")
+    print(f"random search: {rnd['evaluated']} feasible candidates ({rnd['skipped']} skipped) in {rnd['seconds']:.1f} s, best score {rnd['score']:.1f} ms")
+    print(f"grid search: {n}^3 grid, {grid['evaluated']} feasible candidates in {grid['seconds']:.1f} s, best score {grid['score']:.1f} ms")
 
     # 3. held-out evaluation with hard thresholds
     faulty, free = tuning.evaluation_batches(a.heldout, a.heldout, seed=12345)
@@ -98,8 +99,8 @@ def main() -> None:
     gains = "\n".join(f"{name}: K_R {np.round(s['k_r'], 2).tolist()}, K_I {np.round(s['k_i'], 1).tolist()}, h {np.round(s['threshold'], 3).tolist()}, "
                       f"rho {np.round(s['spectral_radius'], 5).tolist()}" for name, s in rows.items())
     header = (f"held-out: {a.heldout} faulty runs (7 fault matrices) + {a.heldout} noisy fault-free runs, {a.steps} steps; "
-              f"budget {budget:.0f} s each (gradient {len(result.history)} it x {a.batch_size}; random {rnd['evaluated']}; grid {n}^3 -> {grid['evaluated']} stable)\n"
-              f"observer radius bound (min(0.999, plant PI loop)) {np.round(bound, 5).tolist()}\n")
+              f"budget {budget:.0f} s each (gradient {len(result.history)} it x {a.batch_size}; random {rnd['evaluated']}; grid {n}^3 -> {grid['evaluated']} feasible)\n"
+              f"observer radius bound for all four (min(0.999, plant PI loop ** speed_ratio), speed_ratio {a.speed_ratio:g}) {np.round(bound, 5).tolist()}\n")
     text = header + "\n" + table + "\n\n" + gains + "\n"
     print("\n" + text)
     io.save_text(a.out / "table.txt", text)

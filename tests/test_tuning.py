@@ -242,3 +242,15 @@ def test_tune_api_rejects_bad_input():
         tuning.tune(tuning.with_gains(PARAMS, 20.0, 500.0, 0.6))  # K_I > K_R / tau on joint 1
     with pytest.raises(ValueError, match="temperature"):
         tuning.tune(temperature=(0.1, 0.0))
+
+
+def test_loop_radii_and_search_respect_the_bound():
+    k_r = np.array([[20.0, 20.0, 20.0], [100.0, 300.0, 2000.0]])
+    k_i = np.array([[200.0, 100.0, 420.0], [600.0, 3000.0, 20000.0]])
+    for kr, ki, rho in zip(k_r, k_i, tuning.loop_radii(PARAMS, k_r, k_i)):
+        np.testing.assert_allclose(rho, jaxfdi.spectral_radius(tuning.with_gains(PARAMS, kr, ki, 0.6).observer, PARAMS.dt), rtol=1e-10)
+    # the default gains break the faster-than-plant bound on joint 1: skipped, nothing simulated
+    out = tuning.search([(20.0, 200.0, 0.6)], PARAMS, BATCH, n_steps=N_STEPS, progress=False)
+    assert out["evaluated"] == 0 and out["skipped"] == 1 and out["params"] is None
+    cands = tuning.grid_candidates(4)
+    assert len(cands) == 64 and 0 < tuning.n_feasible(cands, PARAMS) < 64

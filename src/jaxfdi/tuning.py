@@ -511,21 +511,28 @@ def hard_score(metrics, n_steps: int, dt: float) -> float:
     return float(delay[detectable].mean()) if detectable.any() else float("inf")
 
 
-def search(candidates, base: SimParams, scenarios: Scenario, *, n_steps: int = 3000, budget: float | None = None, progress: bool = True, desc: str = "search", arm: Arm | None = None) -> dict:
+def search(candidates, base: SimParams, scenarios: Scenario, *, n_steps: int = 3000, budget: float | None = None, radius=None, progress: bool = True, desc: str = "search", arm: Arm | None = None) -> dict:
     """Evaluates ``candidates`` (an iterable of ``(k_r, k_i, threshold)``) with the hard
-    simulator on ``scenarios`` until the iterable or the wall-clock ``budget`` (s) runs out;
-    unstable observer loops are skipped without simulating. Returns ``dict(params, score,
-    evaluated, seconds, history)`` for the best ``hard_score``."""
+    simulator on ``scenarios`` until the iterable or the wall-clock ``budget`` (s) runs out.
+
+    Candidates whose observer loop breaks the same bound as the gradient tuner
+    (spectral radius ``>= radius``, (J,) or (); default ``default_radius(base)``: stable with
+    margin and faster than the plant's PI loop) are skipped without simulating. Returns
+    ``dict(params, score, evaluated, skipped, seconds, history)`` for the best ``hard_score``."""
     from tqdm import tqdm
 
     from .simulate import simulate
 
-    best, best_score, history = None, float("inf"), []
+    radius = default_radius(base) if radius is None else np.asarray(radius, np.float64)
+    best, best_score, history, skipped = None, float("inf"), [], 0
     start = time.perf_counter()
     with tqdm(desc=desc, dynamic_ncols=True, disable=not progress) as bar:
         for k_r, k_i, h in candidates:
             p = with_gains(base, k_r, k_i, h)
-            if np.any(np.asarray(spectral_radius(p.observer, p.dt)) >= 0.999):
+            if np.any(loop_radii(base, p.observer.k_r, p.observer.k_i) >= radius):
+                skipped += 1
+                if budget is not None and time.perf_counter() - start >= budget:
+                    break
                 continue
             metrics = jax.device_get(simulate(scenarios, arm=arm, params=p, n_steps=n_steps))
             score = hard_score(metrics, n_steps, float(base.dt))
@@ -536,26 +543,50 @@ def search(candidates, base: SimParams, scenarios: Scenario, *, n_steps: int = 3
             bar.set_postfix(best=f"{best_score:.4g}ms")
             if budget is not None and time.perf_counter() - start >= budget:
                 break
-    return dict(params=best, score=best_score, evaluated=len(history), seconds=time.perf_counter() - start, history=history)
+    return dict(params=best, score=best_score, evaluated=len(history), skipped=skipped, seconds=time.perf_counter() - start, history=history)
 
 
-def random_candidates(seed: int, n_joints: int = 3, k_r=(5.0, 2000.0), k_i=(20.0, 1e5), threshold=(0.1, 2.0)):
-    """Endless log-uniform per-joint candidates ``(k_r (J,), k_i (J,), h (J,))``."""
+def random_candidates(seed: int, n_joints: int = 3, k_r=(5.0, 2000.0), ratio=(2.0, 40.0), threshold=(0.1, 2.0)):
+    """Endless log-uniform per-joint candidates ``(k_r (J,), k_i (J,), h (J,))``, with
+    ``k_i = ratio * k_r`` (``ratio`` in 1/s: where the loop's slowest mode sits)."""
     rng = np.random.default_rng(seed)
     lu = lambda r: np.exp(rng.uniform(np.log(r[0]), np.log(r[1]), n_joints))  # noqa: E731
     while True:
-        yield lu(k_r), lu(k_i), lu(threshold)
+        k = lu(k_r)
+        yield k, k * lu(ratio), lu(threshold)
 
 
-def grid_candidates(n_per_axis: int, k_r=(5.0, 2000.0), k_i=(20.0, 1e5), threshold=(0.1, 2.0)):
-    """A log-spaced ``n^3`` grid of gains shared by all joints, ``(k_r, k_i, h)`` scalars."""
-    axes = [np.geomspace(lo, hi, n_per_axis) for lo, hi in (k_r, k_i, threshold)]
-    return [(a, b, c) for a in axes[0] for b in axes[1] for c in axes[2]]
+def grid_candidates(n_per_axis: int, k_r=(5.0, 2000.0), ratio=(2.0, 40.0), threshold=(0.1, 2.0)):
+    """A log-spaced ``n^3`` grid ``(k_r, k_i = ratio k_r, h)``, scalars shared by all joints."""
+    axes = [np.geomspace(lo, hi, n_per_axis) for lo, hi in (k_r, ratio, threshold)]
+    return [(a, a * b, c) for a in axes[0] for b in axes[1] for c in axes[2]]
 
 
-def n_stable(candidates, base: SimParams, rho_max: float = 0.999) -> int:
-    """How many of ``candidates`` have a stable observer loop (``rho < rho_max``)."""
-    return sum(bool(np.all(np.asarray(spectral_radius(with_gains(base, *c).observer, base.dt)) < rho_max)) for c in candidates)
+def loop_radii(base: SimParams, k_r, k_i) -> np.ndarray:
+    """Spectral radii of the observer loop (``observer.loop_matrix``) for many gain sets at
+    once, on the host: ``k_r, k_i (..., J)`` -> (..., J)."""
+    a = np.asarray(base.observer.model.a, np.float64)
+    b = np.asarray(base.observer.model.b, np.float64)
+    k_r = np.asarray(k_r, np.float64)[..., None]
+    k_i = np.asarray(k_i, np.float64)[..., None]
+    n = a.shape[-1]
+    shape = np.broadcast_shapes(k_r.shape[:-1], a.shape[:-2])
+    m = np.zeros(shape + (n + 1, n + 1))
+    m[..., :n, :n] = a
+    m[..., :n, 0] -= b * k_r
+    m[..., :n, n] = b * k_i
+    m[..., n, 0] = -float(base.dt)
+    m[..., n, n] = 1.0
+    return np.abs(np.linalg.eigvals(m)).max(-1)
+
+
+def n_feasible(candidates, base: SimParams, radius=None) -> int:
+    """How many of ``candidates`` satisfy the observer-loop bound of ``search``."""
+    radius = default_radius(base) if radius is None else np.asarray(radius, np.float64)
+    j = np.shape(base.observer.k_r)
+    k_r = np.stack([np.broadcast_to(c[0], j) for c in candidates])
+    k_i = np.stack([np.broadcast_to(c[1], j) for c in candidates])
+    return int(np.all(loop_radii(base, k_r, k_i) < radius, -1).sum())
 
 
 __all__ = [
@@ -572,7 +603,8 @@ __all__ = [
     "hard_score",
     "hard_statistics",
     "make_settings",
-    "n_stable",
+    "loop_radii",
+    "n_feasible",
     "objective",
     "objective_terms",
     "random_candidates",
