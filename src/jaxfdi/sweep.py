@@ -896,6 +896,11 @@ def wait_for_chunks(spec, out, timeout: float, poll: float = 1.0) -> None:
 
 def load_results(spec: SweepSpec, out) -> dict:
     """Concatenates every chunk file (in chunk order = scenario order): per-scenario columns."""
+    mpath = Path(out) / "manifest.json"
+    if not mpath.exists():
+        raise ValueError(f"{out} holds no sweep (no manifest.json)")
+    if json.loads(mpath.read_text()).get("config_hash") != spec.config_hash:
+        raise ValueError(f"{out} holds a different sweep than this config (config hash differs); pick the matching --out")
     missing = missing_chunks(spec, out)
     if missing:
         raise ValueError(f"{len(missing)} of {spec.n_chunks} chunks are missing in {out}/chunks (first: {missing[0]}); run with --resume to finish them")
@@ -1338,10 +1343,13 @@ def plot_sweep(spec: SweepSpec, cells: dict, out) -> list:
                 gp, _, gl, gname, _ = _axis_info(spec, p["group"])
                 groups = [(gp, i, gl[i]) for i in range(len(gl))]
             nr, nc = len(p["y"]), len(facets)
-            fig, axes = plt.subplots(nr, nc, figsize=(4.2 * nc + 1.0, 3.0 * nr + 0.6), squeeze=False, sharex=True)
+            flat = nc == 1  # no facets: the y columns side by side
+            if flat:
+                nr, nc = 1, nr
+            fig, axes = plt.subplots(nr, nc, figsize=(4.2 * nc + 1.0, 3.2 * nr + 0.8), squeeze=False, sharex=True)
             for r, col in enumerate(p["y"]):
                 for c, (fp_, fi) in enumerate(facets):
-                    ax = axes[r, c]
+                    ax = axes[0, r] if flat else axes[r, c]
                     for gp_, gi, glabel in groups:
                         ys = []
                         for xi in range(len(xv)):
@@ -1361,14 +1369,14 @@ def plot_sweep(spec: SweepSpec, cells: dict, out) -> list:
                     ax.grid(alpha=0.3)
                     if col.endswith(("_rate", "_accuracy")) and not p["logy"]:
                         ax.set_ylim(-0.03, 1.03)
-                    if c == 0:
+                    if c == 0 or flat:
                         ax.set_ylabel(YLABELS.get(col, col))
-                    if r == nr - 1:
+                    if flat or r == nr - 1:
                         ax.set_xlabel(xname)
                     if r == 0 and fp_:
                         ax.set_title(f"{p['facet']} = {fl[fi]}", fontsize=10)
             if p["group"]:
-                axes[0, -1].legend(title=p["group"], fontsize=8, title_fontsize=8, loc="best")
+                axes[0, 0].legend(title=p["group"], fontsize=8, title_fontsize=8, loc="best")
         else:  # heatmap: x horizontal, group vertical; one row per y column, one column per facet
             gp, gv, gl, gname, gnum = _axis_info(spec, p["group"])
             nr, nc = len(p["y"]), len(facets)
