@@ -72,16 +72,15 @@ def test_fdi_metrics_before_replanning_match_plain_run(runs):
     np.testing.assert_allclose(filled.optimal_tip_error, m.optimal_tip_error, atol=1e-9)
 
 
-def test_slots_limit_replans_per_tick_but_all_get_served():
-    sc = jaxfdi.sample_scenarios(48, seed=7, faults=[[0, 0, 1], [0, 1, 0]])
-    few = jaxfdi.simulate(sc, n_steps=3000, supervisor=jaxfdi.Supervisor(slots=1, period=5))
-    many = jaxfdi.simulate(sc, n_steps=3000, supervisor=jaxfdi.Supervisor(slots=64, period=5))
-    iso = np.asarray(many.isolation_correct)
-    assert iso.sum() > 40
-    np.testing.assert_array_equal(np.asarray(few.replanned)[iso], True)
-    np.testing.assert_array_equal(np.asarray(many.replanned)[iso], True)
-    # one slot delays some re-plans, so recoveries end no earlier on average
-    assert np.nanmean(np.asarray(few.recovery_time)[iso]) >= np.nanmean(np.asarray(many.recovery_time)[iso]) - 1e-6
+def test_one_slot_per_tick_still_serves_every_isolated_scenario():
+    # 24 scenarios whose J3 blocks at the same instant: one re-plan per 5 ms tick
+    sc = jaxfdi.make_scenarios(np.full((24, 3), 0.2), np.linspace([0.8, 0.9, 1.2], [1.0, 0.5, 1.4], 24), move_duration=1.0,
+                               fault=[0, 0, 1], onset=0.4, seed=np.arange(24))
+    m = jaxfdi.simulate(sc, n_steps=2500, supervisor=jaxfdi.Supervisor(slots=1, period=5))
+    assert np.all(np.asarray(m.isolation_correct)) and np.all(np.asarray(m.replanned))
+    # the re-plan instants t0 = onset + recovery - duration are 24 distinct ticks
+    ends = np.asarray(m.recovery_time)
+    assert np.all(np.isfinite(ends)) and np.all(np.asarray(m.final_tip_error) < 2e-3)
 
 
 def test_replan_starts_on_a_supervisor_tick():

@@ -443,7 +443,9 @@ def run_batch(arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, re
     """Runs a validated (B, ...) batch, sharded over ``devices`` (default: all local ones).
 
     The batch is padded to a multiple of the device count and the padding dropped again,
-    so results do not depend on how many devices there are.
+    so results do not depend on how many devices there are (events, times and angles bitwise;
+    float32 running sums such as ``k_hat`` to the last bits, as XLA vectorises other row counts
+    differently).
     """
     devices = jax.local_devices() if devices is None else devices
     scen = dataclasses.replace(scenarios, seed=np.asarray(scenarios.seed).astype(np.uint32))
