@@ -278,98 +278,19 @@ def _group_chain(lengths, lo, hi, blocked, theta0, ref, tol, interior, combos, f
     return th, valid, jnp.broadcast_to(p, shape), jnp.broadcast_to(phi, shape), jnp.broadcast_to(w, shape)
 
 
-# ----------------------------------------------------------------------------- fast real math
-# The cores below work on real (x, y) pairs, not complex numbers, and every transcendental
-# is applied once to a stacked array (a candidate or row axis), so the traced graph is small
-# and compiles fast. XLA's CPU cos/sin/atan2/acos are scalar library calls (about 15 ns for
-# cos, 60 ns for atan2 in float32); in float32 the ones here are polynomials made of
-# vectorised multiply-adds (a few ulp), in float64 XLA's own (full precision) are used.
-
-
-def _fit_atan_poly(deg=6):
-    """Coefficients of P with atan(t) = t + t u P(u), u = t^2, on [0, tan(pi/8)] (float32 use)."""
-    t = np.tan(np.pi / 8) * np.sin(np.linspace(1e-4, np.pi / 2, 4000)) ** 1
-    u = t * t
-    g = (np.arctan(t) / t - 1) / u
-    return tuple(float(c) for c in np.polyfit(u, g, deg))  # highest power first
-
-
-_ATAN_P = _fit_atan_poly()
-_TAN_PI_8 = float(np.tan(np.pi / 8))
-_PIO2_HI = 1.5703125  # exact in 8 bits: k * _PIO2_HI is exact for |k| < 2**16
-_PIO2_LO = float(np.pi / 2 - 1.5703125)
-
-
-def _horner(coeffs, x):
-    acc = jnp.full_like(x, coeffs[0])
-    for c in coeffs[1:]:
-        acc = acc * x + c
-    return acc
-
-
-@jax.custom_jvp
-def _atan2_f32(y, x):
-    ax, ay = jnp.abs(x), jnp.abs(y)
-    mx, mn = jnp.maximum(ax, ay), jnp.minimum(ax, ay)
-    t = mn / jnp.where(mx > 0, mx, 1.0)
-    big = t > _TAN_PI_8
-    t = jnp.where(big, (t - 1.0) / (t + 1.0), t)
-    u = t * t
-    a = t + t * u * _horner(_ATAN_P, u)
-    a = jnp.where(big, a + np.float32(np.pi / 4), a)
-    a = jnp.where(ay > ax, np.float32(np.pi / 2) - a, a)
-    a = jnp.where(x < 0, np.float32(np.pi) - a, a)
-    return jnp.where(y < 0, -a, a)
-
-
-@_atan2_f32.defjvp
-def _atan2_f32_jvp(primals, tangents):
-    y, x = primals
-    dy, dx = tangents
-    r2 = x * x + y * y
-    r2 = jnp.where(r2 > 0, r2, 1.0)
-    return _atan2_f32(y, x), (x * dy - y * dx) / r2
-
-
-_SIN_C = (1 / 362880, -1 / 5040, 1 / 120, -1 / 6)
-_COS_C = (-1 / 3628800, 1 / 40320, -1 / 720, 1 / 24, -1 / 2)
-
-
-@jax.custom_jvp
-def _sincos_f32(t):
-    k = jnp.round(t * np.float32(2 / np.pi))
-    r = (t - k * np.float32(_PIO2_HI)) - k * np.float32(_PIO2_LO)
-    r2 = r * r
-    s = r + r * r2 * _horner(_SIN_C, r2)
-    c = 1.0 + r2 * _horner(_COS_C, r2)
-    q = k.astype(jnp.int32) & 3
-    sin = jnp.where(q == 0, s, jnp.where(q == 1, c, jnp.where(q == 2, -s, -c)))
-    cos = jnp.where(q == 0, c, jnp.where(q == 1, -s, jnp.where(q == 2, -c, s)))
-    return cos, sin
-
-
-@_sincos_f32.defjvp
-def _sincos_f32_jvp(primals, tangents):
-    (t,), (dt,) = primals, tangents
-    c, s = _sincos_f32(t)
-    return (c, s), (-s * dt, c * dt)
-
-
-def _fast(x):
-    return jnp.asarray(x).dtype == jnp.float32
+# ----------------------------------------------------------------------------- real (x, y) math
+# The cores below work on real (x, y) pairs, not complex numbers, and apply each
+# transcendental once to a stacked array (a candidate or row axis): a small traced graph
+# that compiles fast. (XLA's CPU atan2 is a scalar call of about 60 ns, cos/sin 15 ns;
+# polynomial replacements measured at most 10% faster in place and compiled 30% slower.)
 
 
 def _vcis(t):
     """(cos t, sin t)."""
-    t = jnp.asarray(t)
-    if _fast(t):
-        return _sincos_f32(t)
     return jnp.cos(t), jnp.sin(t)
 
 
 def _atan2(y, x):
-    if _fast(x):
-        return _atan2_f32(y, x)
     return jnp.arctan2(y, x)
 
 
@@ -422,14 +343,9 @@ def _vsafe_unit(a):
 
 
 def _vsafe_arccos(x):
-    """arccos with finite gradients; float32 via the fast atan2 of (sqrt(1 - x^2), x)."""
+    """arccos with finite gradients (double where)."""
     inside = jnp.abs(x) < 1
-    xi = jnp.where(inside, x, 0.0)
-    if _fast(x):
-        val = _atan2(jnp.sqrt((1.0 - xi) * (1.0 + xi)), xi)
-    else:
-        val = jnp.arccos(xi)
-    return jnp.where(inside, val, jnp.where(x > 0, 0.0, np.pi))
+    return jnp.where(inside, jnp.arccos(jnp.where(inside, x, 0.0)), jnp.where(x > 0, 0.0, np.pi))
 
 
 def _vtip(lengths, theta):
@@ -550,7 +466,17 @@ def _nearest_candidates(lengths, lo, hi, blocked, theta0, P, ref, tol):
     sx = jnp.stack([jnp.where(sel[j], src1[0], g["src"][j][0]) for j in range(n)], -1)
     sy = jnp.stack([jnp.where(sel[j], src1[1], g["src"][j][1]) for j in range(n)], -1)
     off = jnp.stack([jnp.where(sel[j], -g["phi"], g["off"][j]) for j in range(n)], -1)
-    ang = _vsafe_arg((sx, sy)) + off  # (C, n): one atan2 over the stacked table
+    # one atan2 over the interior entries only (about half the table): compacted and put
+    # back with constant 0/1 matrices (exact, and a matmul rather than a gather)
+    C = st.shape[0]
+    flat = np.flatnonzero(interior.reshape(-1))
+    sel_m = np.zeros((C * n, flat.size))
+    sel_m[flat, np.arange(flat.size)] = 1.0
+    sel_m = jnp.asarray(sel_m, lo.dtype)
+    hp = jax.lax.Precision.HIGHEST
+    cx = jnp.matmul(sx.reshape(-1), sel_m, precision=hp)
+    cy = jnp.matmul(sy.reshape(-1), sel_m, precision=hp)
+    ang = jnp.matmul(sel_m, _vsafe_arg((cx, cy)), precision=hp).reshape(C, n) + off
     ang, ok = _wrap(ang, lo, hi, ref, tol)
     th = jnp.where(interior, ang, g["th_fixed"])
     valid = jnp.all(jnp.where(interior, ok & ~blocked, (st == 0) | ~blocked), axis=-1)
