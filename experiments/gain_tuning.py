@@ -37,6 +37,7 @@ def main() -> None:
     ap.add_argument("--heldout", type=int, default=4096)
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--reuse", action="store_true", help="reuse tuned_params.json of an earlier run (its wall time stays the budget) and rerun the rest")
     a = ap.parse_args()
     jaxfdi.configure_cpu()
     import jax
@@ -52,17 +53,22 @@ def main() -> None:
     bound = tuning.default_radius(base, speed_ratio=a.speed_ratio)
 
     # 1. gradient tuning
-    result = tuning.tune(base, iterations=a.iterations, batch_size=a.batch_size, n_steps=a.steps, seed=0, speed_ratio=a.speed_ratio)
+    if a.reuse:
+        saved = json.loads((a.out / "tuned_params.json").read_text())
+        p = io.load_params(a.out / "tuned_params.json")
+        result = tuning.TuneResult(params=p, history=saved["history"], seconds=saved["seconds"], spectral_radius=np.asarray(saved["spectral_radius"]))
+    else:
+        result = tuning.tune(base, iterations=a.iterations, batch_size=a.batch_size, n_steps=a.steps, seed=0, speed_ratio=a.speed_ratio)
+        io.save_params(a.out / "tuned_params.json", result.params, history=result.history, spectral_radius=result.spectral_radius, seconds=result.seconds)
     budget = result.seconds
     print(f"gradient tuning: {len(result.history)} iterations in {budget:.1f} s")
-    io.save_params(a.out / "tuned_params.json", result.params, history=result.history, spectral_radius=result.spectral_radius, seconds=budget)
 
     # 2. baselines at the same wall clock, on one fixed search batch (1/8 fault-free)
     search_batch = jaxfdi.sample_scenarios(a.search_batch, seed=777)
     rnd = tuning.search(tuning.random_candidates(seed=1), base, search_batch, n_steps=a.steps, budget=budget, radius=bound, desc="random search")
     t_eval = rnd["seconds"] / max(rnd["evaluated"], 1)
     n = 2
-    while n < 16 and tuning.n_feasible(tuning.grid_candidates(n + 1), base, bound) * t_eval <= budget:
+    while n < 48 and tuning.n_feasible(tuning.grid_candidates(n + 1), base, bound) * t_eval <= budget:
         n += 1
     grid = tuning.search(tuning.grid_candidates(n), base, search_batch, n_steps=a.steps, budget=budget, radius=bound, desc=f"grid search {n}^3")
     print(f"random search: {rnd['evaluated']} feasible candidates ({rnd['skipped']} skipped) in {rnd['seconds']:.1f} s, best score {rnd['score']:.1f} ms")

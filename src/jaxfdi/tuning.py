@@ -368,7 +368,8 @@ def tune(
       dtype: float32 (default, fast) or float64.
       progress: show a tqdm bar with the current objective.
     Returns:
-      ``TuneResult``; ``params`` is the last iterate (float64 numpy leaves).
+      ``TuneResult``; ``params`` (float64 numpy leaves) is the last iterate, or, if that
+      breaks the loop bound, the latest iterate that keeps it.
     """
     import optax
     from tqdm import tqdm
@@ -443,6 +444,14 @@ def tune(
     finally:
         bar.close()
     final = {k: np.exp(np.asarray(v, np.float64)) for k, v in log_params.items()}
+    # the last iterate, unless it breaks the loop bound (the penalty is soft): then the
+    # latest iterate that keeps it (at worst the start, when the start is inside it)
+    feasible = lambda g: bool(np.all(loop_radii(base, g["k_r"], g["k_i"]) < np.asarray(settings.radius)))  # noqa: E731
+    if not feasible(final):
+        for rec in reversed(history):
+            if feasible({k: np.asarray(rec[k]) for k in TRAINABLE}):
+                final = {k: np.asarray(rec[k], np.float64) for k in TRAINABLE}
+                break
     params = with_gains(base, final["k_r"], final["k_i"], final["threshold"])
     rho = np.asarray(spectral_radius(params.observer, params.dt))
     return TuneResult(params=params, history=history, seconds=time.perf_counter() - start, spectral_radius=rho)
