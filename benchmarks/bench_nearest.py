@@ -1,5 +1,9 @@
 """Exact nearest_reachable (jit, float32, traced mixed fault matrices) vs bounded least-squares IK.
 
+The exact method runs on every core: ``jaxfdi.configure_cpu()`` splits the CPU into one
+device per core, the targets are sharded over them (``shard_map``) and each device walks its
+share in chunks (``lax.map``).
+
 The least-squares baseline is what ikpy does: ``scipy.optimize.least_squares`` on the tip
 residual with the joint limits as bounds (trf), one target at a time from the middle of the
 limits. It runs on a subsample; its distance is measured from FK of its answer and compared
@@ -17,12 +21,18 @@ import platform
 import time
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
-import numpy as np
-from scipy.optimize import least_squares
+import jaxfdi
 
-from jaxfdi import Arm, Lock, nearest_reachable
+jaxfdi.configure_cpu()  # one device per core, before JAX starts
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from jax.sharding import PartitionSpec  # noqa: E402
+from scipy.optimize import least_squares  # noqa: E402
+
+from jaxfdi import Arm, Lock, nearest_reachable  # noqa: E402
+from jaxfdi.parallel import SCENARIO_AXIS, scenario_mesh, shard_scenarios  # noqa: E402
 
 
 def main() -> None:
@@ -37,13 +47,14 @@ def main() -> None:
     arm = Arm()
     lo, hi, lengths = np.asarray(arm.lower), np.asarray(arm.upper), np.asarray(arm.lengths)
     rng = np.random.default_rng(args.seed)
-    n = (args.n // args.chunk) * args.chunk
+    mesh = scenario_mesh()
+    n_dev = mesh.devices.size
+    n = (args.n // (args.chunk * n_dev)) * args.chunk * n_dev
     masks = rng.integers(0, 2, (n, 3)).astype(bool)  # all 8 fault matrices, mixed
     theta0 = rng.uniform(lo, hi, (n, 3)).astype(np.float32)
     targets = rng.uniform([-1.5, -1.0], [2.6, 2.6], (n, 2)).astype(np.float32)
 
-    @jax.jit
-    def exact(m, t0, p):
+    def local(m, t0, p):
         def chunk(x):
             r = nearest_reachable(arm, Lock(x[0], x[1]), x[2])
             return r.distance, r.reachable, r.theta
@@ -52,7 +63,9 @@ def main() -> None:
         d, reach, th = jax.lax.map(chunk, (shape(m, 3), shape(t0, 3), shape(p, 2)))
         return d.reshape(-1), reach.reshape(-1), th.reshape(-1, 3)
 
-    dm, dt0, dp = jnp.asarray(masks), jnp.asarray(theta0), jnp.asarray(targets)
+    spec = PartitionSpec(SCENARIO_AXIS)
+    exact = jax.jit(jax.shard_map(local, mesh=mesh, in_specs=(spec, spec, spec), out_specs=spec, check_vma=False))
+    dm, dt0, dp = shard_scenarios((jnp.asarray(masks), jnp.asarray(theta0), jnp.asarray(targets)), mesh)
     t = time.perf_counter()
     jax.block_until_ready(exact(dm, dt0, dp))
     compile_s = time.perf_counter() - t
@@ -100,7 +113,7 @@ def main() -> None:
     worse = ls_d - d64
     out = {
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "jax": jax.__version__,
-                    "device": str(jax.devices()[0])},
+                    "device": str(jax.devices()[0]), "n_devices": int(n_dev)},
         "n_exact": n,
         "chunk": args.chunk,
         "exact_compile_s": compile_s,
@@ -122,7 +135,7 @@ def main() -> None:
     Path(args.out).write_text(json.dumps(out, indent=2))
     rows = [
         ("method", "targets", "seconds", "targets/s"),
-        ("exact nearest_reachable (jit, f32)", f"{n}", f"{exact_s:.3f}", f"{exact_rate:,.0f}"),
+        (f"exact nearest_reachable (jit, f32, {n_dev} devices)", f"{n}", f"{exact_s:.3f}", f"{exact_rate:,.0f}"),
         ("scipy least_squares trf + bounds", f"{len(idx)}", f"{ls_s:.3f}", f"{ls_rate:,.0f}"),
     ]
     w = [max(len(r[i]) for r in rows) for i in range(4)]
