@@ -33,7 +33,7 @@ def register(sub) -> None:
         description=(
             "Minimises a smooth surrogate of the expected isolation delay plus a false-alarm hazard and a "
             "stability/speed penalty on the observer loop, with Adam on fresh minibatches of scenarios "
-            "(5 %% mismatch, encoder noise), then checks the result with hard thresholds on a held-out batch "
+            "(5 % mismatch, encoder noise), then checks the result with hard thresholds on a held-out batch "
             "and writes a params file for `jaxfdi demo --params` and jaxfdi.io.load_params."
         ),
     )
