@@ -278,231 +278,58 @@ def _group_chain(lengths, lo, hi, blocked, theta0, ref, tol, interior, combos, f
     return th, valid, jnp.broadcast_to(p, shape), jnp.broadcast_to(phi, shape), jnp.broadcast_to(w, shape)
 
 
-# ----------------------------------------------------------------------------- real (x, y) math
-# The cores below work on real (x, y) pairs, not complex numbers, and apply each
-# transcendental once to a stacked array (a candidate or row axis): a small traced graph
-# that compiles fast. (XLA's CPU atan2 is a scalar call of about 60 ns, cos/sin 15 ns;
-# polynomial replacements measured at most 10% faster in place and compiled 30% slower.)
-
-
-def _vcis(t):
-    """(cos t, sin t)."""
-    return jnp.cos(t), jnp.sin(t)
-
-
-def _atan2(y, x):
-    return jnp.arctan2(y, x)
-
-
-def _vmul(a, b):
-    return a[0] * b[0] - a[1] * b[1], a[0] * b[1] + a[1] * b[0]
-
-
-def _vmulc(a, b):
-    """a * conj(b)."""
-    return a[0] * b[0] + a[1] * b[1], a[1] * b[0] - a[0] * b[1]
-
-
-def _vadd(a, b):
-    return a[0] + b[0], a[1] + b[1]
-
-
-def _vsub(a, b):
-    return a[0] - b[0], a[1] - b[1]
-
-
-def _vscale(s, a):
-    return s * a[0], s * a[1]
-
-
-def _vwhere(c, a, b):
-    return jnp.where(c, a[0], b[0]), jnp.where(c, a[1], b[1])
-
-
-def _vabs2(a):
-    return a[0] * a[0] + a[1] * a[1]
-
-
-def _vsafe_abs(a):
-    r2 = _vabs2(a)
-    ok = r2 > 0
-    return jnp.where(ok, jnp.sqrt(jnp.where(ok, r2, 1.0)), 0.0)
-
-
-def _vsafe_arg(a):
-    x, y = a
-    ok = (x * x + y * y) > 0
-    return jnp.where(ok, _atan2(jnp.where(ok, y, 0.0), jnp.where(ok, x, 1.0)), 0.0)
-
-
-def _vsafe_unit(a):
-    r = _vsafe_abs(a)
-    ok = r > 0
-    rr = jnp.where(ok, r, 1.0)
-    return jnp.where(ok, a[0] / rr, 1.0), jnp.where(ok, a[1] / rr, 0.0)
-
-
-def _vsafe_arccos(x):
-    """arccos with finite gradients (double where)."""
-    inside = jnp.abs(x) < 1
-    return jnp.where(inside, jnp.arccos(jnp.where(inside, x, 0.0)), jnp.where(x > 0, 0.0, np.pi))
-
-
-def _vtip(lengths, theta):
-    """Tip (x, y) of ``theta (..., J)``."""
-    c, s = _vcis(jnp.cumsum(theta, axis=-1))
-    return jnp.sum(lengths * c, axis=-1), jnp.sum(lengths * s, axis=-1)
-
-
 # ----------------------------------------------------------------------------- unbatched cores
 
 
-@functools.lru_cache(maxsize=None)
-def _table(n):
-    """The candidate families of :func:`_groups` as one flat table (same order).
-
-    Returns ``status (C, n)`` (0 at A, 1 at B, 2 interior), ``sign (C, n)`` (+1 straight / -1
-    folded for interior joints after the first, 0 elsewhere) and ``first (C,)`` (the first
-    interior joint, ``n`` when none).
-    """
-    st, sg, first = [], [], []
-    for interior, combos, folds in _groups(n):
-        for k in range(combos.shape[0]):
-            row = np.zeros(n)
-            for m, j in enumerate(interior[1:]):
-                row[j] = folds[k, m]
-            st.append(combos[k])
-            sg.append(row)
-            first.append(interior[0] if interior else n)
-    return np.stack(st), np.stack(sg), np.asarray(first)
-
-
-def _candidate_geometry(lengths, lo, hi, blocked, theta0, ref, tol):
-    """Per candidate (the table rows, one vectorised computation): fixed joint angles and
-    the chain geometry seen from the first interior joint.
-
-    Returns th_fixed (C, n), cand_pre (angle sources of the interior joints after the
-    first: (x, y) (C, n) and offsets (C, n)), p (position of the first interior joint, or
-    the tip), Phi (absolute angle of the link before it), W (vector from it to the tip in
-    its link frame; 0 without interior joint), valid-so-far (C,).
-    """
-    st, sg, first = _table(lengths.shape[0])
-    n = lengths.shape[0]
-    C = st.shape[0]
-    dtype = lo.dtype
-    sg = sg.astype(dtype)
-    interior = st == 2
-    a_val = jnp.where(blocked, theta0, lo)
-    b_val = jnp.where(blocked, theta0, hi)
-    cos_ab, sin_ab = _vcis(jnp.stack([a_val, b_val]))  # (2, n)
-    at_a = st == 0
-    th_fixed = jnp.where(at_a, a_val, b_val)  # (C, n)
-    F = (jnp.where(at_a, cos_ab[0], cos_ab[1]), jnp.where(at_a, sin_ab[0], sin_ab[1]))  # cis(th_fixed)
-    zero = jnp.zeros((C,), dtype)
-    one = jnp.ones((C,), dtype)
-    # forward: world positions p_j of the joints and cis(Phi_{j-1}) while all before are
-    # fixed; R_j: vector from the last interior joint before j to joint j (frame of link
-    # j-1), G_j / c_j: rotation / angle of the fixed joints since that interior joint
-    p = [(zero, zero)]
-    o = [(one, zero)]
-    phi = [zero]
-    R = [(zero, zero)]
-    G = [(one, zero)]
-    cs = [zero]
-    for j in range(n):
-        Fj = (F[0][:, j], F[1][:, j])
-        oj = _vmul(o[j], Fj)
-        o.append(oj)
-        phi.append(phi[j] + th_fixed[:, j])
-        p.append(_vadd(p[j], _vscale(lengths[j], oj)))
-        lj = (jnp.broadcast_to(lengths[j], (C,)), zero)
-        R.append(_vwhere(interior[:, j], lj, _vadd(lj, _vmulc(R[j], Fj))))
-        G.append(_vwhere(interior[:, j], (one, zero), _vmul(G[j], Fj)))
-        cs.append(jnp.where(interior[:, j], 0.0, cs[j] + th_fixed[:, j]))
-    # backward: W_j, joint j to the tip in the frame of link j
-    W = [None] * (n + 1)
-    W[n] = (zero, zero)
-    W[n - 1] = (jnp.broadcast_to(lengths[n - 1], (C,)), zero)
-    src = [(one, zero)] * n
-    off = [zero] * n
-    for b in range(n - 1, 0, -1):
-        Wb = W[b]
-        nonfirst = interior[:, b] & (first < b)
-        s = sg[:, b]
-        # joint b puts its outer chain along (s = +1) or against (s = -1) the chain from the
-        # previous interior joint: angle arg(u conj W_b) - c (+ pi), u = G U that chain in
-        # the previous interior joint's link frame
-        u = _vmul(G[b], R[b])
-        src[b] = _vmulc(u, Wb)
-        off[b] = jnp.where(nonfirst, -cs[b] + np.where(s < 0, np.pi, 0.0).astype(dtype), 0.0)
-        turned = _vscale(s * _vsafe_abs(Wb), _vsafe_unit(R[b]))
-        lj = (jnp.broadcast_to(lengths[b - 1], (C,)), zero)
-        W[b - 1] = _vadd(lj, _vwhere(nonfirst, turned, _vmul((F[0][:, b], F[1][:, b]), Wb)))
-    sel = [first == j for j in range(n + 1)]  # static one-hot
-
-    def pick(vals):  # vals[first] per candidate
-        out = vals[n]
-        for j in range(n):
-            out = _vwhere(sel[j], vals[j], out) if isinstance(out, tuple) else jnp.where(sel[j], vals[j], out)
-        return out
-
-    return dict(st=st, interior=interior, first=first, sel=sel, th_fixed=th_fixed, src=src, off=off,
-                p=pick(p), o=pick(o), phi=pick(phi), W=pick(W))
-
-
-def _nearest_candidates(lengths, lo, hi, blocked, theta0, P, ref, tol):
-    """All closed-form stationary configurations of the distance, one vectorised table.
+def _nearest_candidates(lengths, lo, hi, blocked, theta0, target, ref, tol):
+    """All closed-form stationary configurations of the distance.
 
     Returns (C, J) angles, (C,) valid, (C,) tip-target distances in m.
     """
     n = lengths.shape[0]
-    g = _candidate_geometry(lengths, lo, hi, blocked, theta0, ref, tol)
-    st, interior, sel = g["st"], g["interior"], g["sel"]
-    D = _vsub(P, g["p"])
-    # the first interior joint swings the (now rigid) outer chain towards the target;
-    # tip = p + |W| unit(P - p) (clipping moved it by a rounding at most)
-    src1 = _vmulc(D, g["W"])
-    dist = jnp.abs(_vsafe_abs(D) - _vsafe_abs(g["W"]))
-    sx = jnp.stack([jnp.where(sel[j], src1[0], g["src"][j][0]) for j in range(n)], -1)
-    sy = jnp.stack([jnp.where(sel[j], src1[1], g["src"][j][1]) for j in range(n)], -1)
-    off = jnp.stack([jnp.where(sel[j], -g["phi"], g["off"][j]) for j in range(n)], -1)
-    # one atan2 over the interior entries only (about half the table): compacted and put
-    # back with constant 0/1 matrices (exact, and a matmul rather than a gather)
-    C = st.shape[0]
-    flat = np.flatnonzero(interior.reshape(-1))
-    sel_m = np.zeros((C * n, flat.size))
-    sel_m[flat, np.arange(flat.size)] = 1.0
-    sel_m = jnp.asarray(sel_m, lo.dtype)
-    hp = jax.lax.Precision.HIGHEST
-    cx = jnp.matmul(sx.reshape(-1), sel_m, precision=hp)
-    cy = jnp.matmul(sy.reshape(-1), sel_m, precision=hp)
-    ang = jnp.matmul(sel_m, _vsafe_arg((cx, cy)), precision=hp).reshape(C, n) + off
-    ang, ok = _wrap(ang, lo, hi, ref, tol)
-    th = jnp.where(interior, ang, g["th_fixed"])
-    valid = jnp.all(jnp.where(interior, ok & ~blocked, (st == 0) | ~blocked), axis=-1)
-    return th, valid, dist
+    P = jax.lax.complex(target[0], target[1])
+    thetas, valids, dists = [], [], []
+    for interior, combos, folds in _groups(n):
+        th, valid, p, phi, w = _group_chain(lengths, lo, hi, blocked, theta0, ref, tol, interior, combos, folds)
+        if interior:
+            i1 = interior[0]
+            # the first interior joint swings the (now rigid) outer chain towards the target
+            ang = _safe_arg((P - p) * jnp.conj(w)) - phi
+            ang, ok = _wrap(ang, lo[i1], hi[i1], ref[i1], tol)
+            th[i1] = ang
+            valid = valid & ok
+            # tip = p + |w| unit(P - p) (clipping moved it by a rounding at most)
+            dist = jnp.abs(_safe_abs(P - p) - _safe_abs(w))
+        else:
+            dist = _safe_abs(_tip(lengths, jnp.stack(th, -1)) - P)
+        thetas.append(jnp.stack(th, -1))
+        valids.append(valid)
+        dists.append(dist)
+    return jnp.concatenate(thetas), jnp.concatenate(valids), jnp.concatenate(dists)
 
 
 def _ik2(q, u, w, duw, c, lo_a, hi_a, lo_b, hi_b, ref_a, ref_b, tol):
-    """Two free joints a < b: ``e^{i th_a} (u + e^{i (c + th_b)} w) = q`` ((x, y) pairs).
+    """Two free joints a < b: ``e^{i th_a} (u + e^{i (c + th_b)} w) = q`` (complex, broadcast).
 
-    ``q`` has a row axis (R,); the rest broadcast. Returns th_a, th_b, ok, resid of shape
-    (R, 2) (trailing axis: the elbow signs); ok covers the limits and the law-of-cosines
-    domain (with rounding headroom), resid is the tip miss in m with the clipped angles.
+    ``duw = arg u - arg w`` (precomputed: it is often the same for every target). Returns
+    th_a, th_b, ok, resid with a trailing branch axis of 2 (elbow signs); ok covers the limits
+    and the law-of-cosines domain (with rounding headroom), resid is the tip miss in m with
+    the clipped angles.
     """
-    nu, nw, nq2 = _vsafe_abs(u), _vsafe_abs(w), _vabs2(q)
+    nu, nw, nq2 = _safe_abs(u), _safe_abs(w), _abs2(q)
     cosv = _safe_div(nq2 - nu * nu - nw * nw, 2 * nu * nw)
-    x = _vsafe_arccos(jnp.clip(cosv, -1.0, 1.0))
+    x = _safe_arccos(jnp.clip(cosv, -1.0, 1.0))
     in_domain = jnp.abs(cosv) <= 1 + 10 * tol
-    sgn = jnp.asarray([1.0, -1.0], x.dtype)
-    E = lambda a: jnp.asarray(a)[..., None]  # noqa: E731
-    tb, ok_b = _wrap(sgn * E(x) + E(duw - c), E(lo_b), E(hi_b), E(ref_b), tol)
-    e = _vcis(E(c) + tb)
-    v = _vadd((E(u[0]), E(u[1])), _vmul(e, (E(w[0]), E(w[1]))))
-    qq = (E(q[0]), E(q[1]))
-    ta, ok_a = _wrap(_vsafe_arg(_vmulc(qq, v)), E(lo_a), E(hi_a), E(ref_a), tol)  # arg q - arg v
-    res = _vsafe_abs(_vsub(_vmul(_vcis(ta), v), qq))
-    return ta, tb, ok_a & ok_b & E(in_domain), res
+    tas, tbs, oks, res = [], [], [], []
+    for s in (1.0, -1.0):
+        tb, ok_b = _wrap(s * x + duw - c, lo_b, hi_b, ref_b, tol)
+        v = u + _cis(c + tb) * w
+        ta, ok_a = _wrap(_safe_arg(q * jnp.conj(v)), lo_a, hi_a, ref_a, tol)  # arg q - arg v
+        tas.append(ta)
+        tbs.append(tb)
+        oks.append(ok_a & ok_b & in_domain)
+        res.append(_safe_abs(_cis(ta) * v - q))
+    return jnp.stack(tas, -1), jnp.stack(tbs, -1), jnp.stack(oks, -1), jnp.stack(res, -1)
 
 
 def _sweep_samples(lengths, lo, hi, P, ref, tol):
@@ -516,18 +343,14 @@ def _sweep_samples(lengths, lo, hi, P, ref, tol):
     of each gap nearest ``ref_1`` (least joint-1 motion in that gap), (E,).
     """
     l0, l1, l2 = lengths[0], lengths[1], lengths[2]
-    c1, s1 = _vcis(jnp.stack([lo[1], hi[1]]))
-    c2, s2 = _vcis(jnp.stack([lo[2], hi[2]]))
-    Cx = jnp.stack([l0, l0, l0, l0, l0 + l1 * c1[0], l0 + l1 * c1[1]])
-    Cy = jnp.stack([0 * l0, 0 * l0, 0 * l0, 0 * l0, l1 * s1[0], l1 * s1[1]])
-    rho = jnp.stack([_vsafe_abs((l1 + l2 * c2[0], l2 * s2[0])), _vsafe_abs((l1 + l2 * c2[1], l2 * s2[1])),
-                     l1 + l2, jnp.abs(l1 - l2), l2, l2])
-    nP = _vsafe_abs(P)
-    nC = _vsafe_abs((Cx, Cy))
+    C = jnp.stack([_real_to_complex(l0)] * 4 + [l0 + l1 * _cis(lo[1]), l0 + l1 * _cis(hi[1])])
+    rho = jnp.stack([_safe_abs(l1 + l2 * _cis(lo[2])), _safe_abs(l1 + l2 * _cis(hi[2])), l1 + l2, jnp.abs(l1 - l2), l2, l2])
+    nP = _safe_abs(P)
+    nC = _safe_abs(C)
     k = _safe_div(nP * nP + nC * nC - rho * rho, 2 * nP * nC)
     exists = (jnp.abs(k) <= 1) & (nP * nC > 0)
-    x = _vsafe_arccos(jnp.clip(k, -1.0, 1.0))
-    t = _vsafe_arg(P) - _vsafe_arg((Cx, Cy))
+    x = _safe_arccos(jnp.clip(k, -1.0, 1.0))
+    t = _safe_arg(P) - _safe_arg(C)
     t, ok = _wrap(jnp.concatenate([t + x, t - x]), lo[0], hi[0], ref[0], tol)
     e = jnp.concatenate([jnp.stack([lo[0], hi[0]]), jnp.where(jnp.concatenate([exists, exists]) & ok, t, lo[0])])
     # next cut above each one (sort-free, E is small); one sample strictly inside each gap,
@@ -539,66 +362,85 @@ def _sweep_samples(lengths, lo, hi, P, ref, tol):
     return jnp.clip(ref[0], e + margin, nxt - margin)
 
 
-def _ik_all(lengths, lo, hi, blocked, theta0, P, ref, tol, dtol):
+def _ik_all(lengths, lo, hi, blocked, theta0, target, ref, tol, dtol):
     """Exact IK with two or three free joints for the (traced) blocked set.
 
-    One vectorised two-joint solve over a row axis whose parameters are selected from the
-    blocked set (no per-fault-case copies): with joints 2, 3 free, the rows are joint 1 at
-    each sweep sample (three free joints) or at theta0 (joint 1 blocked); with joint 2 or 3
-    blocked, the rows are the one remaining pair (all rows alike). Returns (theta (J,),
-    reachable); with fewer than two free joints ``reachable`` is False here (the
-    candidates cover it).
+    Every two-joint sub-problem (each pair of free joints with the third blocked, and joints
+    2, 3 at each joint-1 sweep sample) is one vectorised closed-form solve; the case of the
+    actual blocked set is selected by its fault code. Returns (theta (J,), reachable); with
+    fewer than two free joints ``reachable`` is False here (the candidates cover it).
     """
     n = lengths.shape[0]
-    dtype = lo.dtype
+    P = jax.lax.complex(target[0], target[1])
     if n < 2:
         return theta0, jnp.asarray(False)
-    zero = jnp.zeros((), dtype)
-    if n == 2:
-        q = (P[0][None], P[1][None])
-        u, w = (lengths[0], zero), (lengths[1], zero)
-        ta, tb, ok, resid = _ik2(q, u, w, zero, zero, lo[0], hi[0], lo[1], hi[1], ref[0], ref[1], tol)
-        score = jnp.where(ok & (resid <= dtol), (ta - ref[0]) ** 2 + (tb - ref[1]) ** 2, jnp.inf)
-        best, t_a, t_b = _argmin_take(score.reshape(-1), ta.reshape(-1), tb.reshape(-1))
-        return jnp.stack([t_a, t_b]), jnp.isfinite(best) & ~blocked[0] & ~blocked[1]
-    b0, b1, b2 = blocked[0], blocked[1], blocked[2]
-    sweep = ~b1 & ~b2  # joints 2, 3 free: joint 1 at the samples (or at theta0)
-    c02 = b1 & ~b0 & ~b2
-    c01 = b2 & ~b0 & ~b1
-    samples = _sweep_samples(lengths, lo, hi, P, ref, tol)
-    s = jnp.where(b0, theta0[0], samples)  # (E,)
-    cos12, sin12 = _vcis(theta0[1:3])
-    c1, c2 = (cos12[0], sin12[0]), (cos12[1], sin12[1])
-    q_sweep = _vsub(_vmulc(P, _vcis(s)), (lengths[0], zero))
-    q = _vwhere(sweep, q_sweep, (jnp.broadcast_to(P[0], s.shape), jnp.broadcast_to(P[1], s.shape)))
-    l0, l1, l2 = (lengths[0], zero), (lengths[1], zero), (lengths[2], zero)
-    u = _vwhere(sweep, l1, _vwhere(c02, _vadd(l0, _vscale(lengths[1], c1)), l0))
-    w = _vwhere(sweep | c02, l2, _vadd(l1, _vscale(lengths[2], c2)))
-    c = jnp.where(c02, theta0[1], 0.0)
-    duw = _vsafe_arg(_vmulc(u, w))
-    ia = jnp.where(sweep, 1, 0)
-    ib = jnp.where(c01, 1, 2)
-    pickj = lambda arr, i: jnp.where(i == 0, arr[0], jnp.where(i == 1, arr[1], arr[2]))  # noqa: E731
-    ta, tb, ok, resid = _ik2(q, u, w, duw, c, pickj(lo, ia), pickj(hi, ia), pickj(lo, ib), pickj(hi, ib),
-                             pickj(ref, ia), pickj(ref, ib), tol)  # (E, 2)
+    pairs = list(itertools.combinations(range(n), 2))
+    th = [theta0[i] for i in range(n)]
+    rows = []  # per sub-problem: q, u, w, c, a, b  (a, b static joint indices)
+    for a, b in pairs:
+        p, phi = _base(lengths, th, a)
+        c = sum((th[j] for j in range(a + 1, b)), jnp.zeros_like(lo[0]))
+        rows.append(((P - p) * _cis(-phi), _chain(lengths, th, a, b), _chain(lengths, th, b, n), c))
+    q, u, w, c = (jnp.stack(x) for x in zip(*rows))
+    duw = _safe_arg(u * jnp.conj(w))
+    ia = np.array([a for a, _ in pairs])
+    ib = np.array([b for _, b in pairs])
+    n_pairs = len(pairs)
+    if n == 3:
+        samples = _sweep_samples(lengths, lo, hi, P, ref, tol)
+        m = samples.shape[0]
+        q = jnp.concatenate([q, P * _cis(-samples) - lengths[0]])
+        u = jnp.concatenate([u, jnp.broadcast_to(_real_to_complex(lengths[1]), (m,))])
+        w = jnp.concatenate([w, jnp.broadcast_to(_real_to_complex(lengths[2]), (m,))])
+        c = jnp.concatenate([c, jnp.zeros((m,), lo.dtype)])
+        # arg l2 - arg l3 = 0 for the sweep rows: computed once, not per target
+        duw = jnp.concatenate([duw, jnp.zeros((m,), lo.dtype)])
+        ia = np.concatenate([ia, np.ones(m, int)])
+        ib = np.concatenate([ib, np.full(m, 2)])
+    ta, tb, ok, resid = _ik2(q, u, w, duw, c, lo[ia], hi[ia], lo[ib], hi[ib], ref[ia], ref[ib], tol)  # (R, 2)
+    R = q.shape[0]
     hit = ok & (resid <= dtol)
-    # least motion from ref over the free joints (a blocked joint 1 sits at theta0 = ref)
-    motion = (ta - pickj(ref, ia)) ** 2 + (tb - pickj(ref, ib)) ** 2 + jnp.where(sweep, (s - ref[0]) ** 2, 0.0)[:, None]
-    score = jnp.where(hit, motion, jnp.inf)
-    s2 = jnp.broadcast_to(s[:, None], ta.shape)
-    best, t_a, t_b, t_s = _argmin_take(score.reshape(-1), ta.reshape(-1), tb.reshape(-1), s2.reshape(-1))
-    theta = jnp.where(sweep, jnp.stack([t_s, t_a, t_b]),
-                      jnp.where(c02, jnp.stack([t_a, theta0[1], t_b]), jnp.stack([t_a, t_b, theta0[2]])))
-    nfree = 3 - jnp.sum(blocked.astype(jnp.int32))
-    return theta, jnp.isfinite(best) & (nfree >= 2)
+    # least motion from ref over the free joints: the others sit at theta0 = ref
+    motion = (ta - ref[ia][:, None]) ** 2 + (tb - ref[ib][:, None]) ** 2
+    if n == 3:
+        motion = motion.at[n_pairs:].add(((samples - ref[0]) ** 2)[:, None])
+    score = jnp.where(hit, motion, jnp.inf)  # (R, 2)
+
+    t1 = jnp.broadcast_to(samples[:, None], (R - n_pairs, 2)) if n == 3 else None
+
+    def pick(start, stop):
+        vals = [ta[start:stop].reshape(-1), tb[start:stop].reshape(-1)]
+        if start >= n_pairs:
+            vals.append(t1.reshape(-1))
+        best, *taken = _argmin_take(score[start:stop].reshape(-1), *vals)
+        return taken, jnp.isfinite(best)
+
+    code = jnp.sum(blocked.astype(jnp.int32) * (2 ** jnp.arange(n, dtype=jnp.int32)))
+    theta = theta0
+    found = jnp.asarray(False)
+    for fault in range(2**n):
+        free = tuple(i for i in range(n) if not (fault >> i) & 1)
+        if len(free) == 2:
+            r = pairs.index(free)
+            (t_a, t_b), o_ = pick(r, r + 1)
+            t_ = theta0.at[free[0]].set(t_a).at[free[1]].set(t_b)
+        elif len(free) == 3:
+            (t_a, t_b, t_1), o_ = pick(n_pairs, R)
+            t_ = jnp.stack([t_1, t_a, t_b])
+        else:
+            continue
+        sel = code == fault
+        theta = jnp.where(sel, t_, theta)
+        found = jnp.where(sel, o_, found)
+    return theta, found
 
 
 def _nearest_one(lengths, lo, hi, blocked, theta0, target, ref, tol, dtol):
     ctol = 1e-12 if jnp.finfo(lo.dtype).bits >= 64 else 1e-6
-    P = (target[0], target[1])
-    th_ik, ik_hit = _ik_all(lengths, lo, hi, blocked, theta0, P, ref, tol, dtol)
+    th_ik, ik_hit = _ik_all(lengths, lo, hi, blocked, theta0, target, ref, tol, dtol)
     # no arccos among the candidates: a tight angle tolerance keeps clipping negligible
-    cands, valid, d = _nearest_candidates(lengths, lo, hi, blocked, theta0, P, ref, ctol)
+    cands, valid, d = _nearest_candidates(lengths, lo, hi, blocked, theta0, target, ref, ctol)
+    P = jax.lax.complex(target[0], target[1])
     dmin = jnp.min(jnp.where(valid, d, jnp.inf))
     # ties (several equally near points) go to the least joint motion from ref
     tie = valid & (d <= dmin + dtol)
@@ -607,9 +449,9 @@ def _nearest_one(lengths, lo, hi, blocked, theta0, target, ref, tol, dtol):
     # a candidate hitting the target is an IK solution too (0 or 1 free joint: the only one)
     reachable = ik_hit | (dmin <= dtol)
     theta = jnp.where(ik_hit, th_ik, th_c)
-    tip = _vtip(lengths, theta)
-    point = jnp.stack(tip)
-    return NearestResult(point, theta, _vsafe_abs(_vsub(tip, P)), reachable)
+    tip = _tip(lengths, theta)
+    point = jnp.stack([jnp.real(tip), jnp.imag(tip)])
+    return NearestResult(point, theta, _safe_abs(tip - P), reachable)
 
 
 # ----------------------------------------------------------------------------- batching + checks
