@@ -206,6 +206,9 @@ def test_streamed_metrics_equal_recorded_and_are_batch_invariant():
     m3 = jaxfdi.simulate(sub, n_steps=1200, dtype=jnp.float64)
     for f in dataclasses.fields(m1):
         np.testing.assert_array_equal(np.asarray(getattr(m1, f.name))[perm[:13]], np.asarray(getattr(m3, f.name)), err_msg=f.name)
+    iso = np.asarray(m1.isolation_correct)
+    assert iso.sum() > 20 and np.all(np.isfinite(np.asarray(m1.isolation_delay)[iso]))
+    assert np.all(np.asarray(m1.isolation_delay)[iso] >= np.asarray(m1.detection_delay)[iso])
     # the recorded alarm signal and statistic agree with the streamed alarm times
     first = np.where(np.asarray(tr.alarm).any(1), np.asarray(tr.alarm).argmax(1) * 1e-3, np.inf)
     np.testing.assert_allclose(first, m1.alarm_time)
@@ -244,6 +247,7 @@ def test_blocked_joint_is_detected_isolated_and_estimated():
     assert bool(m.detected) and bool(m.isolation_correct) and not bool(m.false_alarm)
     np.testing.assert_array_equal(m.alarm, [False, True, False])
     assert 0.0 < float(m.detection_delay) < 0.1
+    assert float(m.isolation_delay) == float(m.detection_delay)
     np.testing.assert_allclose(float(m.theta0_true[1]), theta[n_f, 1])
     k = int(round(float(m.alarm_time[1]) / 1e-3))
     np.testing.assert_allclose(float(m.theta0_hat[1]), np.asarray(tr.measured)[k - 4 : k + 1, 1].mean(), atol=1e-12)

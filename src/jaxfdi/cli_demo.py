@@ -13,7 +13,7 @@ def register(sub) -> None:
         help="simulate the default batch (all 8 fault matrices) and report FDI performance",
         description=(
             "Simulates N scenarios (default 4096) cycling through all fault matrices, with random "
-            "minimum-jerk moves inside the joint limits, fault onsets during the motion, 5 %% plant "
+            "minimum-jerk moves inside the joint limits, fault onsets during the motion, 5 percent plant "
             "mismatch and sensor noise; prints a table per fault matrix and writes plots and results."
         ),
     )

@@ -97,7 +97,7 @@ class Metrics:
       detection_time: (B,) first alarm at or after onset.
       detection_delay: (B,) ``detection_time - onset`` (onset = first sample at or after ``t_f``).
       isolation_correct: (B,) detected, every excited faulty joint in alarm and no healthy one.
-      isolation_delay: (B,) time from onset until the last excited faulty joint alarmed,
+      isolation_delay: (B,) time from onset until the last alarmed (faulty) joint alarmed,
         where isolation is correct.
       false_alarm: (B,) an alarm before onset or on a healthy joint.
       missed: (B,) an excited fault that raised no alarm.
@@ -185,7 +185,8 @@ def summarize(
     # every excited faulty joint in alarm, no healthy one; a faulty joint that was never
     # excited may be isolated or not (nothing could reveal it)
     isolation_correct = detected & jnp.all(alarm <= faulty_joint) & jnp.all(excited <= alarm)
-    last_isolated = jnp.max(jnp.where(excited, alarm_time, -inf))
+    # when isolation is correct the alarmed joints are all faulty and include every excited one
+    last_isolated = jnp.max(jnp.where(alarm & faulty_joint, alarm_time, -inf))
     false_joint = alarm & ((~faulty_joint) | (det.alarm_step < onset_step))
     nan = jnp.asarray(jnp.nan, dtype)
     final_error = jnp.linalg.norm(final_tip - goal_tip)

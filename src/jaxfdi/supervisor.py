@@ -39,8 +39,10 @@ class Supervisor:
         duration ``max_i |delta theta_i| / speed``).
       min_duration: () shortest re-planned move in s.
       period: static, samples between supervisor ticks (10 = every 10 ms at Ts = 1 ms).
-      slots: static, re-plans computed per tick and device (0: automatic, 1/16 of the local
-        batch and at least 16); scenarios beyond it wait for the next tick.
+      slots: static, re-plans computed per tick and device (0: automatic, 1/64 of the local
+        batch and at least 16); scenarios beyond it wait for the next tick. Measured on the
+        demo batch (2 x 2048 scenarios): 32 slots cost 18 % per step and delay no recovery;
+        16 cost 12 % but queue re-plans (+0.27 s mean recovery); 128 cost 65 %.
     """
 
     speed: jax.Array = 2.5
@@ -120,7 +122,7 @@ def supervise(arm, sup: Supervisor, plans: Plan, isolated, theta0_hat, y, target
     """
     b = y.shape[0]
     needs = jnp.any(isolated != plans.mask, axis=-1)
-    slots = sup.slots if sup.slots > 0 else min(b, max(16, b // 16))
+    slots = sup.slots if sup.slots > 0 else min(b, max(16, b // 64))
 
     def tick(plans):
         idx = jnp.nonzero(needs, size=slots, fill_value=b)[0]
