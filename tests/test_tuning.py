@@ -2,7 +2,6 @@
 finite differences (float64), the Schur-Cohn stability test against eigenvalues, and the
 ``jaxfdi tune`` command (optimiser run, params file, bad input)."""
 
-import dataclasses
 import json
 
 import jax

@@ -1,6 +1,5 @@
 """Exact kinematics (workspace.py) against an independent brute force, properties, gradients."""
 
-import itertools
 
 import jax
 import jax.numpy as jnp

@@ -30,6 +30,17 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+def take_rows(tree, index):
+    """Rows ``index`` of a batched ``Metrics`` or ``Trajectory`` (a trajectory keeps its time axis)."""
+    import dataclasses
+
+    import jax
+    import numpy as np
+
+    picked = jax.tree_util.tree_map(lambda x: np.asarray(x)[index], tree)
+    return dataclasses.replace(picked, t=np.asarray(tree.t)) if hasattr(tree, "t") else picked
+
+
 def run_chunked(scen, n_chunks: int, desc: str, **simulate_kwargs):
     """``simulate`` in equal chunks (the last one padded, so one compilation serves all) with
     a progress bar. Returns ``(metrics as numpy, seconds of the first chunk, throughput of
@@ -130,10 +141,9 @@ def run(args: argparse.Namespace) -> int:
             cases = jax.tree_util.tree_map(lambda x: np.asarray(x)[picks + paths], scen)
             case_metrics, traj = simulate(cases, params=params, n_steps=args.steps, record=True, supervisor=sup_metrics is not None)
             titles = [f"K_D = diag({', '.join(f'{k:g}' for k in scen.fault[i])})  [{fault_label(scen.fault[i])}]" for i in picks]
-            traj_cases = jax.tree_util.tree_map(lambda x: np.asarray(x)[: len(picks)], traj)
-            traj_cases = type(traj)(**{**vars(traj_cases), "t": np.asarray(traj.t)})
-            plot_cases(traj_cases, jax.tree_util.tree_map(lambda x: np.asarray(x)[: len(picks)], case_metrics),
-                       params.detector.threshold, titles, out / "cases.png", onsets=np.asarray(scen.onset)[picks])
+            first = np.arange(len(picks))
+            plot_cases(take_rows(traj, first), take_rows(case_metrics, first), params.detector.threshold, titles, out / "cases.png",
+                       onsets=np.asarray(scen.onset)[picks])
             written.append("cases.png")
             bar.update()
             delays = {fault_label(faults[c]): np.asarray(metrics.detection_delay)[(codes == c) & np.asarray(metrics.detected)] * 1e3 for c in range(1, len(faults))}
@@ -143,8 +153,7 @@ def run(args: argparse.Namespace) -> int:
             if paths:
                 from .arm import Arm, forward_kinematics
 
-                sel = np.arange(len(picks), len(picks) + len(paths))
-                traj_p = type(traj)(**{**vars(jax.tree_util.tree_map(lambda x: np.asarray(x)[sel], traj)), "t": np.asarray(traj.t)})
+                traj_p = take_rows(traj, np.arange(len(picks), len(picks) + len(paths)))
                 locks = [Lock(scen.fault[i] >= 1, np.nan_to_num(np.asarray(sup_metrics.theta0_true)[i])) for i in paths]
                 targets = np.asarray(forward_kinematics(Arm(), scen.theta_goal[paths]))
                 titles_p = [

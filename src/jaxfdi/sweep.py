@@ -32,7 +32,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import os
 import time
 import tomllib
 from pathlib import Path
@@ -561,7 +560,6 @@ def _default_params(spec: SweepSpec, param_cell: int = 0):
     """``SimParams`` of params cell ``param_cell`` (grid index, C-order over the params axes)."""
     from .simulate import SimParams, default_params
 
-    n = spec.arm.n_joints
     idx = np.unravel_index(param_cell, [len(f.values) for f in spec.param_axes]) if spec.param_axes else ()
     chosen = {}
     for f in spec.factors.values():
