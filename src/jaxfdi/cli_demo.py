@@ -49,13 +49,13 @@ def run_chunked(scen, n_chunks: int, desc: str, **simulate_kwargs):
     import numpy as np
     from tqdm import tqdm
 
-    from .parallel import pad_batch
+    from .parallel import pad_to
     from .simulate import simulate
 
     total = int(np.shape(scen.theta_start)[0])
     n_chunks = max(1, min(n_chunks, total))
     size = -(-total // n_chunks)
-    padded, _ = pad_batch(scen, size)
+    padded = pad_to(scen, -(-total // size) * size)
     steps = simulate_kwargs.get("n_steps", 3000)
     parts, first, later, later_n = [], 0.0, 0.0, 0
     with tqdm(total=total, unit="scen", desc=desc, dynamic_ncols=True) as bar:

@@ -66,11 +66,7 @@ def pad_batch(tree, multiple: int):
     Returns ``(padded_tree, original_size)``; padded rows are dropped after the run.
     """
     size = int(np.shape(jax.tree_util.tree_leaves(tree)[0])[0])
-    extra = (-size) % multiple
-    if extra == 0:
-        return tree, size
-    pad = lambda x: np.concatenate([np.asarray(x), np.repeat(np.asarray(x)[-1:], extra, axis=0)])  # noqa: E731
-    return jax.tree_util.tree_map(pad, tree), size
+    return pad_to(tree, -(-size // multiple) * multiple), size
 
 
 def pad_to(tree, size: int):

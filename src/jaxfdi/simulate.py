@@ -180,13 +180,13 @@ class SimState:
     motion: jax.Array  # (J,) joint travel so far, rad
 
 
-def sample_inputs(params: SimParams, scenario: Scenario, key, theta, n, plan: Plan | None = None):
+def sample_inputs(params: SimParams, scenario: Scenario, key, theta, n, plan: Plan):
     """Encoder reading ``y_n`` and set point ``v_n`` of sample ``n`` for true angles ``theta (J,)``
-    (set point from ``plan``, default the scenario's own move)."""
+    and the move ``plan`` being followed."""
     dtype = theta.dtype
     y = theta + scenario.encoder_noise * normals(key, n, 0, theta.shape[0], dtype)
     t = jnp.asarray(n).astype(dtype) * params.dt
-    v = setpoint(initial_plan(scenario) if plan is None else plan, t)
+    v = setpoint(plan, t)
     return y, v
 
 
@@ -196,7 +196,8 @@ def init_state(params: SimParams, scenario: Scenario, key, n_steps: int) -> SimS
     n_joints = theta.shape[-1]
     zeros = jnp.zeros(n_joints, theta.dtype)
     x = (theta,) + (zeros,) * (scenario.plant.order - 1)
-    y, v = sample_inputs(params, scenario, key, theta, 0)
+    plan = initial_plan(scenario)
+    y, v = sample_inputs(params, scenario, key, theta, 0, plan)
     return SimState(
         x=x,
         z=zeros,
@@ -211,7 +212,7 @@ def init_state(params: SimParams, scenario: Scenario, key, n_steps: int) -> SimS
         peak_healthy=zeros,
         y=y,
         v=v,
-        plan=initial_plan(scenario),
+        plan=plan,
         motion=zeros,
     )
 

@@ -1279,18 +1279,15 @@ def run_reach_map(spec: SweepSpec, out) -> dict:
 
 
 def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from .plotting import plt
 
     return plt
 
 
-def _save_fig(fig, path) -> Path:
-    from .plotting import _save
+def _save(fig, path) -> Path:
+    from .plotting import _save as save
 
-    return _save(fig, path)
+    return save(fig, path)
 
 
 YLABELS = {
@@ -1411,7 +1408,7 @@ def plot_sweep(spec: SweepSpec, cells: dict, out) -> list:
                         ax.set_title(f"{p['facet']} = {fl[fi]}", fontsize=10)
                     fig.colorbar(im, ax=ax, label=YLABELS.get(col, col))
         fig.suptitle(p["title"] or f"{spec.name}: {spec.n_scenarios} scenarios, {spec.samples} per cell", fontsize=11)
-        paths.append(_save_fig(fig, Path(out) / p["file"]))
+        paths.append(_save(fig, Path(out) / p["file"]))
     return paths
 
 
@@ -1430,7 +1427,7 @@ def _plot_zone_areas(table, free, p, out) -> Path:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
     ax.set_title(p.get("title") or "Fault-zone area vs blocking angle (exact, Green's theorem on the border arcs; x: grid count)", fontsize=9)
-    return _save_fig(fig, Path(out) / p["file"])
+    return _save(fig, Path(out) / p["file"])
 
 
 def _plot_reach_map(spec, m, p, out) -> Path:
@@ -1459,4 +1456,4 @@ def _plot_reach_map(spec, m, p, out) -> Path:
         for ax in axes:
             ax.set_xlim(m["x"][c0] - pad, m["x"][c1] + pad)
             ax.set_ylim(min(m["y"][r0] - pad, -pad), m["y"][r1] + pad)
-    return _save_fig(fig, Path(out) / p["file"])
+    return _save(fig, Path(out) / p["file"])
