@@ -3,17 +3,24 @@ and grid search at the same wall-clock budget, judged with hard thresholds on he
 
     python experiments/gain_tuning.py [--iterations 100] [--batch-size 512] [--heldout 4096]
 
-1. ``jaxfdi.tuning.tune`` (Adam on the surrogate, fresh minibatches); its wall time ``W``
-   (compilation included) is the budget of the two baselines.
+1. ``jaxfdi.tuning.tune`` (Adam on the surrogate at the Gumbel thresholds of the target
+   false-alarm rate, fresh minibatches, then the empirical calibration of ``h`` on 65536
+   fault-free runs); its wall time ``W`` (compilation and calibration included) is the
+   budget of the two baselines.
 2. Random search (log-uniform, per joint, 9 numbers) and grid search (``n^3`` log grid of
    gains shared by the joints, ``n`` the largest that fits ``W`` at the measured cost of one
    evaluation) on one fixed search batch, scored by ``tuning.hard_score`` (mean isolation
    delay, a failed isolation costing the horizon, any false alarm disqualifies).
 3. The four parameter sets on held-out batches (other seeds): ``heldout`` faulty runs over
-   the 7 non-zero fault matrices and ``heldout`` noisy fault-free runs.
+   the 7 non-zero fault matrices and ``heldout`` noisy fault-free runs. Two more rows, for
+   the record and outside the budgets: the default and the grid-search gains with the
+   same threshold calibration as the tuned ones (how much of the gain is the calibration).
+4. Paired differences: the sets differ by less than the spread of the delays, so the
+   per-run difference ``tuned - other`` on the same held-out runs, with a bootstrap interval.
 
-Outputs in ``experiments/results/gain_tuning/``: ``results.json`` (table, radii, budgets),
-``tuned_params.json`` (``jaxfdi demo --params``), ``table.txt``, ``tuning.png``.
+Outputs in ``experiments/results/gain_tuning/``: ``results.json`` (table, radii, budgets,
+calibration), ``tuned_params.json`` (``jaxfdi demo --params``), ``table.txt``,
+``paired.json``, ``tuning.png``. ``--analyse-only`` redoes the last two from the others.
 """
 
 from __future__ import annotations
@@ -26,28 +33,147 @@ from pathlib import Path
 import jaxfdi
 
 OUT = Path(__file__).resolve().parent / "results" / "gain_tuning"
+HELDOUT_SEED = 12345
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--iterations", type=int, default=160)
-    ap.add_argument("--speed-ratio", type=float, default=1.0, help="0: only rho <= 0.999 (no faster-than-plant bound), for gradient and baselines alike")
-    ap.add_argument("--batch-size", type=int, default=512)
-    ap.add_argument("--search-batch", type=int, default=1024)
-    ap.add_argument("--heldout", type=int, default=4096)
-    ap.add_argument("--steps", type=int, default=3000)
-    ap.add_argument("--out", type=Path, default=OUT)
-    ap.add_argument("--reuse", action="store_true", help="reuse tuned_params.json of an earlier run (its wall time stays the budget) and rerun the rest")
-    a = ap.parse_args()
-    jaxfdi.configure_cpu()
+def run_delays(metrics):
+    """Per-run isolation delay in ms, NaN where not correctly isolated or undetectable."""
+    import numpy as np
+
+    ok = np.asarray(metrics.isolation_correct) & ~np.asarray(metrics.undetectable)
+    return np.where(ok, np.asarray(metrics.isolation_delay) * 1e3, np.nan)
+
+
+def heldout_delays(rows: dict, heldout: int, steps: int, seed: int = HELDOUT_SEED):
+    """``(delays, labels)``: ``run_delays`` on the held-out faulty batch of ``main`` for
+    every row ``{name: {k_r, k_i, threshold}}``, and the fault label of each run."""
     import jax
+    import numpy as np
+
+    from jaxfdi import faults, tuning
+
+    base = jaxfdi.default_params()
+    faulty, _ = tuning.evaluation_batches(heldout, 1, seed=seed)
+    out = {}
+    for name, r in rows.items():
+        p = tuning.with_gains(base, r["k_r"], r["k_i"], r["threshold"])
+        out[name] = run_delays(jax.device_get(jaxfdi.simulate(faulty, params=p, n_steps=steps)))
+    return out, np.array([faults.fault_label(f) for f in np.asarray(faulty.fault)])
+
+
+def analyse(out: Path, history: list, delays: dict, labels) -> None:
+    """``tuning.png`` and ``paired.json`` from the per-run delays of every set."""
+    import numpy as np
+
+    from jaxfdi import io
+
+    plot(out / "tuning.png", history, {k: d[np.isfinite(d)] for k, d in delays.items()})
+    result = paired(delays, labels)
+    io.save_json(out / "paired.json", result)
+    print(paired_text(result))
+
+
+def paired(delays: dict, labels, reference: str = "tuned (gradient)") -> dict:
+    """``reference - other`` per held-out run (ms), on the runs both isolate correctly: mean
+    with a 95 % bootstrap interval (10,000 resamples of runs), the share of runs where the
+    reference is faster / slower, and the mean per fault matrix (``labels`` (B,)). The sets
+    differ by less than the spread of the delays; pairing on the same runs shows whether the
+    difference is real."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    ref = delays[reference]
+    out = {}
+    for name, d in delays.items():
+        if name == reference:
+            continue
+        both = np.isfinite(ref) & np.isfinite(d)
+        diff = (ref - d)[both]
+        boot = diff[rng.integers(0, diff.size, size=(10_000, diff.size))].mean(1)
+        out[name] = dict(
+            runs=int(both.sum()), mean_difference_ms=float(diff.mean()), ci95_ms=np.percentile(boot, [2.5, 97.5]).tolist(),
+            reference_faster=float(np.mean(diff < 0)), reference_slower=float(np.mean(diff > 0)),
+            per_fault_ms={lab: float(np.mean((ref - d)[both & (labels == lab)])) for lab in dict.fromkeys(labels)},
+        )
+    return dict(reference=reference, against=out)
+
+
+def paired_text(result: dict) -> str:
+    ref = result["reference"]
+    return "\n".join(f"{ref} - {name}: {r['mean_difference_ms']:+.3f} ms (95 % CI {r['ci95_ms'][0]:+.3f} .. {r['ci95_ms'][1]:+.3f}) over {r['runs']} runs isolated by both; "
+                     f"faster on {r['reference_faster']:.1%}, slower on {r['reference_slower']:.1%}" for name, r in result["against"].items())
+
+
+def plot(path: Path, history: list, delays: dict) -> None:
+    """The surrogate and the gains over iterations; the held-out isolation delays per set."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from jaxfdi import io, report, tuning
+    h = history
+    it = [r["iteration"] for r in h]
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4.2))
+    ax[0].plot(it, [r["delay_ms"] for r in h], color="C1", label="expected isolation delay (ms)")
+    ax[0].set_ylim(0, 2 * max(r["delay_ms"] for r in h[len(h) // 2:]))
+    ax[0].set_ylabel("ms")
+    active = [r["iteration"] for r in h if r["stability"] > 0]
+    ax[0].plot(active, [0.02 * ax[0].get_ylim()[1]] * len(active), "|", color="C2", label="loop-bound penalty active")
+    ax[0].set_xlabel("iteration")
+    ax[0].set_title(f"surrogate, T {h[0]['temperature']:.2g} -> {h[-1]['temperature']:.2g} V")
+    ax[0].legend(fontsize=8)
+    for j in range(3):
+        ax[1].plot(it, [r["k_r"][j] for r in h], color=f"C{j}", label=f"K_R joint {j + 1}")
+        ax[1].plot(it, [r["k_i"][j] / 10 for r in h], color=f"C{j}", ls="--", label=f"K_I/10 joint {j + 1}")
+    ax1b = ax[1].twinx()
+    for j in range(3):
+        ax1b.plot(it, [r["threshold"][j] for r in h], color=f"C{j}", ls=":", lw=0.8)
+    ax1b.set_ylabel("h (V), dotted")
+    ax[1].set_xlabel("iteration")
+    ax[1].set_title("gains (V/rad, V/(rad s)/10) and thresholds")
+    ax[1].legend(fontsize=7, ncol=2)
+    shown = {k: d for k, d in delays.items() if "calibrated" not in k and d.size}
+    every = np.concatenate(list(shown.values()))
+    # log bins: the defaults' delays are ~10x the tuned ones
+    bins = np.geomspace(max(float(every.min()), 1.0), max(float(np.percentile(every, 99.9)), 20.0), 60)
+    for name, d in shown.items():
+        ax[2].hist(d, bins=bins, histtype="step", lw=1.5, label=f"{name}: mean {d.mean():.2f} ms")
+    ax[2].set_xscale("log")
+    ax[2].set_xlabel("isolation delay on held-out runs (ms, log scale)")
+    ax[2].set_ylabel("runs")
+    ax[2].set_title("hard thresholds, held-out batch")
+    ax[2].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--iterations", type=int, default=160)
+    ap.add_argument("--speed-ratio", type=float, default=1.0, help="0: only rho <= 0.999 (no faster-than-plant bound), for gradient and baselines alike")
+    ap.add_argument("--false-alarm-rate", type=float, default=2.5e-4, help="target false alarms per fault-free run of the tuned thresholds")
+    ap.add_argument("--batch-size", type=int, default=512)
+    ap.add_argument("--search-batch", type=int, default=1024)
+    ap.add_argument("--heldout", type=int, default=4096)
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--reuse", action="store_true", help="reuse tuned_params.json of an earlier run (its wall time stays the budget) and rerun the rest")
+    ap.add_argument("--analyse-only", action="store_true", help="redo tuning.png and paired.json from results.json and tuned_params.json (re-simulates the held-out faulty runs)")
+    a = ap.parse_args()
+    jaxfdi.configure_cpu()
+    import jax
+    import numpy as np
+
+    from jaxfdi import faults, io, report, tuning
+
+    if a.analyse_only:
+        res = json.loads((a.out / "results.json").read_text())
+        history = json.loads((a.out / "tuned_params.json").read_text())["history"]
+        delays, labels = heldout_delays(res["rows"], res["heldout"], res["steps"])
+        analyse(a.out, history, delays, labels)
+        return
 
     base = jaxfdi.default_params()
     bound = tuning.default_radius(base, speed_ratio=a.speed_ratio)
@@ -56,10 +182,10 @@ def main() -> None:
     if a.reuse:
         saved = json.loads((a.out / "tuned_params.json").read_text())
         p = io.load_params(a.out / "tuned_params.json")
-        result = tuning.TuneResult(params=p, history=saved["history"], seconds=saved["seconds"], spectral_radius=np.asarray(saved["spectral_radius"]))
+        result = tuning.TuneResult(params=p, history=saved["history"], seconds=saved["seconds"], spectral_radius=np.asarray(saved["spectral_radius"]), calibration=saved.get("calibration"))
     else:
-        result = tuning.tune(base, iterations=a.iterations, batch_size=a.batch_size, n_steps=a.steps, seed=0, speed_ratio=a.speed_ratio)
-        io.save_params(a.out / "tuned_params.json", result.params, history=result.history, spectral_radius=result.spectral_radius, seconds=result.seconds)
+        result = tuning.tune(base, iterations=a.iterations, batch_size=a.batch_size, n_steps=a.steps, seed=0, speed_ratio=a.speed_ratio, false_alarm_rate=a.false_alarm_rate)
+        io.save_params(a.out / "tuned_params.json", result.params, history=result.history, spectral_radius=result.spectral_radius, seconds=result.seconds, calibration=result.calibration)
     budget = result.seconds
     print(f"gradient tuning: {len(result.history)} iterations in {budget:.1f} s")
 
@@ -75,8 +201,12 @@ def main() -> None:
     print(f"grid search: {n}^3 grid, {grid['evaluated']} feasible candidates in {grid['seconds']:.1f} s, best score {grid['score']:.1f} ms")
 
     # 3. held-out evaluation with hard thresholds
-    faulty, free = tuning.evaluation_batches(a.heldout, a.heldout, seed=12345)
+    faulty, free = tuning.evaluation_batches(a.heldout, a.heldout, seed=HELDOUT_SEED)
     sets = {"default": base, "tuned (gradient)": result.params, "random search": rnd["params"], "grid search": grid["params"]}
+    for name, p in (("default, calibrated h", base), ("grid search, calibrated h", grid["params"])):
+        if p is not None:  # the tuned run's calibration on other gains (seed 1: other runs), outside the budgets
+            cal = tuning.calibrate_thresholds(p, false_alarm_rate=a.false_alarm_rate, n_steps=a.steps, seed=1)
+            sets[name] = tuning.with_gains(p, p.observer.k_r, p.observer.k_i, cal["threshold"])
     rows, per_fault, delays = {}, {}, {}
     for name, p in sets.items():
         if p is None:
@@ -92,8 +222,7 @@ def main() -> None:
         )
         rows[name] = stats
         per_fault[name] = report.summary_by_fault(m_f, faulty.fault)
-        ok = np.asarray(m_f.isolation_correct) & ~np.asarray(m_f.undetectable)
-        delays[name] = np.asarray(m_f.isolation_delay)[ok] * 1e3
+        delays[name] = run_delays(m_f)
         print(f"{name}: evaluated in {time.perf_counter() - t0:.1f} s")
 
     cols = [("isolation_delay_mean_ms", "iso mean ms", "{:.1f}"), ("isolation_delay_p95_ms", "iso p95 ms", "{:.1f}"),
@@ -112,43 +241,13 @@ def main() -> None:
     io.save_text(a.out / "table.txt", text)
     memory = json.loads((a.out / "memory.json").read_text()) if (a.out / "memory.json").exists() else None
     io.save_json(a.out / "results.json", dict(
-        budget_s=budget, iterations=len(result.history), batch_size=a.batch_size, steps=a.steps, heldout=a.heldout, radius_bound=bound,
+        budget_s=budget, iterations=len(result.history), batch_size=a.batch_size, calibration=result.calibration, steps=a.steps, heldout=a.heldout, radius_bound=bound,
         random=dict(evaluated=rnd["evaluated"], seconds=rnd["seconds"], score=rnd["score"]),
         grid=dict(n_per_axis=n, evaluated=grid["evaluated"], seconds=grid["seconds"], score=grid["score"]),
         rows=rows, per_fault=per_fault, memory=memory,
     ))
 
-    # plots: the surrogate over iterations; isolation delays before and after
-    h = result.history
-    it = [r["iteration"] for r in h]
-    fig, ax = plt.subplots(1, 3, figsize=(15, 4.2))
-    ax[0].semilogy(it, [r["objective"] for r in h], label="objective")
-    ax[0].semilogy(it, [r["delay_ms"] for r in h], label="expected delay (ms)")
-    ax[0].semilogy(it, [max(r["stability"] * 1e3, 1e-3) for r in h], label="stability penalty x weight", lw=0.8)
-    ax[0].set_xlabel("iteration")
-    ax[0].set_title(f"surrogate, T {h[0]['temperature']:.2g} -> {h[-1]['temperature']:.2g} V")
-    ax[0].legend(fontsize=8)
-    for j in range(3):
-        ax[1].plot(it, [r["k_r"][j] for r in h], color=f"C{j}", label=f"K_R joint {j + 1}")
-        ax[1].plot(it, [r["k_i"][j] / 10 for r in h], color=f"C{j}", ls="--", label=f"K_I/10 joint {j + 1}")
-    ax1b = ax[1].twinx()
-    for j in range(3):
-        ax1b.plot(it, [r["threshold"][j] for r in h], color=f"C{j}", ls=":")
-    ax1b.set_ylabel("h (V), dotted")
-    ax[1].set_xlabel("iteration")
-    ax[1].set_title("gains (V/rad, V/(rad s)/10) and thresholds")
-    ax[1].legend(fontsize=7, ncol=2)
-    every = np.concatenate(list(delays.values()))
-    bins = np.linspace(0, max(float(np.percentile(every, 99)) if every.size else 0.0, 20.0), 60)
-    for name, d in delays.items():
-        if d.size:
-            ax[2].hist(d, bins=bins, histtype="step", lw=1.5, label=f"{name}: mean {d.mean():.1f} ms")
-    ax[2].set_xlabel("isolation delay on held-out runs (ms)")
-    ax[2].set_ylabel("runs")
-    ax[2].set_title("hard thresholds, held-out batch")
-    ax[2].legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(a.out / "tuning.png", dpi=90)
+    analyse(a.out, result.history, delays, np.array([faults.fault_label(f) for f in np.asarray(faulty.fault)]))
     print(f"results in {a.out}/")
 
 

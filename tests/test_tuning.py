@@ -22,24 +22,26 @@ HOLD = int(PARAMS.detector.hold)
 POINT = tuning.with_gains(PARAMS, (20.0, 30.0, 25.0), (200.0, 300.0, 250.0), (0.15, 0.2, 0.25))
 
 
-def short_batch(n=12, seed=3):
+def short_batch(n=12, seed=3, faults=None):
     """Short moves, onsets early enough that every fault falls inside ``N_STEPS``."""
-    sc = jaxfdi.sample_scenarios(n, seed=seed, duration_range=(0.25, 0.35), onset_range=(0.2, 0.5))
+    sc = jaxfdi.sample_scenarios(n, seed=seed, faults=faults, duration_range=(0.25, 0.35), onset_range=(0.2, 0.5))
     return _cast(sc, jnp.float64)
 
 
-BATCH = short_batch()
+BATCH = short_batch()  # all 8 fault matrices, fault-free included
+FAULTY = short_batch(14, seed=5, faults=jaxfdi.all_fault_matrices(3)[1:])
+FREE = short_batch(8, seed=6, faults=np.zeros((1, 3)))
 
 
 def settings(temperature):
     return _cast(tuning.make_settings(PARAMS, temperature=temperature), jnp.float64)
 
 
-_terms = jax.jit(tuning.objective_terms, static_argnums=(3, 4, 5))
+_terms = jax.jit(tuning.objective_terms, static_argnums=(4, 5, 6))
 
 
-def terms_of_log(log_params, base, scen, sett, block=50):
-    return _terms(tuning.from_log(base, log_params), scen, sett, N_STEPS, HOLD, block)
+def terms_of_log(log_params, base, sett, block=50):
+    return _terms(tuning.from_log(base, log_params), FAULTY, FREE, sett, N_STEPS, HOLD, block)
 
 
 # --- stability test -----------------------------------------------------------------------
@@ -108,6 +110,17 @@ def test_cold_surrogate_is_the_hard_alarm_delay_and_false_alarm():
             assert terms.delay[b, j] == pytest.approx(alarm_step[b, j] - onset_step[b], abs=1e-6)
             checked += 1
     assert checked >= 5
+    # the run's delay is its last faulty joint's: the hard isolation delay
+    runs = 0
+    for b in np.nonzero(terms.run_mask)[0]:
+        steps = alarm_step[b][faulty[b]]
+        if np.all(steps >= onset_step[b]) and np.all(steps < N_STEPS):
+            assert terms.run_delay[b] == pytest.approx(steps.max() - onset_step[b], abs=1e-6)
+            if m.isolation_correct[b]:  # (else a healthy joint alarmed too: no hard isolation delay)
+                assert m.isolation_delay[b] == pytest.approx((steps.max() - onset_step[b]) * float(PARAMS.dt), abs=1.01 * float(PARAMS.dt))
+                runs += 1
+    np.testing.assert_array_equal(terms.run_mask, m.faulty & np.all(m.excited | ~faulty, -1))
+    assert runs >= 3 and (faulty.sum(-1) > 1)[terms.run_mask].any()
     # healthy joints: peak of the window minimum above h <=> the hard alarm went off
     h = np.asarray(p.detector.threshold)
     healthy = ~faulty
@@ -119,7 +132,7 @@ def test_checkpoint_block_length_changes_nothing():
     sett = settings(0.05)
     lp = tuning.to_log(_cast(POINT, jnp.float64))
     base = _cast(POINT, jnp.float64)
-    vg = jax.jit(jax.value_and_grad(lambda lp, blk: tuning.objective(lp, base, BATCH, sett, N_STEPS, HOLD, blk), has_aux=True), static_argnums=1)
+    vg = jax.jit(jax.value_and_grad(lambda lp, blk: tuning.objective(lp, base, FAULTY, FREE, sett, N_STEPS, HOLD, blk), has_aux=True), static_argnums=1)
     (v_ref, _), g_ref = vg(lp, 50)
     for blk in (7, N_STEPS):
         (v, _), g = vg(lp, blk)
@@ -128,21 +141,26 @@ def test_checkpoint_block_length_changes_nothing():
             np.testing.assert_allclose(g[k], g_ref[k], rtol=1e-9)
 
 
-@pytest.mark.parametrize("term", ["delay_ms", "fa_hazard", "stability"])
+def term_value(terms, term):
+    return jnp.sum(terms["threshold"]) if term == "threshold" else terms[term]
+
+
+@pytest.mark.parametrize("term", ["delay_ms", "threshold", "stability"])
 def test_gradients_match_central_differences(term):
+    # delay_ms depends on the gains directly and through the Gumbel thresholds h(K_R, K_I)
     sett = settings(0.05)
     base = _cast(POINT, jnp.float64)
     lp = tuning.to_log(base)
-    grad = jax.jit(jax.grad(lambda lp: terms_of_log(lp, base, BATCH, sett)[term]))(lp)
-    value = float(terms_of_log(lp, base, BATCH, sett)[term])
+    grad = jax.jit(jax.grad(lambda lp: term_value(terms_of_log(lp, base, sett), term)))(lp)
+    value = float(term_value(terms_of_log(lp, base, sett), term))
     assert value > 1e-6  # the term is active at this point
     eps = 1e-5
     nonzero = 0
     for k in tuning.TRAINABLE:
         for j in range(3):
             d = jnp.zeros(3).at[j].set(eps)
-            fp = float(terms_of_log({**lp, k: lp[k] + d}, base, BATCH, sett)[term])
-            fm = float(terms_of_log({**lp, k: lp[k] - d}, base, BATCH, sett)[term])
+            fp = float(term_value(terms_of_log({**lp, k: lp[k] + d}, base, sett), term))
+            fm = float(term_value(terms_of_log({**lp, k: lp[k] - d}, base, sett), term))
             fd = (fp - fm) / (2 * eps)
             g = float(grad[k][j])
             assert g == pytest.approx(fd, rel=1e-4, abs=1e-9 * max(abs(value), 1.0)), (term, k, j, g, fd)
@@ -150,13 +168,43 @@ def test_gradients_match_central_differences(term):
     assert nonzero >= 3
 
 
-def test_objective_trades_delay_against_false_alarms():
-    # lower thresholds: faster expected isolation, larger false-alarm hazard
+def test_thresholds_are_the_gumbel_tail_of_the_fault_free_peaks():
     sett = settings(0.02)
-    lo = terms_of_log(tuning.to_log(tuning.with_gains(PARAMS, 20.0, 200.0, 0.15)), _cast(PARAMS, jnp.float64), BATCH, sett)
-    hi = terms_of_log(tuning.to_log(tuning.with_gains(PARAMS, 20.0, 200.0, 0.6)), _cast(PARAMS, jnp.float64), BATCH, sett)
-    assert float(lo["delay_ms"]) < 0.8 * float(hi["delay_ms"])
-    assert float(lo["fa_hazard"]) > 20 * float(hi["fa_hazard"])
+    t = terms_of_log(tuning.to_log(_cast(POINT, jnp.float64)), _cast(POINT, jnp.float64), sett)
+    run = jax.jit(jax.vmap(tuning.surrogate_rollout, in_axes=(None, 0, None, None, None, None)), static_argnums=(3, 4, 5))
+    peaks = np.asarray(run(_cast(POINT, jnp.float64), FREE, 0.02, N_STEPS, HOLD, 50).peak)
+    z = tuning.tail_factor(2.5e-4, 3)
+    np.testing.assert_allclose(t["threshold"], peaks.mean(0) + z * peaks.std(0, ddof=1), rtol=1e-12)
+
+
+@pytest.mark.parametrize("alpha", [1e-3, 2.5e-4, 0.05])
+def test_tail_factor_is_the_gumbel_quantile(alpha):
+    # the per-joint rates compose to alpha over 3 independent joints
+    a_j = tuning.per_joint_rate(alpha, 3)
+    assert 1 - (1 - a_j) ** 3 == pytest.approx(alpha, rel=1e-12)
+    # mean + z std of Gumbel(mu, beta) samples is the exact 1 - a_j quantile
+    mu, beta = 0.1, 0.02
+    x = np.random.default_rng(0).gumbel(mu, beta, size=(400_000, 1))
+    exact = mu - beta * np.log(-np.log1p(-a_j))
+    assert float(tuning.tail_threshold(jnp.asarray(x), tuning.tail_factor(alpha, 3))[0]) == pytest.approx(exact, rel=2e-3)
+
+
+def test_calibrated_thresholds_bound_the_hard_false_alarm_rate():
+    p = tuning.with_gains(PARAMS, 60.0, 600.0, 0.6)
+    kw = dict(n_steps=N_STEPS, mismatch=0.05, encoder_noise=2e-4)
+    cal = tuning.calibrate_thresholds(p, false_alarm_rate=0.05, n_runs=3000, seed=11, progress=False, **kw)
+    h = cal["threshold"]
+    assert np.all(cal["exceed"] <= tuning.per_joint_rate(0.05, 3) * 3000) and np.all(cal["exceed"] >= 1)
+    q = tuning.with_gains(p, p.observer.k_r, p.observer.k_i, h)
+    fault_free = lambda seed, n: jaxfdi.sample_scenarios(n, seed=seed, faults=np.zeros((1, 3)), mismatch=0.05, encoder_noise=2e-4)  # noqa: E731
+    # the hard detector on the calibration runs themselves: exactly the runs over h
+    m = jax.device_get(jaxfdi.simulate(fault_free(11, 3000), params=q, n_steps=N_STEPS))
+    assert float(np.mean(m.false_alarm)) == pytest.approx(cal["false_alarm_rate_calibration"], abs=1.5 / 3000)
+    # and on other runs the rate is the target: 200 expected in 4000, 4 sigma = 55
+    m = jax.device_get(jaxfdi.simulate(fault_free(12, 4000), params=q, n_steps=N_STEPS))
+    assert abs(int(np.sum(m.false_alarm)) - 200) < 55
+    with pytest.raises(ValueError, match="n_runs must be at least"):
+        tuning.calibrate_thresholds(p, false_alarm_rate=1e-4, n_runs=1000, progress=False, **kw)
 
 
 # --- hard statistics --------------------------------------------------------------------------
@@ -195,9 +243,9 @@ def run_cli(capsys, *argv):
 def test_tune_cli_writes_loadable_params_and_reduces_objective(tmp_path, capsys):
     out = tmp_path / "tuned.json"
     code, text, err = run_cli(capsys, "tune", "--iterations", "8", "--batch-size", "8", "--steps", "300", "--learning-rate", "0.1",
-                              "--eval-scenarios", "8", "--no-progress", "--out", str(out))
+                              "--calibration-runs", "600", "--false-alarm-rate", "0.02", "--eval-scenarios", "8", "--no-progress", "--out", str(out))
     assert code == 0, err
-    assert "spectral radius" in text and "held-out check" in text
+    assert "spectral radius" in text and "held-out check" in text and "calibrated on 600 fault-free runs" in text
     data = json.loads(out.read_text())
     hist = data["history"]
     assert len(hist) == 8 and hist[0]["iteration"] == 0
@@ -206,6 +254,7 @@ def test_tune_cli_writes_loadable_params_and_reduces_objective(tmp_path, capsys)
     p = io.load_params(out)
     np.testing.assert_allclose(p.observer.k_r, data["params"]["observer"]["k_r"])
     assert np.all(np.asarray(p.observer.k_r) > 0) and np.all(np.asarray(p.detector.threshold) > 0)
+    np.testing.assert_allclose(p.detector.threshold, data["calibration"]["threshold"])
     assert not np.allclose(p.observer.k_i, PARAMS.observer.k_i)
     np.testing.assert_allclose(data["spectral_radius"], jaxfdi.spectral_radius(p.observer, p.dt), rtol=1e-6)
     code, text, err = run_cli(capsys, "demo", "--params", str(out), "--scenarios", "8", "--steps", "300", "--chunks", "1", "--no-plots", "--out", str(tmp_path / "demo"))
@@ -217,6 +266,8 @@ def test_tune_cli_writes_loadable_params_and_reduces_objective(tmp_path, capsys)
     [
         (["--budget", "-5"], "--budget must be > 0"),
         (["--iterations", "0"], "--iterations must be >= 1"),
+        (["--false-alarm-rate", "0.7"], "--false-alarm-rate must be in (0, 0.5)"),
+        (["--calibration-runs", "100"], "calibration_runs must be 0 or at least 11999"),
         (["--config", "CONFIG_UNKNOWN"], "unknown keys ['itrations']"),
         (["--config", "CONFIG_BADTYPE"], "'batch_size' must be an integer"),
         (["--start", "UNSTABLE"], "unstable"),
@@ -241,6 +292,10 @@ def test_tune_api_rejects_bad_input():
         tuning.tune(tuning.with_gains(PARAMS, 20.0, 500.0, 0.6))  # K_I > K_R / tau on joint 1
     with pytest.raises(ValueError, match="temperature"):
         tuning.tune(temperature=(0.1, 0.0))
+    with pytest.raises(ValueError, match="false_alarm_rate"):
+        tuning.tune(false_alarm_rate=0.0)
+    with pytest.raises(ValueError, match="batch_size must be at least 3"):
+        tuning.tune(batch_size=2)
 
 
 def test_loop_radii_and_search_respect_the_bound():

@@ -16,7 +16,8 @@ OPTIONS = {
     "learning_rate": (float, 0.05, "Adam step in log space (default 0.05)"),
     "temperature_start": (float, 0.1, "sigmoid temperature T at the start, V (default 0.1)"),
     "temperature_end": (float, 0.01, "sigmoid temperature T at the end, V (default 0.01)"),
-    "fa_weight": (float, 1e4, "ms of delay one expected false alarm per run costs (default 1e4)"),
+    "false_alarm_rate": (float, 2.5e-4, "target false alarms per noisy fault-free run, all joints together; sets the thresholds (default 2.5e-4)"),
+    "calibration_runs": (int, 65536, "fault-free runs of the final empirical threshold calibration; 0: keep the Gumbel estimate (default 65536)"),
     "rho_max": (float, 0.999, "bound on the observer loop's spectral radius (default 0.999)"),
     "speed_ratio": (float, 1.0, "observer's slowest mode at least this times faster than the plant's PI loop (default 1)"),
     "block": (int, 64, "checkpoint block length in samples (default 64)"),
@@ -31,10 +32,11 @@ def register(sub) -> None:
         "tune",
         help="tune the FDI gains K_R, K_I and thresholds h by gradients through the simulator",
         description=(
-            "Minimises a smooth surrogate of the expected isolation delay plus a false-alarm hazard and a "
-            "stability/speed penalty on the observer loop, with Adam on fresh minibatches of scenarios "
-            "(5 % mismatch, encoder noise), then checks the result with hard thresholds on a held-out batch "
-            "and writes a params file for `jaxfdi demo --params` and jaxfdi.io.load_params."
+            "Minimises a smooth surrogate of the expected isolation delay, at thresholds set by the gains for a "
+            "target false-alarm rate (Gumbel tail of fault-free peaks), plus a stability/speed penalty on the "
+            "observer loop, with Adam on fresh minibatches of scenarios (5 % mismatch, encoder noise); then "
+            "calibrates the thresholds on many fault-free runs, checks the result with hard thresholds on a "
+            "held-out batch and writes a params file for `jaxfdi demo --params` and jaxfdi.io.load_params."
         ),
     )
     for name, (typ, default, text) in OPTIONS.items():
@@ -72,11 +74,14 @@ def resolve_options(args: argparse.Namespace) -> dict:
     for k in ("iterations", "batch_size", "steps", "block"):
         if opts[k] < 1:
             raise ValueError(f"--{k.replace('_', '-')} must be >= 1, got {opts[k]}")
-    for k in ("budget", "learning_rate", "temperature_start", "temperature_end", "fa_weight"):
+    for k in ("budget", "learning_rate", "temperature_start", "temperature_end"):
         if not opts[k] > 0:
             raise ValueError(f"--{k.replace('_', '-')} must be > 0, got {opts[k]}")
-    if opts["eval_scenarios"] < 0:
-        raise ValueError(f"--eval-scenarios must be >= 0, got {opts['eval_scenarios']}")
+    if not 0 < opts["false_alarm_rate"] < 0.5:
+        raise ValueError(f"--false-alarm-rate must be in (0, 0.5), got {opts['false_alarm_rate']}")
+    for k in ("eval_scenarios", "calibration_runs"):
+        if opts[k] < 0:
+            raise ValueError(f"--{k.replace('_', '-')} must be >= 0, got {opts[k]}")
     return opts
 
 
@@ -103,7 +108,8 @@ def run(args: argparse.Namespace) -> int:
         seed=opts["seed"],
         learning_rate=opts["learning_rate"],
         temperature=(opts["temperature_start"], opts["temperature_end"]),
-        fa_weight=opts["fa_weight"],
+        false_alarm_rate=opts["false_alarm_rate"],
+        calibration_runs=opts["calibration_runs"],
         rho_max=opts["rho_max"],
         speed_ratio=opts["speed_ratio"],
         block=opts["block"],
@@ -116,6 +122,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"\n{len(result.history)} iterations in {result.seconds:.1f} s")
     print(f"K_R = {fmt(p.observer.k_r)} V/rad, K_I = {fmt(p.observer.k_i)} V/(rad s), h = {fmt(p.detector.threshold)} V")
     print(f"observer loop spectral radius {fmt(result.spectral_radius)} (bound {fmt(tuning.default_radius(p, opts['rho_max'], opts['speed_ratio']))})")
+    cal = result.calibration
+    if cal is not None:
+        print(f"thresholds calibrated on {cal['n_runs']} fault-free runs for {cal['false_alarm_rate']:.3g} false alarms per run "
+              f"({cal['false_alarm_rate_calibration']:.3g} on the calibration runs; Gumbel estimate of the last step {fmt(cal['gumbel_threshold'])} V) in {cal['seconds']:.1f} s")
     evaluation = None
     if opts["eval_scenarios"]:
         faulty, free = tuning.evaluation_batches(opts["eval_scenarios"], opts["eval_scenarios"], seed=opts["seed"] + 987654, mismatch=opts["mismatch"], encoder_noise=opts["encoder_noise"])
@@ -128,6 +138,6 @@ def run(args: argparse.Namespace) -> int:
         for name, s in evaluation.items():
             print(f"  {name:5s}: isolation delay mean {s['isolation_delay_mean_ms']:.1f} ms, p95 {s['isolation_delay_p95_ms']:.1f} ms; "
                   f"false alarms {s['false_alarms_fault_free']}/{s['n_fault_free']} fault-free; missed {s['missed']}; isolated {s['isolation_accuracy']:.1%}")
-    io.save_params(args.out, p, history=result.history, options=opts, spectral_radius=result.spectral_radius, seconds=result.seconds, evaluation=evaluation)
+    io.save_params(args.out, p, history=result.history, options=opts, spectral_radius=result.spectral_radius, seconds=result.seconds, evaluation=evaluation, calibration=cal)
     print(f"params written to {args.out} (use: jaxfdi demo --params {args.out})")
     return 0

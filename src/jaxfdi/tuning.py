@@ -5,7 +5,7 @@ real plant (section 2); within those limits we want the gains that isolate a blo
 fastest under sensor noise and plant mismatch, without false alarms. The hard detector
 (``s > h`` for ``m`` consecutive samples) has zero gradient almost everywhere, so the
 optimiser works on a smooth surrogate, and the hard detector stays the judge
-(``evaluate``).
+(``hard_statistics``).
 
 **Surrogate** (per scenario, streamed inside one ``lax.scan``, no stored trajectory). The
 hard rule "``s > h`` on the last ``m`` samples" is exactly "``w_n > h``" for the running
@@ -14,17 +14,28 @@ window minimum ``w_n = min(s_{n-m+1}, ..., s_n)`` (``s`` = the simulator's stati
 probability ``p_n = sigmoid((w_n - h) / T)``, independently, so
 
 * *isolation delay* of a faulty joint (own alarm after onset ``n_f``): survival
-  ``S_n = prod_{k=n_f}^{n} (1 - p_k)`` (accumulated as ``log S`` with ``-softplus``), and the
-  expected delay ``E[D] = Ts sum_{n >= n_f} S_n`` (truncated at the horizon: a miss costs the
-  rest of the run). As ``T -> 0`` it is exactly the hard alarm delay. Averaged over the
-  faulty joints that are excited (``Metrics.excited``), per joint (isolation = each faulty
-  joint's own alarm), in ms;
-* *false alarms* on every joint while healthy (fault-free runs, healthy joints, samples
-  before onset): the hard false alarm is ``max_healthy w_n > h``; its surrogate is the
-  one-event hazard ``softplus((max w_n - h) / T)`` (``= -log(1 - sigmoid)``: ``~ P(false
-  alarm)`` when small, linear in the excess when not, so it never saturates), summed over
-  joints and averaged over runs. A per-sample hazard would be swamped at high ``T`` by the
-  thousands of quiet samples; the peak is what the hard rule sees;
+  ``S_n = prod_{k=n_f}^{n} (1 - p_k)`` (accumulated as ``log S`` with ``-softplus``). A run
+  is isolated when its last faulty joint alarms, so the run's *isolation delay* (the hard
+  ``Metrics.isolation_delay``) has survival ``U_n = 1 - prod_{j faulty} (1 - S_jn)`` and
+  expectation ``E[D] = Ts sum_{n >= n_f} U_n`` (truncated at the horizon: a miss costs the
+  rest of the run). As ``T -> 0`` it is exactly the hard isolation delay. The objective
+  averages it over the runs whose faulty joints were all excited (``Metrics.excited``; the
+  ~1 % of runs with an unexcited faulty joint carry no information on that joint), in ms;
+* *false alarms* as a chance constraint: the hard rule raises a false alarm on a healthy
+  joint of a run iff that run's peak window minimum ``c = max_n w_n`` exceeds ``h``, so the
+  threshold that allows a false-alarm rate ``alpha`` per run is the ``1 - alpha_j`` quantile
+  of ``c`` over noisy fault-free runs (``alpha_j = 1 - (1 - alpha)^(1/J)`` per joint). The
+  thresholds are therefore not free parameters but a differentiable function of the gains:
+  ``c`` is the maximum of a long, weakly correlated noise/mismatch sequence, close to a
+  Gumbel law, and its quantile by the method of moments is ``h_j = mean(c_j) + z std(c_j)``
+  with ``z = sqrt(6)/pi (-log(-log(1 - alpha_j)) - euler_gamma)`` (``tail_threshold``), taken
+  over the fault-free runs of each minibatch. The optimiser then minimises the delay *at a
+  fixed false-alarm rate*: a gain that amplifies noise pays through a higher ``h``. (A
+  penalty on the peak instead, the first formulation, kept ``h`` a few ``T`` above the
+  minibatch's largest peak: no false alarm in 4096 held-out runs, but a 17 % longer mean
+  isolation delay, 9.2 against 7.9 ms.) After the last step
+  ``calibrate_thresholds`` replaces the Gumbel estimate by the empirical quantile of ``c`` on
+  many fresh fault-free runs (forward only, 65536 by default), which needs no law;
 * *stability and speed*: the discrete observer loop (``observer.loop_matrix``) must have all
   poles inside the radius ``r_j = min(rho_max, rho_ctrl_j ** speed_ratio)``, where
   ``rho_ctrl`` is the spectral radius of the real plant's PI loop (the same structure with
@@ -35,21 +46,22 @@ probability ``p_n = sigmoid((w_n - h) / T)``, independently, so
   ``r``: ``p(r w)`` is stable iff every reflection coefficient has ``|k_i| < 1``; the
   penalty is ``sum relu(delta - (1 - k_i^2))^2 / delta^2`` (zero well inside, smooth).
 
-``objective = delay_ms + fa_weight * fa_hazard + stability_weight * stability_penalty``.
+``objective = delay_ms + stability_weight * stability_penalty``, with ``delay_ms`` taken at
+the thresholds ``h(K_R, K_I)`` above.
 
 **Temperature schedule.** ``T`` (V) falls geometrically from ``temperature[0]`` to
 ``temperature[1]`` over the iterations. A warm start (``T ~ 0.1 V``, a few ms of the
 rising ``x_c1`` after a block) gives smooth, low-variance gradients where the hard
 objective is piecewise constant; the cold end (``T ~ 0.01 V``) makes the surrogate close to
-the hard detector, and the false-alarm hazard then asks for a margin of a few ``T`` between
-the largest healthy window minimum of the minibatch and ``h``.
+the hard detector. The Adam step decays on a cosine to a tenth over the same progress.
 
 **Memory.** The scan is nested: an outer scan over blocks of ``block`` samples, each block a
 ``jax.checkpoint``-ed inner scan, so reverse mode stores one carry per block and recomputes
 the inside: memory ~ ``B (N / block + block)`` carries, not ``B N``.
 
-Parameters are optimised as logarithms (gains and thresholds stay positive) with optax
-Adam on freshly sampled minibatches of scenarios.
+The gains are optimised as logarithms (they stay positive) with optax Adam on freshly
+sampled minibatches: faulty runs over the ``2**J - 1`` non-zero fault matrices for the
+delay, fault-free runs for the thresholds.
 """
 
 from __future__ import annotations
@@ -69,26 +81,26 @@ from .plant import split
 from .sensors import stream_key
 from .simulate import SimParams, Scenario, _cast, init_state, step, validate_inputs
 
-TRAINABLE = ("k_r", "k_i", "threshold")
+TRAINABLE = ("k_r", "k_i")
 
 
 # --- parameters ----------------------------------------------------------------------
 
 
 def to_log(params: SimParams) -> dict:
-    """The tuned numbers of ``params`` as logs: ``{"k_r", "k_i", "threshold"}``, each (J,)."""
-    return dict(
-        k_r=jnp.log(jnp.asarray(params.observer.k_r)),
-        k_i=jnp.log(jnp.asarray(params.observer.k_i)),
-        threshold=jnp.log(jnp.asarray(params.detector.threshold)),
-    )
+    """The tuned gains of ``params`` as logs: ``{"k_r", "k_i"}``, each (J,)."""
+    return dict(k_r=jnp.log(jnp.asarray(params.observer.k_r)), k_i=jnp.log(jnp.asarray(params.observer.k_i)))
 
 
 def from_log(base: SimParams, log_params: dict) -> SimParams:
-    """``base`` with ``K_R``, ``K_I`` (V/rad, V/(rad s)) and ``h`` (V) set to ``exp(log_params)``."""
+    """``base`` with ``K_R``, ``K_I`` (V/rad, V/(rad s)) set to ``exp(log_params)``."""
     obs = dataclasses.replace(base.observer, k_r=jnp.exp(log_params["k_r"]), k_i=jnp.exp(log_params["k_i"]))
-    det = dataclasses.replace(base.detector, threshold=jnp.exp(log_params["threshold"]))
-    return dataclasses.replace(base, observer=obs, detector=det)
+    return dataclasses.replace(base, observer=obs)
+
+
+def with_threshold(params: SimParams, threshold) -> SimParams:
+    """``params`` with the thresholds ``h`` (V, (J,), may be traced) replaced."""
+    return dataclasses.replace(params, detector=dataclasses.replace(params.detector, threshold=threshold))
 
 
 def with_gains(base: SimParams, k_r, k_i, threshold) -> SimParams:
@@ -162,14 +174,15 @@ class SurrogateSettings:
 
     Attributes:
       temperature: () ``T`` of the sigmoids in V.
-      fa_weight: () ms of delay one expected false alarm per run costs.
+      tail_z: () ``z`` of ``tail_threshold``: the per-joint Gumbel quantile factor of the
+        false-alarm rate per run (``tail_factor``).
       stability_weight: () weight of the stability penalty (ms).
       stability_delta: () width of the penalty band on ``1 - k_i^2``.
       radius: (J,) pole-radius bound ``r_j`` of the observer loop.
     """
 
     temperature: jax.Array
-    fa_weight: jax.Array
+    tail_z: jax.Array
     stability_weight: jax.Array
     stability_delta: jax.Array
     radius: jax.Array
@@ -184,11 +197,38 @@ def default_radius(params: SimParams, rho_max: float = 0.999, speed_ratio: float
     return np.minimum(rho_max, rho_c**speed_ratio)
 
 
-def make_settings(params: SimParams, *, temperature=0.02, fa_weight=1e4, stability_weight=1e3, stability_delta=2e-4, rho_max=0.999, speed_ratio=1.0) -> SurrogateSettings:
-    """``SurrogateSettings`` with checked values and the radius bound of ``default_radius``."""
+def per_joint_rate(false_alarm_rate: float, n_joints: int) -> float:
+    """``alpha_j = 1 - (1 - alpha)^(1/J)``: the per-joint rate whose union over ``J``
+    independent joints is ``alpha`` per run."""
+    return float(-np.expm1(np.log1p(-false_alarm_rate) / n_joints))
+
+
+def tail_factor(false_alarm_rate: float, n_joints: int) -> float:
+    """``z`` such that ``mean + z std`` is the ``1 - alpha_j`` quantile of a Gumbel law
+    (method of moments: scale ``std sqrt(6) / pi``, location ``mean - euler_gamma scale``)."""
+    a = per_joint_rate(false_alarm_rate, n_joints)
+    return float(np.sqrt(6.0) / np.pi * (-np.log(-np.log1p(-a)) - np.euler_gamma))
+
+
+def tail_threshold(peaks: jax.Array, z) -> jax.Array:
+    """Gumbel moment estimate of the threshold from per-run peaks ``(R, J)`` (V), ``R >= 2``
+    fault-free runs: ``mean + z std`` over runs, (J,). Differentiable in the peaks."""
+    return jnp.mean(peaks, 0) + z * jnp.std(peaks, 0, ddof=1)
+
+
+def check_false_alarm_rate(false_alarm_rate: float) -> float:
+    """The target false-alarm rate per fault-free run must lie in (0, 0.5)."""
+    check_range("false_alarm_rate", false_alarm_rate, 0.0, 0.5, lo_open=True, hi_open=True)
+    return float(false_alarm_rate)
+
+
+def make_settings(params: SimParams, *, temperature=0.02, false_alarm_rate=2.5e-4, stability_weight=1e3, stability_delta=2e-4, rho_max=0.999, speed_ratio=1.0) -> SurrogateSettings:
+    """``SurrogateSettings`` with checked values, the Gumbel factor of ``false_alarm_rate``
+    (per fault-free run, all joints together) and the radius bound of ``default_radius``."""
+    n_joints = int(np.shape(params.observer.k_r)[-1])
     return SurrogateSettings(
         temperature=np.float64(check_positive("temperature", temperature)),
-        fa_weight=np.float64(check_positive("fa_weight", fa_weight)),
+        tail_z=np.float64(tail_factor(check_false_alarm_rate(false_alarm_rate), n_joints)),
         stability_weight=np.float64(check_positive("stability_weight", stability_weight)),
         stability_delta=np.float64(check_positive("stability_delta", stability_delta)),
         radius=default_radius(params, rho_max, speed_ratio),
@@ -211,13 +251,17 @@ class SurrogateTerms:
     """Per-scenario accumulators (leading axis B when batched).
 
     Attributes:
-      delay: (J,) expected alarm delay after onset in samples (0 where not faulty).
+      delay: (J,) expected alarm delay of each joint after onset in samples (0 where not faulty).
       delay_mask: (J,) bool, faulty joint with onset in the horizon that was excited.
+      run_delay: () expected isolation delay of the run (its last faulty joint's alarm), samples.
+      run_mask: () bool, a faulty run with onset in the horizon whose faulty joints were all excited.
       peak: (J,) largest window minimum ``w`` while the joint was healthy, V.
     """
 
     delay: jax.Array
     delay_mask: jax.Array
+    run_delay: jax.Array
+    run_mask: jax.Array
     peak: jax.Array
 
 
@@ -236,7 +280,7 @@ def surrogate_rollout(params: SimParams, scenario: Scenario, temperature, n_step
     dtype = scenario.theta_start.dtype
     h = params.detector.threshold
     zeros = jnp.zeros(n_joints, dtype)
-    acc = dict(window=jnp.zeros((max(hold - 1, 0), n_joints), dtype), log_surv=zeros, delay=zeros, peak=zeros)
+    acc = dict(window=jnp.zeros((max(hold - 1, 0), n_joints), dtype), log_surv=zeros, delay=zeros, run_delay=jnp.zeros((), dtype), peak=zeros)
 
     def one(carry, _):
         state, acc, n = carry
@@ -248,10 +292,13 @@ def surrogate_rollout(params: SimParams, scenario: Scenario, temperature, n_step
         active = n.astype(dtype) * params.dt >= scenario.onset
         faulty = active & (scenario.fault > 0)
         log_surv = acc["log_surv"] + jnp.where(faulty, -jax.nn.softplus(z), 0.0)
+        # P(every faulty joint has alarmed) = prod (1 - S_j); -expm1 keeps 1 - S exact near S = 1
+        all_alarmed = jnp.prod(jnp.where(faulty, -jnp.expm1(log_surv), 1.0))
         acc = dict(
             window=jnp.concatenate([win[1:], s[None]], 0) if hold > 1 else win,
             log_surv=log_surv,
             delay=acc["delay"] + jnp.where(faulty, jnp.exp(log_surv), 0.0),
+            run_delay=acc["run_delay"] + jnp.where(jnp.any(faulty), 1.0 - all_alarmed, 0.0),
             peak=jnp.maximum(acc["peak"], jnp.where(faulty, 0.0, w)),
         )
         return (state, acc, n + 1), None
@@ -267,33 +314,108 @@ def surrogate_rollout(params: SimParams, scenario: Scenario, temperature, n_step
     if rest:
         carry = jax.checkpoint(functools.partial(run, length=rest), prevent_cse=False)(carry)
     final, acc, _ = carry
-    mask = final.excited & (scenario.fault > 0) & (final.onset_step < n_steps)
-    return SurrogateTerms(delay=jnp.where(mask, acc["delay"], 0.0), delay_mask=mask, peak=acc["peak"])
+    faulty = scenario.fault > 0
+    in_horizon = final.onset_step < n_steps
+    mask = final.excited & faulty & in_horizon
+    run_mask = jnp.any(faulty) & in_horizon & jnp.all(final.excited | ~faulty)
+    return SurrogateTerms(delay=jnp.where(mask, acc["delay"], 0.0), delay_mask=mask, run_delay=jnp.where(run_mask, acc["run_delay"], 0.0),
+                          run_mask=run_mask, peak=acc["peak"])
 
 
-def objective_terms(params: SimParams, scenarios: Scenario, settings: SurrogateSettings, n_steps: int, hold: int, block: int = 64) -> dict:
-    """The surrogate over a (B, ...) batch: dict of () terms.
+_rollouts = jax.vmap(surrogate_rollout, in_axes=(None, 0, None, None, None, None))
 
-    ``delay_ms`` mean expected isolation delay per excited faulty joint (ms); ``fa_hazard``
-    expected false alarms per run (summed over joints); ``stability`` the loop penalty;
-    ``objective`` their weighted sum (see the module docstring). Traceable (jit it).
+
+def objective_terms(params: SimParams, faulty: Scenario, fault_free: Scenario, settings: SurrogateSettings, n_steps: int, hold: int, block: int = 64) -> dict:
+    """The surrogate over a (B, ...) batch of faulty runs and an (R, ...) batch of fault-free
+    runs (``R >= 2``): dict of terms. Traceable (jit it).
+
+    ``threshold`` (J,) the Gumbel thresholds ``h(K_R, K_I)`` from the fault-free peaks (V);
+    ``delay_ms`` () mean expected isolation delay of the runs (``SurrogateTerms.run_mask``)
+    at those thresholds (ms); ``stability`` () the loop penalty; ``objective`` () their weighted sum;
+    ``peak_max`` () largest healthy window minimum over both batches (V) and
+    ``fa_faulty`` () the fraction of faulty runs with a healthy joint or a pre-onset sample
+    over ``h`` (hard count, a diagnostic: no gradient).
     """
-    run = jax.vmap(surrogate_rollout, in_axes=(None, 0, None, None, None, None))
-    terms = run(params, scenarios, settings.temperature, n_steps, hold, block)
-    count = jnp.maximum(jnp.sum(terms.delay_mask), 1)
-    delay_ms = jnp.sum(terms.delay) / count * params.dt * 1e3
-    z = (terms.peak - params.detector.threshold) / settings.temperature
-    fa = jnp.mean(jnp.sum(jax.nn.softplus(z), -1))
+    free = _rollouts(params, fault_free, settings.temperature, n_steps, hold, block)
+    h = tail_threshold(free.peak, settings.tail_z)
+    terms = _rollouts(with_threshold(params, h), faulty, settings.temperature, n_steps, hold, block)
+    count = jnp.maximum(jnp.sum(terms.run_mask), 1)
+    delay_ms = jnp.sum(terms.run_delay) / count * params.dt * 1e3
     stab = stability_penalty(params, settings)
-    total = delay_ms + settings.fa_weight * fa + settings.stability_weight * stab
-    return dict(objective=total, delay_ms=delay_ms, fa_hazard=fa, stability=stab, peak_max=jnp.max(terms.peak))
+    total = delay_ms + settings.stability_weight * stab
+    fa_faulty = jnp.mean(jnp.any(terms.peak > jax.lax.stop_gradient(h), -1).astype(delay_ms.dtype))
+    peak_max = jnp.maximum(jnp.max(terms.peak), jnp.max(free.peak))
+    return dict(objective=total, delay_ms=delay_ms, stability=stab, threshold=h, peak_max=peak_max, fa_faulty=fa_faulty)
 
 
-def objective(log_params: dict, base: SimParams, scenarios: Scenario, settings: SurrogateSettings, n_steps: int, hold: int, block: int = 64):
-    """``(objective (), terms dict)`` as a function of the log parameters (see ``to_log``);
+def objective(log_params: dict, base: SimParams, faulty: Scenario, fault_free: Scenario, settings: SurrogateSettings, n_steps: int, hold: int, block: int = 64):
+    """``(objective (), terms dict)`` as a function of the log gains (see ``to_log``);
     ``jax.value_and_grad(objective, has_aux=True)`` differentiates it."""
-    terms = objective_terms(from_log(base, log_params), scenarios, settings, n_steps, hold, block)
+    terms = objective_terms(from_log(base, log_params), faulty, fault_free, settings, n_steps, hold, block)
     return terms["objective"], terms
+
+
+def window_peaks(params: SimParams, scenarios: Scenario, n_steps: int, *, chunk: int = 8192, progress: bool = False) -> np.ndarray:
+    """Per-run peak window minimum ``c = max_n min(s_{n-m+1..n})`` of every joint while
+    healthy (V), (B, J): the smallest ``h`` at which the hard rule would raise a false alarm
+    on that joint. Forward only, in chunks of ``chunk`` runs (the last one padded, so one
+    compilation), sharded over the local devices."""
+    from tqdm import tqdm
+
+    from .parallel import pad_to, scenario_mesh, shard_scenarios
+
+    hold = int(np.asarray(params.detector.hold))
+    n = int(np.shape(scenarios.seed)[0])
+    devices = jax.local_devices()
+    chunk = min(chunk, n)
+    chunk = -(-chunk // len(devices)) * len(devices)
+    mesh = scenario_mesh(devices) if len(devices) > 1 else None
+    fn = _peaks_fn(n_steps, hold)
+    out = []
+    for lo in tqdm(range(0, n, chunk), desc="calibrate", dynamic_ncols=True, disable=not progress):
+        part = pad_to(jax.tree_util.tree_map(lambda a, lo=lo: a[lo:lo + chunk], scenarios), chunk)
+        if mesh is not None:
+            part = shard_scenarios(part, mesh)
+        out.append(np.asarray(fn(params, part))[: min(chunk, n - lo)])
+    return np.concatenate(out)
+
+
+@functools.lru_cache(maxsize=8)
+def _peaks_fn(n_steps: int, hold: int):
+    return jax.jit(lambda p, sc: _rollouts(p, sc, jnp.asarray(1.0, sc.theta_start.dtype), n_steps, hold, n_steps).peak)
+
+
+def calibrate_thresholds(params: SimParams, *, false_alarm_rate: float = 2.5e-4, n_runs: int = 65536, n_steps: int = 3000, seed: int = 0,
+                         arm: Arm | None = None, mismatch: float = 0.05, encoder_noise: float = 2e-4, dtype=jnp.float32, progress: bool = True) -> dict:
+    """Empirical false-alarm calibration of the thresholds for the gains of ``params``.
+
+    Simulates ``n_runs`` noisy fault-free runs (seed ``seed``), takes each joint's per-run
+    peak window minimum (``window_peaks``) and returns ``h_j`` = the ``1 - alpha_j`` sample
+    quantile (``method="higher"``: at most ``alpha_j n_runs`` calibration runs exceed it),
+    ``alpha_j = per_joint_rate(false_alarm_rate, J)``. Needs ``alpha_j n_runs >= 1``.
+
+    Returns:
+      dict ``threshold`` (J,) V, ``exceed`` (J,) calibration runs above it per joint,
+      ``false_alarm_rate_calibration`` runs with any joint above it / ``n_runs``,
+      ``n_runs``, ``false_alarm_rate`` (the target), ``seconds``.
+    """
+    from .scenarios import sample_scenarios
+
+    arm = Arm() if arm is None else arm
+    alpha = check_false_alarm_rate(false_alarm_rate)
+    n_runs = check_positive_int("calibration n_runs", n_runs)
+    a_j = per_joint_rate(alpha, arm.n_joints)
+    if a_j * n_runs < 1:
+        raise ValueError(f"calibration n_runs must be at least {int(np.ceil(1 / a_j))} for false_alarm_rate {alpha:g} (one run above the threshold per joint), got {n_runs}")
+    t0 = time.perf_counter()
+    free = sample_scenarios(n_runs, seed=seed, arm=arm, dt=float(params.dt), faults=np.zeros((1, arm.n_joints)), mismatch=mismatch, encoder_noise=encoder_noise)
+    validate_inputs(arm, params, free, n_steps)
+    free = _cast(dataclasses.replace(free, seed=np.asarray(free.seed).astype(np.uint32)), dtype)
+    peaks = window_peaks(_cast(params, dtype), free, n_steps, progress=progress).astype(np.float64)
+    h = np.quantile(peaks, 1.0 - a_j, axis=0, method="higher")
+    over = peaks > h
+    return dict(threshold=h, exceed=over.sum(0), false_alarm_rate_calibration=float(over.any(-1).mean()), n_runs=n_runs,
+                false_alarm_rate=alpha, seconds=time.perf_counter() - t0)
 
 
 # --- optimisation -----------------------------------------------------------------------
@@ -301,20 +423,23 @@ def objective(log_params: dict, base: SimParams, scenarios: Scenario, settings: 
 
 @dataclasses.dataclass(frozen=True)
 class TuneResult:
-    """Outcome of ``tune``: ``params`` (the final gains, concrete float64), ``best`` is the same;
-    ``history`` a list of per-iteration dicts (iteration, seconds, temperature, objective,
-    delay_ms, fa_hazard, stability, peak_max, k_r, k_i, threshold)."""
+    """Outcome of ``tune``: ``params`` (the final gains with the calibrated thresholds,
+    concrete float64); ``history`` a list of per-iteration dicts (iteration, seconds,
+    temperature, learning_rate, objective, delay_ms, stability, peak_max, fa_faulty, k_r, k_i, threshold:
+    the Gumbel thresholds of that iterate); ``seconds`` the whole run, calibration included;
+    ``calibration`` the dict of ``calibrate_thresholds`` (None when skipped)."""
 
     params: SimParams
     history: list
     seconds: float
     spectral_radius: np.ndarray
+    calibration: dict | None = None
 
 
 def check_start(params: SimParams, settings: SurrogateSettings) -> None:
     """Raises ``ValueError`` for a start point the tuner cannot use (unstable observer loop,
-    non-positive gains or thresholds)."""
-    for name, v in (("k_r", params.observer.k_r), ("k_i", params.observer.k_i), ("threshold", params.detector.threshold)):
+    non-positive gains)."""
+    for name, v in (("k_r", params.observer.k_r), ("k_i", params.observer.k_i)):
         check_range(f"start {name}", np.asarray(v, np.float64), 0.0, None, lo_open=True)
     rho = np.asarray(spectral_radius(_cast(params.observer, jnp.float64) if jax.config.jax_enable_x64 else params.observer, params.dt))
     if np.any(rho >= 1.0):
@@ -322,8 +447,8 @@ def check_start(params: SimParams, settings: SurrogateSettings) -> None:
         raise ValueError(f"the starting observer loop is unstable: spectral radius {rho[j]:.6g} >= 1 on joint {j + 1} (lower K_R/K_I)")
 
 
-def _value_and_grad(base, scenarios, settings, n_steps, hold, block, log_params):
-    return jax.value_and_grad(objective, has_aux=True)(log_params, base, scenarios, settings, n_steps, hold, block)
+def _value_and_grad(base, faulty, fault_free, settings, n_steps, hold, block, log_params):
+    return jax.value_and_grad(objective, has_aux=True)(log_params, base, faulty, fault_free, settings, n_steps, hold, block)
 
 
 def tune(
@@ -337,42 +462,54 @@ def tune(
     seed: int = 0,
     learning_rate: float = 0.05,
     temperature=(0.1, 0.01),
-    fa_weight: float = 1e4,
+    false_alarm_rate: float = 2.5e-4,
+    calibration_runs: int = 65536,
     stability_weight: float = 1e3,
     rho_max: float = 0.999,
     speed_ratio: float = 1.0,
     block: int = 64,
     mismatch: float = 0.05,
     encoder_noise: float = 2e-4,
-    fault_free_fraction: float = 0.125,
+    fault_free_fraction: float = 0.25,
     dtype=jnp.float32,
     progress: bool = True,
 ) -> TuneResult:
-    """Adam on the log gains and thresholds, one fresh minibatch of scenarios per iteration.
+    """Adam on the log gains, one fresh minibatch of scenarios per iteration, then the
+    empirical threshold calibration.
 
     Args:
-      base: the starting parameters (default ``default_params()``); its other fields stay.
-      iterations: maximum number of steps; budget: wall-clock limit in s (None: none),
-        checked after each step (the first includes compilation).
-      batch_size: scenarios per minibatch; the batch cycles through all fault matrices as
-        ``sample_scenarios`` does, so ``1/2**J`` of it is fault-free (``fault_free_fraction``
-        adds more fault-free runs on top when larger than that).
-      n_steps: horizon in samples; seed: minibatch ``i`` uses ``seed * 100003 + i``.
-      learning_rate: Adam step in log space (0.05: about 5 % per step).
+      base: the starting parameters (default ``default_params()``); its other fields stay
+        (its thresholds are not used: they follow from the gains).
+      iterations: maximum number of steps; budget: wall-clock limit of the optimisation in s
+        (None: none), checked after each step (the first includes compilation); the
+        calibration comes on top and is counted in ``TuneResult.seconds``.
+      batch_size: scenarios per minibatch: a ``fault_free_fraction`` of them (at least 2)
+        fault-free, for the thresholds, the rest cycling through the ``2**J - 1`` non-zero
+        fault matrices, for the delay.
+      n_steps: horizon in samples; seed: minibatch ``i`` uses ``seed * 100003 + i``, the
+        calibration ``seed * 100003 + 99991`` (other runs than every minibatch).
+      learning_rate: Adam step in log space at the start (0.05: about 5 % per step); it
+        decays on a cosine to a tenth of that over the run's progress (below), so the last
+        iterate settles instead of jittering with the minibatch noise.
       temperature: ``(T_start, T_end)`` in V, geometric schedule over the run's progress
         ``max(i / (iterations - 1), elapsed / budget)``, so a budget-limited run still ends cold.
-      fa_weight, stability_weight, rho_max, speed_ratio: see ``make_settings``.
+      false_alarm_rate: target false alarms per noisy fault-free run (all joints together),
+        for the Gumbel thresholds of the optimisation and for the final calibration.
+      calibration_runs: fault-free runs of the final calibration (0: keep the Gumbel
+        thresholds of the last iterate).
+      stability_weight, rho_max, speed_ratio: see ``make_settings``.
       block: checkpoint block length in samples.
       mismatch, encoder_noise: scenario randomisation (as ``sample_scenarios``).
       dtype: float32 (default, fast) or float64.
-      progress: show a tqdm bar with the current objective.
+      progress: show tqdm bars with the current objective.
     Returns:
-      ``TuneResult``; ``params`` (float64 numpy leaves) is the last iterate, or, if that
-      breaks the loop bound, the latest iterate that keeps it.
+      ``TuneResult``; ``params`` (float64 numpy leaves) holds the last iterate, or, if that
+      breaks the loop bound, the latest iterate that keeps it, with calibrated thresholds.
     """
     import optax
     from tqdm import tqdm
 
+    from .faults import all_fault_matrices
     from .scenarios import sample_scenarios
     from .simulate import default_params
 
@@ -386,32 +523,40 @@ def tune(
         budget = check_positive("budget (seconds)", budget)
     check_positive("learning_rate", learning_rate)
     t0, t1 = (check_positive("temperature", t) for t in temperature)
-    check_range("fault_free_fraction", fault_free_fraction, 0.0, 1.0, hi_open=True)
-    settings = make_settings(base, temperature=t0, fa_weight=fa_weight, stability_weight=stability_weight, rho_max=rho_max, speed_ratio=speed_ratio)
+    check_range("fault_free_fraction", fault_free_fraction, 0.0, 1.0, lo_open=True, hi_open=True)
+    check_range("calibration_runs", calibration_runs, 0, None)
+    n_free = max(2, int(round(batch_size * fault_free_fraction)))
+    if batch_size - n_free < 1:
+        raise ValueError(f"batch_size must be at least {n_free + 1} ({n_free} fault-free runs for the thresholds and one faulty run), got {batch_size}")
+    settings = make_settings(base, temperature=t0, false_alarm_rate=false_alarm_rate, stability_weight=stability_weight, rho_max=rho_max, speed_ratio=speed_ratio)
+    if calibration_runs:
+        a_j = per_joint_rate(false_alarm_rate, arm.n_joints)
+        if a_j * calibration_runs < 1:
+            raise ValueError(f"calibration_runs must be 0 or at least {int(np.ceil(1 / a_j))} for false_alarm_rate {false_alarm_rate:g}, got {calibration_runs}")
     check_start(base, settings)
     hold = int(np.asarray(base.detector.hold))
-    n_joints = arm.n_joints
-
-    def minibatch(i):
-        s = seed * 100003 + i
-        n_extra = max(0, int(round(batch_size * (fault_free_fraction - 1 / 2**n_joints) / (1 - 1 / 2**n_joints))))
-        kw = dict(arm=arm, dt=float(base.dt), mismatch=mismatch, encoder_noise=encoder_noise)
-        sc = sample_scenarios(batch_size - n_extra, seed=s, **kw)
-        if n_extra:
-            ff = sample_scenarios(n_extra, seed=s + 7919 * 10007, faults=np.zeros((1, n_joints)), **kw)
-            sc = jax.tree_util.tree_map(lambda a, b: np.concatenate([a, b]), sc, ff)
-        validate_inputs(arm, base, sc, n_steps)
-        return _cast(dataclasses.replace(sc, seed=np.asarray(sc.seed).astype(np.uint32)), dtype)
+    faults = all_fault_matrices(arm.n_joints)[1:]
+    kw = dict(arm=arm, dt=float(base.dt), mismatch=mismatch, encoder_noise=encoder_noise)
 
     devices = jax.local_devices()
-    shard = None
-    if len(devices) > 1 and batch_size % len(devices) == 0:
+    mesh = None
+    if len(devices) > 1 and batch_size % len(devices) == 0 and n_free % len(devices) == 0:
         from .parallel import scenario_mesh, shard_scenarios
 
         mesh = scenario_mesh(devices)
-        shard = lambda tree: shard_scenarios(tree, mesh)  # noqa: E731
 
-    grad_fn = jax.jit(_value_and_grad, static_argnums=(3, 4, 5))
+    def prepare(sc):
+        validate_inputs(arm, base, sc, n_steps)
+        sc = _cast(dataclasses.replace(sc, seed=np.asarray(sc.seed).astype(np.uint32)), dtype)
+        return shard_scenarios(sc, mesh) if mesh is not None else sc
+
+    def minibatch(i):
+        s = seed * 100003 + i
+        faulty = sample_scenarios(batch_size - n_free, seed=s, faults=faults, **kw)
+        free = sample_scenarios(n_free, seed=s + 7919 * 10007, faults=np.zeros((1, arm.n_joints)), **kw)
+        return prepare(faulty), prepare(free)
+
+    grad_fn = jax.jit(_value_and_grad, static_argnums=(4, 5, 6))
     opt = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(learning_rate))
     opt = optax.apply_if_finite(opt, max_consecutive_errors=5)
     base_c = _cast(base, dtype)
@@ -427,33 +572,40 @@ def tune(
                 frac = min(1.0, max(frac, (time.perf_counter() - start) / budget))
             temp = t0 * (t1 / t0) ** frac
             sett = _cast(dataclasses.replace(settings, temperature=np.float64(temp)), dtype)
-            sc = minibatch(i)
-            if shard is not None:
-                sc = shard(sc)
-            (value, terms), grads = grad_fn(base_c, sc, sett, n_steps, hold, block, log_params)
+            faulty, free = minibatch(i)
+            (_, terms), grads = grad_fn(base_c, faulty, free, sett, n_steps, hold, block, log_params)
             updates, opt_state = opt.update(grads, opt_state, log_params)
-            current = {k: np.exp(np.asarray(v, np.float64)) for k, v in log_params.items()}
+            lr_scale = 0.1 + 0.45 * (1.0 + np.cos(np.pi * frac))
+            updates = jax.tree_util.tree_map(lambda u: u * lr_scale, updates)  # noqa: B023
+            current = {k: np.exp(np.asarray(v, np.float64)).tolist() for k, v in log_params.items()}
             log_params = optax.apply_updates(log_params, updates)
-            rec = dict(iteration=i, seconds=time.perf_counter() - start, temperature=temp, **{k: float(v) for k, v in terms.items()}, **{k: v.tolist() for k, v in current.items()})
+            terms = jax.device_get(terms)
+            rec = dict(iteration=i, seconds=time.perf_counter() - start, temperature=temp, learning_rate=float(learning_rate * lr_scale),
+                       **{k: float(v) for k, v in terms.items() if k != "threshold"}, **current,
+                       threshold=np.asarray(terms["threshold"], np.float64).tolist())
             history.append(rec)
             bar.update()
-            bar.set_postfix(obj=f"{rec['objective']:.4g}", delay=f"{rec['delay_ms']:.1f}ms", fa=f"{rec['fa_hazard']:.2g}", T=f"{temp:.3g}")
+            bar.set_postfix(obj=f"{rec['objective']:.4g}", delay=f"{rec['delay_ms']:.1f}ms", h=f"{max(rec['threshold']):.3g}V", T=f"{temp:.3g}")
             if budget is not None and rec["seconds"] >= budget:
                 break
     finally:
         bar.close()
-    final = {k: np.exp(np.asarray(v, np.float64)) for k, v in log_params.items()}
     # the last iterate, unless it breaks the loop bound (the penalty is soft): then the
     # latest iterate that keeps it (at worst the start, when the start is inside it)
-    feasible = lambda g: bool(np.all(loop_radii(base, g["k_r"], g["k_i"]) < np.asarray(settings.radius)))  # noqa: E731
-    if not feasible(final):
-        for rec in reversed(history):
-            if feasible({k: np.asarray(rec[k]) for k in TRAINABLE}):
-                final = {k: np.asarray(rec[k], np.float64) for k in TRAINABLE}
-                break
+    feasible = lambda r: bool(np.all(loop_radii(base, r["k_r"], r["k_i"]) < np.asarray(settings.radius)))  # noqa: E731
+    last = {k: np.exp(np.asarray(v, np.float64)) for k, v in log_params.items()}
+    final = next((dict(k_r=np.asarray(r["k_r"]), k_i=np.asarray(r["k_i"]), threshold=np.asarray(r["threshold"])) for r in reversed(history) if feasible(r)), None)
+    if feasible(last) or final is None:
+        final = dict(last, threshold=np.asarray(history[-1]["threshold"]))
     params = with_gains(base, final["k_r"], final["k_i"], final["threshold"])
+    calibration = None
+    if calibration_runs:
+        calibration = calibrate_thresholds(params, false_alarm_rate=false_alarm_rate, n_runs=calibration_runs, n_steps=n_steps, seed=seed * 100003 + 99991,
+                                           arm=arm, mismatch=mismatch, encoder_noise=encoder_noise, dtype=dtype, progress=progress)
+        calibration["gumbel_threshold"] = np.asarray(final["threshold"], np.float64)
+        params = with_gains(base, final["k_r"], final["k_i"], calibration["threshold"])
     rho = np.asarray(spectral_radius(params.observer, params.dt))
-    return TuneResult(params=params, history=history, seconds=time.perf_counter() - start, spectral_radius=rho)
+    return TuneResult(params=params, history=history, seconds=time.perf_counter() - start, spectral_radius=rho, calibration=calibration)
 
 
 # --- hard evaluation and baselines -------------------------------------------------------
@@ -601,7 +753,9 @@ __all__ = [
     "SurrogateSettings",
     "SurrogateTerms",
     "TuneResult",
+    "calibrate_thresholds",
     "char_poly",
+    "check_false_alarm_rate",
     "check_start",
     "controller_radius",
     "default_radius",
@@ -610,18 +764,23 @@ __all__ = [
     "grid_candidates",
     "hard_score",
     "hard_statistics",
-    "make_settings",
     "loop_radii",
+    "make_settings",
     "n_feasible",
     "objective",
     "objective_terms",
+    "per_joint_rate",
     "random_candidates",
     "schur_cohn",
     "search",
     "stability_margins",
     "stability_penalty",
     "surrogate_rollout",
+    "tail_factor",
+    "tail_threshold",
     "to_log",
     "tune",
+    "window_peaks",
     "with_gains",
+    "with_threshold",
 ]
