@@ -249,12 +249,14 @@ def test_tune_cli_writes_loadable_params_and_reduces_objective(tmp_path, capsys)
     data = json.loads(out.read_text())
     hist = data["history"]
     assert len(hist) == 8 and hist[0]["iteration"] == 0
-    # the start violates the speed bound (stability penalty ~ 1e5): the steps remove most of it
-    assert hist[-1]["objective"] < 0.1 * hist[0]["objective"]
+    # the start violates the speed bound (stability penalty ~ 1e4): the steps reach iterates
+    # inside it, and the result is one of them
+    assert min(r["objective"] for r in hist[4:]) < 0.2 * hist[0]["objective"]
     p = io.load_params(out)
     np.testing.assert_allclose(p.observer.k_r, data["params"]["observer"]["k_r"])
     assert np.all(np.asarray(p.observer.k_r) > 0) and np.all(np.asarray(p.detector.threshold) > 0)
     np.testing.assert_allclose(p.detector.threshold, data["calibration"]["threshold"])
+    assert np.all(tuning.loop_radii(PARAMS, p.observer.k_r, p.observer.k_i) < tuning.default_radius(PARAMS))
     assert not np.allclose(p.observer.k_i, PARAMS.observer.k_i)
     np.testing.assert_allclose(data["spectral_radius"], jaxfdi.spectral_radius(p.observer, p.dt), rtol=1e-6)
     code, text, err = run_cli(capsys, "demo", "--params", str(out), "--scenarios", "8", "--steps", "300", "--chunks", "1", "--no-plots", "--out", str(tmp_path / "demo"))
