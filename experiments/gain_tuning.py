@@ -1,7 +1,7 @@
 """Gain tuning experiment: gradient tuning of K_R, K_I, h against the defaults, random search
 and grid search at the same wall-clock budget, judged with hard thresholds on held-out runs.
 
-    python experiments/gain_tuning.py [--iterations 100] [--batch-size 512] [--heldout 4096]
+    python experiments/gain_tuning.py [--iterations 400] [--batch-size 512] [--heldout 4096]
 
 1. ``jaxfdi.tuning.tune`` (Adam on the surrogate at the Gumbel thresholds of the target
    false-alarm rate, fresh minibatches, then the empirical calibration of ``h`` on 65536
@@ -151,7 +151,7 @@ def plot(path: Path, history: list, delays: dict) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--iterations", type=int, default=160)
+    ap.add_argument("--iterations", type=int, default=400)
     ap.add_argument("--speed-ratio", type=float, default=1.0, help="0: only rho <= 0.999 (no faster-than-plant bound), for gradient and baselines alike")
     ap.add_argument("--false-alarm-rate", type=float, default=2.5e-4, help="target false alarms per fault-free run of the tuned thresholds")
     ap.add_argument("--batch-size", type=int, default=512)

@@ -103,24 +103,19 @@ def test_cold_surrogate_is_the_hard_alarm_delay_and_false_alarm():
     onset_step = np.ceil(np.asarray(BATCH.onset) / float(PARAMS.dt) - 1e-9).astype(int)
     alarm_step = np.where(np.isfinite(m.alarm_time), np.round(m.alarm_time / float(PARAMS.dt)), N_STEPS).astype(int)
     faulty = np.asarray(BATCH.fault) > 0
-    np.testing.assert_array_equal(terms.delay_mask, m.excited)
-    checked = 0
-    for b, j in zip(*np.nonzero(terms.delay_mask)):
-        if alarm_step[b, j] >= onset_step[b]:  # not a false alarm before onset
-            assert terms.delay[b, j] == pytest.approx(alarm_step[b, j] - onset_step[b], abs=1e-6)
-            checked += 1
-    assert checked >= 5
     # the run's delay is its last faulty joint's: the hard isolation delay
-    runs = 0
+    checked, multi, hard = 0, 0, 0
     for b in np.nonzero(terms.run_mask)[0]:
         steps = alarm_step[b][faulty[b]]
         if np.all(steps >= onset_step[b]) and np.all(steps < N_STEPS):
             assert terms.run_delay[b] == pytest.approx(steps.max() - onset_step[b], abs=1e-6)
+            checked += 1
+            multi += steps.size > 1
             if m.isolation_correct[b]:  # (else a healthy joint alarmed too: no hard isolation delay)
                 assert m.isolation_delay[b] == pytest.approx((steps.max() - onset_step[b]) * float(PARAMS.dt), abs=1.01 * float(PARAMS.dt))
-                runs += 1
+                hard += 1
     np.testing.assert_array_equal(terms.run_mask, m.faulty & np.all(m.excited | ~faulty, -1))
-    assert runs >= 3 and (faulty.sum(-1) > 1)[terms.run_mask].any()
+    assert checked >= 5 and multi >= 2 and hard >= 3, (checked, multi, hard)
     # healthy joints: peak of the window minimum above h <=> the hard alarm went off
     h = np.asarray(p.detector.threshold)
     healthy = ~faulty

@@ -8,7 +8,7 @@ from pathlib import Path
 
 # option name -> (type, default, help); a --config JSON file may set any of these keys
 OPTIONS = {
-    "iterations": (int, 100, "maximum optimiser steps (default 100)"),
+    "iterations": (int, 400, "maximum optimiser steps (default 400; the budget caps the time)"),
     "budget": (float, 420.0, "wall-clock limit of the optimisation in s, compile included (default 420)"),
     "batch_size": (int, 512, "scenarios per fresh minibatch (default 512)"),
     "steps": (int, 3000, "horizon in samples of 1 ms (default 3000)"),

@@ -251,15 +251,11 @@ class SurrogateTerms:
     """Per-scenario accumulators (leading axis B when batched).
 
     Attributes:
-      delay: (J,) expected alarm delay of each joint after onset in samples (0 where not faulty).
-      delay_mask: (J,) bool, faulty joint with onset in the horizon that was excited.
       run_delay: () expected isolation delay of the run (its last faulty joint's alarm), samples.
       run_mask: () bool, a faulty run with onset in the horizon whose faulty joints were all excited.
       peak: (J,) largest window minimum ``w`` while the joint was healthy, V.
     """
 
-    delay: jax.Array
-    delay_mask: jax.Array
     run_delay: jax.Array
     run_mask: jax.Array
     peak: jax.Array
@@ -280,7 +276,7 @@ def surrogate_rollout(params: SimParams, scenario: Scenario, temperature, n_step
     dtype = scenario.theta_start.dtype
     h = params.detector.threshold
     zeros = jnp.zeros(n_joints, dtype)
-    acc = dict(window=jnp.zeros((max(hold - 1, 0), n_joints), dtype), log_surv=zeros, delay=zeros, run_delay=jnp.zeros((), dtype), peak=zeros)
+    acc = dict(window=jnp.zeros((max(hold - 1, 0), n_joints), dtype), log_surv=zeros, run_delay=jnp.zeros((), dtype), peak=zeros)
 
     def one(carry, _):
         state, acc, n = carry
@@ -297,7 +293,6 @@ def surrogate_rollout(params: SimParams, scenario: Scenario, temperature, n_step
         acc = dict(
             window=jnp.concatenate([win[1:], s[None]], 0) if hold > 1 else win,
             log_surv=log_surv,
-            delay=acc["delay"] + jnp.where(faulty, jnp.exp(log_surv), 0.0),
             run_delay=acc["run_delay"] + jnp.where(jnp.any(faulty), 1.0 - all_alarmed, 0.0),
             peak=jnp.maximum(acc["peak"], jnp.where(faulty, 0.0, w)),
         )
@@ -315,11 +310,8 @@ def surrogate_rollout(params: SimParams, scenario: Scenario, temperature, n_step
         carry = jax.checkpoint(functools.partial(run, length=rest), prevent_cse=False)(carry)
     final, acc, _ = carry
     faulty = scenario.fault > 0
-    in_horizon = final.onset_step < n_steps
-    mask = final.excited & faulty & in_horizon
-    run_mask = jnp.any(faulty) & in_horizon & jnp.all(final.excited | ~faulty)
-    return SurrogateTerms(delay=jnp.where(mask, acc["delay"], 0.0), delay_mask=mask, run_delay=jnp.where(run_mask, acc["run_delay"], 0.0),
-                          run_mask=run_mask, peak=acc["peak"])
+    run_mask = jnp.any(faulty) & (final.onset_step < n_steps) & jnp.all(final.excited | ~faulty)
+    return SurrogateTerms(run_delay=jnp.where(run_mask, acc["run_delay"], 0.0), run_mask=run_mask, peak=acc["peak"])
 
 
 _rollouts = jax.vmap(surrogate_rollout, in_axes=(None, 0, None, None, None, None))
