@@ -20,7 +20,8 @@ and grid search at the same wall-clock budget, judged with hard thresholds on he
 
 Outputs in ``experiments/results/gain_tuning/``: ``results.json`` (table, radii, budgets,
 calibration), ``tuned_params.json`` (``jaxfdi demo --params``), ``table.txt``,
-``paired.json``, ``tuning.png``. ``--analyse-only`` redoes the last two from the others.
+``paired.json``, ``tuning.png``. ``--analyse-only`` redoes the last two from the others;
+``--recheck SEED`` scores the saved sets on another held-out batch (``recheck_SEED.json``).
 """
 
 from __future__ import annotations
@@ -44,21 +45,67 @@ def run_delays(metrics):
     return np.where(ok, np.asarray(metrics.isolation_delay) * 1e3, np.nan)
 
 
-def heldout_delays(rows: dict, heldout: int, steps: int, seed: int = HELDOUT_SEED):
-    """``(delays, labels)``: ``run_delays`` on the held-out faulty batch of ``main`` for
-    every row ``{name: {k_r, k_i, threshold}}``, and the fault label of each run."""
+def evaluate(sets: dict, faulty, free, steps: int):
+    """Every parameter set of ``sets`` (``{name: SimParams}``; None entries skipped) with hard
+    thresholds on the batches ``faulty`` and ``free``: ``(rows, per_fault, delays)``, the
+    ``tuning.hard_statistics`` with gains and radii, the per-fault-matrix summary, and the
+    per-run delays (``run_delays``)."""
     import jax
     import numpy as np
 
-    from jaxfdi import faults, tuning
+    from jaxfdi import report, tuning
+
+    rows, per_fault, delays = {}, {}, {}
+    for name, p in sets.items():
+        if p is None:
+            continue
+        t0 = time.perf_counter()
+        m_f = jax.device_get(jaxfdi.simulate(faulty, params=p, n_steps=steps))
+        m_0 = jax.device_get(jaxfdi.simulate(free, params=p, n_steps=steps))
+        stats = tuning.hard_statistics(m_f, m_0)
+        stats.update(
+            k_r=np.asarray(p.observer.k_r).tolist(), k_i=np.asarray(p.observer.k_i).tolist(), threshold=np.asarray(p.detector.threshold).tolist(),
+            spectral_radius=np.asarray(jaxfdi.spectral_radius(p.observer, p.dt)).tolist(),
+            peak_healthy_stat_fault_free=np.asarray(m_0.peak_healthy_stat).max(0).tolist(),
+        )
+        rows[name] = stats
+        per_fault[name] = report.summary_by_fault(m_f, faulty.fault)
+        delays[name] = run_delays(m_f)
+        print(f"{name}: evaluated in {time.perf_counter() - t0:.1f} s")
+    return rows, per_fault, delays
+
+
+def table_text(rows: dict) -> str:
+    """The held-out table and the gains of every row."""
+    import numpy as np
+
+    from jaxfdi import report
+
+    cols = [("isolation_delay_mean_ms", "iso mean ms", "{:.2f}"), ("isolation_delay_p95_ms", "iso p95 ms", "{:.1f}"),
+            ("detection_delay_mean_ms", "det mean ms", "{:.1f}"), ("detection_delay_p95_ms", "det p95 ms", "{:.1f}"),
+            ("isolation_accuracy", "isolated", "{:.2%}"), ("false_alarms_fault_free", "FA fault-free", "{:d}"),
+            ("false_alarm_rate_faulty", "FA faulty", "{:.2%}"), ("missed", "missed", "{:d}")]
+    table = report.format_table([dict(fault=name, **s) for name, s in rows.items()], columns=[("fault", "gains", "{}")] + cols)
+    gains = "\n".join(f"{name}: K_R {np.round(s['k_r'], 2).tolist()}, K_I {np.round(s['k_i'], 1).tolist()}, h {np.round(s['threshold'], 3).tolist()}, "
+                      f"rho {np.round(s['spectral_radius'], 5).tolist()}" for name, s in rows.items())
+    return table + "\n\n" + gains + "\n"
+
+
+def labels_of(scenarios):
+    """The fault label of every scenario, (B,) strings."""
+    import numpy as np
+
+    from jaxfdi import faults
+
+    return np.array([faults.fault_label(f) for f in np.asarray(scenarios.fault)])
+
+
+def saved_sets(res: dict) -> dict:
+    """The parameter sets of a ``results.json``."""
+    from jaxfdi import tuning
 
     base = jaxfdi.default_params()
-    faulty, _ = tuning.evaluation_batches(heldout, 1, seed=seed)
-    out = {}
-    for name, r in rows.items():
-        p = tuning.with_gains(base, r["k_r"], r["k_i"], r["threshold"])
-        out[name] = run_delays(jax.device_get(jaxfdi.simulate(faulty, params=p, n_steps=steps)))
-    return out, np.array([faults.fault_label(f) for f in np.asarray(faulty.fault)])
+    return {name: tuning.with_gains(base, r["k_r"], r["k_i"], r["threshold"]) for name, r in res["rows"].items()}
 
 
 def analyse(out: Path, history: list, delays: dict, labels) -> None:
@@ -116,7 +163,7 @@ def plot(path: Path, history: list, delays: dict) -> None:
     it = [r["iteration"] for r in h]
     fig, ax = plt.subplots(1, 3, figsize=(15, 4.2))
     ax[0].plot(it, [r["delay_ms"] for r in h], color="C1", label="expected isolation delay (ms)")
-    ax[0].set_ylim(0, 2 * max(r["delay_ms"] for r in h[len(h) // 2:]))
+    ax[0].set_ylim(0, 2 * max(max(r["delay_ms"] for r in h[len(h) // 2:]), 1.0))
     ax[0].set_ylabel("ms")
     active = [r["iteration"] for r in h if r["stability"] > 0]
     ax[0].plot(active, [0.02 * ax[0].get_ylim()[1]] * len(active), "|", color="C2", label="loop-bound penalty active")
@@ -160,19 +207,26 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--reuse", action="store_true", help="reuse tuned_params.json of an earlier run (its wall time stays the budget) and rerun the rest")
-    ap.add_argument("--analyse-only", action="store_true", help="redo tuning.png and paired.json from results.json and tuned_params.json (re-simulates the held-out faulty runs)")
+    ap.add_argument("--analyse-only", action="store_true", help="redo tuning.png and paired.json from results.json and tuned_params.json (re-simulates the held-out runs)")
+    ap.add_argument("--recheck", type=int, default=None, metavar="SEED",
+                    help="score the sets of results.json on another held-out batch (this seed; --heldout faulty and 4x as many fault-free runs) -> recheck_SEED.json")
     a = ap.parse_args()
     jaxfdi.configure_cpu()
-    import jax
     import numpy as np
 
-    from jaxfdi import faults, io, report, tuning
+    from jaxfdi import io, tuning
 
-    if a.analyse_only:
+    if a.analyse_only or a.recheck is not None:
         res = json.loads((a.out / "results.json").read_text())
-        history = json.loads((a.out / "tuned_params.json").read_text())["history"]
-        delays, labels = heldout_delays(res["rows"], res["heldout"], res["steps"])
-        analyse(a.out, history, delays, labels)
+        seed, n_free = (HELDOUT_SEED, res["heldout"]) if a.recheck is None else (a.recheck, 4 * res["heldout"])
+        faulty, free = tuning.evaluation_batches(res["heldout"], n_free, seed=seed)
+        rows, per_fault, delays = evaluate(saved_sets(res), faulty, free, res["steps"])
+        if a.recheck is None:
+            analyse(a.out, json.loads((a.out / "tuned_params.json").read_text())["history"], delays, labels_of(faulty))
+            return
+        result = paired(delays, labels_of(faulty))
+        print(f"\nheld-out seed {seed}: {res['heldout']} faulty + {n_free} fault-free runs\n" + table_text(rows) + "\n" + paired_text(result))
+        io.save_json(a.out / f"recheck_{seed}.json", dict(seed=seed, n_faulty=res["heldout"], n_fault_free=n_free, rows=rows, per_fault=per_fault, paired=result))
         return
 
     base = jaxfdi.default_params()
@@ -207,36 +261,11 @@ def main() -> None:
         if p is not None:  # the tuned run's calibration on other gains (seed 1: other runs), outside the budgets
             cal = tuning.calibrate_thresholds(p, false_alarm_rate=a.false_alarm_rate, n_steps=a.steps, seed=1)
             sets[name] = tuning.with_gains(p, p.observer.k_r, p.observer.k_i, cal["threshold"])
-    rows, per_fault, delays = {}, {}, {}
-    for name, p in sets.items():
-        if p is None:
-            continue
-        t0 = time.perf_counter()
-        m_f = jax.device_get(jaxfdi.simulate(faulty, params=p, n_steps=a.steps))
-        m_0 = jax.device_get(jaxfdi.simulate(free, params=p, n_steps=a.steps))
-        stats = tuning.hard_statistics(m_f, m_0)
-        stats.update(
-            k_r=np.asarray(p.observer.k_r).tolist(), k_i=np.asarray(p.observer.k_i).tolist(), threshold=np.asarray(p.detector.threshold).tolist(),
-            spectral_radius=np.asarray(jaxfdi.spectral_radius(p.observer, p.dt)).tolist(),
-            peak_healthy_stat_fault_free=np.asarray(m_0.peak_healthy_stat).max(0).tolist(),
-        )
-        rows[name] = stats
-        per_fault[name] = report.summary_by_fault(m_f, faulty.fault)
-        delays[name] = run_delays(m_f)
-        print(f"{name}: evaluated in {time.perf_counter() - t0:.1f} s")
-
-    cols = [("isolation_delay_mean_ms", "iso mean ms", "{:.1f}"), ("isolation_delay_p95_ms", "iso p95 ms", "{:.1f}"),
-            ("detection_delay_mean_ms", "det mean ms", "{:.1f}"), ("detection_delay_p95_ms", "det p95 ms", "{:.1f}"),
-            ("isolation_accuracy", "isolated", "{:.2%}"), ("false_alarms_fault_free", "FA fault-free", "{:d}"),
-            ("false_alarm_rate_faulty", "FA faulty", "{:.2%}"), ("missed", "missed", "{:d}")]
-    table_rows = [dict(fault=name, **s) for name, s in rows.items()]
-    table = report.format_table(table_rows, columns=[("fault", "gains", "{}")] + cols)
-    gains = "\n".join(f"{name}: K_R {np.round(s['k_r'], 2).tolist()}, K_I {np.round(s['k_i'], 1).tolist()}, h {np.round(s['threshold'], 3).tolist()}, "
-                      f"rho {np.round(s['spectral_radius'], 5).tolist()}" for name, s in rows.items())
+    rows, per_fault, delays = evaluate(sets, faulty, free, a.steps)
     header = (f"held-out: {a.heldout} faulty runs (7 fault matrices) + {a.heldout} noisy fault-free runs, {a.steps} steps; "
               f"budget {budget:.0f} s each (gradient {len(result.history)} it x {a.batch_size}; random {rnd['evaluated']}; grid {n}^3 -> {grid['evaluated']} feasible)\n"
               f"observer radius bound for all four (min(0.999, plant PI loop ** speed_ratio), speed_ratio {a.speed_ratio:g}) {np.round(bound, 5).tolist()}\n")
-    text = header + "\n" + table + "\n\n" + gains + "\n"
+    text = header + "\n" + table_text(rows)
     print("\n" + text)
     io.save_text(a.out / "table.txt", text)
     memory = json.loads((a.out / "memory.json").read_text()) if (a.out / "memory.json").exists() else None
@@ -247,7 +276,7 @@ def main() -> None:
         rows=rows, per_fault=per_fault, memory=memory,
     ))
 
-    analyse(a.out, result.history, delays, np.array([faults.fault_label(f) for f in np.asarray(faulty.fault)]))
+    analyse(a.out, result.history, delays, labels_of(faulty))
     print(f"results in {a.out}/")
 
 
