@@ -551,6 +551,13 @@ def tune(
     grad_fn = jax.jit(_value_and_grad, static_argnums=(4, 5, 6))
     opt = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(learning_rate))
     opt = optax.apply_if_finite(opt, max_consecutive_errors=5)
+
+    @jax.jit  # one dispatch instead of dozens of small eager optax ops per step
+    def opt_step(grads, opt_state, log_params, lr_scale):
+        updates, opt_state = opt.update(grads, opt_state, log_params)
+        updates = jax.tree_util.tree_map(lambda u: u * lr_scale, updates)
+        return optax.apply_updates(log_params, updates), opt_state
+
     base_c = _cast(base, dtype)
     log_params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), to_log(base))
     opt_state = opt.init(log_params)
@@ -566,11 +573,9 @@ def tune(
             sett = _cast(dataclasses.replace(settings, temperature=np.float64(temp)), dtype)
             faulty, free = minibatch(i)
             (_, terms), grads = grad_fn(base_c, faulty, free, sett, n_steps, hold, block, log_params)
-            updates, opt_state = opt.update(grads, opt_state, log_params)
             lr_scale = 0.1 + 0.45 * (1.0 + np.cos(np.pi * frac))
-            updates = jax.tree_util.tree_map(lambda u: u * lr_scale, updates)  # noqa: B023
             current = {k: np.exp(np.asarray(v, np.float64)).tolist() for k, v in log_params.items()}
-            log_params = optax.apply_updates(log_params, updates)
+            log_params, opt_state = opt_step(grads, opt_state, log_params, jnp.asarray(lr_scale, dtype))
             terms = jax.device_get(terms)
             rec = dict(iteration=i, seconds=time.perf_counter() - start, temperature=temp, learning_rate=float(learning_rate * lr_scale),
                        **{k: float(v) for k, v in terms.items() if k != "threshold"}, **current,
