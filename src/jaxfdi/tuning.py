@@ -216,6 +216,11 @@ def tail_threshold(peaks: jax.Array, z) -> jax.Array:
     return jnp.mean(peaks, 0) + z * jnp.std(peaks, 0, ddof=1)
 
 
+def min_calibration_runs(false_alarm_rate: float, n_joints: int) -> int:
+    """Fewest fault-free runs whose ``1 - alpha_j`` quantile has one run above it per joint."""
+    return int(np.ceil(1.0 / per_joint_rate(false_alarm_rate, n_joints)))
+
+
 def check_false_alarm_rate(false_alarm_rate: float) -> float:
     """The target false-alarm rate per fault-free run must lie in (0, 0.5)."""
     check_range("false_alarm_rate", false_alarm_rate, 0.0, 0.5, lo_open=True, hi_open=True)
@@ -396,9 +401,9 @@ def calibrate_thresholds(params: SimParams, *, false_alarm_rate: float = 2.5e-4,
     arm = Arm() if arm is None else arm
     alpha = check_false_alarm_rate(false_alarm_rate)
     n_runs = check_positive_int("calibration n_runs", n_runs)
+    if n_runs < min_calibration_runs(alpha, arm.n_joints):
+        raise ValueError(f"calibration n_runs must be at least {min_calibration_runs(alpha, arm.n_joints)} for false_alarm_rate {alpha:g} (one run above the threshold per joint), got {n_runs}")
     a_j = per_joint_rate(alpha, arm.n_joints)
-    if a_j * n_runs < 1:
-        raise ValueError(f"calibration n_runs must be at least {int(np.ceil(1 / a_j))} for false_alarm_rate {alpha:g} (one run above the threshold per joint), got {n_runs}")
     t0 = time.perf_counter()
     free = sample_scenarios(n_runs, seed=seed, arm=arm, dt=float(params.dt), faults=np.zeros((1, arm.n_joints)), mismatch=mismatch, encoder_noise=encoder_noise)
     validate_inputs(arm, params, free, n_steps)
@@ -521,10 +526,8 @@ def tune(
     if batch_size - n_free < 1:
         raise ValueError(f"batch_size must be at least {n_free + 1} ({n_free} fault-free runs for the thresholds and one faulty run), got {batch_size}")
     settings = make_settings(base, temperature=t0, false_alarm_rate=false_alarm_rate, stability_weight=stability_weight, rho_max=rho_max, speed_ratio=speed_ratio)
-    if calibration_runs:
-        a_j = per_joint_rate(false_alarm_rate, arm.n_joints)
-        if a_j * calibration_runs < 1:
-            raise ValueError(f"calibration_runs must be 0 or at least {int(np.ceil(1 / a_j))} for false_alarm_rate {false_alarm_rate:g}, got {calibration_runs}")
+    if 0 < calibration_runs < min_calibration_runs(false_alarm_rate, arm.n_joints):  # checked before the long optimisation
+        raise ValueError(f"calibration_runs must be 0 or at least {min_calibration_runs(false_alarm_rate, arm.n_joints)} for false_alarm_rate {false_alarm_rate:g}, got {calibration_runs}")
     check_start(base, settings)
     hold = int(np.asarray(base.detector.hold))
     faults = all_fault_matrices(arm.n_joints)[1:]
@@ -590,10 +593,11 @@ def tune(
     # the last iterate, unless it breaks the loop bound (the penalty is soft): then the
     # latest iterate that keeps it (at worst the start, when the start is inside it)
     feasible = lambda r: bool(np.all(loop_radii(base, r["k_r"], r["k_i"]) < np.asarray(settings.radius)))  # noqa: E731
-    last = {k: np.exp(np.asarray(v, np.float64)) for k, v in log_params.items()}
-    final = next((dict(k_r=np.asarray(r["k_r"]), k_i=np.asarray(r["k_i"]), threshold=np.asarray(r["threshold"])) for r in reversed(history) if feasible(r)), None)
-    if feasible(last) or final is None:
-        final = dict(last, threshold=np.asarray(history[-1]["threshold"]))
+    # (the last iterate's Gumbel thresholds were never computed: it takes the previous step's,
+    # which the calibration replaces anyway)
+    final = {k: np.exp(np.asarray(v, np.float64)) for k, v in log_params.items()} | {"threshold": np.asarray(history[-1]["threshold"])}
+    if not feasible(final):
+        final = next(({k: np.asarray(r[k]) for k in (*TRAINABLE, "threshold")} for r in reversed(history) if feasible(r)), final)
     params = with_gains(base, final["k_r"], final["k_i"], final["threshold"])
     calibration = None
     if calibration_runs:
@@ -763,6 +767,7 @@ __all__ = [
     "hard_statistics",
     "loop_radii",
     "make_settings",
+    "min_calibration_runs",
     "n_feasible",
     "objective",
     "objective_terms",
