@@ -36,12 +36,13 @@ def _gaussian(keys, n, first_channel, count, dtype):
 
 
 def simulate_numpy(s, lengths, dt, kp, ki, umax, kr, kint, model_a, model_b, h, hold, n_steps, dtype=np.float64, record=True,
-                   excite_tol=0.02, drive_level=1.0):
+                   effort_gain=0.0, effort_pole=0.98, drive_level=1.0):
     """Runs a batch; ``s`` has numpy arrays theta_start (B,J), theta_goal, move_start (B,),
     move_duration, fault (B,J), onset (B,), plant_a (B,J,2,2), plant_b (B,J,2), encoder_noise (B,),
     seed (B,). Returns dict of trajectories (B, N, J) (when ``record``) and the streamed
     per-scenario quantities of DESIGN.md (alarm steps, blocking positions true and estimated,
-    excitation, k_hat, peak healthy statistic, joint travel, final angles)."""
+    excitation, k_hat, peak healthy statistic, joint travel, final angles). The statistic is
+    ``|x_c1| - a e`` with ``e`` the low-passed ``|u|`` (adaptive threshold ``h + a e``)."""
     f = lambda x: np.asarray(x, dtype)  # noqa: E731
     th0, goal = f(s["theta_start"]), f(s["theta_goal"])
     B, J = th0.shape
@@ -59,7 +60,11 @@ def simulate_numpy(s, lengths, dt, kp, ki, umax, kr, kint, model_a, model_b, h, 
     theta0_hat = np.full_like(th0, np.nan)
     theta_block = np.full_like(th0, np.nan)
     onset_step = np.full(B, n_steps)
-    excited = np.zeros((B, J), bool)
+    signature = np.full_like(th0, -np.inf)
+    noise_peak = np.zeros_like(th0)
+    thc, omc, qc = th0.copy(), np.zeros_like(th0), np.zeros_like(th0)  # noise-free observer twin
+    effort = np.zeros_like(th0)
+    a, lam = f(effort_gain), f(effort_pole)
     num, den, peak, motion = (np.zeros_like(th0) for _ in range(4))
     rec = {name: [] for name in ("setpoint", "theta", "measured", "theta_model", "u", "x_c1")}
     for n in range(n_steps):
@@ -81,7 +86,6 @@ def simulate_numpy(s, lengths, dt, kp, ki, umax, kr, kint, model_a, model_b, h, 
         first = active & (onset_step == n_steps)
         onset_step = np.where(first, n, onset_step)
         theta_block = np.where(first[:, None], th, theta_block)
-        excited |= active[:, None] & (np.abs(v - theta_block) > excite_tol)
         driven = active[:, None] & (np.abs(u) >= drive_level)
         num += np.where(driven, -xc1 * u, 0)
         den += np.where(driven, u * u, 0)
@@ -96,16 +100,26 @@ def simulate_numpy(s, lengths, dt, kp, ki, umax, kr, kint, model_a, model_b, h, 
             ma[:, 1, 0] * thm + ma[:, 1, 1] * omm + mb[:, 1] * um,
         )
         motion += np.abs(th - th_prev)
-        over = np.abs(xc1) > h
+        effort = lam * effort + (1 - lam) * np.abs(u)
+        stat = np.abs(xc1) - a * effort
+        # the fault signature: the statistic of a noise-free twin (true angles, same commands)
+        xc1c = kr * (th_prev - thc) + kint * qc
+        qc = qc + dt * (th_prev - thc)
+        umc = u + xc1c
+        thc, omc = ma[:, 0, 0] * thc + ma[:, 0, 1] * omc + mb[:, 0] * umc, ma[:, 1, 0] * thc + ma[:, 1, 1] * omc + mb[:, 1] * umc
+        signature = np.maximum(signature, np.where(kk > 0, np.abs(xc1c) - a * effort, -np.inf))
+        noise_peak = np.maximum(noise_peak, np.where(kk > 0, np.abs(xc1 - xc1c), 0))
+        over = stat > h
         count = np.where(over, count + 1, 0)
         y_sum = np.where(over, y_sum + y, 0)
         newly = (count >= hold) & (alarm_step == n_steps)
         theta0_hat = np.where(newly, y_sum / np.maximum(count, 1), theta0_hat)
         alarm_step = np.where(newly, n, alarm_step)
         healthy = ~active[:, None] | (k == 0)
-        peak = np.maximum(peak, np.where(healthy, np.abs(xc1), 0))
+        peak = np.maximum(peak, np.where(healthy, stat, 0))
     out = {name: np.stack(vals, axis=1) for name, vals in rec.items()} if record else {}
-    out.update(alarm_step=alarm_step, final_theta=th, theta0_hat=theta0_hat, theta_block=theta_block, onset_step=onset_step,
-               excited=excited & (k > 0) & (onset_step < n_steps)[:, None], k_hat=np.where(den > 0, num / np.where(den > 0, den, 1), np.nan),
+    faulty = (k > 0) & (onset_step < n_steps)[:, None]
+    out.update(excited=(signature > h) & faulty, undetectable=faulty.any(1) & np.all(~faulty | (signature + noise_peak < h), 1), alarm_step=alarm_step, final_theta=th, theta0_hat=theta0_hat, theta_block=theta_block, onset_step=onset_step,
+               signature_peak=signature, noise_peak=noise_peak, k_hat=np.where(den > 0, num / np.where(den > 0, den, 1), np.nan),
                peak_healthy_stat=peak, joint_motion=motion)
     return out

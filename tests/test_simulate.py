@@ -8,16 +8,18 @@ import numpy as np
 import pytest
 import scipy.signal
 import scipy.stats
+from helpers import assert_fields_close
 from reference_numpy import simulate_numpy
 
 import jaxfdi
-from jaxfdi.control import PIGains, minimum_jerk, pi_control
+from jaxfdi.control import PIGains, minimum_jerk, pi_control, quintic_move
 from jaxfdi.sensors import normals, stream_key
 from jaxfdi.simulate import _compiled
 from jaxfdi.supervisor import Supervisor
 
 ARM = jaxfdi.Arm()
-PARAMS = jaxfdi.default_params()
+# the reference comparisons use explicit parameters, not the defaults (which may be re-tuned)
+PARAMS = jaxfdi.default_params(kp=30.0, ki=150.0, u_max=12.0, k_r=20.0, k_i=200.0, threshold=0.6, hold=5, effort_gain=0.1, effort_pole=0.98)
 
 
 def reference_run(sc, params, n_steps, record=True):
@@ -29,6 +31,7 @@ def reference_run(sc, params, n_steps, record=True):
     return simulate_numpy(
         s, ARM.lengths, p.dt, p.controller.kp, p.controller.ki, p.controller.u_max, p.observer.k_r, p.observer.k_i,
         p.observer.model.a, p.observer.model.b, p.detector.threshold, int(p.detector.hold), n_steps, record=record,
+        effort_gain=p.detector.effort_gain, effort_pole=p.detector.effort_pole,
     )
 
 
@@ -166,27 +169,47 @@ def test_counter_noise_is_standard_normal_and_independent():
     assert np.abs(flat).max() < 6.0
 
 
+@pytest.mark.parametrize("rate,accel", [(0.0, 0.0), (1.3, -4.0), (-0.7, 9.0)])
+def test_quintic_move_meets_its_boundary_conditions(rate, accel):
+    start, goal, t0, T = jnp.array([0.2]), jnp.array([1.1]), 0.3, 0.8
+    f = lambda t: quintic_move(start, jnp.array([rate]), jnp.array([accel]), goal, t0, T, t, derivatives=True)  # noqa: E731
+    (p0, v0, a0), (p1, v1, a1) = f(t0), f(t0 + T)
+    np.testing.assert_allclose([p0[0], v0[0], a0[0]], [0.2, rate, accel], atol=1e-12)
+    np.testing.assert_allclose([p1[0], v1[0], a1[0]], [1.1, 0.0, 0.0], atol=1e-12)
+    # the derivatives are the derivatives of the position (central differences)
+    t, eps = t0 + 0.37 * T, 1e-6
+    pos = lambda tt: quintic_move(start, jnp.array([rate]), jnp.array([accel]), goal, t0, T, tt)[0]  # noqa: E731
+    _, vel, acc = f(t)
+    assert float(vel[0]) == pytest.approx(float((pos(t + eps) - pos(t - eps)) / (2 * eps)), rel=1e-6)
+    e2 = 1e-4  # the second difference needs a wider step against rounding
+    assert float(acc[0]) == pytest.approx(float((pos(t + e2) - 2 * pos(t) + pos(t - e2)) / e2**2), rel=1e-6)
+    if rate == 0 and accel == 0:  # from rest it is the minimum-jerk move
+        for tt in np.linspace(0, 1.5, 31):
+            assert float(pos(tt)) == pytest.approx(float(minimum_jerk(start, goal, t0, T, tt)[0]), abs=1e-14)
+
+
 # --- simulation against the numpy reference -----------------------------------------
 
 
 def test_recorded_trajectory_equals_numpy_reference_noise_off():
     sc = jaxfdi.sample_scenarios(24, seed=11, encoder_noise=0.0, gripper_noise=0.0)
-    m, tr = jaxfdi.simulate(sc, record=True, dtype=jnp.float64, n_steps=1500)
+    m, tr = jaxfdi.simulate(sc, params=PARAMS, record=True, dtype=jnp.float64, n_steps=1500)
     ref = reference_run(sc, PARAMS, 1500)
     for name in ("setpoint", "theta", "measured", "theta_model", "u", "x_c1"):
         np.testing.assert_allclose(np.asarray(getattr(tr, name)), ref[name], rtol=0, atol=1e-9, err_msg=name)
     np.testing.assert_array_equal(np.where(np.isfinite(m.alarm_time), np.round(np.asarray(m.alarm_time) / 1e-3), 1500), ref["alarm_step"])
     assert np.sum(ref["alarm_step"] < 1500) > 10  # the comparison covers real alarms
     np.testing.assert_allclose(m.final_theta, ref["final_theta"], atol=1e-9)
-    for name in ("theta0_hat", "k_hat", "peak_healthy_stat", "joint_motion"):
+    for name in ("theta0_hat", "k_hat", "peak_healthy_stat", "signature_peak", "noise_peak", "joint_motion"):
         np.testing.assert_allclose(np.asarray(getattr(m, name)), ref[name], atol=1e-9, err_msg=name)
     np.testing.assert_allclose(np.asarray(m.theta0_true), np.where(sc.fault > 0, ref["theta_block"], np.nan), atol=1e-12)
     np.testing.assert_array_equal(np.asarray(m.excited), ref["excited"])
+    np.testing.assert_array_equal(np.asarray(m.undetectable), ref["undetectable"])
 
 
 def test_recorded_trajectory_equals_numpy_reference_with_noise():
     sc = jaxfdi.sample_scenarios(8, seed=5, encoder_noise=2e-4)
-    _, tr = jaxfdi.simulate(sc, record=True, dtype=jnp.float64, n_steps=800)
+    _, tr = jaxfdi.simulate(sc, params=PARAMS, record=True, dtype=jnp.float64, n_steps=800)
     ref = reference_run(sc, PARAMS, 800)
     noise = np.asarray(tr.measured) - np.asarray(tr.theta)
     assert 1.5e-4 < noise.std() < 2.5e-4
@@ -198,14 +221,16 @@ def test_recorded_trajectory_equals_numpy_reference_with_noise():
 def test_streamed_metrics_equal_recorded_and_are_batch_invariant():
     sc = jaxfdi.sample_scenarios(40, seed=2)
     m1 = jaxfdi.simulate(sc, n_steps=1200, dtype=jnp.float64)
+    m1_again = jaxfdi.simulate(sc, n_steps=1200, dtype=jnp.float64)
+    assert_fields_close(m1, m1_again, exact=True)  # the same program on the same inputs: bitwise
+    # recording adds outputs (another program) and a sub-batch has other shapes: XLA may
+    # vectorise differently, so floats agree to rounding and every event exactly
     m2, tr = jaxfdi.simulate(sc, n_steps=1200, record=True, dtype=jnp.float64)
-    for f in dataclasses.fields(m1):
-        np.testing.assert_array_equal(np.asarray(getattr(m1, f.name)), np.asarray(getattr(m2, f.name)), err_msg=f.name)
+    assert_fields_close(m1, m2)
     perm = np.random.default_rng(0).permutation(40)
     sub = jax.tree_util.tree_map(lambda x: np.asarray(x)[perm[:13]], sc)
     m3 = jaxfdi.simulate(sub, n_steps=1200, dtype=jnp.float64)
-    for f in dataclasses.fields(m1):
-        np.testing.assert_array_equal(np.asarray(getattr(m1, f.name))[perm[:13]], np.asarray(getattr(m3, f.name)), err_msg=f.name)
+    assert_fields_close(m1, m3, rows=perm[:13])
     iso = np.asarray(m1.isolation_correct)
     assert iso.sum() > 20 and np.all(np.isfinite(np.asarray(m1.isolation_delay)[iso]))
     assert np.all(np.asarray(m1.isolation_delay)[iso] >= np.asarray(m1.detection_delay)[iso])
@@ -362,3 +387,48 @@ def test_bad_horizon_dt_shapes_dtype():
         jaxfdi.simulate(sc, n_steps=10, dtype=jnp.int32)
     with pytest.raises(ValueError, match="hold"):
         jaxfdi.default_params(hold=0)
+
+
+# --- adaptive threshold and excitation ---------------------------------------------------------
+
+
+def fast_fault_free(n, seed):
+    """Fault-free runs whose moves are as fast as the supervisor's re-plans (5 % mismatch, noise)."""
+    return jaxfdi.sample_scenarios(n, seed=seed, faults=np.zeros((1, 3)), duration_range=(0.3, 0.4), encoder_noise=2e-4)
+
+
+def test_adaptive_threshold_follows_the_commanded_motion():
+    free = fast_fault_free(64, 21)
+    blocked = jaxfdi.sample_scenarios(64, seed=22, faults=[[1, 0, 0], [0, 1, 0], [0, 0, 1]], encoder_noise=2e-4)
+    common = dict(k_r=(237.4, 199.4, 161.0), k_i=(1366.4, 1159.8, 945.3), threshold=(0.13, 0.11, 0.09))
+    fixed = jaxfdi.default_params(effort_gain=0.0, **common)
+    adaptive = jaxfdi.default_params(effort_gain=0.15, **common)
+    # with h at the noise floor, fast moves of a mismatched plant cross a fixed threshold ...
+    assert np.mean(np.asarray(jaxfdi.simulate(free, params=fixed, n_steps=1500).false_alarm)) > 0.3
+    # ... but not h + a e: x_c1 of a healthy joint is about (dK/K - dtau/tau) u
+    assert not np.any(np.asarray(jaxfdi.simulate(free, params=adaptive, n_steps=1500).false_alarm))
+    m = jaxfdi.simulate(blocked, params=adaptive, n_steps=3000)
+    assert np.all(np.asarray(m.isolation_correct)) and np.nanmax(np.asarray(m.isolation_delay)) < 0.03
+
+
+def test_undetectable_flag_predicts_detection():
+    # onsets from mid-move to well after the move: faults at rest with little or no command
+    base = jaxfdi.sample_scenarios(448, seed=23, faults=jaxfdi.all_fault_matrices(3)[1:], encoder_noise=2e-4)
+    onset = np.asarray(base.move_start) + np.asarray(base.move_duration) * np.random.default_rng(3).uniform(0.3, 1.8, 448)
+    sc = dataclasses.replace(base, onset=onset)
+    params = jaxfdi.default_params(k_r=(237.4, 199.4, 161.0), k_i=(1366.4, 1159.8, 945.3), threshold=(0.13, 0.11, 0.09), effort_gain=0.15)
+    m = jax.device_get(jaxfdi.simulate(sc, params=params, n_steps=3000))
+    fault = np.asarray(sc.fault) > 0
+    und, marg, det = np.asarray(m.undetectable), np.asarray(m.marginal), np.asarray(m.detected)
+    excited = np.asarray(m.excited).any(1)
+    assert und.sum() >= 5 and excited.sum() >= 200  # both kinds are present
+    np.testing.assert_array_equal(und | marg | excited, np.asarray(m.faulty))  # every faulty run is one of three
+    assert not np.any(und & marg) and not np.any(und & excited) and not np.any(marg & excited)
+    # undetectable: no faulty joint can alarm (the noise-free twin plus the largest noise stays below h)
+    assert not np.any(np.asarray(m.alarm)[und] & fault[und])
+    # excited: the detector finds at least 99 % of them
+    assert np.mean(det[excited]) >= 0.99
+    # a joint blocked after the move and never commanded again is undetectable
+    rest = jaxfdi.make_scenarios([0.1, 0.2, 0.3], [1.2, 1.0, 0.4], move_duration=1.0, fault=[0, 1, 0], onset=2.0)
+    r = jaxfdi.simulate(rest, params=params, n_steps=3000, dtype=jnp.float64)
+    assert bool(r.undetectable) and not bool(r.detected) and not bool(r.missed)

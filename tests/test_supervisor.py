@@ -117,3 +117,19 @@ def test_tip_targets_and_bad_input():
         jaxfdi.make_scenarios([0.1, 0.1, 0.1], [0.1, 0.2, 0.1], goal_tip=[1.0, 1.0])
     with pytest.raises(ValueError, match="supervisor.speed"):
         jaxfdi.simulate(hand_batch(), n_steps=10, supervisor=jaxfdi.Supervisor(speed=-1.0))
+
+
+def test_replanned_set_point_is_smooth_and_healthy_joints_raise_no_alarm():
+    # J1 blocks mid-move, at full speed: the re-plan starts from the set point's position,
+    # velocity and acceleration, so the command has no step or kink
+    sc = jaxfdi.make_scenarios([0.1, 0.2, 0.3], [1.4, 1.2, 1.3], move_duration=1.0, fault=[1, 0, 0], onset=0.45, encoder_noise=2e-4, seed=7)
+    m, tr = jaxfdi.simulate(sc, n_steps=2500, dtype=jnp.float64, supervisor=True, record=True)
+    assert bool(m.replanned) and bool(m.isolation_correct) and not bool(m.false_alarm)
+    v = np.asarray(tr.setpoint)[:, 1:]  # the healthy joints
+    dt = 1e-3
+    vel = np.diff(v, axis=0) / dt
+    acc = np.diff(vel, axis=0) / dt
+    # the largest sample-to-sample change of the acceleration is that of a smooth quintic
+    # (jerk * dt), not a jump: a restart from rest would change the velocity by ~1 rad/s at once
+    assert np.max(np.abs(np.diff(vel, axis=0))) < 0.05
+    assert np.max(np.abs(np.diff(acc, axis=0))) < 2.0

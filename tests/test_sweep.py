@@ -13,6 +13,8 @@ import jax
 import numpy as np
 import pytest
 
+from helpers import float_tolerance
+
 import jaxfdi
 from jaxfdi import io
 from jaxfdi import sweep as sw
@@ -83,10 +85,25 @@ def load(out):
 
 
 def assert_bitwise(a, b):
+    """Same program, same chunk shape, same machine (a resumed or merged sweep): bitwise."""
     assert sorted(a) == sorted(b)
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
         assert a[k].dtype == b[k].dtype, k
+
+
+def assert_columns_close(a, b):
+    """Other shapes (padding, device count): events and integers equal, floats to rounding."""
+    assert sorted(a) == sorted(b)
+    for k in a:
+        assert a[k].dtype == b[k].dtype, k
+        if np.issubdtype(a[k].dtype, np.floating):
+            tol = float_tolerance(a[k].dtype)
+            finite = a[k][np.isfinite(a[k])]
+            scale = float(np.max(np.abs(finite))) if finite.size else 1.0
+            np.testing.assert_allclose(a[k], b[k], rtol=tol, atol=tol * max(scale, 1e-30), err_msg=k)
+        else:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
 # --- config ------------------------------------------------------------------------
@@ -201,11 +218,12 @@ def test_run_equals_direct_simulation_and_summaries(small_run):
     res = load(out)
     assert timing["chunks_run"] == 3 and len(res["index"]) == 42
     np.testing.assert_array_equal(res["index"], np.arange(42))
-    # the padded short last chunk gives what an unpadded direct simulation gives
+    # the padded short last chunk gives what an unpadded direct simulation gives, to the
+    # rounding of float32 (another batch shape: XLA may vectorise the sums differently)
     scen, params, _ = sw.chunk_scenarios(spec, 2)
     m = jaxfdi.simulate(scen, params=params, n_steps=spec.steps)
-    for k, v in sw.metrics_columns(m).items():
-        np.testing.assert_array_equal(res[k][32:], np.asarray(v), err_msg=k)
+    direct = {k: np.asarray(v) for k, v in sw.metrics_columns(m).items()}
+    assert_columns_close({k: res[k][32:] for k in direct}, direct)
     cells = io.load_csv(out / "cells.csv")
     npz = np.load(out / "cells.npz")
     for c in range(6):
@@ -229,16 +247,8 @@ def test_sharded_four_devices_equals_single_device(small_run, tmp_path):
     log = p.communicate(timeout=120)[0]
     assert p.returncode == 0, log
     assert json.loads((tmp_path / "out4" / "timing" / "process_0.json").read_text())["n_devices"] == 4
-    four, one = load(tmp_path / "out4"), load(ref)
-    # XLA emits different vector code for 4 vs 16 rows per device; two streamed float
-    # statistics (sums/peaks of the observer signal) can then differ in the last bits of
-    # float32. Everything else (every event, time, angle, count) is bitwise equal.
-    rounding = [k for k in one if k.startswith(("k_hat_", "peak_healthy_stat_"))]
-    assert len(rounding) == 6
-    for k in rounding:
-        np.testing.assert_allclose(four.pop(k), one.pop(k), rtol=1e-4, atol=1e-5, err_msg=k)
-    assert len(one) > 60
-    assert_bitwise(four, one)
+    # 4 vs 16 rows per device: another program, so floats to rounding, events exactly
+    assert_columns_close(load(tmp_path / "out4"), load(ref))
 
 
 def test_sigkill_then_resume_is_bitwise_identical(small_run, tmp_path):

@@ -18,8 +18,8 @@ PARAMS = jaxfdi.default_params()
 N_STEPS = 500
 HOLD = int(PARAMS.detector.hold)
 # a point where every term is active: low thresholds (healthy peaks near h), joint 1 and 2
-# loops slower than the plant's PI loop (speed penalty on)
-POINT = tuning.with_gains(PARAMS, (20.0, 30.0, 25.0), (200.0, 300.0, 250.0), (0.15, 0.2, 0.25))
+# loops slower than the plant's PI loop (speed penalty on), an adaptive threshold on
+POINT = tuning.with_gains(PARAMS, (20.0, 30.0, 25.0), (200.0, 300.0, 250.0), (0.15, 0.2, 0.25), (0.05, 0.1, 0.08))
 
 
 def short_batch(n=12, seed=3, faults=None):
@@ -191,7 +191,7 @@ def test_calibrated_thresholds_bound_the_hard_false_alarm_rate():
     h = cal["threshold"]
     assert np.all(cal["exceed"] <= tuning.per_joint_rate(0.05, 3) * 3000) and np.all(cal["exceed"] >= 1)
     q = tuning.with_gains(p, p.observer.k_r, p.observer.k_i, h)
-    fault_free = lambda seed, n: jaxfdi.sample_scenarios(n, seed=seed, faults=np.zeros((1, 3)), mismatch=0.05, encoder_noise=2e-4)  # noqa: E731
+    fault_free = lambda seed, n: tuning.fault_free_runs(n, seed=seed, mismatch=0.05, encoder_noise=2e-4)  # noqa: E731
     # the hard detector on the calibration runs themselves: exactly the runs over h
     m = jax.device_get(jaxfdi.simulate(fault_free(11, 3000), params=q, n_steps=N_STEPS))
     assert float(np.mean(m.false_alarm)) == pytest.approx(cal["false_alarm_rate_calibration"], abs=1.5 / 3000)
@@ -253,6 +253,7 @@ def test_tune_cli_writes_loadable_params_and_reduces_objective(tmp_path, capsys)
     np.testing.assert_allclose(p.detector.threshold, data["calibration"]["threshold"])
     assert np.all(tuning.loop_radii(PARAMS, p.observer.k_r, p.observer.k_i) < tuning.default_radius(PARAMS))
     assert not np.allclose(p.observer.k_i, PARAMS.observer.k_i)
+    assert not np.allclose(p.detector.effort_gain, PARAMS.detector.effort_gain)  # the adaptive gain is tuned too
     np.testing.assert_allclose(data["spectral_radius"], jaxfdi.spectral_radius(p.observer, p.dt), rtol=1e-6)
     code, text, err = run_cli(capsys, "demo", "--params", str(out), "--scenarios", "8", "--steps", "300", "--chunks", "1", "--no-plots", "--out", str(tmp_path / "demo"))
     assert code == 0, err
@@ -293,6 +294,18 @@ def test_tune_api_rejects_bad_input():
         tuning.tune(false_alarm_rate=0.0)
     with pytest.raises(ValueError, match="batch_size must be at least 3"):
         tuning.tune(batch_size=2)
+    with pytest.raises(ValueError, match="trainable"):
+        tuning.tune(trainable=("k_r", "hold"))
+
+
+def test_tune_moves_only_the_trainable_parameters():
+    start = tuning.with_gains(PARAMS, (60.0, 60.0, 60.0), (600.0, 600.0, 600.0), 0.6, (0.0, 0.1, 0.2))
+    res = tuning.tune(start, trainable=("k_r",), iterations=3, batch_size=8, n_steps=200, calibration_runs=0, learning_rate=0.2, progress=False)
+    p = res.params
+    assert not np.allclose(p.observer.k_r, 60.0)
+    np.testing.assert_array_equal(p.observer.k_i, start.observer.k_i)
+    np.testing.assert_array_equal(p.detector.effort_gain, start.detector.effort_gain)  # 0 stays 0 (not the logit floor)
+    assert all(r["effort_gain"] == [0.0, 0.1, 0.2] for r in res.history)
 
 
 def test_loop_radii_and_search_respect_the_bound():

@@ -1,7 +1,13 @@
 """Detection and isolation on the corrective control ``x_c1``, and per-scenario metrics.
 
-Per joint statistic ``s = |x_c1|`` (optionally smoothed by a first-order filter); a joint
-is in alarm once ``s > h`` for ``m`` consecutive samples, and the alarm latches. The
+Per joint statistic ``s = r - a e``: the residual ``r = |x_c1|`` (optionally smoothed by a
+first-order filter) less an adaptive part that grows with the commanded motion, ``a`` times
+the low-passed command magnitude ``e`` (``e_n = lambda e_{n-1} + (1 - lambda) |u_n|``). With
+a relative plant/model mismatch ``delta``, a healthy joint's ``x_c1`` is about ``delta u`` (eq. 9
+with the mismatch as the fault), so a fixed ``h`` calibrated on gentle moves is crossed by
+fast ones; ``h + a e`` is the adaptive threshold of robust FDI. A blocked joint has
+``x_c1 -> -u`` (``r -> |u|``), which stays above it for ``a < 1``. A joint is in alarm once
+``s > h`` for ``m`` consecutive samples, and the alarm latches. The
 detection time is the first alarm after onset, the isolated set is the joints in alarm,
 and the estimated blocking position is the measured joint angle at isolation, averaged over
 the ``m`` samples that confirmed the alarm.
@@ -23,16 +29,17 @@ class DetectorSettings:
     Attributes:
       threshold: (J,) alarm level ``h`` on ``s`` in V.
       hold: () int, consecutive samples ``m`` above ``h`` needed for an alarm (>= 1).
-      smoothing: () in [0, 1); ``s_n = smoothing s_{n-1} + (1 - smoothing) |x_c1,n|`` (0: raw).
-      excite_tol: () rad; a blocked joint counts as excited when its set point moves farther
-        than this from the blocking position after onset (else the fault is undetectable).
+      smoothing: () in [0, 1); ``r_n = smoothing r_{n-1} + (1 - smoothing) |x_c1,n|`` (0: raw).
+      effort_gain: (J,) ``a`` in [0, 1), V of threshold per V of command (0: fixed threshold).
+      effort_pole: () ``lambda`` in [0, 1) of the command low-pass (per sample).
       drive_level: () V; samples with ``|u| >= drive_level`` feed the estimate ``k_hat``.
     """
 
     threshold: jax.Array
     hold: jax.Array
     smoothing: jax.Array
-    excite_tol: jax.Array
+    effort_gain: jax.Array
+    effort_pole: jax.Array
     drive_level: jax.Array
 
 
@@ -41,10 +48,13 @@ class DetectorSettings:
 class DetectorState:
     """Streaming state of the alarm logic for one scenario (all (J,)).
 
+    ``residual`` is ``r``, ``effort`` the low-passed ``|u|``, ``stat`` ``s = r - a e``;
     ``alarm_step`` is the sample index of each joint's first alarm, ``n_steps`` if none;
     ``y_sum`` the sum of the measured angles over the current run of samples above ``h``.
     """
 
+    residual: jax.Array
+    effort: jax.Array
     stat: jax.Array
     count: jax.Array
     alarm_step: jax.Array
@@ -54,6 +64,8 @@ class DetectorState:
 
 def detector_init(n_joints: int, n_steps: int, dtype) -> DetectorState:
     return DetectorState(
+        residual=jnp.zeros(n_joints, dtype),
+        effort=jnp.zeros(n_joints, dtype),
         stat=jnp.zeros(n_joints, dtype),
         count=jnp.zeros(n_joints, jnp.int32),
         alarm_step=jnp.full(n_joints, n_steps, jnp.int32),
@@ -62,14 +74,19 @@ def detector_init(n_joints: int, n_steps: int, dtype) -> DetectorState:
     )
 
 
-def detector_update(settings: DetectorSettings, state: DetectorState, x_c1, y, n, n_steps: int) -> DetectorState:
-    """One sample of the alarm logic on ``x_c1 (J,)`` with measured angles ``y (J,)`` at sample ``n``."""
-    stat = settings.smoothing * state.stat + (1 - settings.smoothing) * jnp.abs(x_c1)
+def detector_update(settings: DetectorSettings, state: DetectorState, x_c1, u, y, n, n_steps: int) -> DetectorState:
+    """One sample of the alarm logic on ``x_c1 (J,)`` with commands ``u (J,)`` and measured
+    angles ``y (J,)`` at sample ``n``."""
+    residual = settings.smoothing * state.residual + (1 - settings.smoothing) * jnp.abs(x_c1)
+    effort = settings.effort_pole * state.effort + (1 - settings.effort_pole) * jnp.abs(u)
+    stat = residual - settings.effort_gain * effort
     over = stat > settings.threshold
     count = jnp.where(over, state.count + 1, 0)
     y_sum = jnp.where(over, state.y_sum + y, 0.0)
     newly = (count >= settings.hold) & (state.alarm_step == n_steps)
     return DetectorState(
+        residual=residual,
+        effort=effort,
         stat=stat,
         count=count,
         alarm_step=jnp.where(newly, n, state.alarm_step),
@@ -78,6 +95,12 @@ def detector_update(settings: DetectorSettings, state: DetectorState, x_c1, y, n
         theta0_hat=jnp.where(newly, y_sum / jnp.maximum(count, 1), state.theta0_hat),
         y_sum=y_sum,
     )
+
+
+def excitation(settings: DetectorSettings, signature) -> jax.Array:
+    """Faulty joints whose fault a noise-free detector would see: signature peak (J,) in V
+    above ``h`` (see ``Metrics.excited``)."""
+    return signature > settings.threshold
 
 
 @jax.tree_util.register_dataclass
@@ -89,8 +112,14 @@ class Metrics:
 
     Attributes:
       faulty: (B,) any joint with ``k > 0`` whose onset falls inside the horizon.
-      excited: (B, J) faulty joint commanded to move after onset (see ``excite_tol``).
-      undetectable: (B,) faulty, but no faulty joint was ever excited.
+      excited: (B, J) the fault of this faulty joint is visible to the FDI structure: its
+        signature (``signature_peak``) crosses ``h``, so a noise-free detector would see it.
+      undetectable: (B,) faulty, and on every faulty joint the signature stays below ``h``
+        by more than the noise part of ``x_c1`` ever reached (``signature_peak + noise_peak
+        < h``): no alarm on a faulty joint is possible (exact for ``smoothing = 0``). A joint
+        blocked at rest and never commanded to move is undetectable.
+      marginal: (B,) faulty, neither excited nor undetectable: the signature came within the
+        noise of ``h``; whether it is detected is a matter of chance.
       alarm: (B, J) joint in alarm at the end (the isolated set).
       alarm_time: (B, J) time of each joint's first alarm.
       detected: (B,) faulty and an alarm at or after onset.
@@ -106,6 +135,11 @@ class Metrics:
         samples (nan where no alarm).
       k_hat: (B, J) least-squares ``-x_c1 / u`` over driven samples after onset.
       peak_healthy_stat: (B, J) largest ``s`` while the joint was healthy (margin to ``h``).
+      signature_peak: (B, J) the fault's signature: the largest statistic of a noise-free
+        twin of the observer (same commands, true joint angles) on the faulty joint after
+        onset, V (-inf on healthy joints).
+      noise_peak: (B, J) the largest noise part ``|x_c1 - x_c1 of the twin|`` on the faulty
+        joint after onset, V (0 on healthy joints).
       final_theta: (B, J) true joint angles at the end.
       final_tip: (B, 2) tip position at the end, m.
       final_tip_error: (B,) distance from the target tip (the goal's tip), m.
@@ -124,6 +158,7 @@ class Metrics:
     faulty: jax.Array
     excited: jax.Array
     undetectable: jax.Array
+    marginal: jax.Array
     alarm: jax.Array
     alarm_time: jax.Array
     detected: jax.Array
@@ -137,6 +172,8 @@ class Metrics:
     theta0_hat: jax.Array
     k_hat: jax.Array
     peak_healthy_stat: jax.Array
+    signature_peak: jax.Array
+    noise_peak: jax.Array
     final_theta: jax.Array
     final_tip: jax.Array
     final_tip_error: jax.Array
@@ -154,8 +191,10 @@ def summarize(
     *,
     fault,
     onset_step,
+    settings: DetectorSettings,
     det: DetectorState,
-    excited,
+    signature,
+    noise_peak,
     theta_block,
     khat_num,
     khat_den,
@@ -181,7 +220,9 @@ def summarize(
     after = alarm & (det.alarm_step >= onset_step)
     detection_time = jnp.min(jnp.where(after, alarm_time, inf))
     detected = faulty & jnp.any(after)
-    excited = excited & faulty_joint
+    excited = excitation(settings, signature) & faulty_joint
+    # |x_c1| - a e <= (twin statistic) + |noise part|: below h everywhere, no alarm is possible
+    undetectable = faulty & jnp.all(~faulty_joint | (signature + noise_peak < settings.threshold))
     # every excited faulty joint in alarm, no healthy one; a faulty joint that was never
     # excited may be isolated or not (nothing could reveal it)
     isolation_correct = detected & jnp.all(alarm <= faulty_joint) & jnp.all(excited <= alarm)
@@ -195,7 +236,8 @@ def summarize(
     return Metrics(
         faulty=faulty,
         excited=excited,
-        undetectable=faulty & ~jnp.any(excited),
+        undetectable=undetectable,
+        marginal=faulty & ~jnp.any(excited) & ~undetectable,
         alarm=alarm,
         alarm_time=alarm_time,
         detected=detected,
@@ -209,6 +251,8 @@ def summarize(
         theta0_hat=det.theta0_hat,
         k_hat=jnp.where(khat_den > 0, khat_num / jnp.where(khat_den > 0, khat_den, 1), nan),
         peak_healthy_stat=peak_healthy,
+        signature_peak=signature,
+        noise_peak=noise_peak,
         final_theta=final_theta,
         final_tip=final_tip,
         final_tip_error=final_error,

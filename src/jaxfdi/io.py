@@ -67,10 +67,15 @@ def params_to_dict(params) -> dict:
     return conv(params)
 
 
+PARAMS_FORMAT = "jaxfdi-params-2"
+# format 1 had a set-point excitation tolerance and no adaptive threshold: read as a fixed threshold
+_FORMAT_1_DETECTOR = dict(drop=("excite_tol",), add=dict(effort_gain=0.0, effort_pole=0.98))
+
+
 def save_params(path, params, **extra) -> Path:
     """Writes ``SimParams`` (and any JSON-ready ``extra`` entries, e.g. a tuning history)
     to a JSON file that ``load_params`` and ``jaxfdi demo --params`` read back."""
-    return save_json(path, dict(format="jaxfdi-params-1", params=params_to_dict(params), **extra))
+    return save_json(path, dict(format=PARAMS_FORMAT, params=params_to_dict(params), **extra))
 
 
 def load_params(path):
@@ -88,8 +93,12 @@ def load_params(path):
         raise ValueError(f"params file {path} does not exist") from exc
     except json.JSONDecodeError as exc:
         raise ValueError(f"params file {path} is not valid JSON: {exc}") from exc
-    if not isinstance(data, dict) or data.get("format") != "jaxfdi-params-1":
-        raise ValueError(f"{path} is not a jaxfdi params file (format 'jaxfdi-params-1')")
+    if not isinstance(data, dict) or data.get("format") not in (PARAMS_FORMAT, "jaxfdi-params-1"):
+        raise ValueError(f"{path} is not a jaxfdi params file (format '{PARAMS_FORMAT}')")
+    if data["format"] == "jaxfdi-params-1" and isinstance(data.get("params", {}).get("detector"), dict):
+        det = {k: v for k, v in data["params"]["detector"].items() if k not in _FORMAT_1_DETECTOR["drop"]}
+        data["params"]["detector"] = {**_FORMAT_1_DETECTOR["add"], **det}
+        data["params"]["detector"]["effort_gain"] = [0.0] * len(np.atleast_1d(det.get("threshold", [0.0])))
 
     def build(cls, d, where):
         if not isinstance(d, dict):
@@ -111,7 +120,8 @@ def load_params(path):
         observer=ObserverGains(k_r=f64(o["k_r"]), k_i=f64(o["k_i"]), model=JointModel(a=f64(m["a"]), b=f64(m["b"]))),
         detector=DetectorSettings(
             threshold=f64(d["threshold"]), hold=np.int32(d["hold"]), smoothing=f64(d["smoothing"]),
-            excite_tol=f64(d["excite_tol"]), drive_level=f64(d["drive_level"]),
+            effort_gain=f64(d["effort_gain"]), effort_pole=f64(d["effort_pole"]),
+            drive_level=f64(d["drive_level"]),
         ),
     )
 

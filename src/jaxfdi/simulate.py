@@ -59,7 +59,8 @@ def default_params(
     threshold=(0.6, 0.6, 0.6),
     hold: int = 5,
     smoothing: float = 0.0,
-    excite_tol: float = 0.02,
+    effort_gain=(0.0, 0.0, 0.0),
+    effort_pole: float = 0.98,
     drive_level: float = 1.0,
 ) -> SimParams:
     """The default parameters: the nominal DC servos of DESIGN.md and gains for which the
@@ -73,6 +74,10 @@ def default_params(
         return arr
 
     hold = check_positive_int("hold (consecutive samples)", hold)
+    effort_gain = vec("effort_gain", effort_gain, 0.0)
+    check_range("effort_gain", effort_gain, 0.0, 1.0, hi_open=True)
+    effort_pole = float(as_float_array("effort_pole", effort_pole, ()))
+    check_range("effort_pole", effort_pole, 0.0, 1.0, hi_open=True)
     smoothing = float(as_float_array("smoothing", smoothing, ()))
     check_range("smoothing", smoothing, 0.0, 1.0, hi_open=True)
     return SimParams(
@@ -83,7 +88,8 @@ def default_params(
             threshold=vec("threshold", threshold, 0.0, True),
             hold=np.int32(hold),
             smoothing=np.float64(smoothing),
-            excite_tol=np.float64(check_positive("excite_tol", excite_tol)),
+            effort_gain=effort_gain,
+            effort_pole=np.float64(effort_pole),
             drive_level=np.float64(check_positive("drive_level", drive_level)),
         ),
     )
@@ -168,7 +174,12 @@ class SimState:
     det: DetectorState
     onset_step: jax.Array  # () first sample with t_n >= t_f, n_steps if none yet
     theta_block: jax.Array  # (J,) true angle at onset
-    excited: jax.Array  # (J,) bool
+    # noise-free twin of the observer (same commands, true angles): its statistic on a
+    # faulty joint after onset is the fault's signature, which defines excitation
+    xm_clean: tuple
+    q_clean: jax.Array  # (J,)
+    signature: jax.Array  # (J,) peak of the twin's statistic on faulty joints after onset
+    noise_peak: jax.Array  # (J,) peak of |x_c1 - twin x_c1| (the noise part) there
     khat_num: jax.Array  # (J,)
     khat_den: jax.Array  # (J,)
     peak_healthy: jax.Array  # (J,)
@@ -206,7 +217,10 @@ def init_state(params: SimParams, scenario: Scenario, key, n_steps: int) -> SimS
         det=detector_init(n_joints, n_steps, theta.dtype),
         onset_step=jnp.asarray(n_steps, jnp.int32),
         theta_block=jnp.full(n_joints, jnp.nan, theta.dtype),
-        excited=jnp.zeros(n_joints, bool),
+        xm_clean=x,
+        q_clean=zeros,
+        signature=jnp.full(n_joints, -jnp.inf, theta.dtype),
+        noise_peak=zeros,
         khat_num=zeros,
         khat_den=zeros,
         peak_healthy=zeros,
@@ -235,11 +249,17 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
     k_active = jnp.where(active, scenario.fault, 0.0)
     x = plant_step(plant_coeffs, state.x, u, k_active)
     xm, q = observer_update(model_coeffs, y, state.xm, state.q, u, x_c1, dt)
-    det = detector_update(params.detector, state.det, x_c1, y, n, n_steps)
+    det = detector_update(params.detector, state.det, x_c1, u, y, n, n_steps)
 
     first = active & (state.onset_step == n_steps)
     theta_block = jnp.where(first, theta, state.theta_block)
-    excited = state.excited | (active & (jnp.abs(v - theta_block) > params.detector.excite_tol))
+    # the fault's signature as the FDI structure sees it: the statistic of a noise-free twin
+    # of the observer on a faulty joint after onset
+    x_c1_clean = observer_output(params.observer, theta, state.xm_clean, state.q_clean)
+    xm_clean, q_clean = observer_update(model_coeffs, theta, state.xm_clean, state.q_clean, u, x_c1_clean, dt)
+    clean_stat = jnp.abs(x_c1_clean) - params.detector.effort_gain * det.effort
+    signature = jnp.maximum(state.signature, jnp.where(k_active > 0, clean_stat, -jnp.inf))
+    noise_peak = jnp.maximum(state.noise_peak, jnp.where(k_active > 0, jnp.abs(x_c1 - x_c1_clean), 0.0))
     driven = active & (jnp.abs(u) >= params.detector.drive_level)
     healthy = (~active) | (scenario.fault == 0)
     y_next, v_next = sample_inputs(params, scenario, key, x[0], n + 1, state.plan)
@@ -251,7 +271,10 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
         det=det,
         onset_step=jnp.where(first, n, state.onset_step),
         theta_block=theta_block,
-        excited=excited,
+        xm_clean=xm_clean,
+        q_clean=q_clean,
+        signature=signature,
+        noise_peak=noise_peak,
         khat_num=state.khat_num + jnp.where(driven, -x_c1 * u, 0.0),
         khat_den=state.khat_den + jnp.where(driven, u * u, 0.0),
         peak_healthy=jnp.maximum(state.peak_healthy, jnp.where(healthy, det.stat, 0.0)),
@@ -311,10 +334,12 @@ def finish(arm: Arm, params: SimParams, scenario: Scenario, final: SimState, tar
     ``with_optimal_error``: it needs the exact kinematics, which take long to compile)."""
     final_theta = final.x[0]
     return summarize(
+        settings=params.detector,
         fault=scenario.fault,
         onset_step=final.onset_step,
         det=final.det,
-        excited=final.excited,
+        signature=final.signature,
+        noise_peak=final.noise_peak,
         theta_block=final.theta_block,
         khat_num=final.khat_num,
         khat_den=final.khat_den,

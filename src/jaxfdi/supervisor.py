@@ -5,7 +5,9 @@ angles at isolation), checks whether the target tip lies in the fault zone of th
 joints (step 4, exact: ``workspace.nearest_reachable``), and
 
 * if it does: re-plans the healthy joints to the IK solution nearest the current
-  configuration, with a fresh minimum-jerk move from where the arm is;
+  configuration, with a fresh quintic move that starts from the current set point, its
+  velocity and its acceleration (no step or kink in the command: the FDI model sees a
+  motion like the ones its thresholds were calibrated on);
 * if it does not: raises the alarm "can't reach the final position" and moves to the
   exact nearest reachable point (ties broken by least joint motion).
 
@@ -22,7 +24,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from .control import minimum_jerk
+from .control import quintic_move
 from .faults import Lock
 from .workspace import nearest_reachable
 
@@ -57,13 +59,17 @@ class Plan:
     """The move a scenario is following (one scenario; (B, ...) in a batch).
 
     Attributes:
-      start, goal: (J,) joint angles in rad; t0, duration: () s of the minimum-jerk move.
+      start, goal: (J,) joint angles in rad; t0, duration: () s of the quintic move.
+      rate, accel: (J,) set-point velocity (rad/s) and acceleration (rad/s^2) at ``t0``
+        (zero for the scenario's own move, which starts at rest).
       mask: (J,) the isolated set the plan was made for (all False: the original plan).
       count: () int, number of re-plans.
       unreachable: () bool, the alarm "can't reach the final position" is raised.
     """
 
     start: jax.Array
+    rate: jax.Array
+    accel: jax.Array
     goal: jax.Array
     t0: jax.Array
     duration: jax.Array
@@ -74,8 +80,11 @@ class Plan:
 
 def initial_plan(scenario) -> Plan:
     """The scenario's own move (unbatched scenario)."""
+    zeros = jnp.zeros_like(scenario.theta_start)
     return Plan(
         start=scenario.theta_start,
+        rate=zeros,
+        accel=zeros,
         goal=scenario.theta_goal,
         t0=scenario.move_start,
         duration=scenario.move_duration,
@@ -85,23 +94,32 @@ def initial_plan(scenario) -> Plan:
     )
 
 
-def setpoint(plan: Plan, t) -> jax.Array:
-    """Set points ``v (J,)`` in rad of a plan at time ``t`` s."""
-    return minimum_jerk(plan.start, plan.goal, plan.t0, plan.duration, t)
+def setpoint(plan: Plan, t, derivatives: bool = False):
+    """Set points ``v (J,)`` in rad of a plan at time ``t`` s (with ``derivatives``, also
+    their velocity and acceleration)."""
+    return quintic_move(plan.start, plan.rate, plan.accel, plan.goal, plan.t0, plan.duration, t, derivatives)
 
 
 def replan(arm, sup: Supervisor, plan: Plan, isolated, theta0_hat, y, target, t) -> Plan:
     """Steps 3-4 for one scenario: a new plan from the isolated set (J,) bool, the estimated
-    blocking positions (J,), the measured angles ``y`` (J,) and the target tip (2,) at time ``t``."""
+    blocking positions (J,), the measured angles ``y`` (J,) and the target tip (2,) at time ``t``.
+
+    The IK solution nearest the measured configuration is the goal; the healthy joints'
+    move starts from the old plan's set point, velocity and acceleration at ``t``, the
+    isolated joints are held at their estimated blocking positions."""
     lo = jnp.asarray(arm.lower, y.dtype)
     hi = jnp.asarray(arm.upper, y.dtype)
     current = jnp.clip(y, lo, hi)
     theta0 = jnp.clip(jnp.where(isolated, theta0_hat, current), lo, hi)
     best = nearest_reachable(arm, Lock(isolated, theta0), target, current)
     goal = jnp.where(isolated, theta0, best.theta)
-    duration = jnp.maximum(sup.min_duration, jnp.max(jnp.abs(goal - current)) / sup.speed)
+    pos, vel, acc = setpoint(plan, t, derivatives=True)
+    start = jnp.where(isolated, theta0, pos)
+    duration = jnp.maximum(sup.min_duration, jnp.max(jnp.abs(goal - start)) / sup.speed)
     return Plan(
-        start=current,
+        start=start,
+        rate=jnp.where(isolated, 0.0, vel),
+        accel=jnp.where(isolated, 0.0, acc),
         goal=goal,
         t0=jnp.asarray(t, y.dtype),
         duration=duration.astype(y.dtype),

@@ -84,7 +84,8 @@ PARAM_FACTORS = {
     "threshold": (True, 0.0, INF, True, True, "V", "alarm threshold h"),
     "hold": (False, 1, INF, False, True, "samples", "consecutive samples above h (integer)"),
     "smoothing": (False, 0.0, 1.0, False, True, "", "statistic smoothing"),
-    "excite_tol": (False, 0.0, INF, True, True, "rad", "excitation tolerance"),
+    "effort_gain": (True, 0.0, 1.0, False, True, "", "adaptive threshold gain a (V per V of command)"),
+    "effort_pole": (False, 0.0, 1.0, False, True, "", "pole of the command low-pass of the adaptive threshold"),
     "drive_level": (False, 0.0, INF, True, True, "V", "drive level for k_hat"),
 }
 SWEEP_KEYS = {"name", "kind", "seed", "samples", "steps", "chunk_size", "dtype", "dt", "params_file", "description"}
@@ -579,7 +580,8 @@ def _default_params(spec: SweepSpec, param_cell: int = 0):
                 controller=dataclasses.replace(c, kp=pick("kp", c.kp), ki=pick("ki", c.ki), u_max=pick("u_max", c.u_max)),
                 observer=dataclasses.replace(o, k_r=pick("k_r", o.k_r), k_i=pick("k_i", o.k_i)),
                 detector=dataclasses.replace(d, threshold=pick("threshold", d.threshold), hold=np.int32(chosen.get("hold", d.hold)),
-                                             smoothing=pick("smoothing", d.smoothing), excite_tol=pick("excite_tol", d.excite_tol),
+                                             smoothing=pick("smoothing", d.smoothing), effort_gain=pick("effort_gain", d.effort_gain),
+                                             effort_pole=pick("effort_pole", d.effort_pole),
                                              drive_level=pick("drive_level", d.drive_level)),
             )
         except ValueError as exc:

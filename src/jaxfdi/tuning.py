@@ -1,4 +1,5 @@
-"""Gradient tuning of the FDI gains ``K_R``, ``K_I`` (eq. 4) and the thresholds ``h``.
+"""Gradient tuning of the FDI gains ``K_R``, ``K_I`` (eq. 4), the adaptive-threshold gains
+``a`` and the thresholds ``h``.
 
 The paper asks that the FDI structure be asymptotically stable and respond faster than the
 real plant (section 2); within those limits we want the gains that isolate a blocked joint
@@ -10,7 +11,7 @@ optimiser works on a smooth surrogate, and the hard detector stays the judge
 **Surrogate** (per scenario, streamed inside one ``lax.scan``, no stored trajectory). The
 hard rule "``s > h`` on the last ``m`` samples" is exactly "``w_n > h``" for the running
 window minimum ``w_n = min(s_{n-m+1}, ..., s_n)`` (``s`` = the simulator's statistic
-``|x_c1|``, samples before the start count as 0). Each joint alarms at sample ``n`` with
+``|x_c1| - a e``, samples before the start count as 0). Each joint alarms at sample ``n`` with
 probability ``p_n = sigmoid((w_n - h) / T)``, independently, so
 
 * *isolation delay* of a faulty joint (own alarm after onset ``n_f``): survival
@@ -24,7 +25,11 @@ probability ``p_n = sigmoid((w_n - h) / T)``, independently, so
 * *false alarms* as a chance constraint: the hard rule raises a false alarm on a healthy
   joint of a run iff that run's peak window minimum ``c = max_n w_n`` exceeds ``h``, so the
   threshold that allows a false-alarm rate ``alpha`` per run is the ``1 - alpha_j`` quantile
-  of ``c`` over noisy fault-free runs (``alpha_j = 1 - (1 - alpha)^(1/J)`` per joint). The
+  of ``c`` over noisy fault-free runs (``alpha_j = 1 - (1 - alpha)^(1/J)`` per joint). Those
+  runs (``fault_free_runs``) move like the sampler's scenarios and, half of them, like the
+  supervisor's re-plans (up to 2.5 rad/s): the thresholds must hold for every commanded
+  motion, re-plans included (calibrated on the sampler's moves alone, 28 % of the
+  supervised faulty runs raised a false alarm during the re-plan). The
   thresholds are therefore not free parameters but a differentiable function of the gains:
   ``c`` is the maximum of a long, weakly correlated noise/mismatch sequence, close to a
   Gumbel law, and its quantile by the method of moments is ``h_j = mean(c_j) + z std(c_j)``
@@ -59,7 +64,8 @@ the hard detector. The Adam step decays on a cosine to a tenth over the same pro
 ``jax.checkpoint``-ed inner scan, so reverse mode stores one carry per block and recomputes
 the inside: memory ~ ``B (N / block + block)`` carries, not ``B N``.
 
-The gains are optimised as logarithms (they stay positive) with optax Adam on freshly
+The gains are optimised as logarithms (they stay positive), ``a`` as a logit (it stays in
+(0, 1)), with optax Adam on freshly
 sampled minibatches: faulty runs over the ``2**J - 1`` non-zero fault matrices for the
 delay, fault-free runs for the thresholds.
 """
@@ -76,26 +82,52 @@ import numpy as np
 
 from ._validation import check_positive, check_positive_int, check_range
 from .arm import Arm
+from .detection import excitation
 from .observer import ObserverGains, loop_matrix, spectral_radius
 from .plant import split
 from .sensors import stream_key
 from .simulate import SimParams, Scenario, _cast, init_state, step, validate_inputs
 
-TRAINABLE = ("k_r", "k_i")
+TRAINABLE = ("k_r", "k_i", "effort_gain")
+# fault-free runs for the thresholds: half move like ``sample_scenarios`` (1-2 s moves),
+# half like the supervisor's re-plans (the longest joint move at a mean speed up to
+# ``Supervisor.speed``, at least ``Supervisor.min_duration``): the thresholds must hold for
+# every motion the arm is commanded, re-plans included
+REPLAN_SPEEDS = (0.5, 2.5)  # rad/s
+REPLAN_MIN_DURATION = 0.25  # s
+# the adaptive-threshold gain is optimised as a logit, kept inside (EFFORT_FLOOR, 1)
+EFFORT_FLOOR = 1e-3
 
 
 # --- parameters ----------------------------------------------------------------------
 
 
 def to_log(params: SimParams) -> dict:
-    """The tuned gains of ``params`` as logs: ``{"k_r", "k_i"}``, each (J,)."""
-    return dict(k_r=jnp.log(jnp.asarray(params.observer.k_r)), k_i=jnp.log(jnp.asarray(params.observer.k_i)))
+    """The tuned parameters of ``params`` in unconstrained form, each (J,): ``log K_R``,
+    ``log K_I`` and ``logit a`` of the adaptive-threshold gain (``a`` floored at ``EFFORT_FLOOR``)."""
+    a = jnp.clip(jnp.asarray(params.detector.effort_gain), EFFORT_FLOOR, 1.0 - EFFORT_FLOOR)
+    return dict(k_r=jnp.log(jnp.asarray(params.observer.k_r)), k_i=jnp.log(jnp.asarray(params.observer.k_i)), effort_gain=jnp.log(a) - jnp.log1p(-a))
+
+
+def natural(log_params: dict) -> dict:
+    """``to_log``'s inverse on the numbers, for the keys present (traceable)."""
+    inverse = dict(k_r=jnp.exp, k_i=jnp.exp, effort_gain=jax.nn.sigmoid)
+    return {k: inverse[k](v) for k, v in log_params.items()}
+
+
+def current_values(base: SimParams) -> dict:
+    """The ``TRAINABLE`` numbers of ``base`` as float64 arrays (J,)."""
+    return dict(k_r=np.asarray(base.observer.k_r, np.float64), k_i=np.asarray(base.observer.k_i, np.float64),
+                effort_gain=np.asarray(base.detector.effort_gain, np.float64))
 
 
 def from_log(base: SimParams, log_params: dict) -> SimParams:
-    """``base`` with ``K_R``, ``K_I`` (V/rad, V/(rad s)) set to ``exp(log_params)``."""
-    obs = dataclasses.replace(base.observer, k_r=jnp.exp(log_params["k_r"]), k_i=jnp.exp(log_params["k_i"]))
-    return dataclasses.replace(base, observer=obs)
+    """``base`` with those of ``K_R``, ``K_I`` (V/rad, V/(rad s)) and ``a`` that ``log_params``
+    holds (``to_log`` form) replaced."""
+    nat = natural(log_params)
+    obs = dataclasses.replace(base.observer, k_r=nat.get("k_r", base.observer.k_r), k_i=nat.get("k_i", base.observer.k_i))
+    det = dataclasses.replace(base.detector, effort_gain=nat.get("effort_gain", base.detector.effort_gain))
+    return dataclasses.replace(base, observer=obs, detector=det)
 
 
 def with_threshold(params: SimParams, threshold) -> SimParams:
@@ -103,15 +135,29 @@ def with_threshold(params: SimParams, threshold) -> SimParams:
     return dataclasses.replace(params, detector=dataclasses.replace(params.detector, threshold=threshold))
 
 
-def with_gains(base: SimParams, k_r, k_i, threshold) -> SimParams:
-    """``base`` with new concrete gains and thresholds (each broadcast to (J,), float64)."""
+def with_gains(base: SimParams, k_r, k_i, threshold, effort_gain=None) -> SimParams:
+    """``base`` with new concrete gains, thresholds and (unless None) adaptive-threshold
+    gains (each broadcast to (J,), float64)."""
     n = np.shape(base.observer.k_r)
     f = lambda v: np.broadcast_to(np.asarray(v, np.float64), n).copy()  # noqa: E731
-    return dataclasses.replace(
-        base,
-        observer=dataclasses.replace(base.observer, k_r=f(k_r), k_i=f(k_i)),
-        detector=dataclasses.replace(base.detector, threshold=f(threshold)),
-    )
+    det = dataclasses.replace(base.detector, threshold=f(threshold))
+    if effort_gain is not None:
+        det = dataclasses.replace(det, effort_gain=f(effort_gain))
+    return dataclasses.replace(base, observer=dataclasses.replace(base.observer, k_r=f(k_r), k_i=f(k_i)), detector=det)
+
+
+def fault_free_runs(n: int, *, seed: int, arm: Arm | None = None, **sample_kw) -> Scenario:
+    """``n`` noisy fault-free scenarios for the thresholds: the even rows as
+    ``sample_scenarios``, the odd rows re-timed like the supervisor's re-plan moves
+    (duration ``max(REPLAN_MIN_DURATION, max_j |goal_j - start_j| / v)``, ``v ~ U(REPLAN_SPEEDS)``)."""
+    from .scenarios import sample_scenarios
+
+    arm = Arm() if arm is None else arm
+    sc = sample_scenarios(n, seed=seed, arm=arm, faults=np.zeros((1, arm.n_joints)), **sample_kw)
+    rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
+    span = np.max(np.abs(np.asarray(sc.theta_goal) - np.asarray(sc.theta_start)), axis=-1)
+    fast = np.maximum(REPLAN_MIN_DURATION, span / rng.uniform(*REPLAN_SPEEDS, n))
+    return dataclasses.replace(sc, move_duration=np.where(np.arange(n) % 2 == 1, fast, np.asarray(sc.move_duration)))
 
 
 # --- stability -----------------------------------------------------------------------
@@ -315,7 +361,7 @@ def surrogate_rollout(params: SimParams, scenario: Scenario, temperature, n_step
         carry = jax.checkpoint(functools.partial(run, length=rest), prevent_cse=False)(carry)
     final, acc, _ = carry
     faulty = scenario.fault > 0
-    run_mask = jnp.any(faulty) & (final.onset_step < n_steps) & jnp.all(final.excited | ~faulty)
+    run_mask = jnp.any(faulty) & (final.onset_step < n_steps) & jnp.all(excitation(params.detector, final.signature) | ~faulty)
     return SurrogateTerms(run_delay=jnp.where(run_mask, acc["run_delay"], 0.0), run_mask=run_mask, peak=acc["peak"])
 
 
@@ -396,7 +442,6 @@ def calibrate_thresholds(params: SimParams, *, false_alarm_rate: float = 2.5e-4,
       ``false_alarm_rate_calibration`` runs with any joint above it / ``n_runs``,
       ``n_runs``, ``false_alarm_rate`` (the target), ``seconds``.
     """
-    from .scenarios import sample_scenarios
 
     arm = Arm() if arm is None else arm
     alpha = check_false_alarm_rate(false_alarm_rate)
@@ -405,7 +450,7 @@ def calibrate_thresholds(params: SimParams, *, false_alarm_rate: float = 2.5e-4,
         raise ValueError(f"calibration n_runs must be at least {min_calibration_runs(alpha, arm.n_joints)} for false_alarm_rate {alpha:g} (one run above the threshold per joint), got {n_runs}")
     a_j = per_joint_rate(alpha, arm.n_joints)
     t0 = time.perf_counter()
-    free = sample_scenarios(n_runs, seed=seed, arm=arm, dt=float(params.dt), faults=np.zeros((1, arm.n_joints)), mismatch=mismatch, encoder_noise=encoder_noise)
+    free = fault_free_runs(n_runs, seed=seed, arm=arm, dt=float(params.dt), mismatch=mismatch, encoder_noise=encoder_noise)
     validate_inputs(arm, params, free, n_steps)
     free = _cast(dataclasses.replace(free, seed=np.asarray(free.seed).astype(np.uint32)), dtype)
     peaks = window_peaks(_cast(params, dtype), free, n_steps, progress=progress).astype(np.float64)
@@ -468,6 +513,7 @@ def tune(
     mismatch: float = 0.05,
     encoder_noise: float = 2e-4,
     fault_free_fraction: float = 0.25,
+    trainable: tuple = TRAINABLE,
     dtype=jnp.float32,
     progress: bool = True,
 ) -> TuneResult:
@@ -497,6 +543,8 @@ def tune(
       stability_weight, rho_max, speed_ratio: see ``make_settings``.
       block: checkpoint block length in samples.
       mismatch, encoder_noise: scenario randomisation (as ``sample_scenarios``).
+      trainable: the parameters optimised, a subset of ``TRAINABLE`` (per joint each); the
+        others keep ``base``'s values.
       dtype: float32 (default, fast) or float64.
       progress: show tqdm bars with the current objective.
     Returns:
@@ -522,6 +570,9 @@ def tune(
     t0, t1 = (check_positive("temperature", t) for t in temperature)
     check_range("fault_free_fraction", fault_free_fraction, 0.0, 1.0, lo_open=True, hi_open=True)
     check_range("calibration_runs", calibration_runs, 0, None)
+    trainable = tuple(trainable)
+    if not trainable or not set(trainable) <= set(TRAINABLE):
+        raise ValueError(f"trainable must be a non-empty subset of {TRAINABLE}, got {trainable}")
     n_free = max(2, int(round(batch_size * fault_free_fraction)))
     if batch_size - n_free < 1:
         raise ValueError(f"batch_size must be at least {n_free + 1} ({n_free} fault-free runs for the thresholds and one faulty run), got {batch_size}")
@@ -548,7 +599,7 @@ def tune(
     def minibatch(i):
         s = seed * 100003 + i
         faulty = sample_scenarios(batch_size - n_free, seed=s, faults=faults, **kw)
-        free = sample_scenarios(n_free, seed=s + 7919 * 10007, faults=np.zeros((1, arm.n_joints)), **kw)
+        free = fault_free_runs(n_free, seed=s + 7919 * 10007, **kw)
         return prepare(faulty), prepare(free)
 
     grad_fn = jax.jit(_value_and_grad, static_argnums=(4, 5, 6))
@@ -562,7 +613,8 @@ def tune(
         return optax.apply_updates(log_params, updates), opt_state
 
     base_c = _cast(base, dtype)
-    log_params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), to_log(base))
+    log_params = {k: jnp.asarray(v, dtype) for k, v in to_log(base).items() if k in trainable}
+    fixed = current_values(base)
     opt_state = opt.init(log_params)
     history = []
     start = time.perf_counter()
@@ -577,7 +629,7 @@ def tune(
             faulty, free = minibatch(i)
             (_, terms), grads = grad_fn(base_c, faulty, free, sett, n_steps, hold, block, log_params)
             lr_scale = 0.1 + 0.45 * (1.0 + np.cos(np.pi * frac))
-            current = {k: np.exp(np.asarray(v, np.float64)).tolist() for k, v in log_params.items()}
+            current = {k: np.asarray(v, np.float64).tolist() for k, v in (fixed | natural(jax.device_get(log_params))).items()}
             log_params, opt_state = opt_step(grads, opt_state, log_params, jnp.asarray(lr_scale, dtype))
             terms = jax.device_get(terms)
             rec = dict(iteration=i, seconds=time.perf_counter() - start, temperature=temp, learning_rate=float(learning_rate * lr_scale),
@@ -595,16 +647,16 @@ def tune(
     feasible = lambda r: bool(np.all(loop_radii(base, r["k_r"], r["k_i"]) < np.asarray(settings.radius)))  # noqa: E731
     # (the last iterate's Gumbel thresholds were never computed: it takes the previous step's,
     # which the calibration replaces anyway)
-    final = {k: np.exp(np.asarray(v, np.float64)) for k, v in log_params.items()} | {"threshold": np.asarray(history[-1]["threshold"])}
+    final = {k: np.asarray(v, np.float64) for k, v in (fixed | natural(jax.device_get(log_params))).items()} | {"threshold": np.asarray(history[-1]["threshold"])}
     if not feasible(final):
         final = next(({k: np.asarray(r[k]) for k in (*TRAINABLE, "threshold")} for r in reversed(history) if feasible(r)), final)
-    params = with_gains(base, final["k_r"], final["k_i"], final["threshold"])
+    params = with_gains(base, final["k_r"], final["k_i"], final["threshold"], final["effort_gain"])
     calibration = None
     if calibration_runs:
         calibration = calibrate_thresholds(params, false_alarm_rate=false_alarm_rate, n_runs=calibration_runs, n_steps=n_steps, seed=seed * 100003 + 99991,
                                            arm=arm, mismatch=mismatch, encoder_noise=encoder_noise, dtype=dtype, progress=progress)
         calibration["gumbel_threshold"] = np.asarray(final["threshold"], np.float64)
-        params = with_gains(base, final["k_r"], final["k_i"], calibration["threshold"])
+        params = with_gains(base, final["k_r"], final["k_i"], calibration["threshold"], final["effort_gain"])
     rho = np.asarray(spectral_radius(params.observer, params.dt))
     return TuneResult(params=params, history=history, seconds=time.perf_counter() - start, spectral_radius=rho, calibration=calibration)
 
@@ -623,7 +675,7 @@ def evaluation_batches(n_faulty: int, n_fault_free: int, *, seed: int = 12345, a
     faults = all_fault_matrices(arm.n_joints)[1:]
     kw = dict(arm=arm, mismatch=mismatch, encoder_noise=encoder_noise)
     faulty = sample_scenarios(n_faulty, seed=seed, faults=faults, **kw)
-    free = sample_scenarios(n_fault_free, seed=seed + 1, faults=np.zeros((1, arm.n_joints)), **kw)
+    free = fault_free_runs(n_fault_free, seed=seed + 1, **kw)
     return faulty, free
 
 
