@@ -13,8 +13,9 @@ import numpy as np
 
 
 def float_tolerance(dtype) -> float:
-    """Relative tolerance for values built from a few thousand rounded operations of ``dtype``."""
-    return 1e3 * float(np.finfo(dtype).eps)
+    """Relative tolerance for values built from a few thousand rounded operations of ``dtype``
+    inside feedback loops (observer, controller), which amplify a last-bit difference."""
+    return 1e4 * float(np.finfo(dtype).eps)
 
 
 def assert_fields_close(a, b, *, rows=None, exact: bool = False, skip=()) -> None:

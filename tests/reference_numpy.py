@@ -1,5 +1,5 @@
-"""An independent plain-numpy implementation of DESIGN.md section 2, written from the
-design text (not from jaxfdi's code): a loop over samples, vectorised over scenarios.
+"""An independent plain-numpy implementation of the model (README, "The model"), written
+from the equations (not from jaxfdi's code): a loop over samples, vectorised over scenarios.
 
 The tests compare jaxfdi's recorded trajectories and metrics with it; the benchmark uses it
 as the "vectorised numpy batch of the same model".

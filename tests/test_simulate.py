@@ -283,10 +283,13 @@ def test_blocked_joint_is_detected_isolated_and_estimated():
     np.testing.assert_allclose(np.asarray(tr.x_c1)[tail, 1], -np.asarray(tr.u)[tail, 1], rtol=0.02)
 
 
-def test_fault_after_motion_is_undetectable_and_never_onset_is_healthy():
+def test_fault_while_settling_is_revealed_by_the_integrator_and_never_onset_is_healthy():
+    # J1 blocks 0.5 s after its move, still 1.5 mrad short of the set point: the PI integrator
+    # winds the command up against the stop, x_c1 follows (-u), and the fault is found late
     sc = jaxfdi.make_scenarios([0.1, 0.2, 0.3], [1.2, 1.0, 0.4], move_duration=1.0, fault=[[1, 0, 0], [1, 0, 0]], onset=[1.5, np.inf])
-    m = jaxfdi.simulate(sc, n_steps=2500, dtype=jnp.float64)
-    assert bool(m.faulty[0]) and bool(m.undetectable[0]) and not bool(m.missed[0]) and not bool(m.detected[0])
+    m = jaxfdi.simulate(sc, params=jaxfdi.default_params(threshold=0.13, effort_gain=0.15), n_steps=2500, dtype=jnp.float64)
+    assert bool(m.faulty[0]) and bool(m.excited[0, 0]) and bool(m.detected[0]) and not bool(m.missed[0])
+    assert float(m.detection_delay[0]) > 0.3
     assert not bool(m.faulty[1]) and not bool(m.false_alarm[1])
 
 

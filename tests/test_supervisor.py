@@ -59,8 +59,10 @@ def test_fault_free_and_unexcited_rows_are_left_alone(runs):
         np.testing.assert_allclose(m.final_theta[i], plain.final_theta[i], atol=1e-12)
     assert float(m.optimal_tip_error[2]) < 1e-12
     # the unexcited blocked joint ends where it blocked; the target is then unreachable, and
-    # no alarm was raised because nothing revealed the fault (counted as undetectable)
-    assert bool(m.undetectable[3]) and not bool(m.detected[3])
+    # no alarm was raised because nothing revealed the fault (its signature stayed below h:
+    # undetectable or, within the noise of h, marginal; never counted as a miss)
+    assert not np.any(np.asarray(m.excited[3])) and not bool(m.detected[3]) and not bool(m.missed[3])
+    assert bool(m.undetectable[3]) or bool(m.marginal[3])
 
 
 def test_fdi_metrics_before_replanning_match_plain_run(runs):

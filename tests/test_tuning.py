@@ -208,21 +208,24 @@ def test_calibrated_thresholds_bound_the_hard_false_alarm_rate():
 def test_hard_score_and_statistics_on_hand_made_metrics():
     nan, inf = np.nan, np.inf
     m = dict(
-        faulty=np.array([True, True, True, False]), undetectable=np.array([False, False, True, False]),
-        isolation_correct=np.array([True, False, False, False]), isolation_delay=np.array([0.05, nan, nan, nan]),
-        detected=np.array([True, True, False, False]), detection_delay=np.array([0.04, 0.03, nan, nan]),
-        false_alarm=np.array([False, False, False, False]), missed=np.array([False, False, False, False]),
+        faulty=np.array([True, True, True, True, False]), undetectable=np.array([False, False, True, False, False]),
+        marginal=np.array([False, False, False, True, False]),
+        isolation_correct=np.array([True, False, False, True, False]), isolation_delay=np.array([0.05, nan, nan, 0.9, nan]),
+        detected=np.array([True, True, False, True, False]), detection_delay=np.array([0.04, 0.03, nan, 0.9, nan]),
+        false_alarm=np.array([False, False, False, False, False]), missed=np.array([False, False, False, False, False]),
     )
     ns = type("M", (), {})()
     vars(ns).update(m)
-    # the second detectable run was not isolated: it costs the 3 s horizon
+    # the second detectable run was not isolated: it costs the 3 s horizon; the undetectable
+    # and the marginal runs (signature within the noise of h) are left out
     assert tuning.hard_score(ns, 3000, 1e-3) == pytest.approx((50.0 + 3000.0) / 2)
     free = type("M", (), {})()
-    vars(free).update(false_alarm=np.array([False, True, False, False]))
+    vars(free).update(false_alarm=np.array([False, True, False, False, False]))
     s = tuning.hard_statistics(ns, free)
     assert s["isolation_delay_mean_ms"] == pytest.approx(50.0) and s["detection_delay_mean_ms"] == pytest.approx(35.0)
-    assert s["false_alarm_rate"] == 0.25 and s["false_alarms_fault_free"] == 1 and s["isolation_accuracy"] == 0.5
-    vars(ns)["false_alarm"] = np.array([False, False, False, True])
+    assert s["false_alarm_rate"] == 0.2 and s["false_alarms_fault_free"] == 1 and s["isolation_accuracy"] == 0.5
+    assert s["undetectable"] == 1 and s["marginal"] == 1
+    vars(ns)["false_alarm"] = np.array([False, False, False, False, True])
     assert tuning.hard_score(ns, 3000, 1e-3) == inf
 
 

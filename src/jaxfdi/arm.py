@@ -28,7 +28,7 @@ class Arm:
       lower:   (J,) lower joint limits in rad.
       upper:   (J,) upper joint limits in rad, ``lower <= upper``.
 
-    ``Arm()`` is the default arm of DESIGN.md: ``l = (1.0, 0.8, 0.6)`` m, every joint in
+    ``Arm()`` is the default arm: ``l = (1.0, 0.8, 0.6)`` m, every joint in
     ``[0, pi/2]``. Concrete values are checked on construction (``ValueError`` naming the
     field); traced values (inside ``jit``/``vmap``) pass through unchecked.
     """

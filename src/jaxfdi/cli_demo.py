@@ -96,34 +96,52 @@ def run(args: argparse.Namespace) -> int:
     params = io.load_params(args.params) if args.params else default_params()
     scen = sample_scenarios(args.scenarios, seed=args.seed, mismatch=args.mismatch, encoder_noise=args.encoder_noise)
     out = Path(args.out)
-    print(f"jaxfdi demo: {args.scenarios} scenarios x {args.steps} steps of {float(params.dt) * 1e3:g} ms on {len(jax.devices())} {jax.default_backend()} device(s)")
+    horizon = args.steps * float(params.dt)
+    report_lines = []  # the console report, also written to summary.txt
+
+    def say(text: str = "") -> None:
+        print(text)
+        report_lines.append(text)
+
+    say(f"jaxfdi demo: {args.scenarios} scenarios x {args.steps} steps of {float(params.dt) * 1e3:g} ms on {len(jax.devices())} {jax.default_backend()} device(s)")
     t0 = time.perf_counter()
     metrics, first, rate = run_chunked(scen, args.chunks, "FDI", params=params, n_steps=args.steps)
     rows = report.summary_by_fault(metrics, scen.fault)
-    print("\nFault detection and isolation (supervisor off):")
-    print(report.format_table(rows))
+    notes = report.horizon_notes(metrics, scen.fault, scen.onset, horizon)
+    say("\nFault detection and isolation (supervisor off):")
+    say(report.format_table(rows))
+    for note in notes:
+        say("note: " + note)
     fa = np.asarray(metrics.false_alarm)
-    print(f"false alarms: {int(fa.sum())} of {fa.size} runs; first chunk with compile {first:.1f} s"
-          + (f", then {rate:.3g} scenario-steps/s" if np.isfinite(rate) else ""))
+    say(f"false alarms: {int(fa.sum())} of {fa.size} runs; first chunk with compile {first:.1f} s"
+        + (f", then {rate:.3g} scenario-steps/s" if np.isfinite(rate) else ""))
     io.save_npz(out / "metrics.npz", fault=scen.fault, onset=scen.onset, **io.metrics_arrays(metrics))
-    summary = dict(scenarios=args.scenarios, steps=args.steps, seed=args.seed, fdi=rows)
+    summary = dict(scenarios=args.scenarios, steps=args.steps, seed=args.seed, fdi=rows, notes=notes)
 
     sup_metrics = None
     if not args.no_supervisor:
         sup_metrics, first_s, rate_s = run_chunked(scen, args.chunks, "supervised", params=params, n_steps=args.steps, supervisor=True)
         outcome = report.outcome_by_fault(sup_metrics, scen.fault, plain_metrics=metrics)
-        print("\nFault-tolerant positioning (supervisor on), over correctly isolated scenarios:")
-        print(report.format_table(outcome, report.OUTCOME_COLUMNS))
+        totals = report.outcome_totals(outcome)
+        say("\nFault-tolerant positioning (supervisor on); outcome columns over the correctly isolated runs:")
+        say(report.format_table(outcome, report.OUTCOME_COLUMNS))
+        if notes:
+            say(f"note: faulty = runs whose onset falls inside the {horizon:.2f} s horizon (see the notes above)")
+        say(f"supervised: {totals['n_faulty']} faulty runs, {totals['n_isolated']} isolated (denominator of the outcome columns), "
+            f"{totals['false_alarms']} false alarms ({totals['false_alarms_after_replan']} on healthy joints after a re-plan)")
         ok = np.asarray(sup_metrics.detected & sup_metrics.isolation_correct)
         ex = np.asarray(sup_metrics.excess_error)[ok]
-        print(f"excess error <= 1 mm in {np.mean(ex <= 1e-3):.2%} of {ok.sum()} isolated scenarios; "
-              f"alarm right in {np.mean(np.asarray(sup_metrics.alarm_correct)[ok]):.2%}; first chunk with compile {first_s:.1f} s"
-              + (f", then {rate_s:.3g} scenario-steps/s" if np.isfinite(rate_s) else ""))
+        share = lambda x: f"{np.mean(x):.2%}" if np.size(x) else "-"  # noqa: E731
+        say(f"excess error <= 1 mm in {share(ex <= 1e-3)} of {ok.sum()} isolated scenarios; "
+            f"alarm right in {share(np.asarray(sup_metrics.alarm_correct)[ok])}; first chunk with compile {first_s:.1f} s"
+            + (f", then {rate_s:.3g} scenario-steps/s" if np.isfinite(rate_s) else ""))
         io.save_npz(out / "metrics_supervised.npz", fault=scen.fault, onset=scen.onset, **io.metrics_arrays(sup_metrics))
         summary["supervisor"] = outcome
+        summary["supervisor_totals"] = totals
     summary["seconds"] = time.perf_counter() - t0
+    # strict JSON: nan/inf (empty rows) as null; io.save_json would write bare NaN
     io.save_json(out / "summary.json", summary)
-    io.save_text(out / "summary.txt", report.format_table(rows) + "\n" + ("" if sup_metrics is None else "\n" + report.format_table(summary["supervisor"], report.OUTCOME_COLUMNS) + "\n"))
+    io.save_text(out / "summary.txt", "\n".join(report_lines).lstrip("\n") + "\n")
 
     written = ["summary.txt", "summary.json", "metrics.npz"] + ([] if sup_metrics is None else ["metrics_supervised.npz"])
     if not args.no_plots:
@@ -157,7 +175,7 @@ def run(args: argparse.Namespace) -> int:
                 locks = [Lock(scen.fault[i] >= 1, np.nan_to_num(np.asarray(sup_metrics.theta0_true)[i])) for i in paths]
                 targets = np.asarray(forward_kinematics(Arm(), scen.theta_goal[paths]))
                 titles_p = [
-                    f"{fault_label(scen.fault[i])} blocked at {np.degrees(np.nanmax(np.asarray(sup_metrics.theta0_true)[i])):.0f} deg: "
+                    f"{fault_label(scen.fault[i])} blocked at {np.nanmax(np.asarray(sup_metrics.theta0_true)[i]):.2f} rad: "
                     + ("alarm, nearest point" if sup_metrics.alarm_unreachable[i] else "recovered")
                     + f"\nfinal error {float(sup_metrics.final_tip_error[i]) * 1e3:.1f} mm (optimal {float(sup_metrics.optimal_tip_error[i]) * 1e3:.1f})"
                     for i in paths

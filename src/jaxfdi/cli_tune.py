@@ -23,6 +23,8 @@ OPTIONS = {
     "block": (int, 64, "checkpoint block length in samples (default 64)"),
     "mismatch": (float, 0.05, "relative plant/model mismatch of the minibatches (default 0.05)"),
     "encoder_noise": (float, 2e-4, "encoder noise std in rad (default 2e-4)"),
+    "recalibrate_every": (int, 40, "re-calibrate the thresholds' Gumbel estimate every this many iterations; 0: never (default 40)"),
+    "recalibrate_runs": (int, 24000, "fault-free runs of each re-calibration (default 24000)"),
     "eval_scenarios": (int, 1024, "held-out scenarios (faulty and as many fault-free) for the final check; 0: skip (default 1024)"),
 }
 
@@ -30,7 +32,7 @@ OPTIONS = {
 def register(sub) -> None:
     p = sub.add_parser(
         "tune",
-        help="tune the FDI gains K_R, K_I and thresholds h by gradients through the simulator",
+        help="tune the FDI gains K_R, K_I, the adaptive-threshold gains a and the thresholds h by gradients through the simulator",
         description=(
             "Minimises a smooth surrogate of the expected isolation delay, at thresholds set by the gains for a "
             "target false-alarm rate (Gumbel tail of fault-free peaks), plus a stability/speed penalty on the "
@@ -79,7 +81,7 @@ def resolve_options(args: argparse.Namespace) -> dict:
             raise ValueError(f"--{k.replace('_', '-')} must be > 0, got {opts[k]}")
     if not 0 < opts["false_alarm_rate"] < 0.5:
         raise ValueError(f"--false-alarm-rate must be in (0, 0.5), got {opts['false_alarm_rate']}")
-    for k in ("eval_scenarios", "calibration_runs"):
+    for k in ("eval_scenarios", "calibration_runs", "recalibrate_every", "recalibrate_runs"):
         if opts[k] < 0:
             raise ValueError(f"--{k.replace('_', '-')} must be >= 0, got {opts[k]}")
     return opts
@@ -115,12 +117,14 @@ def run(args: argparse.Namespace) -> int:
         block=opts["block"],
         mismatch=opts["mismatch"],
         encoder_noise=opts["encoder_noise"],
+        recalibrate_every=opts["recalibrate_every"],
+        recalibrate_runs=opts["recalibrate_runs"],
         progress=not args.no_progress,
     )
     p = result.params
     fmt = lambda v: "(" + ", ".join(f"{x:.4g}" for x in np.asarray(v)) + ")"  # noqa: E731
     print(f"\n{len(result.history)} iterations in {result.seconds:.1f} s")
-    print(f"K_R = {fmt(p.observer.k_r)} V/rad, K_I = {fmt(p.observer.k_i)} V/(rad s), h = {fmt(p.detector.threshold)} V")
+    print(f"K_R = {fmt(p.observer.k_r)} V/rad, K_I = {fmt(p.observer.k_i)} V/(rad s), a = {fmt(p.detector.effort_gain)}, h = {fmt(p.detector.threshold)} V")
     print(f"observer loop spectral radius {fmt(result.spectral_radius)} (bound {fmt(tuning.default_radius(p, opts['rho_max'], opts['speed_ratio']))})")
     cal = result.calibration
     if cal is not None:

@@ -28,17 +28,25 @@ def _atomic(path: Path, write, mode: str) -> Path:
     return path
 
 
+def jsonable(obj):
+    """``obj`` (dicts, lists, numbers, numpy scalars and arrays) as plain JSON values, every
+    non-finite float (``nan``, ``inf``) as None: strict JSON has no NaN."""
+    if isinstance(obj, dict):
+        return {k: jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if np.isfinite(obj) else None
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
 def save_json(path, obj) -> Path:
-    """Writes ``obj`` as indented JSON (numpy scalars and arrays converted)."""
-
-    def default(o):
-        if isinstance(o, np.ndarray):
-            return o.tolist()
-        if isinstance(o, np.generic):
-            return o.item()
-        raise TypeError(f"not JSON serialisable: {type(o)}")
-
-    return _atomic(path, lambda fh: json.dump(obj, fh, indent=2, default=default), "w")
+    """Writes ``obj`` as indented strict JSON (numpy converted, ``nan``/``inf`` as null)."""
+    return _atomic(path, lambda fh: json.dump(jsonable(obj), fh, indent=2, allow_nan=False), "w")
 
 
 def save_npz(path, **arrays) -> Path:

@@ -24,7 +24,8 @@ def _save(fig, path) -> Path:
 
 
 def plot_cases(traj, metrics, threshold, titles, path, onsets=None) -> Path:
-    """Joint angles (top row) and residuals ``x_c1`` (bottom row), one column per case.
+    """Joint angles in rad (top row) and corrective controls ``x_c1`` in V (bottom row), one
+    column per case, against time in s.
 
     Args:
       traj: ``Trajectory`` with a leading axis of C cases.
@@ -41,8 +42,8 @@ def plot_cases(traj, metrics, threshold, titles, path, onsets=None) -> Path:
         top, bottom = axes[0, c], axes[1, c]
         for j in range(np.shape(traj.theta)[-1]):
             col = JOINT_COLOURS[j % len(JOINT_COLOURS)]
-            top.plot(t, np.degrees(np.asarray(traj.setpoint)[c, :, j]), color=col, lw=0.8, ls=":")
-            top.plot(t, np.degrees(np.asarray(traj.theta)[c, :, j]), color=col, lw=1.2, label=f"J{j + 1}")
+            top.plot(t, np.asarray(traj.setpoint)[c, :, j], color=col, lw=0.8, ls=":")
+            top.plot(t, np.asarray(traj.theta)[c, :, j], color=col, lw=1.2, label=f"J{j + 1}")
             bottom.plot(t, np.asarray(traj.x_c1)[c, :, j], color=col, lw=1.0)
             if np.isfinite(alarm_time[c, j]):
                 bottom.axvline(alarm_time[c, j], color=col, lw=0.8, ls="--")
@@ -54,7 +55,7 @@ def plot_cases(traj, metrics, threshold, titles, path, onsets=None) -> Path:
         top.set_title(titles[c], fontsize=10)
         bottom.set_xlabel("time (s)")
         if c == 0:
-            top.set_ylabel("joint angle (deg)\nsolid: real, dotted: set point")
+            top.set_ylabel("joint angle (rad)\nsolid: real, dotted: set point")
             bottom.set_ylabel("corrective control $x_{c1}$ (V)\nshaded: |x| < threshold")
             top.legend(fontsize=8, loc="best")
     fig.suptitle("One case per fault matrix: grey line = onset, dashed = alarm of that joint", fontsize=11)

@@ -19,8 +19,9 @@ def summary_by_fault(metrics, fault) -> list[dict]:
       metrics: batched ``Metrics`` (numpy-convertible fields with leading axis B).
       fault: (B, J) fault vectors of the scenarios.
     Returns:
-      rows with ``fault`` (label), ``n``, ``undetectable`` (count), ``detection_rate`` and
-      ``isolation_accuracy`` (over detectable faulty scenarios), ``delay_mean_ms``,
+      rows with ``fault`` (label), ``n``, ``undetectable`` and ``marginal`` (counts, see
+      ``Metrics``), ``detection_rate`` and ``isolation_accuracy`` (over the detectable, i.e.
+      excited, faulty scenarios), ``delay_mean_ms``,
       ``delay_p95_ms`` (detection delay of detected scenarios), ``isolation_delay_mean_ms``,
       ``false_alarm_rate`` (over all scenarios of the row), ``missed``.
     """
@@ -31,7 +32,7 @@ def summary_by_fault(metrics, fault) -> list[dict]:
     for code in np.unique(codes):
         sel = codes == code
         faulty = m["faulty"] & sel
-        detectable = faulty & ~m["undetectable"]
+        detectable = faulty & ~m["undetectable"] & ~m["marginal"]
         delays = m["detection_delay"][sel & m["detected"]] * 1e3
         iso = m["isolation_delay"][sel & m["isolation_correct"]] * 1e3
         rows.append(
@@ -39,6 +40,7 @@ def summary_by_fault(metrics, fault) -> list[dict]:
                 fault=fault_label(fault[np.argmax(sel)]),
                 n=int(sel.sum()),
                 undetectable=int((faulty & m["undetectable"]).sum()),
+                marginal=int((faulty & m["marginal"]).sum()),
                 detection_rate=_rate(m["detected"], detectable),
                 delay_mean_ms=float(delays.mean()) if delays.size else float("nan"),
                 delay_p95_ms=float(np.percentile(delays, 95)) if delays.size else float("nan"),
@@ -55,6 +57,7 @@ COLUMNS = (
     ("fault", "fault", "{}"),
     ("n", "n", "{:d}"),
     ("undetectable", "undetect.", "{:d}"),
+    ("marginal", "marginal", "{:d}"),
     ("detection_rate", "detected", "{:.1%}"),
     ("delay_mean_ms", "delay ms", "{:.1f}"),
     ("delay_p95_ms", "p95 ms", "{:.1f}"),
@@ -83,7 +86,12 @@ def outcome_by_fault(metrics, fault, plain_metrics=None, tol: float = 1e-3) -> l
     """Supervisor outcomes per fault matrix, over the scenarios whose fault was detected and
     isolated correctly (``n_isolated``).
 
-    Rows: ``excess_ok`` (share with final error at most ``tol`` m above the optimal one),
+    Rows: ``n_faulty`` (runs of the fault matrix whose onset falls inside the horizon),
+    ``n_isolated`` (of them, detected and correctly isolated: the denominator of every
+    outcome column below), ``false_alarms`` (faulty runs with ``Metrics.false_alarm``),
+    ``false_alarms_after_replan`` (of them, runs where a healthy joint alarmed later than the
+    first alarm, i.e. after the supervisor had re-planned on it),
+    ``excess_ok`` (share with final error at most ``tol`` m above the optimal one),
     ``excess_p50_mm``, ``excess_p99_mm``, ``alarm_rate``, ``alarm_correct`` (alarm raised exactly
     when the target is truly unreachable), ``recovery_mean_s`` (onset to end of the re-planned
     move), ``motion_mean_rad`` (total joint travel), and, with ``plain_metrics`` from the same
@@ -93,15 +101,20 @@ def outcome_by_fault(metrics, fault, plain_metrics=None, tol: float = 1e-3) -> l
     p = None if plain_metrics is None else {k: np.asarray(v) for k, v in vars(plain_metrics).items()}
     fault = np.asarray(fault)
     codes = fault_code(fault)
+    late = late_healthy_alarm(metrics, fault)
     rows = []
     for code in np.unique(codes):
         if code == 0:
             continue
-        sel = (codes == code) & m["detected"] & m["isolation_correct"]
+        faulty = (codes == code) & m["faulty"]
+        sel = faulty & m["detected"] & m["isolation_correct"]
         ex = m["excess_error"][sel]
         row = dict(
             fault=fault_label(fault[np.argmax(codes == code)]),
+            n_faulty=int(faulty.sum()),
             n_isolated=int(sel.sum()),
+            false_alarms=int((faulty & m["false_alarm"]).sum()),
+            false_alarms_after_replan=int((faulty & m["false_alarm"] & late).sum()),
             excess_ok=float(np.mean(ex <= tol)) if ex.size else float("nan"),
             excess_p50_mm=float(np.percentile(ex, 50) * 1e3) if ex.size else float("nan"),
             excess_p99_mm=float(np.percentile(ex, 99) * 1e3) if ex.size else float("nan"),
@@ -116,9 +129,53 @@ def outcome_by_fault(metrics, fault, plain_metrics=None, tol: float = 1e-3) -> l
     return rows
 
 
+def late_healthy_alarm(metrics, fault) -> np.ndarray:
+    """(B,) a healthy joint (``k = 0``) is in alarm with an alarm time later than the run's
+    first alarm: with the supervisor on, a false alarm raised after the re-plan that the
+    first isolation started."""
+    alarm = np.asarray(metrics.alarm, bool)
+    when = np.where(alarm, np.asarray(metrics.alarm_time, np.float64), np.inf)
+    first = when.min(axis=-1, keepdims=True)
+    healthy = np.asarray(fault) == 0
+    return np.any(healthy & alarm & np.isfinite(when) & (when > first), axis=-1)
+
+
+def outcome_totals(rows: list[dict]) -> dict:
+    """Sums of the count columns of ``outcome_by_fault`` rows."""
+    keys = ("n_faulty", "n_isolated", "false_alarms", "false_alarms_after_replan")
+    return {k: int(sum(r[k] for r in rows)) for k in keys}
+
+
+def horizon_notes(metrics, fault, onset, horizon_s: float) -> list[str]:
+    """Why a fault matrix's row is empty or thin: one line per non-zero fault matrix with
+    scenarios whose onset is not inside the horizon (``Metrics.faulty`` False), which no
+    detector can see and which are left out of the detection and isolation rates."""
+    fault = np.asarray(fault)
+    codes = fault_code(fault)
+    faulty = np.asarray(metrics.faulty, bool)
+    onset = np.broadcast_to(np.asarray(onset, np.float64), codes.shape)
+    notes = []
+    for code in np.unique(codes):
+        sel = codes == code
+        if code == 0 or not np.any(sel & ~faulty):
+            continue
+        label = fault_label(fault[np.argmax(sel)])
+        span = onset[sel]
+        span = span[np.isfinite(span)]
+        onsets = f"onsets {span.min():.2f}-{span.max():.2f} s" if span.size else "no onset"
+        n_out, n = int(np.sum(sel & ~faulty)), int(np.sum(sel))
+        if n_out == n:
+            notes.append(f"{label}: no onset inside the {horizon_s:.2f} s horizon ({onsets}): nothing to detect")
+        else:
+            notes.append(f"{label}: {n_out} of {n} onsets after the {horizon_s:.2f} s horizon ({onsets}): left out of the rates")
+    return notes
+
+
 OUTCOME_COLUMNS = (
     ("fault", "fault", "{}"),
+    ("n_faulty", "faulty", "{:d}"),
     ("n_isolated", "isolated", "{:d}"),
+    ("false_alarms", "false alarms", "{:d}"),
     ("excess_ok", "excess<=1mm", "{:.1%}"),
     ("excess_p50_mm", "excess p50 mm", "{:.3f}"),
     ("excess_p99_mm", "p99 mm", "{:.2f}"),

@@ -1,6 +1,6 @@
 """One scenario's pure step and rollout (``lax.scan``), batched with ``vmap`` at the edge.
 
-Order of one sample ``n`` (DESIGN.md section 2): measure ``y_n``; set point ``v_n``;
+Order of one sample ``n``: measure ``y_n``; set point ``v_n``;
 controller ``u_n``; observer ``x_c1,n``; plant and model step to ``n + 1``; detection logic
 on ``x_c1,n``. Metrics are streamed in the carry, so a metrics-only run uses memory
 independent of the number of steps; ``record=True`` also returns the trajectories.
@@ -54,17 +54,25 @@ def default_params(
     kp=(30.0, 30.0, 30.0),
     ki=(150.0, 150.0, 150.0),
     u_max=(12.0, 12.0, 12.0),
-    k_r=(20.0, 20.0, 20.0),
-    k_i=(200.0, 200.0, 200.0),
-    threshold=(0.6, 0.6, 0.6),
+    k_r=(237.4, 199.4, 161.0),
+    k_i=(1366.4, 1159.8, 945.3),
+    threshold=(0.1299, 0.1065, 0.0863),
     hold: int = 5,
     smoothing: float = 0.0,
-    effort_gain=(0.0, 0.0, 0.0),
+    effort_gain=(0.15, 0.15, 0.15),
     effort_pole: float = 0.98,
     drive_level: float = 1.0,
 ) -> SimParams:
-    """The default parameters: the nominal DC servos of DESIGN.md and gains for which the
-    default demo batch raises no false alarm. Every argument can be overridden."""
+    """The default parameters; every argument can be overridden.
+
+    The nominal DC servos (``tau``, ``gain``), the PI controller of eq. 2, and an FDI
+    structure that obeys the paper's rules (section 2): its loop is asymptotically stable and
+    faster than the plant's PI loop on every joint (spectral radius 0.99414 / 0.99407 /
+    0.99401 against 0.99421 / 0.99430 / 0.99443). ``K_R``, ``K_I`` are gradient-tuned
+    (``jaxfdi.tuning``); the adaptive-threshold gain ``a = 0.15`` covers the 5 % plant
+    mismatch (``x_c1 ~ (dK/K - dtau/tau) u``, at most 0.1 ``|u|``) with a margin for the
+    observer's transients; ``h`` is calibrated for 2.5e-4 false alarms per noisy fault-free
+    run, re-plan speeds included (``experiments/default_params.py`` reproduces it)."""
     dt = check_positive("dt (sample time)", dt)
     n = len(np.atleast_1d(tau))
 

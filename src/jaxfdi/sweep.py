@@ -98,7 +98,7 @@ RECOVER_TOL = 5e-3  # m: a faulty run "recovers" when it ends this close to the 
 KINDS = ("simulate", "zone_area", "reach_map")
 
 SUMMARY_COLUMNS = (
-    "n", "faulty", "undetectable", "detection_rate", "delay_mean_ms", "delay_p50_ms", "delay_p95_ms",
+    "n", "faulty", "undetectable", "marginal", "marginal_detection_rate", "detection_rate", "delay_mean_ms", "delay_p50_ms", "delay_p95_ms",
     "isolation_accuracy", "isolation_delay_mean_ms", "false_alarm_rate", "missed_rate", "final_tip_error_mean_m",
     "target_reachable_rate", "replanned_rate", "alarm_rate", "alarm_correct_rate", "recovered_rate", "optimal_error_mean_m",
     "excess_error_mean_m",
@@ -937,8 +937,8 @@ def summarize_cells(spec: SweepSpec, res: dict) -> dict:
     """Per-cell summaries (vectorised over all scenarios with ``bincount``).
 
     Columns (besides the grid values of :func:`cell_table`): ``n``; ``faulty`` and
-    ``undetectable`` counts; ``detection_rate`` and ``isolation_accuracy`` over the
-    detectable faulty scenarios; ``delay_mean_ms``, ``delay_p50_ms``, ``delay_p95_ms`` of
+    ``undetectable`` and ``marginal`` counts (``Metrics``), ``marginal_detection_rate``;
+    ``detection_rate`` and ``isolation_accuracy`` over the detectable (excited) faulty scenarios; ``delay_mean_ms``, ``delay_p50_ms``, ``delay_p95_ms`` of
     the detected ones; ``isolation_delay_mean_ms``; ``false_alarm_rate`` and
     ``missed_rate`` over all scenarios of the cell; ``final_tip_error_mean_m``. ``nan``
     where a rate has no scenario to count.
@@ -950,7 +950,8 @@ def summarize_cells(spec: SweepSpec, res: dict) -> dict:
         n = cnt(np.ones_like(cell, bool))
         faulty = res["faulty"].astype(bool)
         und = res["undetectable"].astype(bool)
-        detectable = faulty & ~und
+        marg = res["marginal"].astype(bool)
+        detectable = faulty & ~und & ~marg
         det = res["detected"].astype(bool)
         n_detectable = cnt(detectable)
         delay = np.where(det, res["detection_delay"].astype(np.float64), 0.0) * 1e3
@@ -961,6 +962,8 @@ def summarize_cells(spec: SweepSpec, res: dict) -> dict:
             n=n.astype(np.int64),
             faulty=cnt(faulty).astype(np.int64),
             undetectable=cnt(faulty & und).astype(np.int64),
+            marginal=cnt(faulty & marg).astype(np.int64),
+            marginal_detection_rate=cnt(det & marg) / cnt(faulty & marg),
             detection_rate=cnt(det & detectable) / n_detectable,
             delay_mean_ms=np.bincount(cell, weights=delay, minlength=n_cells) / n_det,
             isolation_accuracy=cnt(iso & detectable) / n_detectable,
@@ -1296,7 +1299,8 @@ YLABELS = {
     "delay_mean_ms": "mean detection delay (ms)", "delay_p50_ms": "median detection delay (ms)", "delay_p95_ms": "p95 detection delay (ms)",
     "detection_rate": "detection rate", "isolation_accuracy": "isolation accuracy", "false_alarm_rate": "false-alarm rate",
     "missed_rate": "missed-detection rate", "final_tip_error_mean_m": "mean final tip error (m)", "isolation_delay_mean_ms": "mean isolation delay (ms)",
-    "n": "scenarios", "faulty": "faulty scenarios", "undetectable": "undetectable scenarios",
+    "n": "scenarios", "faulty": "faulty scenarios", "undetectable": "undetectable scenarios", "marginal": "marginal scenarios (signature within the noise of h)",
+    "marginal_detection_rate": "detection rate of the marginal scenarios",
     "recovered_rate": f"recovered (< {RECOVER_TOL * 1e3:g} mm, no alarm)", "alarm_rate": "alarm \"can't reach\" rate",
     "excess_error_mean_m": "mean excess error (m)", "optimal_error_mean_m": "mean optimal error (m)", "replanned_rate": "re-planned rate",
     "alarm_correct_rate": "alarm correct rate", "target_reachable_rate": "target in zone 0",

@@ -225,6 +225,9 @@ class SurrogateSettings:
       stability_weight: () weight of the stability penalty (ms).
       stability_delta: () width of the penalty band on ``1 - k_i^2``.
       radius: (J,) pole-radius bound ``r_j`` of the observer loop.
+      threshold_scale: (J,) factor on the Gumbel thresholds: the empirical quantile over the
+        Gumbel one, measured on a large fault-free pool by ``tune``'s re-calibrations (1:
+        the Gumbel law as it is).
     """
 
     temperature: jax.Array
@@ -232,6 +235,7 @@ class SurrogateSettings:
     stability_weight: jax.Array
     stability_delta: jax.Array
     radius: jax.Array
+    threshold_scale: jax.Array
 
 
 def default_radius(params: SimParams, rho_max: float = 0.999, speed_ratio: float = 1.0) -> np.ndarray:
@@ -283,6 +287,7 @@ def make_settings(params: SimParams, *, temperature=0.02, false_alarm_rate=2.5e-
         stability_weight=np.float64(check_positive("stability_weight", stability_weight)),
         stability_delta=np.float64(check_positive("stability_delta", stability_delta)),
         radius=default_radius(params, rho_max, speed_ratio),
+        threshold_scale=np.ones(n_joints),
     )
 
 
@@ -380,7 +385,7 @@ def objective_terms(params: SimParams, faulty: Scenario, fault_free: Scenario, s
     over ``h`` (hard count, a diagnostic: no gradient).
     """
     free = _rollouts(params, fault_free, settings.temperature, n_steps, hold, block)
-    h = tail_threshold(free.peak, settings.tail_z)
+    h = tail_threshold(free.peak, settings.tail_z) * settings.threshold_scale
     terms = _rollouts(with_threshold(params, h), faulty, settings.temperature, n_steps, hold, block)
     count = jnp.maximum(jnp.sum(terms.run_mask), 1)
     delay_ms = jnp.sum(terms.run_delay) / count * params.dt * 1e3
@@ -440,7 +445,8 @@ def calibrate_thresholds(params: SimParams, *, false_alarm_rate: float = 2.5e-4,
     Returns:
       dict ``threshold`` (J,) V, ``exceed`` (J,) calibration runs above it per joint,
       ``false_alarm_rate_calibration`` runs with any joint above it / ``n_runs``,
-      ``n_runs``, ``false_alarm_rate`` (the target), ``seconds``.
+      ``n_runs``, ``false_alarm_rate`` (the target), ``pool_gumbel_threshold`` (J,) the
+      Gumbel moment estimate on the same runs (``tail_threshold``), ``seconds``.
     """
 
     arm = Arm() if arm is None else arm
@@ -456,8 +462,9 @@ def calibrate_thresholds(params: SimParams, *, false_alarm_rate: float = 2.5e-4,
     peaks = window_peaks(_cast(params, dtype), free, n_steps, progress=progress).astype(np.float64)
     h = np.quantile(peaks, 1.0 - a_j, axis=0, method="higher")
     over = peaks > h
+    gumbel = np.asarray(tail_threshold(peaks, tail_factor(alpha, arm.n_joints)))
     return dict(threshold=h, exceed=over.sum(0), false_alarm_rate_calibration=float(over.any(-1).mean()), n_runs=n_runs,
-                false_alarm_rate=alpha, seconds=time.perf_counter() - t0)
+                false_alarm_rate=alpha, pool_gumbel_threshold=gumbel, seconds=time.perf_counter() - t0)
 
 
 # --- optimisation -----------------------------------------------------------------------
@@ -468,14 +475,18 @@ class TuneResult:
     """Outcome of ``tune``: ``params`` (the final gains with the calibrated thresholds,
     concrete float64); ``history`` a list of per-iteration dicts (iteration, seconds,
     temperature, learning_rate, objective, delay_ms, stability, peak_max, fa_faulty, k_r, k_i, threshold:
-    the Gumbel thresholds of that iterate); ``seconds`` the whole run, calibration included;
-    ``calibration`` the dict of ``calibrate_thresholds`` (None when skipped)."""
+    the scaled Gumbel thresholds of that iterate, threshold_scale, scenario_steps: simulated
+    so far); ``seconds`` the whole run, calibration included; ``calibration`` the dict of
+    ``calibrate_thresholds`` (None when skipped); ``scenario_steps`` every simulated
+    scenario-step of the run, re-calibrations and the final calibration included (a gradient
+    step counts its minibatch once)."""
 
     params: SimParams
     history: list
     seconds: float
     spectral_radius: np.ndarray
     calibration: dict | None = None
+    scenario_steps: int = 0
 
 
 def check_start(params: SimParams, settings: SurrogateSettings) -> None:
@@ -514,6 +525,8 @@ def tune(
     encoder_noise: float = 2e-4,
     fault_free_fraction: float = 0.25,
     trainable: tuple = TRAINABLE,
+    recalibrate_every: int = 40,
+    recalibrate_runs: int = 24000,
     dtype=jnp.float32,
     progress: bool = True,
 ) -> TuneResult:
@@ -545,6 +558,15 @@ def tune(
       mismatch, encoder_noise: scenario randomisation (as ``sample_scenarios``).
       trainable: the parameters optimised, a subset of ``TRAINABLE`` (per joint each); the
         others keep ``base``'s values.
+      recalibrate_every, recalibrate_runs: every ``recalibrate_every`` iterations (0: never)
+        the current iterate's thresholds are calibrated empirically on ``recalibrate_runs``
+        fresh fault-free runs (forward only) and the ratio of that quantile to the Gumbel
+        moment estimate on the same runs scales the minibatch thresholds until the next one
+        (``SurrogateSettings.threshold_scale``). A few hundred fault-free runs per minibatch
+        cannot see a per-joint tail of 1e-4: uncorrected, the estimate is optimistic by a
+        factor that depends on the gains, and the optimiser drifts to where it is most
+        optimistic (measured: Gumbel thresholds 0.06 / 0.04 / 0.02 V where the calibration
+        found 0.10 / 0.09 / 0.05 V, and a held-out delay 28 % worse than the start).
       dtype: float32 (default, fast) or float64.
       progress: show tqdm bars with the current objective.
     Returns:
@@ -579,6 +601,9 @@ def tune(
     settings = make_settings(base, temperature=t0, false_alarm_rate=false_alarm_rate, stability_weight=stability_weight, rho_max=rho_max, speed_ratio=speed_ratio)
     if 0 < calibration_runs < min_calibration_runs(false_alarm_rate, arm.n_joints):  # checked before the long optimisation
         raise ValueError(f"calibration_runs must be 0 or at least {min_calibration_runs(false_alarm_rate, arm.n_joints)} for false_alarm_rate {false_alarm_rate:g}, got {calibration_runs}")
+    check_range("recalibrate_every", recalibrate_every, 0, None)
+    if recalibrate_every and recalibrate_runs < min_calibration_runs(false_alarm_rate, arm.n_joints):
+        raise ValueError(f"recalibrate_runs must be at least {min_calibration_runs(false_alarm_rate, arm.n_joints)} for false_alarm_rate {false_alarm_rate:g}, got {recalibrate_runs}")
     check_start(base, settings)
     hold = int(np.asarray(base.detector.hold))
     faults = all_fault_matrices(arm.n_joints)[1:]
@@ -617,6 +642,7 @@ def tune(
     fixed = current_values(base)
     opt_state = opt.init(log_params)
     history = []
+    sim_steps = 0  # simulated scenario-steps so far (forward; a gradient step counts its batch once)
     start = time.perf_counter()
     bar = tqdm(total=iterations, desc="tune", dynamic_ncols=True, disable=not progress)
     try:
@@ -625,16 +651,24 @@ def tune(
             if budget is not None:
                 frac = min(1.0, max(frac, (time.perf_counter() - start) / budget))
             temp = t0 * (t1 / t0) ** frac
+            current = {k: np.asarray(v, np.float64) for k, v in (fixed | natural(jax.device_get(log_params))).items()}
+            if recalibrate_every and i % recalibrate_every == 0:
+                p_now = with_gains(base, current["k_r"], current["k_i"], base.detector.threshold, current["effort_gain"])
+                cal = calibrate_thresholds(p_now, false_alarm_rate=false_alarm_rate, n_runs=recalibrate_runs, n_steps=n_steps, seed=seed * 100003 + 50000 + i,
+                                           arm=arm, mismatch=mismatch, encoder_noise=encoder_noise, dtype=dtype, progress=False)
+                settings = dataclasses.replace(settings, threshold_scale=np.asarray(cal["threshold"] / cal["pool_gumbel_threshold"], np.float64))
+                sim_steps += recalibrate_runs * n_steps
             sett = _cast(dataclasses.replace(settings, temperature=np.float64(temp)), dtype)
             faulty, free = minibatch(i)
+            sim_steps += batch_size * n_steps
             (_, terms), grads = grad_fn(base_c, faulty, free, sett, n_steps, hold, block, log_params)
             lr_scale = 0.1 + 0.45 * (1.0 + np.cos(np.pi * frac))
-            current = {k: np.asarray(v, np.float64).tolist() for k, v in (fixed | natural(jax.device_get(log_params))).items()}
             log_params, opt_state = opt_step(grads, opt_state, log_params, jnp.asarray(lr_scale, dtype))
             terms = jax.device_get(terms)
             rec = dict(iteration=i, seconds=time.perf_counter() - start, temperature=temp, learning_rate=float(learning_rate * lr_scale),
-                       **{k: float(v) for k, v in terms.items() if k != "threshold"}, **current,
-                       threshold=np.asarray(terms["threshold"], np.float64).tolist())
+                       **{k: float(v) for k, v in terms.items() if k != "threshold"}, **{k: v.tolist() for k, v in current.items()},
+                       threshold=np.asarray(terms["threshold"], np.float64).tolist(), threshold_scale=np.asarray(settings.threshold_scale).tolist(),
+                       scenario_steps=sim_steps)
             history.append(rec)
             bar.update()
             bar.set_postfix(obj=f"{rec['objective']:.4g}", delay=f"{rec['delay_ms']:.1f}ms", h=f"{max(rec['threshold']):.3g}V", T=f"{temp:.3g}")
@@ -658,7 +692,8 @@ def tune(
         calibration["gumbel_threshold"] = np.asarray(final["threshold"], np.float64)
         params = with_gains(base, final["k_r"], final["k_i"], calibration["threshold"], final["effort_gain"])
     rho = np.asarray(spectral_radius(params.observer, params.dt))
-    return TuneResult(params=params, history=history, seconds=time.perf_counter() - start, spectral_radius=rho, calibration=calibration)
+    sim_steps += calibration_runs * n_steps
+    return TuneResult(params=params, history=history, seconds=time.perf_counter() - start, spectral_radius=rho, calibration=calibration, scenario_steps=sim_steps)
 
 
 # --- hard evaluation and baselines -------------------------------------------------------
@@ -689,7 +724,7 @@ def hard_statistics(m_faulty, m_free) -> dict:
     detectable faulty runs.
     """
     g = lambda m, k: np.asarray(getattr(m, k))  # noqa: E731
-    detectable = g(m_faulty, "faulty") & ~g(m_faulty, "undetectable")
+    detectable = g(m_faulty, "faulty") & ~g(m_faulty, "undetectable") & ~g(m_faulty, "marginal")
     # a run whose faulty joints were never excited has no isolation delay (summarize gives
     # -inf there when an unexcited faulty joint alarmed): only detectable runs count
     iso = g(m_faulty, "isolation_delay")[g(m_faulty, "isolation_correct") & detectable] * 1e3
@@ -709,6 +744,7 @@ def hard_statistics(m_faulty, m_free) -> dict:
         false_alarm_rate_faulty=float(g(m_faulty, "false_alarm").mean()),
         missed=int(g(m_faulty, "missed").sum()),
         undetectable=int(g(m_faulty, "undetectable").sum()),
+        marginal=int(g(m_faulty, "marginal").sum()),
     )
 
 
@@ -719,14 +755,18 @@ def hard_score(metrics, n_steps: int, dt: float) -> float:
     m = {k: np.asarray(v) for k, v in vars(metrics).items()}
     if m["false_alarm"].any():
         return float("inf")
-    detectable = m["faulty"] & ~m["undetectable"]
+    detectable = m["faulty"] & ~m["undetectable"] & ~m["marginal"]
     delay = np.where(m["isolation_correct"], m["isolation_delay"], n_steps * dt) * 1e3
     return float(delay[detectable].mean()) if detectable.any() else float("inf")
 
 
-def search(candidates, base: SimParams, scenarios: Scenario, *, n_steps: int = 3000, budget: float | None = None, radius=None, progress: bool = True, desc: str = "search", arm: Arm | None = None) -> dict:
-    """Evaluates ``candidates`` (an iterable of ``(k_r, k_i, threshold)``) with the hard
-    simulator on ``scenarios`` until the iterable or the wall-clock ``budget`` (s) runs out.
+def search(candidates, base: SimParams, scenarios: Scenario, *, n_steps: int = 3000, budget: float | None = None, radius=None, progress: bool = True, desc: str = "search", arm: Arm | None = None,
+           max_evaluated: int | None = None) -> dict:
+    """Evaluates ``candidates`` (an iterable of ``(k_r, k_i, threshold)`` or
+    ``(k_r, k_i, threshold, effort_gain)``: without the 4th element ``base``'s adaptive-threshold
+    gains stay) with the hard simulator on ``scenarios`` until the iterable, the wall-clock
+    ``budget`` (s) or ``max_evaluated`` simulated candidates (a work budget: each costs
+    ``B * n_steps`` scenario-steps; skipped ones cost none) runs out.
 
     Candidates whose observer loop breaks the same bound as the gradient tuner
     (spectral radius ``>= radius``, (J,) or (); default ``default_radius(base)``: stable with
@@ -740,8 +780,12 @@ def search(candidates, base: SimParams, scenarios: Scenario, *, n_steps: int = 3
     best, best_score, history, skipped = None, float("inf"), [], 0
     start = time.perf_counter()
     with tqdm(desc=desc, dynamic_ncols=True, disable=not progress) as bar:
-        for k_r, k_i, h in candidates:
-            p = with_gains(base, k_r, k_i, h)
+        for cand in candidates:
+            if max_evaluated is not None and len(history) >= max_evaluated:
+                break
+            k_r, k_i, h = cand[:3]
+            a = cand[3] if len(cand) > 3 else None
+            p = with_gains(base, k_r, k_i, h, a)
             if np.any(loop_radii(base, p.observer.k_r, p.observer.k_i) >= radius):
                 skipped += 1
                 if budget is not None and time.perf_counter() - start >= budget:
@@ -749,7 +793,8 @@ def search(candidates, base: SimParams, scenarios: Scenario, *, n_steps: int = 3
                 continue
             metrics = jax.device_get(simulate(scenarios, arm=arm, params=p, n_steps=n_steps))
             score = hard_score(metrics, n_steps, float(base.dt))
-            history.append(dict(seconds=time.perf_counter() - start, score=score, k_r=np.broadcast_to(k_r, 3).tolist(), k_i=np.broadcast_to(k_i, 3).tolist(), threshold=np.broadcast_to(h, 3).tolist()))
+            history.append(dict(seconds=time.perf_counter() - start, score=score, k_r=np.broadcast_to(k_r, 3).tolist(), k_i=np.broadcast_to(k_i, 3).tolist(), threshold=np.broadcast_to(h, 3).tolist(),
+                                effort_gain=np.asarray(p.detector.effort_gain, np.float64).tolist()))
             if score < best_score:
                 best, best_score = p, score
             bar.update()
@@ -759,20 +804,28 @@ def search(candidates, base: SimParams, scenarios: Scenario, *, n_steps: int = 3
     return dict(params=best, score=best_score, evaluated=len(history), skipped=skipped, seconds=time.perf_counter() - start, history=history)
 
 
-def random_candidates(seed: int, n_joints: int = 3, k_r=(5.0, 2000.0), ratio=(2.0, 40.0), threshold=(0.1, 2.0)):
+def random_candidates(seed: int, n_joints: int = 3, k_r=(5.0, 2000.0), ratio=(2.0, 40.0), threshold=(0.1, 2.0), effort_gain=None):
     """Endless log-uniform per-joint candidates ``(k_r (J,), k_i (J,), h (J,))``, with
-    ``k_i = ratio * k_r`` (``ratio`` in 1/s: where the loop's slowest mode sits)."""
+    ``k_i = ratio * k_r`` (``ratio`` in 1/s: where the loop's slowest mode sits); with an
+    ``effort_gain`` range ``(lo, hi)`` also a log-uniform per-joint ``a`` (4-tuples)."""
     rng = np.random.default_rng(seed)
     lu = lambda r: np.exp(rng.uniform(np.log(r[0]), np.log(r[1]), n_joints))  # noqa: E731
     while True:
         k = lu(k_r)
-        yield k, k * lu(ratio), lu(threshold)
+        if effort_gain is None:
+            yield k, k * lu(ratio), lu(threshold)
+        else:
+            yield k, k * lu(ratio), lu(threshold), lu(effort_gain)
 
 
-def grid_candidates(n_per_axis: int, k_r=(5.0, 2000.0), ratio=(2.0, 40.0), threshold=(0.1, 2.0)):
-    """A log-spaced ``n^3`` grid ``(k_r, k_i = ratio k_r, h)``, scalars shared by all joints."""
+def grid_candidates(n_per_axis: int, k_r=(5.0, 2000.0), ratio=(2.0, 40.0), threshold=(0.1, 2.0), effort_gain=None):
+    """A log-spaced ``n^3`` grid ``(k_r, k_i = ratio k_r, h)``, scalars shared by all joints;
+    with an ``effort_gain`` range ``(lo, hi)`` an ``n^4`` grid ``(k_r, k_i, h, a)``."""
     axes = [np.geomspace(lo, hi, n_per_axis) for lo, hi in (k_r, ratio, threshold)]
-    return [(a, a * b, c) for a in axes[0] for b in axes[1] for c in axes[2]]
+    if effort_gain is None:
+        return [(a, a * b, c) for a in axes[0] for b in axes[1] for c in axes[2]]
+    e = np.geomspace(effort_gain[0], effort_gain[1], n_per_axis)
+    return [(a, a * b, c, d) for a in axes[0] for b in axes[1] for c in axes[2] for d in e]
 
 
 def loop_radii(base: SimParams, k_r, k_i) -> np.ndarray:

@@ -11,7 +11,7 @@ branch-free in the mask, so it runs under ``jit``/``vmap``/``lax.scan`` with a *
   redundant fault-free case a sweep of joint 1 over its feasible intervals, whose endpoints
   are closed-form crossings of the two-joint sub-problem's border arcs).
 - :func:`nearest_reachable`: the globally nearest reachable tip point and the angles reaching
-  it (DESIGN.md section 3: at the optimum each free joint inside its limits lies on the line
+  it (at the optimum each free joint inside its limits lies on the line
   tip-target, so the optimum is one of finitely many closed-form candidates).
 - :func:`optimal_reachable`: the gradient route (optax, multi-start) for criteria without a
   closed form.
