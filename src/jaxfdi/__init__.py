@@ -24,7 +24,7 @@ from .faults import (
     fault_matrix,
     validate_lock,
 )
-from .control import PIGains, minimum_jerk, pi_control
+from .control import PIGains, minimum_jerk, pi_control, quintic_move
 from .detection import DetectorSettings, Metrics
 from .observer import ObserverGains, loop_matrix, spectral_radius
 from .parallel import configure_cpu

@@ -56,7 +56,7 @@ def plot_cases(traj, metrics, threshold, titles, path, onsets=None) -> Path:
         bottom.set_xlabel("time (s)")
         if c == 0:
             top.set_ylabel("joint angle (rad)\nsolid: real, dotted: set point")
-            bottom.set_ylabel("corrective control $x_{c1}$ (V)\nshaded: |x| < threshold")
+            bottom.set_ylabel("corrective control $x_{c1}$ (V)\nshaded: |x| < h (alarm level h + a e)")
             top.legend(fontsize=8, loc="best")
     fig.suptitle("One case per fault matrix: grey line = onset, dashed = alarm of that joint", fontsize=11)
     return _save(fig, path)
