@@ -21,7 +21,7 @@ import numpy as np
 
 import jaxfdi
 import jaxfdi.io
-from jaxfdi.plotting import _save, plt
+from jaxfdi.plotting import new_figure, save_figure
 
 ARM = jaxfdi.Arm()
 SPEED = 1.0  # rad/s mean joint speed of every planned move (the same for both plans)
@@ -89,7 +89,7 @@ def main():
     args.out.mkdir(parents=True, exist_ok=True)
     jaxfdi.io.save_json(args.out / "fig5_replay.json", result)
 
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.6))
+    fig, (ax, bx) = new_figure(1, 2, figsize=(11, 4.6))
     pts, on, _ = jaxfdi.border_samples(ARM, lock, n_samples=129)
     pts, on = np.asarray(pts), np.asarray(on)
     for a in range(pts.shape[0]):
@@ -115,7 +115,7 @@ def main():
     bx.set_title("control time until within 1 mm")
     bx.legend(fontsize=8)
     fig.tight_layout()
-    _save(fig, args.out / "fig5_replay.png")
+    save_figure(fig, args.out / "fig5_replay.png")
     print(f"sequential (paper): control time {seq_time:.3f} s ({t_stage1:.3f} + {t_stage2:.3f}), joint motion {seq_motion:.3f} rad")
     print(f"simultaneous re-plan: control time {sim_time:.3f} s, joint motion {sim_motion:.3f} rad")
     print(f"control time {100 * result['control_time_reduction']:.0f} % shorter, joint motion {100 * result['motion_reduction']:.0f} % less; written {args.out}")

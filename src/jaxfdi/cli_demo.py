@@ -139,7 +139,6 @@ def run(args: argparse.Namespace) -> int:
         summary["supervisor"] = outcome
         summary["supervisor_totals"] = totals
     summary["seconds"] = time.perf_counter() - t0
-    # strict JSON: nan/inf (empty rows) as null; io.save_json would write bare NaN
     io.save_json(out / "summary.json", summary)
     io.save_text(out / "summary.txt", "\n".join(report_lines).lstrip("\n") + "\n")
 

@@ -157,8 +157,10 @@ def _zones(args) -> int:
         })
     from ._validation import check_positive_int
 
+    from .plotting import save_figure
+
     fig = plot_zone(arm, lock, grid=check_positive_int("--grid", args.grid))
-    fig.savefig(args.out, dpi=120)
+    save_figure(fig, args.out, dpi=120)
     if args.json:
         print(json.dumps({"arcs": rows, "angle_unit": "deg" if args.degrees else "rad", "out": str(args.out)}))
         return 0
@@ -196,16 +198,14 @@ def plot_zone(arm, lock, ax=None, color="tab:blue", label=None, grid: int = 240,
 
     Returns the figure. ``extent = (xmin, xmax, ymin, ymax)`` in m (default: the arm's reach).
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib.colors import to_rgba
+
+    from .plotting import new_figure
 
     from .workspace import border_samples, is_reachable
 
     if ax is None:
-        fig, ax = plt.subplots(figsize=(6, 6))
+        fig, ax = new_figure(figsize=(6, 6))
     else:
         fig = ax.figure
     r = arm.reach

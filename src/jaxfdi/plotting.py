@@ -1,24 +1,32 @@
-"""Plots of simulated runs (matplotlib, Agg backend: files only, no screen needed)."""
+"""Plots of simulated runs, written to files.
+
+Figures are built with matplotlib's object API (``matplotlib.figure.Figure``), not pyplot:
+no global backend is chosen, nothing is registered with a GUI, importing this module
+changes no state, and it works on a machine without a screen.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+from matplotlib.figure import Figure
 
 JOINT_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")
 
 
-def _save(fig, path) -> Path:
+def new_figure(nrows: int = 1, ncols: int = 1, **subplots_kw):
+    """``(figure, axes)`` like ``pyplot.subplots`` (``figsize`` goes to the figure)."""
+    fig = Figure(figsize=subplots_kw.pop("figsize", None))
+    return fig, fig.subplots(nrows, ncols, **subplots_kw)
+
+
+def save_figure(fig, path, dpi: int = 110) -> Path:
+    """Writes ``fig`` atomically (temp file, then rename) and returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    plt.close(fig)
+    fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
     tmp.replace(path)
     return path
 
@@ -36,7 +44,7 @@ def plot_cases(traj, metrics, threshold, titles, path, onsets=None) -> Path:
     """
     t = np.asarray(traj.t)
     n_cases = len(titles)
-    fig, axes = plt.subplots(2, n_cases, figsize=(3.1 * n_cases, 5.6), sharex=True, squeeze=False)
+    fig, axes = new_figure(2, n_cases, figsize=(3.1 * n_cases, 5.6), sharex=True, squeeze=False)
     alarm_time = np.asarray(metrics.alarm_time)
     for c in range(n_cases):
         top, bottom = axes[0, c], axes[1, c]
@@ -59,7 +67,7 @@ def plot_cases(traj, metrics, threshold, titles, path, onsets=None) -> Path:
             bottom.set_ylabel("corrective control $x_{c1}$ (V)\nshaded: |x| < h (alarm level h + a e)")
             top.legend(fontsize=8, loc="best")
     fig.suptitle("One case per fault matrix: grey line = onset, dashed = alarm of that joint", fontsize=11)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_delay_histograms(rows_delays: dict, path) -> Path:
@@ -69,7 +77,7 @@ def plot_delay_histograms(rows_delays: dict, path) -> Path:
         labels = list(rows_delays)
     cols = min(4, max(1, len(labels)))
     rows = int(np.ceil(len(labels) / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.6 * rows), squeeze=False, sharex=True)
+    fig, axes = new_figure(rows, cols, figsize=(3.2 * cols, 2.6 * rows), squeeze=False, sharex=True)
     finite = [np.asarray(v) for v in rows_delays.values() if len(v)]
     top = max(float(np.percentile(np.concatenate(finite), 99.5)), 1.0) if finite else 1.0
     bins = np.linspace(0, top, 40)
@@ -81,7 +89,7 @@ def plot_delay_histograms(rows_delays: dict, path) -> Path:
     for ax in list(axes.flat)[len(labels):]:
         ax.axis("off")
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_tip_paths(arm, traj, targets, locks, titles, path) -> Path:
@@ -97,7 +105,7 @@ def plot_tip_paths(arm, traj, targets, locks, titles, path) -> Path:
     n = len(titles)
     cols = min(3, n)
     rows = int(np.ceil(n / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.0 * rows), squeeze=False)
+    fig, axes = new_figure(rows, cols, figsize=(4.2 * cols, 4.0 * rows), squeeze=False)
     tip = np.asarray(traj.tip)
     for c, ax in enumerate(axes.flat):
         if c >= n:
@@ -120,4 +128,4 @@ def plot_tip_paths(arm, traj, targets, locks, titles, path) -> Path:
             ax.legend(fontsize=7, loc="lower left")
     fig.suptitle("Supervised runs: tip path over the border of the fault zone (grey)", fontsize=11)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)

@@ -1283,18 +1283,6 @@ def run_reach_map(spec: SweepSpec, out) -> dict:
 # ----------------------------------------------------------------------------- plots
 
 
-def _plt():
-    from .plotting import plt
-
-    return plt
-
-
-def _save(fig, path) -> Path:
-    from .plotting import _save as save
-
-    return save(fig, path)
-
-
 YLABELS = {
     "delay_mean_ms": "mean detection delay (ms)", "delay_p50_ms": "median detection delay (ms)", "delay_p95_ms": "p95 detection delay (ms)",
     "detection_rate": "detection rate", "isolation_accuracy": "isolation accuracy", "false_alarm_rate": "false-alarm rate",
@@ -1330,7 +1318,7 @@ def _mean_over(cells, keys_idx, col):
 def plot_sweep(spec: SweepSpec, cells: dict, out) -> list:
     """The ``[[plot]]`` figures of a simulate sweep from its per-cell table; where a plot
     leaves grid axes unused, each point is the mean over them. Returns the PNG paths."""
-    plt = _plt()
+    from .plotting import new_figure, save_figure
     paths = []
     for p in spec.plots:
         xp, xv, xl, xname, xnum = _axis_info(spec, p["x"])
@@ -1347,7 +1335,7 @@ def plot_sweep(spec: SweepSpec, cells: dict, out) -> list:
             flat = nc == 1  # no facets: the y columns side by side
             if flat:
                 nr, nc = 1, nr
-            fig, axes = plt.subplots(nr, nc, figsize=(4.2 * nc + 1.0, 3.2 * nr + 0.8), squeeze=False, sharex=True)
+            fig, axes = new_figure(nr, nc, figsize=(4.2 * nc + 1.0, 3.2 * nr + 0.8), squeeze=False, sharex=True)
             for r, col in enumerate(p["y"]):
                 for c, (fp_, fi) in enumerate(facets):
                     ax = axes[0, r] if flat else axes[r, c]
@@ -1384,7 +1372,7 @@ def plot_sweep(spec: SweepSpec, cells: dict, out) -> list:
             flat = nc == 1  # no facets: the y columns side by side
             if flat:
                 nr, nc = 1, nr
-            fig, axes = plt.subplots(nr, nc, figsize=(4.8 * nc + 0.8, 3.6 * nr + 0.6), squeeze=False)
+            fig, axes = new_figure(nr, nc, figsize=(4.8 * nc + 0.8, 3.6 * nr + 0.6), squeeze=False)
             for r, col in enumerate(p["y"]):
                 for c, (fp_, fi) in enumerate(facets):
                     ax = axes[0, r] if flat else axes[r, c]
@@ -1414,13 +1402,13 @@ def plot_sweep(spec: SweepSpec, cells: dict, out) -> list:
                         ax.set_title(f"{p['facet']} = {fl[fi]}", fontsize=10)
                     fig.colorbar(im, ax=ax, label=YLABELS.get(col, col))
         fig.suptitle(p["title"] or f"{spec.name}: {spec.n_scenarios} scenarios, {spec.samples} per cell", fontsize=11)
-        paths.append(_save(fig, Path(out) / p["file"]))
+        paths.append(save_figure(fig, Path(out) / p["file"]))
     return paths
 
 
 def _plot_zone_areas(table, free, p, out) -> Path:
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    from .plotting import new_figure, save_figure
+    fig, ax = new_figure(figsize=(6.4, 4.2))
     for j in np.unique(table["joint"]):
         sel = table["joint"] == j
         line, = ax.plot(table["angle_deg"][sel], table["area_m2"][sel], lw=1.6, label=f"J{j} blocked (zone {'I' * j if j < 4 else j})")
@@ -1433,14 +1421,14 @@ def _plot_zone_areas(table, free, p, out) -> Path:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
     ax.set_title(p.get("title") or "Fault-zone area vs blocking angle (exact, Green's theorem on the border arcs; x: grid count)", fontsize=9)
-    return _save(fig, Path(out) / p["file"])
+    return save_figure(fig, Path(out) / p["file"])
 
 
 def _plot_reach_map(spec, m, p, out) -> Path:
-    plt = _plt()
+    from .plotting import new_figure, save_figure
     from matplotlib.colors import ListedColormap
 
-    fig, axes = plt.subplots(1, 2, figsize=(11.0, 4.6))
+    fig, axes = new_figure(1, 2, figsize=(11.0, 4.6))
     ext = (m["x"][0], m["x"][-1], m["y"][0], m["y"][-1])
     cat = np.where(m["category"] == 0, np.nan, m["category"]).astype(float)
     axes[0].imshow(cat, origin="lower", extent=ext, cmap=ListedColormap(["tab:green", "tab:red"]), vmin=0.5, vmax=2.5, interpolation="nearest")
@@ -1462,4 +1450,4 @@ def _plot_reach_map(spec, m, p, out) -> Path:
         for ax in axes:
             ax.set_xlim(m["x"][c0] - pad, m["x"][c1] + pad)
             ax.set_ylim(min(m["y"][r0] - pad, -pad), m["y"][r1] + pad)
-    return _save(fig, Path(out) / p["file"])
+    return save_figure(fig, Path(out) / p["file"])
