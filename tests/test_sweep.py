@@ -275,7 +275,13 @@ def test_sigkill_then_resume_is_bitwise_identical(small_run, tmp_path):
     assert p.returncode == 0, log
     assert f"skipped {len(done)} finished chunks" in log
     assert {f.name: f.stat().st_mtime_ns for f in done} == stamps  # finished chunks untouched
-    assert_bitwise(load(out), load(ref))
+    # bitwise against the same command run straight through (same program, chunk shape and
+    # devices); the in-process reference has another device count: equal to rounding
+    straight = cli(cfg, "--out", tmp_path / "straight")
+    log = straight.communicate(timeout=120)[0]
+    assert straight.returncode == 0, log
+    assert_bitwise(load(out), load(tmp_path / "straight"))
+    assert_columns_close(load(out), load(ref))
 
 
 def test_process_shares_then_merge(small_run, tmp_path):
