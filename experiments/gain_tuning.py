@@ -1,40 +1,88 @@
-"""Gain tuning experiment: gradient tuning of K_R, K_I, h against the defaults, random search
-and grid search at the same wall-clock budget, judged with hard thresholds on held-out runs.
+"""Gain tuning experiment: gradient tuning against random and grid search at EQUAL WORK
+(simulated scenario-steps), compared at an equal false-alarm rate on held-out runs.
 
     python experiments/gain_tuning.py [--iterations 400] [--batch-size 512] [--heldout 4096]
 
-1. ``jaxfdi.tuning.tune`` (Adam on the surrogate at the Gumbel thresholds of the target
-   false-alarm rate, fresh minibatches, then the empirical calibration of ``h`` on 65536
-   fault-free runs); its wall time ``W`` (compilation and calibration included) is the
-   budget of the two baselines.
-2. Random search (log-uniform, per joint, 9 numbers) and grid search (``n^3`` log grid of
-   gains shared by the joints, ``n`` the largest that fits ``W`` at the measured cost of one
-   evaluation) on one fixed search batch, scored by ``tuning.hard_score`` (mean isolation
-   delay, a failed isolation costing the horizon, any false alarm disqualifies).
-3. The four parameter sets on held-out batches (other seeds): ``heldout`` faulty runs over
-   the 7 non-zero fault matrices and ``heldout`` noisy fault-free runs. Two more rows, for
-   the record and outside the budgets: the default and the grid-search gains with the
-   same threshold calibration as the tuned ones (how much of the gain is the calibration).
-4. Paired differences: the sets differ by less than the spread of the delays, so the
-   per-run difference ``tuned - other`` on the same held-out runs, with a bootstrap interval.
+A budget in wall-clock seconds favours whichever method the machine happens to run fastest
+(and gives a faster machine a bigger grid), so the budget here is work: the number of
+simulated scenario-steps (one scenario advanced by one sample; a gradient step counts its
+minibatch once, although its backward pass costs several forward passes: the wall clock of
+every method is reported next to it).
 
-Outputs in ``experiments/results/gain_tuning/``: ``results.json`` (table, radii, budgets,
-calibration), ``tuned_params.json`` (``jaxfdi demo --params``), ``table.txt``,
-``paired.json``, ``tuning.png``. ``--analyse-only`` redoes the last two from the others;
-``--recheck SEED`` scores the saved sets on another held-out batch (``recheck_SEED.json``).
+Both studies start from ``jaxfdi.default_params()`` with the observer gains reset to a
+neutral point inside the loop bound (``K_R = 100``, ``K_I = 600`` on every joint; the
+defaults themselves came from an earlier gradient run), hold count ``m = 5`` fixed (a static
+integer the gradient cannot follow; a discrete outer loop over ``m`` would divide every
+method's budget by the number of choices: left out for time, the same ``m`` for all):
+
+A. "6 gains": ``tuning.tune(trainable=("k_r", "k_i"))`` (per-joint ``K_R``, ``K_I``; ``a``
+   fixed at the default 0.15; thresholds from the false-alarm target). Its
+   ``TuneResult.scenario_steps`` ``W`` (minibatches, re-calibrations and the final
+   calibration) is the budget of the baselines: ``N = floor(W / (search_batch * steps))``
+   simulated candidates each (candidates outside the observer-loop bound are skipped
+   without simulating and cost nothing). Grid: ``n^3`` log grid of ``(k_r, k_i/k_r, h)``
+   shared by the joints, ``n`` the largest whose feasible points fit ``N``. Random: log-uniform
+   per joint ``(K_R, K_I/K_R, h)`` (9 numbers).
+B. "9 gains + 3 thresholds": ``trainable=("k_r", "k_i", "effort_gain")`` (per-joint ``K_R``,
+   ``K_I``, ``a``; thresholds from the false-alarm target). Random: the 12 numbers per joint
+   (``a`` log-uniform in [0.02, 0.3]). A per-joint grid over 12 axes allows
+   ``N^(1/12)`` points per axis (reported; under 2): the grid run is the best that fits, 4
+   shared axes ``(k_r, k_i/k_r, h, a)``, ``n^4``.
+
+Baselines are scored on one fixed search batch (3/4 faulty runs over the 7 fault matrices,
+1/4 fault-free runs of ``tuning.fault_free_runs``, half of them at re-plan speed, like the
+tuner's) by ``tuning.hard_score`` (mean isolation delay, a failed isolation costing the
+horizon; any false alarm on the batch disqualifies).
+
+Equal false-alarm rate: every method's best gains get their thresholds from the same
+``tuning.calibrate_thresholds`` (same fault-free runs, seed ``CAL_SEED``, 65536 runs, target
+2.5e-4 per run), outside every budget; these "calibrated h" rows are the comparison, the raw
+rows (each method's own thresholds) are for the record. All rows run on held-out batches
+(seed ``HELDOUT_SEED``, used nowhere else): ``heldout`` faulty runs, plain and with the
+supervisor (``simulate(..., supervisor=True)``), and ``heldout`` fault-free runs. Paired
+per-run differences ``tuned - baseline`` (calibrated rows, plain FDI) with a 95 % bootstrap
+interval, per study.
+
+Outputs in ``experiments/results/gain_tuning/``: ``results.json`` (everything: budgets,
+scenario-steps and seconds per method, rows, calibrations, CPU), ``table.txt``,
+``paired.json``, ``tuned_params.json`` (study B's tuned set, calibrated h;
+``jaxfdi demo --params``), ``tuning.png``. ``memory.json`` (another benchmark) is left alone.
+Intermediate results are cached in ``--cache`` so an interrupted run resumes.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import os
+import platform
 import time
 from pathlib import Path
 
 import jaxfdi
 
 OUT = Path(__file__).resolve().parent / "results" / "gain_tuning"
-HELDOUT_SEED = 12345
+HELDOUT_SEED = 424242
+CAL_SEED = 1
+SEARCH_SEED = 777
+START = dict(k_r=100.0, k_i=600.0)
+RANGES = dict(k_r=(5.0, 2000.0), ratio=(2.0, 40.0), threshold=(0.03, 1.0))
+EFFORT_RANGE = (0.02, 0.3)
+STUDIES = {
+    "A": dict(title="6 gains (K_R, K_I per joint; a = 0.15 fixed)", trainable=("k_r", "k_i"), effort=False),
+    "B": dict(title="9 gains + 3 thresholds (K_R, K_I, a per joint; h per joint)", trainable=("k_r", "k_i", "effort_gain"), effort=True),
+}
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
 
 
 def run_delays(metrics):
@@ -45,54 +93,125 @@ def run_delays(metrics):
     return np.where(ok, np.asarray(metrics.isolation_delay) * 1e3, np.nan)
 
 
-def evaluate(sets: dict, faulty, free, steps: int):
-    """Every parameter set of ``sets`` (``{name: SimParams}``; None entries skipped) with hard
-    thresholds on the batches ``faulty`` and ``free``: ``(rows, per_fault, delays)``, the
-    ``tuning.hard_statistics`` with gains and radii, the per-fault-matrix summary, and the
-    per-run delays (``run_delays``)."""
+def concat(a, b):
+    """Two ``Scenario`` batches one after the other."""
     import jax
     import numpy as np
 
-    from jaxfdi import report, tuning
+    return jax.tree_util.tree_map(lambda x, y: np.concatenate([np.asarray(x), np.asarray(y)]), a, b)
 
-    rows, per_fault, delays = {}, {}, {}
+
+def search_batch(n: int, steps_dt: float):
+    """The baselines' fixed search batch: 3/4 faulty (7 fault matrices), 1/4 fault-free
+    (``fault_free_runs``: sampler moves and re-plan-speed moves)."""
+    from jaxfdi import faults, tuning
+
+    n_free = n // 4
+    faulty = jaxfdi.sample_scenarios(n - n_free, seed=SEARCH_SEED, faults=faults.all_fault_matrices(3)[1:])
+    free = tuning.fault_free_runs(n_free, seed=SEARCH_SEED + 1)
+    return concat(faulty, free)
+
+
+class FeasibleRandom:
+    """``tuning.random_candidates`` with the candidates outside the observer-loop bound
+    rejected in vectorised chunks on the host (the same law as letting ``tuning.search`` skip
+    them one by one, which costs more than a simulation per accepted candidate at a 0.2 %
+    acceptance rate; rejected candidates are never simulated and cost no scenario-steps).
+    ``rejected`` counts them."""
+
+    def __init__(self, base, bound, chunk: int = 20000, **kw):
+        from jaxfdi import tuning
+
+        self.gen, self.base, self.bound, self.chunk, self.rejected = tuning.random_candidates(**kw), base, bound, chunk, 0
+
+    def __iter__(self):
+        import itertools
+
+        import numpy as np
+
+        from jaxfdi import tuning
+
+        while True:
+            block = list(itertools.islice(self.gen, self.chunk))
+            ok = np.all(tuning.loop_radii(self.base, np.stack([c[0] for c in block]), np.stack([c[1] for c in block])) < self.bound, -1)
+            for c, good in zip(block, ok):
+                if good:
+                    yield c
+                else:
+                    self.rejected += 1
+
+
+def params_dict(p) -> dict:
+    import numpy as np
+
+    return dict(k_r=np.asarray(p.observer.k_r, np.float64).tolist(), k_i=np.asarray(p.observer.k_i, np.float64).tolist(),
+                threshold=np.asarray(p.detector.threshold, np.float64).tolist(), effort_gain=np.asarray(p.detector.effort_gain, np.float64).tolist())
+
+
+def from_dict(base, d: dict):
+    from jaxfdi import tuning
+
+    return tuning.with_gains(base, d["k_r"], d["k_i"], d["threshold"], d["effort_gain"])
+
+
+def cached(path: Path, fn):
+    """``fn()`` (a JSON-ready dict), stored at ``path``; read back when it exists."""
+    from jaxfdi import io
+
+    if path.exists():
+        print(f"reusing {path}")
+        return json.loads(path.read_text())
+    res = fn()
+    io.save_json(path, res)
+    return res
+
+
+def evaluate(sets: dict, faulty, free, steps: int):
+    """Every parameter set of ``sets`` with hard thresholds on the held-out batches, the faulty
+    one plain and supervised: ``(rows, delays)``."""
+    import jax
+    import numpy as np
+
+    from jaxfdi import tuning
+
+    rows, delays = {}, {}
     for name, p in sets.items():
-        if p is None:
-            continue
         t0 = time.perf_counter()
         m_f = jax.device_get(jaxfdi.simulate(faulty, params=p, n_steps=steps))
         m_0 = jax.device_get(jaxfdi.simulate(free, params=p, n_steps=steps))
+        m_s = jax.device_get(jaxfdi.simulate(faulty, params=p, n_steps=steps, supervisor=True))
         stats = tuning.hard_statistics(m_f, m_0)
+        sup = tuning.hard_statistics(m_s, m_0)
         stats.update(
-            k_r=np.asarray(p.observer.k_r).tolist(), k_i=np.asarray(p.observer.k_i).tolist(), threshold=np.asarray(p.detector.threshold).tolist(),
-            spectral_radius=np.asarray(jaxfdi.spectral_radius(p.observer, p.dt)).tolist(),
-            peak_healthy_stat_fault_free=np.asarray(m_0.peak_healthy_stat).max(0).tolist(),
+            supervised_isolation_delay_mean_ms=sup["isolation_delay_mean_ms"], supervised_isolation_delay_p95_ms=sup["isolation_delay_p95_ms"],
+            supervised_false_alarm_rate_faulty=sup["false_alarm_rate_faulty"], supervised_missed=sup["missed"],
+            spectral_radius=np.asarray(jaxfdi.spectral_radius(p.observer, p.dt)).tolist(), **params_dict(p),
         )
         rows[name] = stats
-        per_fault[name] = report.summary_by_fault(m_f, faulty.fault)
         delays[name] = run_delays(m_f)
-        print(f"{name}: evaluated in {time.perf_counter() - t0:.1f} s")
-    return rows, per_fault, delays
+        print(f"{name}: evaluated in {time.perf_counter() - t0:.1f} s: iso {stats['isolation_delay_mean_ms']:.2f} ms, FA free {stats['false_alarms_fault_free']}")
+    return rows, delays
+
+
+COLS = [("isolation_delay_mean_ms", "iso mean ms", "{:.2f}"), ("isolation_delay_p95_ms", "iso p95 ms", "{:.1f}"),
+        ("false_alarms_fault_free", "FA fault-free", "{:d}"), ("false_alarm_rate_faulty", "FA faulty", "{:.2%}"),
+        ("supervised_isolation_delay_mean_ms", "sup iso ms", "{:.2f}"), ("supervised_false_alarm_rate_faulty", "sup FA faulty", "{:.2%}"),
+        ("missed", "missed", "{:d}"), ("isolation_accuracy", "isolated", "{:.2%}")]
 
 
 def table_text(rows: dict) -> str:
-    """The held-out table and the gains of every row."""
+    """The held-out table and the parameters of every row."""
     import numpy as np
 
     from jaxfdi import report
 
-    cols = [("isolation_delay_mean_ms", "iso mean ms", "{:.2f}"), ("isolation_delay_p95_ms", "iso p95 ms", "{:.1f}"),
-            ("detection_delay_mean_ms", "det mean ms", "{:.1f}"), ("detection_delay_p95_ms", "det p95 ms", "{:.1f}"),
-            ("isolation_accuracy", "isolated", "{:.2%}"), ("false_alarms_fault_free", "FA fault-free", "{:d}"),
-            ("false_alarm_rate_faulty", "FA faulty", "{:.2%}"), ("missed", "missed", "{:d}")]
-    table = report.format_table([dict(fault=name, **s) for name, s in rows.items()], columns=[("fault", "gains", "{}")] + cols)
-    gains = "\n".join(f"{name}: K_R {np.round(s['k_r'], 2).tolist()}, K_I {np.round(s['k_i'], 1).tolist()}, h {np.round(s['threshold'], 3).tolist()}, "
-                      f"rho {np.round(s['spectral_radius'], 5).tolist()}" for name, s in rows.items())
+    table = report.format_table([dict(fault=name, **s) for name, s in rows.items()], columns=[("fault", "parameters", "{}")] + COLS)
+    gains = "\n".join(f"{name}: K_R {np.round(s['k_r'], 1).tolist()}, K_I {np.round(s['k_i'], 1).tolist()}, a {np.round(s['effort_gain'], 3).tolist()}, "
+                      f"h {np.round(s['threshold'], 4).tolist()}, rho {np.round(s['spectral_radius'], 5).tolist()}" for name, s in rows.items())
     return table + "\n\n" + gains + "\n"
 
 
 def labels_of(scenarios):
-    """The fault label of every scenario, (B,) strings."""
     import numpy as np
 
     from jaxfdi import faults
@@ -100,32 +219,10 @@ def labels_of(scenarios):
     return np.array([faults.fault_label(f) for f in np.asarray(scenarios.fault)])
 
 
-def saved_sets(res: dict) -> dict:
-    """The parameter sets of a ``results.json``."""
-    from jaxfdi import tuning
-
-    base = jaxfdi.default_params()
-    return {name: tuning.with_gains(base, r["k_r"], r["k_i"], r["threshold"]) for name, r in res["rows"].items()}
-
-
-def analyse(out: Path, history: list, delays: dict, labels) -> None:
-    """``tuning.png`` and ``paired.json`` from the per-run delays of every set."""
-    import numpy as np
-
-    from jaxfdi import io
-
-    plot(out / "tuning.png", history, {k: d[np.isfinite(d)] for k, d in delays.items()})
-    result = paired(delays, labels)
-    io.save_json(out / "paired.json", result)
-    print(paired_text(result))
-
-
-def paired(delays: dict, labels, reference: str = "tuned (gradient)") -> dict:
+def paired(delays: dict, labels, reference: str) -> dict:
     """``reference - other`` per held-out run (ms), on the runs both isolate correctly: mean
     with a 95 % bootstrap interval (10,000 resamples of runs), the share of runs where the
-    reference is faster / slower, and the mean per fault matrix (``labels`` (B,)). The sets
-    differ by less than the spread of the delays; pairing on the same runs shows whether the
-    difference is real."""
+    reference is faster / slower, and the mean per fault matrix (``labels`` (B,))."""
     import numpy as np
 
     rng = np.random.default_rng(0)
@@ -151,132 +248,190 @@ def paired_text(result: dict) -> str:
                      f"faster on {r['reference_faster']:.1%}, slower on {r['reference_slower']:.1%}" for name, r in result["against"].items())
 
 
-def plot(path: Path, history: list, delays: dict) -> None:
-    """The surrogate and the gains over iterations; the held-out isolation delays per set."""
+def plot(path: Path, studies: dict, delays: dict) -> None:
+    """Per study: the tuner's surrogate and the baselines' best search score against
+    scenario-steps; the tuned gains; the held-out delays of the calibrated rows."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    h = history
-    it = [r["iteration"] for r in h]
-    fig, ax = plt.subplots(1, 3, figsize=(15, 4.2))
-    ax[0].plot(it, [r["delay_ms"] for r in h], color="C1", label="expected isolation delay (ms)")
-    ax[0].set_ylim(0, 2 * max(max(r["delay_ms"] for r in h[len(h) // 2:]), 1.0))
-    ax[0].set_ylabel("ms")
-    active = [r["iteration"] for r in h if r["stability"] > 0]
-    ax[0].plot(active, [0.02 * ax[0].get_ylim()[1]] * len(active), "|", color="C2", label="loop-bound penalty active")
-    ax[0].set_xlabel("iteration")
-    ax[0].set_title(f"surrogate, T {h[0]['temperature']:.2g} -> {h[-1]['temperature']:.2g} V")
-    ax[0].legend(fontsize=8)
-    for j in range(3):
-        ax[1].plot(it, [r["k_r"][j] for r in h], color=f"C{j}", label=f"K_R joint {j + 1}")
-        ax[1].plot(it, [r["k_i"][j] / 10 for r in h], color=f"C{j}", ls="--", label=f"K_I/10 joint {j + 1}")
-    ax1b = ax[1].twinx()
-    for j in range(3):
-        ax1b.plot(it, [r["threshold"][j] for r in h], color=f"C{j}", ls=":", lw=0.8)
-    ax1b.set_ylabel("h (V), dotted")
-    ax[1].set_xlabel("iteration")
-    ax[1].set_title("gains (V/rad, V/(rad s)/10) and thresholds")
-    ax[1].legend(fontsize=7, ncol=2)
-    shown = {k: d for k, d in delays.items() if "calibrated" not in k and d.size}
-    every = np.concatenate(list(shown.values()))
-    # log bins: the defaults' delays are ~10x the tuned ones
-    bins = np.geomspace(max(float(every.min()), 1.0), max(float(np.percentile(every, 99.9)), 20.0), 60)
-    for name, d in shown.items():
-        ax[2].hist(d, bins=bins, histtype="step", lw=1.5, label=f"{name}: mean {d.mean():.2f} ms")
-    ax[2].set_xscale("log")
-    ax[2].set_xlabel("isolation delay on held-out runs (ms, log scale)")
-    ax[2].set_ylabel("runs")
-    ax[2].set_title("hard thresholds, held-out batch")
-    ax[2].legend(fontsize=8)
+    fig, axes = plt.subplots(len(studies), 3, figsize=(16, 4.3 * len(studies)), squeeze=False)
+    for row, (key, st) in enumerate(studies.items()):
+        ax = axes[row]
+        h = st["tuned"]["history"]
+        ax[0].plot([r["scenario_steps"] for r in h], [r["delay_ms"] for r in h], color="C1", lw=0.8, label="gradient: surrogate expected delay (minibatch)")
+        for c, name in (("C0", "random"), ("C2", "grid")):
+            s = st[name]
+            steps = np.arange(1, len(s["history"]) + 1) * s["batch"] * s["steps"]
+            best = np.minimum.accumulate([r["score"] for r in s["history"]]) if s["history"] else []
+            ax[0].plot(steps, best, color=c, drawstyle="steps-post", label=f"{name}: best hard score (search batch)")
+        ax[0].axvline(st["budget_scenario_steps"], color="k", lw=0.6, ls=":")
+        ax[0].set_ylim(0, 40)
+        ax[0].set_xlabel("simulated scenario-steps")
+        ax[0].set_ylabel("ms")
+        ax[0].set_title(f"study {key}: {st['title']}", fontsize=9)
+        ax[0].legend(fontsize=7)
+        it = [r["iteration"] for r in h]
+        for j in range(3):
+            ax[1].plot(it, [r["k_r"][j] for r in h], color=f"C{j}", label=f"K_R joint {j + 1}")
+            ax[1].plot(it, [r["k_i"][j] / 10 for r in h], color=f"C{j}", ls="--", label=f"K_I/10 joint {j + 1}")
+        if st["effort"]:
+            axb = ax[1].twinx()
+            for j in range(3):
+                axb.plot(it, [r["effort_gain"][j] for r in h], color=f"C{j}", ls=":", lw=0.9)
+            axb.set_ylabel("a (dotted)")
+        ax[1].set_xlabel("gradient iteration")
+        ax[1].set_title("tuned gains")
+        ax[1].legend(fontsize=7, ncol=2)
+        shown = {k: d[np.isfinite(d)] for k, d in delays.items() if k.startswith(f"{key}:") and "calibrated" in k}
+        every = np.concatenate(list(shown.values()))
+        bins = np.geomspace(max(float(every.min()), 1.0), max(float(np.percentile(every, 99.9)), 20.0), 60)
+        for name, d in shown.items():
+            ax[2].hist(d, bins=bins, histtype="step", lw=1.3, label=f"{name.split(': ', 1)[1]}: mean {d.mean():.2f} ms")
+        ax[2].set_xscale("log")
+        ax[2].set_xlabel("isolation delay on held-out runs (ms, log)")
+        ax[2].set_ylabel("runs")
+        ax[2].set_title("same calibrated false-alarm rate, hard thresholds")
+        ax[2].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=85)
     plt.close(fig)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--iterations", type=int, default=400)
-    ap.add_argument("--speed-ratio", type=float, default=1.0, help="0: only rho <= 0.999 (no faster-than-plant bound), for gradient and baselines alike")
-    ap.add_argument("--false-alarm-rate", type=float, default=2.5e-4, help="target false alarms per fault-free run of the tuned thresholds")
+    ap.add_argument("--false-alarm-rate", type=float, default=2.5e-4)
     ap.add_argument("--batch-size", type=int, default=512)
     ap.add_argument("--search-batch", type=int, default=1024)
     ap.add_argument("--heldout", type=int, default=4096)
+    ap.add_argument("--calibration-runs", type=int, default=65536)
     ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--studies", default="AB")
     ap.add_argument("--out", type=Path, default=OUT)
-    ap.add_argument("--reuse", action="store_true", help="reuse tuned_params.json of an earlier run (its wall time stays the budget) and rerun the rest")
-    ap.add_argument("--analyse-only", action="store_true", help="redo tuning.png and paired.json from results.json and tuned_params.json (re-simulates the held-out runs)")
-    ap.add_argument("--recheck", type=int, default=None, metavar="SEED",
-                    help="score the sets of results.json on another held-out batch (this seed; --heldout faulty and 4x as many fault-free runs) -> recheck_SEED.json")
+    ap.add_argument("--cache", type=Path, default=Path("/tmp/gt/cache"))
     a = ap.parse_args()
     jaxfdi.configure_cpu()
     import numpy as np
 
     from jaxfdi import io, tuning
 
-    if a.analyse_only or a.recheck is not None:
-        res = json.loads((a.out / "results.json").read_text())
-        seed, n_free = (HELDOUT_SEED, res["heldout"]) if a.recheck is None else (a.recheck, 4 * res["heldout"])
-        faulty, free = tuning.evaluation_batches(res["heldout"], n_free, seed=seed)
-        rows, per_fault, delays = evaluate(saved_sets(res), faulty, free, res["steps"])
-        if a.recheck is None:
-            analyse(a.out, json.loads((a.out / "tuned_params.json").read_text())["history"], delays, labels_of(faulty))
-            return
-        result = paired(delays, labels_of(faulty))
-        print(f"\nheld-out seed {seed}: {res['heldout']} faulty + {n_free} fault-free runs\n" + table_text(rows) + "\n" + paired_text(result))
-        io.save_json(a.out / f"recheck_{seed}.json", dict(seed=seed, n_faulty=res["heldout"], n_fault_free=n_free, rows=rows, per_fault=per_fault, paired=result))
-        return
+    a.cache.mkdir(parents=True, exist_ok=True)
+    a.out.mkdir(parents=True, exist_ok=True)
+    default = jaxfdi.default_params()
+    base = tuning.with_gains(default, START["k_r"], START["k_i"], default.detector.threshold)
+    bound = tuning.default_radius(base)
+    start_rho = tuning.loop_radii(base, base.observer.k_r, base.observer.k_i)
+    assert np.all(start_rho < bound), (start_rho, bound)
+    batch = search_batch(a.search_batch, float(base.dt))
+    tag = f"it{a.iterations}_b{a.batch_size}_s{a.search_batch}_n{a.steps}"
 
-    base = jaxfdi.default_params()
-    bound = tuning.default_radius(base, speed_ratio=a.speed_ratio)
+    studies = {}
+    for key in a.studies:
+        spec = STUDIES[key]
 
-    # 1. gradient tuning
-    if a.reuse:
-        saved = json.loads((a.out / "tuned_params.json").read_text())
-        p = io.load_params(a.out / "tuned_params.json")
-        result = tuning.TuneResult(params=p, history=saved["history"], seconds=saved["seconds"], spectral_radius=np.asarray(saved["spectral_radius"]), calibration=saved.get("calibration"))
-    else:
-        result = tuning.tune(base, iterations=a.iterations, batch_size=a.batch_size, n_steps=a.steps, seed=0, speed_ratio=a.speed_ratio, false_alarm_rate=a.false_alarm_rate)
-        io.save_params(a.out / "tuned_params.json", result.params, history=result.history, spectral_radius=result.spectral_radius, seconds=result.seconds, calibration=result.calibration)
-    budget = result.seconds
-    print(f"gradient tuning: {len(result.history)} iterations in {budget:.1f} s")
+        def run_tune(spec=spec):
+            r = tuning.tune(base, iterations=a.iterations, batch_size=a.batch_size, n_steps=a.steps, seed=0, false_alarm_rate=a.false_alarm_rate,
+                            trainable=spec["trainable"], calibration_runs=a.calibration_runs)
+            return dict(params=params_dict(r.params), history=r.history, seconds=r.seconds, scenario_steps=int(r.scenario_steps),
+                        spectral_radius=np.asarray(r.spectral_radius).tolist(), calibration=r.calibration)
 
-    # 2. baselines at the same wall clock, on one fixed search batch (1/8 fault-free)
-    search_batch = jaxfdi.sample_scenarios(a.search_batch, seed=777)
-    rnd = tuning.search(tuning.random_candidates(seed=1), base, search_batch, n_steps=a.steps, budget=budget, radius=bound, desc="random search")
-    t_eval = rnd["seconds"] / max(rnd["evaluated"], 1)
-    n = 2
-    while n < 48 and tuning.n_feasible(tuning.grid_candidates(n + 1), base, bound) * t_eval <= budget:
-        n += 1
-    grid = tuning.search(tuning.grid_candidates(n), base, search_batch, n_steps=a.steps, budget=budget, radius=bound, desc=f"grid search {n}^3")
-    print(f"random search: {rnd['evaluated']} feasible candidates ({rnd['skipped']} skipped) in {rnd['seconds']:.1f} s, best score {rnd['score']:.1f} ms")
-    print(f"grid search: {n}^3 grid, {grid['evaluated']} feasible candidates in {grid['seconds']:.1f} s, best score {grid['score']:.1f} ms")
+        tuned = cached(a.cache / f"tune_{key}_{tag}.json", run_tune)
+        budget = int(tuned["scenario_steps"])
+        n_cand = budget // (a.search_batch * a.steps)
+        print(f"study {key}: gradient {len(tuned['history'])} it, {budget:.4g} scenario-steps in {tuned['seconds']:.0f} s -> {n_cand} candidates per baseline")
+        extra = dict(effort_gain=EFFORT_RANGE) if spec["effort"] else {}
 
-    # 3. held-out evaluation with hard thresholds
+        def run_random(extra=extra, n_cand=n_cand, key=key):
+            t0 = time.perf_counter()
+            cands = FeasibleRandom(base, bound, seed=1 if key == "A" else 2, **RANGES, **extra)
+            r = tuning.search(cands, base, batch, n_steps=a.steps, radius=bound, max_evaluated=n_cand, desc=f"random {key}")
+            return dict(params=params_dict(r["params"]), score=r["score"], evaluated=r["evaluated"], skipped=r["skipped"] + cands.rejected,
+                        seconds=time.perf_counter() - t0, history=r["history"])
+
+        rnd = cached(a.cache / f"random_{key}_{tag}.json", run_random)
+        n = 2
+        while tuning.n_feasible(tuning.grid_candidates(n + 1, **RANGES, **extra), base, bound) <= n_cand:
+            n += 1
+        cands = tuning.grid_candidates(n, **RANGES, **extra)
+        n_grid_feasible = tuning.n_feasible(cands, base, bound)
+
+        def run_grid(cands=cands, key=key, n=n):
+            r = tuning.search(cands, base, batch, n_steps=a.steps, radius=bound, max_evaluated=n_cand, desc=f"grid {key} {n}^{len(cands[0]) if len(cands[0]) == 4 else 3}")
+            return dict(params=params_dict(r["params"]), score=r["score"], evaluated=r["evaluated"], skipped=r["skipped"], seconds=r["seconds"],
+                        history=r["history"])
+
+        grid = cached(a.cache / f"grid_{key}_{tag}.json", run_grid)
+        dims = 4 if spec["effort"] else 3
+        cost = a.search_batch * a.steps
+        for d in (rnd, grid):
+            d.update(batch=a.search_batch, steps=a.steps, scenario_steps=d["evaluated"] * cost)
+        grid.update(n_per_axis=n, axes=dims, points=len(cands), feasible_points=n_grid_feasible)
+        studies[key] = dict(title=spec["title"], trainable=list(spec["trainable"]), effort=spec["effort"], budget_scenario_steps=budget, candidates_per_baseline=n_cand,
+                            per_joint_grid_points_per_axis=float(n_cand ** (1.0 / (12 if spec["effort"] else 9))),
+                            tuned=tuned, random=rnd, grid=grid)
+        print(f"study {key}: random {rnd['evaluated']} evaluated ({rnd['skipped']} skipped) in {rnd['seconds']:.0f} s, best {rnd['score']:.2f} ms; "
+              f"grid {n}^{dims} ({n_grid_feasible} feasible) {grid['evaluated']} evaluated in {grid['seconds']:.0f} s, best {grid['score']:.2f} ms")
+
+    # equal false-alarm rate: the same calibration for every method's best gains
+    sets, calib = {}, {}
+    start_cal = cached(a.cache / f"cal_start_{a.calibration_runs}.json", lambda: tuning.calibrate_thresholds(base, false_alarm_rate=a.false_alarm_rate, n_runs=a.calibration_runs,
+                                                                                                              n_steps=a.steps, seed=CAL_SEED))
+    calib["start"] = start_cal
+    sets["start (K_R 100, K_I 600), calibrated h"] = tuning.with_gains(base, base.observer.k_r, base.observer.k_i, start_cal["threshold"])
+    for key, st in studies.items():
+        for method, label in (("tuned", "tuned (gradient)"), ("random", "random search"), ("grid", "grid search")):
+            p = from_dict(base, st[method]["params"])
+            sets[f"{key}: {label}, own h"] = p
+            cal = cached(a.cache / f"cal_{key}_{method}_{tag}_{a.calibration_runs}.json",
+                         lambda p=p: tuning.calibrate_thresholds(p, false_alarm_rate=a.false_alarm_rate, n_runs=a.calibration_runs, n_steps=a.steps, seed=CAL_SEED))
+            calib[f"{key}: {method}"] = cal
+            sets[f"{key}: {label}, calibrated h"] = tuning.with_gains(p, p.observer.k_r, p.observer.k_i, cal["threshold"], p.detector.effort_gain)
+
     faulty, free = tuning.evaluation_batches(a.heldout, a.heldout, seed=HELDOUT_SEED)
-    sets = {"default": base, "tuned (gradient)": result.params, "random search": rnd["params"], "grid search": grid["params"]}
-    for name, p in (("default, calibrated h", base), ("grid search, calibrated h", grid["params"])):
-        if p is not None:  # the tuned run's calibration on other gains (seed 1: other runs), outside the budgets
-            cal = tuning.calibrate_thresholds(p, false_alarm_rate=a.false_alarm_rate, n_steps=a.steps, seed=1)
-            sets[name] = tuning.with_gains(p, p.observer.k_r, p.observer.k_i, cal["threshold"])
-    rows, per_fault, delays = evaluate(sets, faulty, free, a.steps)
-    header = (f"held-out: {a.heldout} faulty runs (7 fault matrices) + {a.heldout} noisy fault-free runs, {a.steps} steps; "
-              f"budget {budget:.0f} s each (gradient {len(result.history)} it x {a.batch_size}; random {rnd['evaluated']}; grid {n}^3 -> {grid['evaluated']} feasible)\n"
-              f"observer radius bound for all four (min(0.999, plant PI loop ** speed_ratio), speed_ratio {a.speed_ratio:g}) {np.round(bound, 5).tolist()}\n")
-    text = header + "\n" + table_text(rows)
+    rows, delays = evaluate(sets, faulty, free, a.steps)
+    labels = labels_of(faulty)
+    pairs = {key: paired({k: d for k, d in delays.items() if k.startswith(f"{key}:") and "calibrated" in k}, labels, f"{key}: tuned (gradient), calibrated h")
+             for key in studies}
+    if "A" in studies and "B" in studies:
+        pairs["B vs A"] = paired({k: delays[k] for k in ("B: tuned (gradient), calibrated h", "A: tuned (gradient), calibrated h")}, labels, "B: tuned (gradient), calibrated h")
+
+    # text
+    lines = [f"CPU: {cpu_model()} ({os.cpu_count()} cores); held-out seed {HELDOUT_SEED}: {a.heldout} faulty runs (7 fault matrices; plain and supervised) + "
+             f"{a.heldout} noisy fault-free runs, {a.steps} steps; hold m = 5 for all",
+             f"calibrated h: calibrate_thresholds on {a.calibration_runs} fault-free runs, seed {CAL_SEED}, target {a.false_alarm_rate:g} per run, the same for every row",
+             f"observer loop bound for all methods {np.round(bound, 5).tolist()}; gradient start K_R {START['k_r']:g}, K_I {START['k_i']:g} (rho {np.round(start_rho, 5).tolist()})", ""]
+    for key, st in studies.items():
+        t, r, g = st["tuned"], st["random"], st["grid"]
+        lines += [f"study {key}: {st['title']}",
+                  f"  budget W = {st['budget_scenario_steps']:.4g} scenario-steps -> {st['candidates_per_baseline']} candidates x {a.search_batch} runs x {a.steps} steps per baseline"
+                  + (f"; a per-joint grid over 12 axes would get {st['per_joint_grid_points_per_axis']:.2f} points per axis" if st["effort"] else
+                     f"; a per-joint grid over 9 axes would get {st['per_joint_grid_points_per_axis']:.2f} points per axis"),
+                  f"  gradient: {len(t['history'])} it x {a.batch_size} + re-calibrations + final calibration: {t['scenario_steps']:.4g} scenario-steps, {t['seconds']:.0f} s",
+                  f"  random:   {r['evaluated']} candidates ({r['skipped']} outside the loop bound skipped): {r['scenario_steps']:.4g} scenario-steps, {r['seconds']:.0f} s, best search score {r['score']:.2f} ms",
+                  f"  grid:     {g['n_per_axis']}^{g['axes']} = {g['points']} points, {g['feasible_points']} inside the bound, {g['evaluated']} evaluated: {g['scenario_steps']:.4g} scenario-steps, "
+                  f"{g['seconds']:.0f} s, best search score {g['score']:.2f} ms", ""]
+    text = "\n".join(lines) + "\n" + table_text(rows) + "\npaired differences (calibrated h, plain FDI, held-out runs):\n" + "\n".join(paired_text(p) for p in pairs.values()) + "\n"
     print("\n" + text)
     io.save_text(a.out / "table.txt", text)
-    memory = json.loads((a.out / "memory.json").read_text()) if (a.out / "memory.json").exists() else None
+    slim = {key: dict({k: v for k, v in st.items() if k not in ("tuned", "random", "grid")},
+                      tuned={k: v for k, v in st["tuned"].items() if k != "history"} | dict(iterations=len(st["tuned"]["history"])),
+                      random={k: v for k, v in st["random"].items() if k != "history"}, grid={k: v for k, v in st["grid"].items() if k != "history"})
+            for key, st in studies.items()}
     io.save_json(a.out / "results.json", dict(
-        budget_s=budget, iterations=len(result.history), batch_size=a.batch_size, calibration=result.calibration, steps=a.steps, heldout=a.heldout, radius_bound=bound,
-        random=dict(evaluated=rnd["evaluated"], seconds=rnd["seconds"], score=rnd["score"]),
-        grid=dict(n_per_axis=n, evaluated=grid["evaluated"], seconds=grid["seconds"], score=grid["score"]),
-        rows=rows, per_fault=per_fault, memory=memory,
+        cpu=cpu_model(), cpu_count=os.cpu_count(), budget="scenario-steps", iterations=a.iterations, batch_size=a.batch_size, search_batch=a.search_batch,
+        steps=a.steps, heldout=a.heldout, heldout_seed=HELDOUT_SEED, calibration_seed=CAL_SEED, calibration_runs=a.calibration_runs,
+        false_alarm_rate=a.false_alarm_rate, hold=5, start=START, ranges=RANGES, effort_range=EFFORT_RANGE, radius_bound=bound,
+        studies=slim, calibrations=calib, rows=rows,
     ))
-
-    analyse(a.out, result.history, delays, labels_of(faulty))
+    io.save_json(a.out / "paired.json", pairs)
+    if "B" in studies:
+        tb = studies["B"]["tuned"]
+        io.save_params(a.out / "tuned_params.json", sets["B: tuned (gradient), calibrated h"], study="B", history=tb["history"], seconds=tb["seconds"],
+                       scenario_steps=tb["scenario_steps"], calibration=calib["B: tuned"], calibration_seed=CAL_SEED)
+    plot(a.out / "tuning.png", studies, delays)
     print(f"results in {a.out}/")
 
 
