@@ -14,7 +14,9 @@ from jaxfdi import io, tuning
 from jaxfdi.cli import main
 from jaxfdi.simulate import _cast
 
-PARAMS = jaxfdi.default_params()
+# explicit parameters (the defaults may be re-tuned): the first-guess observer, slower than the
+# plant's PI loop on joint 1, a fixed threshold
+PARAMS = jaxfdi.default_params(k_r=20.0, k_i=200.0, threshold=0.6, effort_gain=0.0)
 N_STEPS = 500
 HOLD = int(PARAMS.detector.hold)
 # a point where every term is active: low thresholds (healthy peaks near h), joint 1 and 2
@@ -87,8 +89,11 @@ def test_controller_radius_is_the_plant_pi_loop():
         m[2] = [-dt, 0.0, 1.0]
         expect.append(np.abs(np.linalg.eigvals(m)).max())
     np.testing.assert_allclose(tuning.controller_radius(PARAMS), expect, rtol=1e-12)
-    # the default observer of joint 1 is slower than the plant loop: the speed bound binds
+    # this observer is slower than the plant loop on joint 1: the speed bound binds; the
+    # defaults obey the paper's rule (faster than the plant) on every joint
     assert jaxfdi.spectral_radius(PARAMS.observer, PARAMS.dt)[0] > tuning.default_radius(PARAMS)[0]
+    defaults = jaxfdi.default_params()
+    assert np.all(np.asarray(jaxfdi.spectral_radius(defaults.observer, defaults.dt)) < tuning.default_radius(defaults))
     assert np.all(tuning.default_radius(PARAMS, rho_max=0.99) == 0.99)
 
 
@@ -240,7 +245,8 @@ def run_cli(capsys, *argv):
 
 def test_tune_cli_writes_loadable_params_and_reduces_objective(tmp_path, capsys):
     out = tmp_path / "tuned.json"
-    code, text, err = run_cli(capsys, "tune", "--iterations", "8", "--batch-size", "8", "--steps", "300", "--learning-rate", "0.1",
+    io.save_params(tmp_path / "start.json", PARAMS)
+    code, text, err = run_cli(capsys, "tune", "--start", str(tmp_path / "start.json"), "--iterations", "8", "--batch-size", "8", "--steps", "300", "--learning-rate", "0.1",
                               "--calibration-runs", "600", "--false-alarm-rate", "0.02", "--eval-scenarios", "8", "--no-progress", "--out", str(out))
     assert code == 0, err
     assert "spectral radius" in text and "held-out check" in text and "calibrated on 600 fault-free runs" in text
