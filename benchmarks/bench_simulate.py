@@ -2,7 +2,8 @@
 
 Compares, on the same model in float32:
   * jaxfdi.simulate (jit + vmap + scan, scenario axis sharded over one CPU device per core);
-  * the same, in a subprocess with XLA's default CPU set-up (one device, threaded kernels);
+  * the same, in a subprocess that does not call ``jaxfdi.configure_cpu()`` (XLA's default
+    CPU set-up: one device, threaded kernels), as a script that just imports jaxfdi gets;
   * a vectorised plain-numpy batch (tests/reference_numpy.py: loop over samples, arrays
     over scenarios, the same model and the same streamed metrics);
   * a per-scenario Python loop with scipy (``scipy.signal.cont2discrete`` per scenario,
@@ -152,7 +153,7 @@ def main():
     n, steps = args.scenarios, args.steps
     results = {"scenarios": n, "steps": steps, "cpus": os.cpu_count()}
     results["jax"] = jax_run(n, steps)
-    results["jax_xla_defaults"] = subprocess_json(XLA_DEFAULT_CODE.format(bench=str(Path(__file__).parent), n=n, steps=steps), {"JAXFDI_KEEP_XLA_FLAGS": "1"})
+    results["jax_xla_defaults"] = subprocess_json(XLA_DEFAULT_CODE.format(bench=str(Path(__file__).parent), n=n, steps=steps), {"XLA_FLAGS": ""})
     results["numpy_batch"] = numpy_batch(n, steps)
     results["scipy_loop"] = scipy_loop(args.loop_scenarios, steps)
     results["memory"] = subprocess_json(MEMORY_CODE.format(n=args.memory_scenarios, steps=steps), {})

@@ -4,7 +4,10 @@ import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
-import jaxfdi  # noqa: E402,F401  (first: it sets jaxfdi's XLA CPU flags before jax starts)
 import jax  # noqa: E402
 
+import jaxfdi  # noqa: E402
+
+# one CPU device with jaxfdi's single-threaded kernels, as a script that calls it gets
+jaxfdi.configure_cpu(1)
 jax.config.update("jax_enable_x64", True)

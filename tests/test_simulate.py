@@ -435,3 +435,25 @@ def test_undetectable_flag_predicts_detection():
     rest = jaxfdi.make_scenarios([0.1, 0.2, 0.3], [1.2, 1.0, 0.4], move_duration=1.0, fault=[0, 1, 0], onset=2.0)
     r = jaxfdi.simulate(rest, params=params, n_steps=3000, dtype=jnp.float64)
     assert bool(r.undetectable) and not bool(r.detected) and not bool(r.missed)
+
+
+def test_import_has_no_side_effects_and_configure_cpu_sets_the_flags():
+    import json
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import os, sys, json; import jaxfdi, jaxfdi.plotting, jaxfdi.tuning, jaxfdi.sweep\n"
+        "before = dict(flags=os.environ.get('XLA_FLAGS'), pyplot='matplotlib.pyplot' in sys.modules)\n"
+        "applied = jaxfdi.configure_cpu(2)\n"
+        "import jax; n = len(jax.devices())\n"
+        "print(json.dumps(dict(before=before, applied=applied, after=os.environ.get('XLA_FLAGS'), devices=n)))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXFDI_KEEP_XLA_FLAGS")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env | {"JAX_PLATFORMS": "cpu"}, timeout=120)
+    assert out.returncode == 0, out.stderr
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    assert r["before"] == {"flags": None, "pyplot": False}  # importing changes nothing
+    assert r["applied"] and r["devices"] == 2
+    assert "--xla_cpu_multi_thread_eigen=false" in r["after"] and "--xla_cpu_use_fusion_emitters=false" in r["after"]

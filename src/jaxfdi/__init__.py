@@ -1,19 +1,5 @@
 """jaxfdi: a pure-JAX, differentiable batch simulator for blocked-actuator FDI in a planar arm."""
 
-import os as _os
-import sys as _sys
-
-# XLA reads XLA_FLAGS when jax is first imported. Single-threaded CPU kernels make the
-# small per-sample kernels of the scan ~1.5x faster (benchmarks/bench_simulate.py); cores
-# are used through one device each instead (jaxfdi.configure_cpu). The classic CPU fusion
-# emitters compile the simulator ~30 % faster at equal speed (measured side by side). Set
-# JAXFDI_KEEP_XLA_FLAGS=1, or import jax first, to leave XLA's defaults alone.
-_CPU_FLAGS = {"xla_cpu_multi_thread_eigen": "false", "xla_cpu_use_fusion_emitters": "false"}
-if "jax" not in _sys.modules and not _os.environ.get("JAXFDI_KEEP_XLA_FLAGS"):
-    _flags = _os.environ.get("XLA_FLAGS", "")
-    _flags += "".join(f" --{k}={v}" for k, v in _CPU_FLAGS.items() if k not in _flags)
-    _os.environ["XLA_FLAGS"] = _flags.strip()
-
 from .arm import Arm, absolute_angles, forward_kinematics, jacobian, joint_positions
 from .faults import (
     Lock,

@@ -61,9 +61,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"{spec.name}: {spec.kind} in {time.perf_counter() - t0:.1f} s; wrote {', '.join(res['files'])} in {out}/")
         return 0
 
-    from .parallel import _backends_started
+    from .parallel import backends_started
 
-    if not _backends_started():  # in-process callers (tests, notebooks) keep their layout
+    if not backends_started():  # in-process callers (tests, notebooks) keep their layout
         configure_cpu(args.cpu_devices)
     pid, nproc = init_distributed(args.coordinator, args.num_processes, args.process_id, auto=args.distributed)
     import jax

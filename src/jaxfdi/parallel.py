@@ -4,10 +4,11 @@ On CPU, XLA runs each fused kernel of the scan on a thread pool; for the small
 per-sample kernels of this simulator the hand-off costs more than it gains (measured in
 ``benchmarks/bench_simulate.py``). It is faster to split the CPU into one host device per
 core, run each kernel on one thread, and shard the scenario axis over the devices, so every
-core steps its own slice of scenarios. ``configure_cpu()`` does that; it has to run before
-JAX starts its backend (the CLI calls it first thing); the single-threaded kernels are
-set up by ``import jaxfdi`` itself (see ``jaxfdi/__init__.py``). On GPUs and other accelerators the
-same sharding spreads the batch over all local devices.
+core steps its own slice of scenarios. ``configure_cpu()`` does that, and sets the XLA CPU
+flags for it; it has to run before JAX starts its backend (the CLI calls it first thing;
+importing jax before is fine: XLA reads its flags when the backend starts). Importing jaxfdi
+changes nothing. On GPUs and other accelerators the same sharding spreads the batch over all
+local devices.
 """
 
 from __future__ import annotations
@@ -22,7 +23,14 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 SCENARIO_AXIS = "scenario"
 
 
-def _backends_started() -> bool:
+# Single-threaded CPU kernels make the small per-sample kernels of the scan ~1.5x faster
+# (benchmarks/bench_simulate.py: cores are used through one device each instead); the classic
+# fusion emitters compile the simulator ~30 % faster at equal speed (measured side by side).
+CPU_FLAGS = {"xla_cpu_multi_thread_eigen": "false", "xla_cpu_use_fusion_emitters": "false"}
+
+
+def backends_started() -> bool:
+    """True once JAX has started a backend (from then on XLA flags and device counts are fixed)."""
     try:
         from jax._src import xla_bridge
 
@@ -33,18 +41,23 @@ def _backends_started() -> bool:
 
 def configure_cpu(n_devices: int | None = None) -> bool:
     """Splits the host CPU into ``n_devices`` JAX devices (default: one per core) with
-    single-threaded kernels. Call before any JAX computation.
+    single-threaded kernels (``CPU_FLAGS`` appended to ``XLA_FLAGS``, unless
+    ``JAXFDI_KEEP_XLA_FLAGS`` is set). Call before any JAX computation.
 
     Returns True when the configuration was applied, False when JAX had already started
     (a warning says so and nothing changes). Does nothing to GPU or TPU backends.
     """
-    if _backends_started():
+    if backends_started():
         warnings.warn("jaxfdi.configure_cpu() called after JAX started; CPU layout left unchanged", stacklevel=2)
         return False
     n = n_devices if n_devices is not None else (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
     if int(n) < 1:
         raise ValueError(f"n_devices must be >= 1, got {n_devices}")
-    if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+    flags = os.environ.get("XLA_FLAGS", "")
+    if not os.environ.get("JAXFDI_KEEP_XLA_FLAGS"):
+        flags += "".join(f" --{k}={v}" for k, v in CPU_FLAGS.items() if k not in flags)
+        os.environ["XLA_FLAGS"] = flags.strip()
+    if "xla_force_host_platform_device_count" not in flags:
         jax.config.update("jax_num_cpu_devices", int(n))
     return True
 
