@@ -36,7 +36,7 @@ block (``<!-- doctest: RULES -->``, one rule per line, ``# ...`` a reason). A ru
 * ``file NAME``: a json block written to NAME in the work folder before any block runs.
 * ``hosts``: the multi-host sweep block. Both commands run at once as two processes on this
   machine through ``jax.distributed``: ``host0:1234`` becomes ``127.0.0.1:<a free port>``,
-  ``/shared/S`` the work folder's ``shared/S`` and ``S.toml`` a 32-scenario sweep; process 0
+  ``/nfs/S`` the work folder's ``nfs/S`` and ``S.toml`` a 32-scenario sweep; process 0
   merges the chunks of both.
 
 Compiled programs are kept in jaxfdi's compilation cache (``$JAXFDI_CACHE`` or
@@ -438,13 +438,13 @@ plots = false
 def run_two_hosts(block: Block, work: Path) -> None:
     """The two-host block for real: two processes on localhost, one jax.distributed cluster."""
     cmds = [cmd for cmd, _ in command_lines(block.code)]
-    assert len(cmds) == 2 and all("--coordinator host0:1234" in c and "/shared/S" in c for c in cmds), cmds
+    assert len(cmds) == 2 and all("--coordinator host0:1234" in c and "/nfs/S" in c for c in cmds), cmds
     assert [shlex.split(c)[-2:] for c in cmds] == [["--process-id", "0"], ["--process-id", "1"]]
     (work / "S.toml").write_text(TINY_SWEEP)
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    local = [c.replace("host0:1234", f"127.0.0.1:{port}").replace("/shared/S", "shared/S") + " --no-progress" for c in cmds]
+    local = [c.replace("host0:1234", f"127.0.0.1:{port}").replace("/nfs/S", "nfs/S") + " --no-progress" for c in cmds]
     procs = [subprocess.Popen(c, shell=True, executable="/bin/bash", cwd=work, env=environment(), stdout=subprocess.PIPE,
                               stderr=subprocess.STDOUT, text=True) for c in local]
     try:
@@ -457,5 +457,5 @@ def run_two_hosts(block: Block, work: Path) -> None:
         assert p.returncode == 0, f"{c!r} exited {p.returncode}:\n{out[-3000:]}"
     assert "process 0 of 2" in outs[0] and "process 1 of 2" in outs[1]
     assert "process 1: chunks done; process 0 merges" in outs[1]
-    results = np.load(work / "shared" / "S" / "results.npz")
+    results = np.load(work / "nfs" / "S" / "results.npz")
     assert len(results["index"]) == 32 and sorted(results["index"].tolist()) == list(range(32))
