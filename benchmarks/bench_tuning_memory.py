@@ -21,21 +21,21 @@ import jaxfdi
 jaxfdi.configure_cpu(int(sys.argv[3]))
 import jax, jax.numpy as jnp, numpy as np, dataclasses
 from jaxfdi import tuning
-from jaxfdi.simulate import _cast
+from jaxfdi.simulate import cast_floats
 from jaxfdi.parallel import scenario_mesh, shard_scenarios
 n, steps, block = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[4])
 base = jaxfdi.default_params()
-settings = _cast(tuning.make_settings(base), jnp.float32)
+settings = cast_floats(tuning.make_settings(base), jnp.float32)
 n_free = n // 4  # as tune(): a quarter fault-free (thresholds), the rest faulty (delay)
 def batch(k, seed, faults):
     sc = jaxfdi.sample_scenarios(k, seed=seed, faults=faults)
-    sc = _cast(dataclasses.replace(sc, seed=np.asarray(sc.seed).astype(np.uint32)), jnp.float32)
+    sc = cast_floats(dataclasses.replace(sc, seed=np.asarray(sc.seed).astype(np.uint32)), jnp.float32)
     return shard_scenarios(sc, scenario_mesh()) if len(jax.devices()) > 1 else sc
 faulty = batch(n - n_free, 0, jaxfdi.all_fault_matrices(3)[1:])
 free = batch(n_free, 1, np.zeros((1, 3)))
 f = jax.jit(tuning._value_and_grad, static_argnums=(4, 5, 6))
 lp = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), tuning.to_log(base))
-args = (_cast(base, jnp.float32), faulty, free, settings, steps, 5, block, lp)
+args = (cast_floats(base, jnp.float32), faulty, free, settings, steps, 5, block, lp)
 rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 t0 = time.perf_counter(); jax.block_until_ready(f(*args)); first = time.perf_counter() - t0
 t0 = time.perf_counter(); (v, terms), g = jax.block_until_ready(f(*args)); second = time.perf_counter() - t0

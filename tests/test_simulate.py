@@ -14,7 +14,7 @@ from reference_numpy import simulate_numpy
 import jaxfdi
 from jaxfdi.control import PIGains, minimum_jerk, pi_control, quintic_move
 from jaxfdi.sensors import normals, stream_key
-from jaxfdi.simulate import _compiled
+from jaxfdi.simulate import compiled_runner
 from jaxfdi.supervisor import Supervisor
 
 ARM = jaxfdi.Arm()
@@ -315,7 +315,7 @@ def test_false_alarm_before_onset_is_counted():
 def test_changing_numbers_does_not_recompile():
     sc = jaxfdi.sample_scenarios(8, seed=0)
     jaxfdi.simulate(sc, n_steps=300)
-    fn = _compiled(tuple(jax.local_devices()), 300, False, False)
+    fn = compiled_runner(tuple(jax.local_devices()), 300, False, False)
     size = fn._cache_size()
     jaxfdi.simulate(jaxfdi.sample_scenarios(8, seed=9, mismatch=0.1), params=jaxfdi.default_params(k_r=35.0, threshold=0.4, hold=9), n_steps=300)
     assert fn._cache_size() == size == 1
@@ -325,7 +325,7 @@ def test_streamed_memory_does_not_grow_with_horizon():
     sc = jaxfdi.sample_scenarios(64, seed=0)
     args = (jaxfdi.Arm(), PARAMS, dataclasses.replace(sc, seed=np.asarray(sc.seed, np.uint32)), Supervisor())
     devices = tuple(jax.local_devices())
-    temps = [_compiled(devices, n, False, False).lower(*args).compile().memory_analysis().temp_size_in_bytes for n in (100, 20000)]
+    temps = [compiled_runner(devices, n, False, False).lower(*args).compile().memory_analysis().temp_size_in_bytes for n in (100, 20000)]
     assert temps[0] == temps[1]
 
 

@@ -163,7 +163,7 @@ def test_expansion_and_dry_run(tmp_path, capsys):
     # params grids multiply the cells; each params cell gets its own chunks
     spec2 = sw.load_sweep(write(tmp_path, SMALL_ODD + "[params]\nthreshold = {values = [0.5, 0.7]}\nhold = [3, 5, 8]\n"))
     assert (spec2.n_param_cells, spec2.n_cells, spec2.n_chunks) == (6, 36, 18)
-    p = sw._default_params(spec2, 5)  # last params cell: threshold 0.7, hold 8 (C order)
+    p = sw.cell_params(spec2, 5)  # last params cell: threshold 0.7, hold 8 (C order)
     np.testing.assert_array_equal(p.detector.threshold, [0.7, 0.7, 0.7])
     assert int(p.detector.hold) == 8
 

@@ -12,7 +12,7 @@ import pytest
 import jaxfdi
 from jaxfdi import io, tuning
 from jaxfdi.cli import main
-from jaxfdi.simulate import _cast
+from jaxfdi.simulate import cast_floats
 
 # explicit parameters (the defaults may be re-tuned): the first-guess observer, slower than the
 # plant's PI loop on joint 1, a fixed threshold
@@ -27,7 +27,7 @@ POINT = tuning.with_gains(PARAMS, (20.0, 30.0, 25.0), (200.0, 300.0, 250.0), (0.
 def short_batch(n=12, seed=3, faults=None):
     """Short moves, onsets early enough that every fault falls inside ``N_STEPS``."""
     sc = jaxfdi.sample_scenarios(n, seed=seed, faults=faults, duration_range=(0.25, 0.35), onset_range=(0.2, 0.5))
-    return _cast(sc, jnp.float64)
+    return cast_floats(sc, jnp.float64)
 
 
 BATCH = short_batch()  # all 8 fault matrices, fault-free included
@@ -36,7 +36,7 @@ FREE = short_batch(8, seed=6, faults=np.zeros((1, 3)))
 
 
 def settings(temperature):
-    return _cast(tuning.make_settings(PARAMS, temperature=temperature), jnp.float64)
+    return cast_floats(tuning.make_settings(PARAMS, temperature=temperature), jnp.float64)
 
 
 _terms = jax.jit(tuning.objective_terms, static_argnums=(4, 5, 6))
@@ -101,7 +101,7 @@ def test_controller_radius_is_the_plant_pi_loop():
 
 
 def test_cold_surrogate_is_the_hard_alarm_delay_and_false_alarm():
-    p = _cast(tuning.with_gains(PARAMS, 20.0, 200.0, (0.3, 0.25, 0.2)), jnp.float64)
+    p = cast_floats(tuning.with_gains(PARAMS, 20.0, 200.0, (0.3, 0.25, 0.2)), jnp.float64)
     run = jax.jit(jax.vmap(tuning.surrogate_rollout, in_axes=(None, 0, None, None, None, None)), static_argnums=(3, 4, 5))
     terms = jax.device_get(run(p, BATCH, 1e-6, N_STEPS, HOLD, 50))
     m = jax.device_get(jaxfdi.simulate(BATCH, params=p, n_steps=N_STEPS, dtype=jnp.float64))
@@ -130,8 +130,8 @@ def test_cold_surrogate_is_the_hard_alarm_delay_and_false_alarm():
 
 def test_checkpoint_block_length_changes_nothing():
     sett = settings(0.05)
-    lp = tuning.to_log(_cast(POINT, jnp.float64))
-    base = _cast(POINT, jnp.float64)
+    lp = tuning.to_log(cast_floats(POINT, jnp.float64))
+    base = cast_floats(POINT, jnp.float64)
     vg = jax.jit(jax.value_and_grad(lambda lp, blk: tuning.objective(lp, base, FAULTY, FREE, sett, N_STEPS, HOLD, blk), has_aux=True), static_argnums=1)
     (v_ref, _), g_ref = vg(lp, 50)
     for blk in (7, N_STEPS):
@@ -149,7 +149,7 @@ def term_value(terms, term):
 def test_gradients_match_central_differences(term):
     # delay_ms depends on the gains directly and through the Gumbel thresholds h(K_R, K_I)
     sett = settings(0.05)
-    base = _cast(POINT, jnp.float64)
+    base = cast_floats(POINT, jnp.float64)
     lp = tuning.to_log(base)
     grad = jax.jit(jax.grad(lambda lp: term_value(terms_of_log(lp, base, sett), term)))(lp)
     value = float(term_value(terms_of_log(lp, base, sett), term))
@@ -170,9 +170,9 @@ def test_gradients_match_central_differences(term):
 
 def test_thresholds_are_the_gumbel_tail_of_the_fault_free_peaks():
     sett = settings(0.02)
-    t = terms_of_log(tuning.to_log(_cast(POINT, jnp.float64)), _cast(POINT, jnp.float64), sett)
+    t = terms_of_log(tuning.to_log(cast_floats(POINT, jnp.float64)), cast_floats(POINT, jnp.float64), sett)
     run = jax.jit(jax.vmap(tuning.surrogate_rollout, in_axes=(None, 0, None, None, None, None)), static_argnums=(3, 4, 5))
-    peaks = np.asarray(run(_cast(POINT, jnp.float64), FREE, 0.02, N_STEPS, HOLD, 50).peak)
+    peaks = np.asarray(run(cast_floats(POINT, jnp.float64), FREE, 0.02, N_STEPS, HOLD, 50).peak)
     z = tuning.tail_factor(2.5e-4, 3)
     np.testing.assert_allclose(t["threshold"], peaks.mean(0) + z * peaks.std(0, ddof=1), rtol=1e-12)
 

@@ -380,7 +380,7 @@ def with_optimal_error(metrics: Metrics, scenarios: Scenario, arm: Arm | None = 
     """
     arm = Arm() if arm is None else arm
     dtype = jnp.asarray(metrics.final_theta).dtype
-    opt = _optimal_error(_cast(arm, dtype), *(_cast(x, dtype) for x in (scenarios.fault, metrics.theta0_true, metrics.final_theta, scenarios.theta_goal)))
+    opt = _optimal_error(cast_floats(arm, dtype), *(cast_floats(x, dtype) for x in (scenarios.fault, metrics.theta0_true, metrics.final_theta, scenarios.theta_goal)))
     truly = opt > unreachable_tol
     return dataclasses.replace(
         metrics,
@@ -392,7 +392,7 @@ def with_optimal_error(metrics: Metrics, scenarios: Scenario, arm: Arm | None = 
 
 
 @functools.lru_cache(maxsize=None)
-def _compiled(devices: tuple, n_steps: int, record: bool, supervised: bool):
+def compiled_runner(devices: tuple, n_steps: int, record: bool, supervised: bool):
     """The jitted batch run for a device set; the scenario axis is split with ``shard_map``
     so each device steps its own scenarios with no communication inside the loop."""
     mesh = scenario_mesh(list(devices))
@@ -409,7 +409,7 @@ def _compiled(devices: tuple, n_steps: int, record: bool, supervised: bool):
 def _simulate_batch(arm, params, scenarios, n_steps: int, record: bool, supervisor: Supervisor | None = None, devices=None):
     """Runs a (B, ...) batch whose size is a multiple of the number of ``devices``."""
     devices = tuple(jax.local_devices() if devices is None else devices)
-    fn = _compiled(devices, n_steps, record, supervisor is not None)
+    fn = compiled_runner(devices, n_steps, record, supervisor is not None)
     return fn(arm, params, scenarios, Supervisor() if supervisor is None else supervisor)
 
 
@@ -463,7 +463,7 @@ def validate_inputs(arm: Arm, params: SimParams, scenarios: Scenario, n_steps) -
     return n_steps, batch
 
 
-def _cast(tree, dtype):
+def cast_floats(tree, dtype):
     """Floating leaves to ``dtype``; integer and boolean leaves keep their kind."""
 
     def cast(x):
@@ -484,9 +484,9 @@ def run_batch(arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, re
     devices = jax.local_devices() if devices is None else devices
     scen = dataclasses.replace(scenarios, seed=np.asarray(scenarios.seed).astype(np.uint32))
     scen, size = pad_batch(scen, len(devices))
-    scen = shard_scenarios(_cast(scen, dtype), scenario_mesh(devices))
-    sup = None if supervisor is None else _cast(supervisor, dtype)
-    metrics, signals = _simulate_batch(_cast(arm, dtype), _cast(params, dtype), scen, n_steps, record, sup, tuple(devices))
+    scen = shard_scenarios(cast_floats(scen, dtype), scenario_mesh(devices))
+    sup = None if supervisor is None else cast_floats(supervisor, dtype)
+    metrics, signals = _simulate_batch(cast_floats(arm, dtype), cast_floats(params, dtype), scen, n_steps, record, sup, tuple(devices))
     trim = lambda x: x[:size]  # noqa: E731
     return jax.tree_util.tree_map(trim, metrics), (jax.tree_util.tree_map(trim, signals) if record else None)
 

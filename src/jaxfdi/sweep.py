@@ -455,7 +455,7 @@ def load_sweep(source, *, base_dir=None) -> SweepSpec:
         config_hash=config_hash(config, params_text), config=config,
     )
     if kind == "simulate":
-        _default_params(spec)  # gains out of range are caught here, before anything runs
+        cell_params(spec)  # gains out of range are caught here, before anything runs
         if spec.n_scenarios > 2**40:
             raise ValueError(f"sweep has {spec.n_scenarios} scenarios; at most 2**40")
     return spec
@@ -557,7 +557,7 @@ def _parse_kinematic(kind, cfg, arm):
     return dict(joint=joint, angle=float(angle), resolution=res)
 
 
-def _default_params(spec: SweepSpec, param_cell: int = 0):
+def cell_params(spec: SweepSpec, param_cell: int = 0):
     """``SimParams`` of params cell ``param_cell`` (grid index, C-order over the params axes)."""
     from .simulate import SimParams, default_params
 
@@ -695,7 +695,7 @@ def chunk_scenarios(spec: SweepSpec, chunk: int):
         cols["target_reachable"] = target_reachable
     _put(cols, "theta_start", scen.theta_start)
     _put(cols, "theta_goal", scen.theta_goal)
-    return scen, _default_params(spec, p), cols
+    return scen, cell_params(spec, p), cols
 
 
 def _put(cols, name, v):

@@ -86,7 +86,7 @@ from .detection import excitation
 from .observer import ObserverGains, loop_matrix, spectral_radius
 from .plant import split
 from .sensors import stream_key
-from .simulate import SimParams, Scenario, _cast, init_state, step, validate_inputs
+from .simulate import SimParams, Scenario, cast_floats, init_state, step, validate_inputs
 
 TRAINABLE = ("k_r", "k_i", "effort_gain")
 # fault-free runs for the thresholds: half move like ``sample_scenarios`` (1-2 s moves),
@@ -243,7 +243,7 @@ def default_radius(params: SimParams, rho_max: float = 0.999, speed_ratio: float
     slowest observer mode at least ``speed_ratio`` times faster than the plant's PI loop."""
     check_range("rho_max", rho_max, 0.0, 1.0, lo_open=True, hi_open=True)
     check_range("speed_ratio", speed_ratio, 0.0, None)
-    rho_c = np.asarray(controller_radius(_cast(params, jnp.float64) if jax.config.jax_enable_x64 else params), np.float64)
+    rho_c = np.asarray(controller_radius(cast_floats(params, jnp.float64) if jax.config.jax_enable_x64 else params), np.float64)
     return np.minimum(rho_max, rho_c**speed_ratio)
 
 
@@ -458,8 +458,8 @@ def calibrate_thresholds(params: SimParams, *, false_alarm_rate: float = 2.5e-4,
     t0 = time.perf_counter()
     free = fault_free_runs(n_runs, seed=seed, arm=arm, dt=float(params.dt), mismatch=mismatch, encoder_noise=encoder_noise)
     validate_inputs(arm, params, free, n_steps)
-    free = _cast(dataclasses.replace(free, seed=np.asarray(free.seed).astype(np.uint32)), dtype)
-    peaks = window_peaks(_cast(params, dtype), free, n_steps, progress=progress).astype(np.float64)
+    free = cast_floats(dataclasses.replace(free, seed=np.asarray(free.seed).astype(np.uint32)), dtype)
+    peaks = window_peaks(cast_floats(params, dtype), free, n_steps, progress=progress).astype(np.float64)
     h = np.quantile(peaks, 1.0 - a_j, axis=0, method="higher")
     over = peaks > h
     gumbel = np.asarray(tail_threshold(peaks, tail_factor(alpha, arm.n_joints)))
@@ -494,7 +494,7 @@ def check_start(params: SimParams, settings: SurrogateSettings) -> None:
     non-positive gains)."""
     for name, v in (("k_r", params.observer.k_r), ("k_i", params.observer.k_i)):
         check_range(f"start {name}", np.asarray(v, np.float64), 0.0, None, lo_open=True)
-    rho = np.asarray(spectral_radius(_cast(params.observer, jnp.float64) if jax.config.jax_enable_x64 else params.observer, params.dt))
+    rho = np.asarray(spectral_radius(cast_floats(params.observer, jnp.float64) if jax.config.jax_enable_x64 else params.observer, params.dt))
     if np.any(rho >= 1.0):
         j = int(np.argmax(rho))
         raise ValueError(f"the starting observer loop is unstable: spectral radius {rho[j]:.6g} >= 1 on joint {j + 1} (lower K_R/K_I)")
@@ -618,7 +618,7 @@ def tune(
 
     def prepare(sc):
         validate_inputs(arm, base, sc, n_steps)
-        sc = _cast(dataclasses.replace(sc, seed=np.asarray(sc.seed).astype(np.uint32)), dtype)
+        sc = cast_floats(dataclasses.replace(sc, seed=np.asarray(sc.seed).astype(np.uint32)), dtype)
         return shard_scenarios(sc, mesh) if mesh is not None else sc
 
     def minibatch(i):
@@ -637,7 +637,7 @@ def tune(
         updates = jax.tree_util.tree_map(lambda u: u * lr_scale, updates)
         return optax.apply_updates(log_params, updates), opt_state
 
-    base_c = _cast(base, dtype)
+    base_c = cast_floats(base, dtype)
     log_params = {k: jnp.asarray(v, dtype) for k, v in to_log(base).items() if k in trainable}
     fixed = current_values(base)
     opt_state = opt.init(log_params)
@@ -658,7 +658,7 @@ def tune(
                                            arm=arm, mismatch=mismatch, encoder_noise=encoder_noise, dtype=dtype, progress=False)
                 settings = dataclasses.replace(settings, threshold_scale=np.asarray(cal["threshold"] / cal["pool_gumbel_threshold"], np.float64))
                 sim_steps += recalibrate_runs * n_steps
-            sett = _cast(dataclasses.replace(settings, temperature=np.float64(temp)), dtype)
+            sett = cast_floats(dataclasses.replace(settings, temperature=np.float64(temp)), dtype)
             faulty, free = minibatch(i)
             sim_steps += batch_size * n_steps
             (_, terms), grads = grad_fn(base_c, faulty, free, sett, n_steps, hold, block, log_params)
