@@ -215,6 +215,7 @@ def test_hard_score_and_statistics_on_hand_made_metrics():
     m = dict(
         faulty=np.array([True, True, True, True, False]), undetectable=np.array([False, False, True, False, False]),
         marginal=np.array([False, False, False, True, False]),
+        excited=np.array([[1, 0, 0], [0, 1, 1], [0, 0, 0], [0, 0, 0], [0, 0, 0]], bool),  # runs 0, 1 detectable
         isolation_correct=np.array([True, False, False, True, False]), isolation_delay=np.array([0.05, nan, nan, 0.9, nan]),
         detected=np.array([True, True, False, True, False]), detection_delay=np.array([0.04, 0.03, nan, 0.9, nan]),
         false_alarm=np.array([False, False, False, False, False]), missed=np.array([False, False, False, False, False]),
@@ -327,3 +328,16 @@ def test_loop_radii_and_search_respect_the_bound():
     assert out["evaluated"] == 0 and out["skipped"] == 1 and out["params"] is None
     cands = tuning.grid_candidates(4)
     assert len(cands) == 64 and 0 < tuning.n_feasible(cands, PARAMS) < 64
+
+
+def test_format_1_params_files_load_as_a_fixed_threshold(tmp_path):
+    io.save_params(tmp_path / "p.json", PARAMS)
+    data = json.loads((tmp_path / "p.json").read_text())
+    det = data["params"]["detector"]
+    del det["effort_gain"], det["effort_pole"]
+    det["excite_tol"] = 0.02  # format 1 had it; it is dropped
+    data["format"] = "jaxfdi-params-1"
+    (tmp_path / "old.json").write_text(json.dumps(data))
+    p = io.load_params(tmp_path / "old.json")
+    np.testing.assert_array_equal(p.detector.effort_gain, [0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(p.detector.threshold, PARAMS.detector.threshold)

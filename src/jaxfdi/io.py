@@ -76,8 +76,12 @@ def params_to_dict(params) -> dict:
 
 
 PARAMS_FORMAT = "jaxfdi-params-2"
-# format 1 had a set-point excitation tolerance and no adaptive threshold: read as a fixed threshold
-_FORMAT_1_DETECTOR = dict(drop=("excite_tol",), add=dict(effort_gain=0.0, effort_pole=0.98))
+
+
+def _upgrade_format_1(detector: dict) -> dict:
+    """Format 1 had a set-point excitation tolerance and no adaptive threshold: a fixed threshold."""
+    d = {k: v for k, v in detector.items() if k != "excite_tol"}
+    return {"effort_gain": [0.0] * len(np.atleast_1d(d.get("threshold", 0.0))), "effort_pole": 0.98, **d}
 
 
 def save_params(path, params, **extra) -> Path:
@@ -104,9 +108,7 @@ def load_params(path):
     if not isinstance(data, dict) or data.get("format") not in (PARAMS_FORMAT, "jaxfdi-params-1"):
         raise ValueError(f"{path} is not a jaxfdi params file (format '{PARAMS_FORMAT}')")
     if data["format"] == "jaxfdi-params-1" and isinstance(data.get("params", {}).get("detector"), dict):
-        det = {k: v for k, v in data["params"]["detector"].items() if k not in _FORMAT_1_DETECTOR["drop"]}
-        data["params"]["detector"] = {**_FORMAT_1_DETECTOR["add"], **det}
-        data["params"]["detector"]["effort_gain"] = [0.0] * len(np.atleast_1d(det.get("threshold", [0.0])))
+        data["params"]["detector"] = _upgrade_format_1(data["params"]["detector"])
 
     def build(cls, d, where):
         if not isinstance(d, dict):

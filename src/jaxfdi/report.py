@@ -32,7 +32,7 @@ def summary_by_fault(metrics, fault) -> list[dict]:
     for code in np.unique(codes):
         sel = codes == code
         faulty = m["faulty"] & sel
-        detectable = faulty & ~m["undetectable"] & ~m["marginal"]
+        detectable = sel & m["excited"].any(-1)
         delays = m["detection_delay"][sel & m["detected"]] * 1e3
         iso = m["isolation_delay"][sel & m["isolation_correct"]] * 1e3
         rows.append(

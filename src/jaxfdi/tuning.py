@@ -724,7 +724,7 @@ def hard_statistics(m_faulty, m_free) -> dict:
     detectable faulty runs.
     """
     g = lambda m, k: np.asarray(getattr(m, k))  # noqa: E731
-    detectable = g(m_faulty, "faulty") & ~g(m_faulty, "undetectable") & ~g(m_faulty, "marginal")
+    detectable = g(m_faulty, "excited").any(-1)  # excited faulty joints (Metrics.excited)
     # a run whose faulty joints were never excited has no isolation delay (summarize gives
     # -inf there when an unexcited faulty joint alarmed): only detectable runs count
     iso = g(m_faulty, "isolation_delay")[g(m_faulty, "isolation_correct") & detectable] * 1e3
@@ -755,7 +755,7 @@ def hard_score(metrics, n_steps: int, dt: float) -> float:
     m = {k: np.asarray(v) for k, v in vars(metrics).items()}
     if m["false_alarm"].any():
         return float("inf")
-    detectable = m["faulty"] & ~m["undetectable"] & ~m["marginal"]
+    detectable = m["excited"].any(-1)
     delay = np.where(m["isolation_correct"], m["isolation_delay"], n_steps * dt) * 1e3
     return float(delay[detectable].mean()) if detectable.any() else float("inf")
 
