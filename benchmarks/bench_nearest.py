@@ -32,7 +32,7 @@ from jax.sharding import PartitionSpec  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 
 from jaxfdi import Arm, Lock, nearest_reachable  # noqa: E402
-from jaxfdi.parallel import SCENARIO_AXIS, scenario_mesh, shard_scenarios  # noqa: E402
+from jaxfdi.sim.devices import SCENARIO_AXIS, scenario_mesh, shard_scenarios  # noqa: E402
 
 
 def main() -> None:

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import jaxfdi
 import jaxfdi.io
-from jaxfdi.parallel import configure_cpu
+from jaxfdi import configure_cpu
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))

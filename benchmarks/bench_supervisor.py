@@ -39,7 +39,8 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
     jaxfdi.configure_cpu()
-    from jaxfdi.simulate import Supervisor, run_batch
+    from jaxfdi.sim.run import run_batch
+    from jaxfdi.sim.supervisor import Supervisor
 
     sc = jaxfdi.sample_scenarios(args.scenarios, seed=0)
     arm, params = jaxfdi.Arm(), jaxfdi.default_params()

@@ -27,7 +27,7 @@ import time
 import tomllib
 from pathlib import Path
 
-from jaxfdi.parallel import configure_cpu
+from jaxfdi import configure_cpu
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -36,8 +36,8 @@ def pure_chunk_time(spec, repeats=3):
     import jax
 
     from jaxfdi import sweep as sw
-    from jaxfdi.parallel import pad_to
-    from jaxfdi.simulate import simulate
+    from jaxfdi.batching import pad_to
+    from jaxfdi.sim.run import simulate
 
     scen, params, _ = sw.chunk_scenarios(spec, 0)
     scen = pad_to(scen, spec.chunk_size)
@@ -70,7 +70,7 @@ def main():
           f"{len(jax.devices())} {jax.default_backend()} devices")
     before, tb = pure_chunk_time(spec)
     print(f"pure simulate per chunk (before): {before:.3f} s  {tb}")
-    t = sw.run_sweep(spec, args.out, progress=True)
+    t = sw.run_sweep(spec, args.out, progress=None)
     m = sw.merge(spec, args.out)
     after, ta = pure_chunk_time(spec)
     print(f"pure simulate per chunk (after): {after:.3f} s  {ta}")

@@ -21,8 +21,8 @@ import jaxfdi
 jaxfdi.configure_cpu(int(sys.argv[3]))
 import jax, jax.numpy as jnp, numpy as np, dataclasses
 from jaxfdi import tuning
-from jaxfdi.simulate import cast_floats
-from jaxfdi.parallel import scenario_mesh, shard_scenarios
+from jaxfdi.sim.run import cast_floats
+from jaxfdi.sim.devices import scenario_mesh, shard_scenarios
 n, steps, block = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[4])
 base = jaxfdi.default_params()
 settings = cast_floats(tuning.make_settings(base), jnp.float32)

@@ -21,7 +21,7 @@ import numpy as np
 
 import jaxfdi
 import jaxfdi.io
-from jaxfdi.plotting import new_figure, save_figure
+from jaxfdi.viz.figures import new_figure, save_figure
 
 ARM = jaxfdi.Arm()
 SPEED = 1.0  # rad/s mean joint speed of every planned move (the same for both plans)

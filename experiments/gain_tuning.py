@@ -347,7 +347,7 @@ def main() -> None:
         def run_random(extra=extra, n_cand=n_cand, key=key):
             t0 = time.perf_counter()
             cands = FeasibleRandom(base, bound, seed=1 if key == "A" else 2, **RANGES, **extra)
-            r = tuning.search(cands, base, batch, n_steps=a.steps, radius=bound, max_evaluated=n_cand, desc=f"random {key}")
+            r = tuning.search(cands, base, batch, n_steps=a.steps, radius=bound, max_evaluated=n_cand)
             return dict(params=params_dict(r["params"]), score=r["score"], evaluated=r["evaluated"], skipped=r["skipped"] + cands.rejected,
                         seconds=time.perf_counter() - t0, history=r["history"])
 
@@ -359,7 +359,7 @@ def main() -> None:
         n_grid_feasible = tuning.n_feasible(cands, base, bound)
 
         def run_grid(cands=cands, key=key, n=n):
-            r = tuning.search(cands, base, batch, n_steps=a.steps, radius=bound, max_evaluated=n_cand, desc=f"grid {key} {n}^{len(cands[0]) if len(cands[0]) == 4 else 3}")
+            r = tuning.search(cands, base, batch, n_steps=a.steps, radius=bound, max_evaluated=n_cand)
             return dict(params=params_dict(r["params"]), score=r["score"], evaluated=r["evaluated"], skipped=r["skipped"], seconds=r["seconds"],
                         history=r["history"])
 

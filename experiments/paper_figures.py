@@ -23,7 +23,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jaxfdi import Arm, Lock, forward_kinematics, is_reachable, joint_positions, nearest_reachable  # noqa: E402
-from jaxfdi.cli_kinematics import plot_zone  # noqa: E402
+from jaxfdi.viz.zones import plot_zone  # noqa: E402
 
 ARM = Arm()
 EXTENT = (-1.55, 2.55, -0.35, 2.55)

@@ -21,16 +21,16 @@ def _strict_json(text):
 
 
 def test_demo_writes_tables_results_and_plots(tmp_path, capsys, monkeypatch):
-    from jaxfdi import plotting
+    from jaxfdi.viz import demo as viz_demo
 
-    figures, save = {}, plotting.save_figure
+    figures, save = {}, viz_demo.save_figure
 
     def spy(fig, path):  # what each figure shows, read before it is written
         figures[Path(path).name] = [(ax.get_xlabel(), ax.get_ylabel(), [np.asarray(line.get_ydata(), float) for line in ax.get_lines()])
                                     for ax in fig.axes]
         return save(fig, path)
 
-    monkeypatch.setattr(plotting, "save_figure", spy)
+    monkeypatch.setattr(viz_demo, "save_figure", spy)
     out = tmp_path / "demo"
     assert main(["demo", "--scenarios", "48", "--steps", "1500", "--chunks", "2", "--out", str(out)]) == 0
     text = capsys.readouterr().out

@@ -64,4 +64,4 @@ def test_the_checker_catches_violations():
     )
     found = violations(bad, "bad.py", in_package=True)
     assert len(found) == 4, found
-    assert not violations("from jaxfdi.simulate import cast_floats\nimport numpy as np\nnp._NoValue\n", "ok.py", True)
+    assert not violations("from jaxfdi.sim.run import cast_floats\nimport numpy as np\nnp._NoValue\n", "ok.py", True)

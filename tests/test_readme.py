@@ -245,7 +245,8 @@ def parse_jaxfdi(cmd: str, cwd: Path) -> None:
         args = build_parser().parse_args(argv[1:])
     except SystemExit as exc:
         pytest.fail(f"{cmd!r} does not parse (argparse exit {exc.code})")
-    from jaxfdi import cli_tune, io
+    from jaxfdi import io
+    from jaxfdi.cli import tune as cli_tune
 
     here = os.getcwd()
     os.chdir(cwd)

@@ -12,10 +12,10 @@ from helpers import assert_fields_close
 from reference_numpy import simulate_numpy
 
 import jaxfdi
-from jaxfdi.control import PIGains, minimum_jerk, pi_control, quintic_move
-from jaxfdi.sensors import normals, stream_key
-from jaxfdi.simulate import compiled_runner
-from jaxfdi.supervisor import Supervisor
+from jaxfdi.core.control import PIGains, minimum_jerk, pi_control, quintic_move
+from jaxfdi.core.sensors import normals, stream_key
+from jaxfdi.sim.run import compiled_runner
+from jaxfdi.sim.supervisor import Supervisor
 
 ARM = jaxfdi.Arm()
 # the reference comparisons use explicit parameters, not the defaults (which may be re-tuned)
@@ -444,7 +444,7 @@ def test_import_has_no_side_effects_and_configure_cpu_sets_the_flags():
     import sys
 
     code = (
-        "import os, sys, json; import jaxfdi, jaxfdi.plotting, jaxfdi.tuning, jaxfdi.sweep\n"
+        "import os, sys, json; import jaxfdi, jaxfdi.viz, jaxfdi.tuning, jaxfdi.sweep\n"
         "before = dict(flags=os.environ.get('XLA_FLAGS'), pyplot='matplotlib.pyplot' in sys.modules)\n"
         "applied = jaxfdi.configure_cpu(2)\n"
         "import jax; n = len(jax.devices())\n"

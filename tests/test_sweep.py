@@ -19,6 +19,7 @@ import jaxfdi
 from jaxfdi import io
 from jaxfdi import sweep as sw
 from jaxfdi.cli import main
+from jaxfdi.viz import sweep_figures
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -74,8 +75,8 @@ def small_run(tmp_path_factory):
     d = tmp_path_factory.mktemp("ref")
     cfg = write(d, SMALL_ODD)
     spec = sw.load_sweep(cfg)
-    timing = sw.run_sweep(spec, d / "out", progress=False)
-    sw.merge(spec, d / "out")
+    timing = sw.run_sweep(spec, d / "out")
+    sw.merge(spec, d / "out", plot=sweep_figures)
     return spec, cfg, d / "out", timing
 
 
@@ -287,16 +288,16 @@ def test_sigkill_then_resume_is_bitwise_identical(small_run, tmp_path):
 def test_process_shares_then_merge(small_run, tmp_path):
     spec, cfg, ref, _ = small_run
     out = tmp_path / "multi"
-    sw.run_sweep(spec, out, process_id=0, num_processes=2, progress=False)  # process 0 writes the manifest
+    sw.run_sweep(spec, out, process_id=0, num_processes=2)  # process 0 writes the manifest
     assert sorted(f.name for f in (out / "chunks").iterdir()) == ["chunk_0000000.npz", "chunk_0000002.npz"]
     with pytest.raises(ValueError, match="1 of 3 chunks are missing"):
         sw.merge(spec, out)
-    sw.run_sweep(spec, out, process_id=1, num_processes=2, progress=False)
+    sw.run_sweep(spec, out, process_id=1, num_processes=2)
     assert main(["sweep", str(cfg), "--out", str(out), "--merge-only", "--no-plots", "--no-progress"]) == 0
     assert_bitwise(load(out), load(ref))
-    assert jaxfdi.parallel.process_share(7, 2, 3) == [2, 5]
+    assert jaxfdi.sim.devices.process_share(7, 2, 3) == [2, 5]
     with pytest.raises(ValueError, match="process_id must be in"):
-        jaxfdi.parallel.process_share(7, 3, 3)
+        jaxfdi.sim.devices.process_share(7, 3, 3)
 
 
 # --- kinematic sweeps ------------------------------------------------------------------
@@ -326,10 +327,10 @@ def test_zone_areas_exact_against_closed_form_and_grid_count():
     # one zone_arcs batch (one compile): the 12 locks, zone 0 and two joints blocked
     mask = np.concatenate([mask, [[False] * 3, [True, True, False]]])
     th = np.concatenate([th, [[0.0] * 3, [0.3, 0.2, 0.0]]])
-    area = sw.zone_areas(arm, mask, th)
+    area = jaxfdi.zone_areas(arm, mask, th)
     np.testing.assert_allclose(area[:12], [closed_form_area(j, a) for j, a in zip(joints, angles)], rtol=1e-7)
     assert area[13] == 0.0  # two joints blocked: the zone is an arc
-    grid = sw.grid_area(arm, mask[[12, 5]], th[[12, 5]], n=256)
+    grid = jaxfdi.grid_area(arm, mask[[12, 5]], th[[12, 5]], n=256)
     np.testing.assert_allclose(grid, area[[12, 5]], rtol=0.01)
     assert area[12] > area[:12].max()  # zone 0 holds every fault zone
 

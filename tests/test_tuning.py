@@ -12,7 +12,7 @@ import pytest
 import jaxfdi
 from jaxfdi import io, tuning
 from jaxfdi.cli import main
-from jaxfdi.simulate import cast_floats
+from jaxfdi.sim.run import cast_floats
 
 # explicit parameters (the defaults may be re-tuned): the first-guess observer, slower than the
 # plant's PI loop on joint 1, a fixed threshold
@@ -192,7 +192,7 @@ def test_tail_factor_is_the_gumbel_quantile(alpha):
 def test_calibrated_thresholds_bound_the_hard_false_alarm_rate():
     p = tuning.with_gains(PARAMS, 60.0, 600.0, 0.6)
     kw = dict(n_steps=N_STEPS, mismatch=0.05, encoder_noise=2e-4)
-    cal = tuning.calibrate_thresholds(p, false_alarm_rate=0.05, n_runs=3000, seed=11, progress=False, **kw)
+    cal = tuning.calibrate_thresholds(p, false_alarm_rate=0.05, n_runs=3000, seed=11, **kw)
     h = cal["threshold"]
     assert np.all(cal["exceed"] <= tuning.per_joint_rate(0.05, 3) * 3000) and np.all(cal["exceed"] >= 1)
     q = tuning.with_gains(p, p.observer.k_r, p.observer.k_i, h)
@@ -204,7 +204,7 @@ def test_calibrated_thresholds_bound_the_hard_false_alarm_rate():
     m = jax.device_get(jaxfdi.simulate(fault_free(12, 4000), params=q, n_steps=N_STEPS))
     assert abs(int(np.sum(m.false_alarm)) - 200) < 55
     with pytest.raises(ValueError, match="n_runs must be at least"):
-        tuning.calibrate_thresholds(p, false_alarm_rate=1e-4, n_runs=1000, progress=False, **kw)
+        tuning.calibrate_thresholds(p, false_alarm_rate=1e-4, n_runs=1000, **kw)
 
 
 # --- hard statistics --------------------------------------------------------------------------
@@ -272,9 +272,9 @@ def test_tune_cli_writes_loadable_params_and_reduces_objective(tmp_path, capsys)
 @pytest.mark.parametrize(
     "argv, message",
     [
-        (["--budget", "-5"], "--budget must be > 0"),
-        (["--iterations", "0"], "--iterations must be >= 1"),
-        (["--false-alarm-rate", "0.7"], "--false-alarm-rate must be in (0, 0.5)"),
+        (["--budget", "-5"], "--budget (s) must be a finite number > 0"),
+        (["--iterations", "0"], "--iterations must be a positive integer"),
+        (["--false-alarm-rate", "0.7"], "--false-alarm-rate must lie in (0, 0.5)"),
         (["--calibration-runs", "100"], "calibration_runs must be 0 or at least 11999"),
         (["--config", "CONFIG_UNKNOWN"], "unknown keys ['itrations']"),
         (["--config", "CONFIG_BADTYPE"], "'batch_size' must be an integer"),
@@ -310,7 +310,7 @@ def test_tune_api_rejects_bad_input():
 
 def test_tune_moves_only_the_trainable_parameters():
     start = tuning.with_gains(PARAMS, (60.0, 60.0, 60.0), (600.0, 600.0, 600.0), 0.6, (0.0, 0.1, 0.2))
-    res = tuning.tune(start, trainable=("k_r",), iterations=3, batch_size=8, n_steps=200, calibration_runs=0, learning_rate=0.2, progress=False)
+    res = tuning.tune(start, trainable=("k_r",), iterations=3, batch_size=8, n_steps=200, calibration_runs=0, learning_rate=0.2)
     p = res.params
     assert not np.allclose(p.observer.k_r, 60.0)
     np.testing.assert_array_equal(p.observer.k_i, start.observer.k_i)
@@ -324,7 +324,7 @@ def test_loop_radii_and_search_respect_the_bound():
     for kr, ki, rho in zip(k_r, k_i, tuning.loop_radii(PARAMS, k_r, k_i)):
         np.testing.assert_allclose(rho, jaxfdi.spectral_radius(tuning.with_gains(PARAMS, kr, ki, 0.6).observer, PARAMS.dt), rtol=1e-10)
     # the default gains break the faster-than-plant bound on joint 1: skipped, nothing simulated
-    out = tuning.search([(20.0, 200.0, 0.6)], PARAMS, BATCH, n_steps=N_STEPS, progress=False)
+    out = tuning.search([(20.0, 200.0, 0.6)], PARAMS, BATCH, n_steps=N_STEPS)
     assert out["evaluated"] == 0 and out["skipped"] == 1 and out["params"] is None
     cands = tuning.grid_candidates(4)
     assert len(cands) == 64 and 0 < tuning.n_feasible(cands, PARAMS) < 64

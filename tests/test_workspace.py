@@ -14,7 +14,7 @@ jax.config.update("jax_enable_x64", True)
 
 import jaxfdi  # noqa: E402
 from jaxfdi import Arm, Lock  # noqa: E402
-from jaxfdi.workspace import BLOCKED, MOVING, border_samples, describe_arc  # noqa: E402
+from jaxfdi.kinematics.zones import BLOCKED, MOVING, border_samples, describe_arc  # noqa: E402
 
 ARM = Arm()
 L = np.asarray(ARM.lengths)
@@ -352,7 +352,7 @@ def test_optimal_reachable_motion_criterion_moves_less():
     current = np.array([0.2, 1.2, 0.3])
     target = np.array([1.5, 1.2])
     plain = jaxfdi.optimal_reachable(ARM, lock, target, n_starts=8, steps=300)
-    crit = jaxfdi.workspace.motion_criterion(0.05, current)
+    crit = jaxfdi.motion_criterion(0.05, current)
     soft = jaxfdi.optimal_reachable(ARM, lock, target, crit, n_starts=8, steps=300)
     assert np.sum((np.asarray(soft.theta) - current) ** 2) <= np.sum((np.asarray(plain.theta) - current) ** 2) + 1e-9
 

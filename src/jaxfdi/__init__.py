@@ -1,37 +1,68 @@
-"""jaxfdi: a pure-JAX, differentiable batch simulator for blocked-actuator FDI in a planar arm."""
+"""jaxfdi: a pure-JAX, differentiable batch simulator for blocked-actuator FDI in a planar arm.
 
-from .arm import Arm, absolute_angles, forward_kinematics, jacobian, joint_positions
-from .faults import (
+The names below are the documented API; the subpackages (``core``, ``kinematics``, ``sim``,
+``tuning``, ``sweep``) hold the rest. ``docs/architecture.md`` maps them.
+"""
+
+from jaxfdi import io, report, sweep, tuning
+from jaxfdi.core import (
+    Arm,
+    DetectorSettings,
+    JointModel,
     Lock,
+    ObserverGains,
+    PIGains,
+    absolute_angles,
     all_fault_matrices,
     blocked_command,
     fault_code,
     fault_label,
     fault_matrix,
+    forward_kinematics,
+    jacobian,
+    joint_positions,
+    loop_matrix,
+    lti_joints,
+    minimum_jerk,
+    pi_control,
+    quintic_move,
+    servo_matrices,
+    servo_zoh,
+    spectral_radius,
     validate_lock,
+    zoh,
 )
-from .control import PIGains, minimum_jerk, pi_control, quintic_move
-from .detection import DetectorSettings, Metrics
-from .observer import ObserverGains, loop_matrix, spectral_radius
-from .parallel import configure_cpu
-from .plant import JointModel, lti_joints, servo_matrices, servo_zoh, zoh
-from .scenarios import joints_for_tip, make_scenarios, sample_scenarios
-from .supervisor import CANT_REACH, Supervisor
-from .simulate import Scenario, SimParams, Trajectory, default_params, simulate, with_optimal_error
-
-__version__ = "0.1.0"
-from .workspace import (
+from jaxfdi.kinematics import (
     NearestResult,
     ZoneArcs,
     border_samples,
     distance_criterion,
+    grid_area,
     is_reachable,
     motion_criterion,
     nearest_reachable,
     optimal_reachable,
     zone_arcs,
+    zone_areas,
 )
-from .tuning import (
+from jaxfdi.sim import (
+    CANT_REACH,
+    Metrics,
+    Scenario,
+    SimParams,
+    Supervisor,
+    Trajectory,
+    configure_cpu,
+    default_params,
+    joints_for_tip,
+    make_scenarios,
+    sample_scenarios,
+    simulate,
+    with_optimal_error,
+)
+from jaxfdi.sweep import SweepSpec, load_sweep, run_sweep, summarize_cells
+from jaxfdi.sweep import merge as merge_sweep
+from jaxfdi.tuning import (
     SurrogateSettings,
     TuneResult,
     hard_statistics,
@@ -42,12 +73,5 @@ from .tuning import (
     surrogate_rollout,
     tune,
 )
-from .sweep import (
-    SweepSpec,
-    grid_area,
-    load_sweep,
-    merge as merge_sweep,
-    run_sweep,
-    summarize_cells,
-    zone_areas,
-)
+
+__version__ = "0.1.0"

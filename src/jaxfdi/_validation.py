@@ -54,8 +54,7 @@ def check_range(name: str, arr, lo=None, hi=None, *, lo_open=False, hi_open=Fals
         hi_s = "inf" if hi is None else f"{hi:g}"
         first = np.unravel_index(int(np.argmax(bad)), arr.shape) if arr.ndim else ()
         raise ValueError(
-            f"{name} must lie in {left}{lo_s}, {hi_s}{right}; "
-            f"got {float(arr[first] if arr.ndim else arr):.6g} at index {tuple(int(i) for i in first)}"
+            f"{name} must lie in {left}{lo_s}, {hi_s}{right}; got {float(arr[first] if arr.ndim else arr):.6g} at index {tuple(int(i) for i in first)}"
         )
 
 
@@ -91,4 +90,10 @@ def check_positive_int(name: str, value) -> int:
         raise ValueError(f"{name} must be a positive integer, got {value!r}")
     if int(value) <= 0:
         raise ValueError(f"{name} must be a positive integer (>= 1), got {value!r}")
+    return int(value)
+
+
+def check_nonnegative_int(name: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, (numbers.Integral, np.integer)) or int(value) < 0:
+        raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
     return int(value)

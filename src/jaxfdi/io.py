@@ -1,14 +1,23 @@
-"""Results on disk, written atomically: a file is either the old one or the complete new one."""
+"""Files: atomic writes (JSON, npz, CSV, text), reading with clear errors, and the params
+file format of ``SimParams``."""
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import json
 import os
 import tempfile
 from pathlib import Path
 
+import jax
 import numpy as np
+
+from jaxfdi.core.control import PIGains
+from jaxfdi.core.detection import DetectorSettings
+from jaxfdi.core.observer import ObserverGains
+from jaxfdi.core.plant import JointModel
+from jaxfdi.sim.types import SimParams
 
 
 def _atomic(path: Path, write, mode: str) -> Path:
@@ -26,6 +35,25 @@ def _atomic(path: Path, write, mode: str) -> Path:
             os.unlink(tmp)
         raise
     return path
+
+
+def read_text(path, what: str) -> str:
+    """The text of ``path``; a missing or unreadable file is a ``ValueError`` naming ``what``."""
+    path = Path(path)
+    try:
+        return path.read_text()
+    except FileNotFoundError as exc:
+        raise ValueError(f"{what} {path} does not exist") from exc
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{what} {path} cannot be read: {exc}") from exc
+
+
+def read_json(path, what: str):
+    """The parsed JSON of ``path`` (``ValueError`` naming ``what`` when missing or invalid)."""
+    try:
+        return json.loads(read_text(path, what))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{what} {path} is not valid JSON: {exc}") from exc
 
 
 def jsonable(obj):
@@ -65,7 +93,6 @@ def metrics_arrays(metrics, prefix: str = "") -> dict:
 
 def params_to_dict(params) -> dict:
     """``SimParams`` as nested plain lists (JSON-ready)."""
-    import jax
 
     def conv(node):
         if dataclasses.is_dataclass(node):
@@ -86,25 +113,15 @@ def _upgrade_format_1(detector: dict) -> dict:
 
 def save_params(path, params, **extra) -> Path:
     """Writes ``SimParams`` (and any JSON-ready ``extra`` entries, e.g. a tuning history)
-    to a JSON file that ``load_params`` and ``jaxfdi demo --params`` read back."""
+    to a JSON file that ``load_params`` reads back."""
     return save_json(path, dict(format=PARAMS_FORMAT, params=params_to_dict(params), **extra))
 
 
 def load_params(path):
     """Reads ``SimParams`` written by ``save_params``; a missing or unknown field is an error."""
-    from .control import PIGains
-    from .detection import DetectorSettings
-    from .observer import ObserverGains
-    from .plant import JointModel
-    from .simulate import SimParams
 
     path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError as exc:
-        raise ValueError(f"params file {path} does not exist") from exc
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"params file {path} is not valid JSON: {exc}") from exc
+    data = read_json(path, "params file")
     if not isinstance(data, dict) or data.get("format") not in (PARAMS_FORMAT, "jaxfdi-params-1"):
         raise ValueError(f"{path} is not a jaxfdi params file (format '{PARAMS_FORMAT}')")
     if data["format"] == "jaxfdi-params-1" and isinstance(data.get("params", {}).get("detector"), dict):
@@ -129,8 +146,11 @@ def load_params(path):
         controller=PIGains(**{k: f64(v) for k, v in c.items()}),
         observer=ObserverGains(k_r=f64(o["k_r"]), k_i=f64(o["k_i"]), model=JointModel(a=f64(m["a"]), b=f64(m["b"]))),
         detector=DetectorSettings(
-            threshold=f64(d["threshold"]), hold=np.int32(d["hold"]), smoothing=f64(d["smoothing"]),
-            effort_gain=f64(d["effort_gain"]), effort_pole=f64(d["effort_pole"]),
+            threshold=f64(d["threshold"]),
+            hold=np.int32(d["hold"]),
+            smoothing=f64(d["smoothing"]),
+            effort_gain=f64(d["effort_gain"]),
+            effort_pole=f64(d["effort_pole"]),
             drive_level=f64(d["drive_level"]),
         ),
     )
@@ -165,7 +185,7 @@ def save_csv(path, columns: dict) -> Path:
     def write(fh):
         fh.write(",".join(names) + "\n")
         for start in range(0, lengths.pop() if lengths else 0, 65536):
-            block = [c[start:start + 65536] for c in cols]
+            block = [c[start : start + 65536] for c in cols]
             fh.write("".join(",".join(row) + "\n" for row in zip(*block)))
 
     return _atomic(path, write, "w")
@@ -174,7 +194,6 @@ def save_csv(path, columns: dict) -> Path:
 def load_csv(path) -> dict:
     """Reads a CSV written by :func:`save_csv` back as ``{name: ndarray}`` (numbers as float64
     where every entry parses, else strings)."""
-    import csv
 
     with open(path, newline="") as fh:
         rows = list(csv.reader(fh))

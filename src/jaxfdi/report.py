@@ -1,10 +1,10 @@
-"""Tables of FDI outcomes per fault matrix (the DAMADICS / DX-benchmark vocabulary)."""
+"""TODO docstring (from report)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from .faults import fault_code, fault_label
+from jaxfdi.core.faults import fault_code, fault_label
 
 
 def _rate(mask, where):

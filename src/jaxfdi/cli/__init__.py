@@ -1,0 +1,3 @@
+"""The ``jaxfdi`` command line (nothing in the library imports it)."""
+
+from jaxfdi.cli.main import build_parser, main

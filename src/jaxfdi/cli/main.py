@@ -1,0 +1,57 @@
+"""TODO docstring (from cli)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+import jax
+
+from jaxfdi.cli import demo, kinematics, sweep, tune
+
+COMMAND_MODULES = (demo, kinematics, tune, sweep)
+
+
+def build_parser() -> argparse.ArgumentParser:
+
+    parser = argparse.ArgumentParser(
+        prog="jaxfdi",
+        description="Batch simulation of blocked-actuator fault detection, isolation and tolerance in a planar arm.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for module in COMMAND_MODULES:
+        module.register(sub)
+    return parser
+
+
+def enable_compilation_cache() -> None:
+    """Keeps compiled programs on disk (``$JAXFDI_CACHE`` or ``~/.cache/jaxfdi/xla``), so a
+    second run of a command skips most of XLA's compile time."""
+
+    path = os.environ.get("JAXFDI_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "jaxfdi", "xla")
+    try:
+        os.makedirs(path, exist_ok=True)
+        jax.config.update("jax_compilation_cache_dir", path)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    except (OSError, AttributeError):  # read-only home or an older jax: run without the cache
+        pass
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    enable_compilation_cache()
+    try:
+        return int(args.func(args) or 0)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

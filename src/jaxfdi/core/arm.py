@@ -1,0 +1,98 @@
+"""TODO docstring (from arm)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxfdi._validation import as_float_array, check_range, is_concrete
+
+DEFAULT_LENGTHS = (1.0, 0.8, 0.6)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Arm:
+    """A planar serial arm with revolute joints.
+
+    Attributes:
+      lengths: (J,) link lengths l_i in m, > 0.
+      lower:   (J,) lower joint limits in rad.
+      upper:   (J,) upper joint limits in rad, ``lower <= upper``.
+
+    ``Arm()`` is the default arm: ``l = (1.0, 0.8, 0.6)`` m, every joint in
+    ``[0, pi/2]``. Concrete values are checked on construction (``ValueError`` naming the
+    field); traced values (inside ``jit``/``vmap``) pass through unchecked.
+    """
+
+    lengths: jax.Array = DEFAULT_LENGTHS
+    lower: jax.Array = (0.0, 0.0, 0.0)
+    upper: jax.Array = (np.pi / 2, np.pi / 2, np.pi / 2)
+
+    def __post_init__(self):
+        if not is_concrete(self.lengths, self.lower, self.upper):
+            return
+        lengths = as_float_array("arm.lengths", self.lengths)
+        if lengths.ndim != 1 or lengths.size == 0:
+            raise ValueError(f"arm.lengths must be a non-empty 1-D sequence, got shape {lengths.shape}")
+        n = lengths.shape[0]
+        lower = as_float_array("arm.lower", np.broadcast_to(self.lower, (n,)) if np.ndim(self.lower) == 0 else self.lower, (n,))
+        upper = as_float_array("arm.upper", np.broadcast_to(self.upper, (n,)) if np.ndim(self.upper) == 0 else self.upper, (n,))
+        check_range("arm.lengths", lengths, 0.0, None, lo_open=True)
+        if np.any(lower > upper):
+            j = int(np.argmax(lower > upper))
+            raise ValueError(f"arm limits: joint {j + 1} has lower {lower[j]:.6g} > upper {upper[j]:.6g} rad (need lower <= upper)")
+        check_range("arm.lower", lower, -2 * np.pi, 2 * np.pi)
+        check_range("arm.upper", upper, -2 * np.pi, 2 * np.pi)
+        object.__setattr__(self, "lengths", lengths)
+        object.__setattr__(self, "lower", lower)
+        object.__setattr__(self, "upper", upper)
+
+    @property
+    def n_joints(self) -> int:
+        return int(np.shape(self.lengths)[-1])
+
+    @property
+    def reach(self) -> float:
+        """Sum of the link lengths (m), an upper bound of the tip's distance from the base."""
+        return float(np.sum(np.asarray(self.lengths)))
+
+
+def absolute_angles(theta: jax.Array) -> jax.Array:
+    """``phi_i = theta_1 + ... + theta_i``: (..., J) -> (..., J)."""
+    return jnp.cumsum(theta, axis=-1)
+
+
+def joint_positions(arm: Arm, theta: jax.Array) -> jax.Array:
+    """Base, joint and tip positions, (..., J) -> (..., J + 1, 2) in m.
+
+    Row 0 is the base (origin), row i the position of joint i+1, row J the tip T.
+    """
+    theta = jnp.asarray(theta)
+    lengths = jnp.asarray(arm.lengths, dtype=theta.dtype)
+    phi = absolute_angles(theta)
+    steps = jnp.stack([lengths * jnp.cos(phi), lengths * jnp.sin(phi)], axis=-1)
+    points = jnp.cumsum(steps, axis=-2)
+    base = jnp.zeros(points.shape[:-2] + (1, 2), points.dtype)
+    return jnp.concatenate([base, points], axis=-2)
+
+
+def forward_kinematics(arm: Arm, theta: jax.Array) -> jax.Array:
+    """Tip position ``T = sum_i l_i (cos phi_i, sin phi_i)``: (..., J) -> (..., 2) in m."""
+    theta = jnp.asarray(theta)
+    lengths = jnp.asarray(arm.lengths, dtype=theta.dtype)
+    phi = absolute_angles(theta)
+    return jnp.stack([jnp.sum(lengths * jnp.cos(phi), -1), jnp.sum(lengths * jnp.sin(phi), -1)], axis=-1)
+
+
+def jacobian(arm: Arm, theta: jax.Array) -> jax.Array:
+    """Tip Jacobian ``dT/dtheta``: (..., J) -> (..., 2, J) in m/rad.
+
+    Column i is the tip velocity for a unit rate of joint i: ``ez x (T - p_i)``.
+    """
+    points = joint_positions(arm, theta)
+    lever = points[..., -1:, :] - points[..., :-1, :]  # (..., J, 2): tip - joint i
+    return jnp.stack([-lever[..., 1], lever[..., 0]], axis=-2)

@@ -1,0 +1,93 @@
+"""TODO docstring (from control)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class PIGains:
+    """Per-joint PI position controller ``u = sat(kp e + ki z)``.
+
+    Attributes:
+      kp: (J,) proportional gain in V/rad.
+      ki: (J,) integral gain in V/(rad s).
+      u_max: (J,) command saturation in V.
+    """
+
+    kp: jax.Array
+    ki: jax.Array
+    u_max: jax.Array
+
+
+def minimum_jerk(start: jax.Array, goal: jax.Array, t0, duration, t) -> jax.Array:
+    """Quintic minimum-jerk set point, holding ``start`` before ``t0`` and ``goal`` after.
+
+    ``v(t) = start + (goal - start) s^3 (10 - 15 s + 6 s^2)``, ``s = clip((t - t0)/duration, 0, 1)``.
+
+    Args:
+      start, goal: (..., J) joint angles in rad.
+      t0, duration: (...) move start and duration in s (duration > 0).
+      t: (...) time in s.
+    Returns:
+      (..., J) set points in rad.
+    """
+    s = jnp.clip((t - t0) / duration, 0.0, 1.0)[..., None]
+    blend = s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
+    return start + (goal - start) * blend
+
+
+def quintic_move(start, rate, accel, goal, t0, duration, t, derivatives: bool = False):
+    """Quintic set point from ``(start, rate, accel)`` at ``t0`` to ``goal`` at rest at
+    ``t0 + duration``: continuous in position, velocity and acceleration at both ends.
+
+    With ``rate = accel = 0`` it is ``minimum_jerk``. A re-planned move starts from the set
+    point's current state, so the command the arm and the FDI model receive has no step or
+    kink (a kink is an acceleration impulse that a mismatched model reproduces wrongly).
+
+    Args:
+      start, goal: (..., J) rad; rate: (..., J) rad/s; accel: (..., J) rad/s^2 at ``t0``.
+      t0, duration: (...) s (duration > 0); t: (...) s.
+      derivatives: also return the set point's velocity and acceleration.
+    Returns:
+      (..., J) set points in rad, or ``(v, v', v'')`` with ``derivatives``.
+    """
+    T = jnp.asarray(duration)[..., None]
+    s = jnp.clip((t - t0) / duration, 0.0, 1.0)[..., None]
+    d = goal - start
+    v = rate * T
+    a = 0.5 * accel * T * T
+    c3 = 10.0 * d - 6.0 * v - 3.0 * a
+    c4 = -15.0 * d + 8.0 * v + 3.0 * a
+    c5 = 6.0 * d - 3.0 * v - a
+    pos = start + s * (v + s * (a + s * (c3 + s * (c4 + s * c5))))
+    if not derivatives:
+        return pos
+    vel = (v + s * (2.0 * a + s * (3.0 * c3 + s * (4.0 * c4 + s * 5.0 * c5)))) / T
+    acc = (2.0 * a + s * (6.0 * c3 + s * (12.0 * c4 + s * 20.0 * c5))) / (T * T)
+    # past the end the move rests at the goal
+    done = s >= 1.0
+    return pos, jnp.where(done, 0.0, vel), jnp.where(done, 0.0, acc)
+
+
+def pi_control(gains: PIGains, error: jax.Array, integral: jax.Array, dt) -> tuple[jax.Array, jax.Array]:
+    """One PI sample with clamping anti-windup.
+
+    Args:
+      gains: PI gains and saturation.
+      error: (J,) ``e = v - y`` in rad.
+      integral: (J,) integrator state ``z`` in rad s.
+      dt: sample time in s.
+    Returns:
+      ``(u (J,) in V, z_next (J,))``. The integrator stops while the unsaturated command is
+      beyond the limit and the error would push it further out.
+    """
+    unsat = gains.kp * error + gains.ki * integral
+    u = jnp.clip(unsat, -gains.u_max, gains.u_max)
+    winding = ((unsat > gains.u_max) & (error > 0)) | ((unsat < -gains.u_max) & (error < 0))
+    z_next = integral + jnp.where(winding, 0.0, dt * error)
+    return u, z_next

@@ -1,0 +1,208 @@
+"""TODO docstring (from detection)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class DetectorSettings:
+    """Thresholds of the alarm logic.
+
+    Attributes:
+      threshold: (J,) alarm level ``h`` on ``s`` in V.
+      hold: () int, consecutive samples ``m`` above ``h`` needed for an alarm (>= 1).
+      smoothing: () in [0, 1); ``r_n = smoothing r_{n-1} + (1 - smoothing) |x_c1,n|`` (0: raw).
+      effort_gain: (J,) ``a`` in [0, 1), V of threshold per V of command (0: fixed threshold).
+      effort_pole: () ``lambda`` in [0, 1) of the command low-pass (per sample).
+      drive_level: () V; samples with ``|u| >= drive_level`` feed the estimate ``k_hat``.
+    """
+
+    threshold: jax.Array
+    hold: jax.Array
+    smoothing: jax.Array
+    effort_gain: jax.Array
+    effort_pole: jax.Array
+    drive_level: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class DetectorState:
+    """Streaming state of the alarm logic for one scenario (all (J,)).
+
+    ``residual`` is ``r``, ``effort`` the low-passed ``|u|``, ``stat`` ``s = r - a e``;
+    ``alarm_step`` is the sample index of each joint's first alarm, ``n_steps`` if none;
+    ``y_sum`` the sum of the measured angles over the current run of samples above ``h``.
+    """
+
+    residual: jax.Array
+    effort: jax.Array
+    stat: jax.Array
+    count: jax.Array
+    alarm_step: jax.Array
+    theta0_hat: jax.Array
+    y_sum: jax.Array
+
+
+def detector_init(n_joints: int, n_steps: int, dtype) -> DetectorState:
+    return DetectorState(
+        residual=jnp.zeros(n_joints, dtype),
+        effort=jnp.zeros(n_joints, dtype),
+        stat=jnp.zeros(n_joints, dtype),
+        count=jnp.zeros(n_joints, jnp.int32),
+        alarm_step=jnp.full(n_joints, n_steps, jnp.int32),
+        theta0_hat=jnp.full(n_joints, jnp.nan, dtype),
+        y_sum=jnp.zeros(n_joints, dtype),
+    )
+
+
+def detector_update(settings: DetectorSettings, state: DetectorState, x_c1, u, y, n, n_steps: int) -> DetectorState:
+    """One sample of the alarm logic on ``x_c1 (J,)`` with commands ``u (J,)`` and measured
+    angles ``y (J,)`` at sample ``n``."""
+    residual = settings.smoothing * state.residual + (1 - settings.smoothing) * jnp.abs(x_c1)
+    effort = settings.effort_pole * state.effort + (1 - settings.effort_pole) * jnp.abs(u)
+    stat = residual - settings.effort_gain * effort
+    over = stat > settings.threshold
+    count = jnp.where(over, state.count + 1, 0)
+    y_sum = jnp.where(over, state.y_sum + y, 0.0)
+    newly = (count >= settings.hold) & (state.alarm_step == n_steps)
+    return DetectorState(
+        residual=residual,
+        effort=effort,
+        stat=stat,
+        count=count,
+        alarm_step=jnp.where(newly, n, state.alarm_step),
+        # the m confirming samples all see the blocked joint: their mean divides the
+        # encoder noise by sqrt(m)
+        theta0_hat=jnp.where(newly, y_sum / jnp.maximum(count, 1), state.theta0_hat),
+        y_sum=y_sum,
+    )
+
+
+def excitation(settings: DetectorSettings, signature) -> jax.Array:
+    """Faulty joints whose fault a noise-free detector would see: signature peak (J,) in V
+    above ``h`` (see ``Metrics.excited``)."""
+    return signature > settings.threshold
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class FdiOutcome:
+    """What the FDI structure concluded in each scenario (leading batch axis ``B`` when
+    batched). Times in s (``inf``: never), angles in rad, ``nan`` where a value does not apply.
+
+    Attributes:
+      faulty: (B,) any joint with ``k > 0`` whose onset falls inside the horizon.
+      excited: (B, J) the fault of this faulty joint is visible to the FDI structure: its
+        signature (``signature_peak``) crosses ``h``, so a noise-free detector would see it.
+      undetectable: (B,) faulty, and on every faulty joint the signature stays below ``h``
+        by more than the noise part of ``x_c1`` ever reached (``signature_peak + noise_peak
+        < h``): no alarm on a faulty joint is possible (exact for ``smoothing = 0``). A joint
+        blocked at rest and never commanded to move is undetectable.
+      marginal: (B,) faulty, neither excited nor undetectable: the signature came within the
+        noise of ``h``; whether it is detected is a matter of chance.
+      alarm: (B, J) joint in alarm at the end (the isolated set).
+      alarm_time: (B, J) time of each joint's first alarm.
+      detected: (B,) faulty and an alarm at or after onset.
+      detection_time: (B,) first alarm at or after onset.
+      detection_delay: (B,) ``detection_time - onset`` (onset = first sample at or after ``t_f``).
+      isolation_correct: (B,) detected, every excited faulty joint in alarm and no healthy one.
+      isolation_delay: (B,) time from onset until the last alarmed (faulty) joint alarmed,
+        where isolation is correct.
+      false_alarm: (B,) an alarm before onset or on a healthy joint.
+      missed: (B,) an excited fault that raised no alarm.
+      theta0_true: (B, J) true blocking positions (nan on healthy joints).
+      theta0_hat: (B, J) measured angle at each joint's alarm, mean over the ``m`` confirming
+        samples (nan where no alarm).
+      k_hat: (B, J) least-squares ``-x_c1 / u`` over driven samples after onset.
+      peak_healthy_stat: (B, J) largest ``s`` while the joint was healthy (margin to ``h``).
+      signature_peak: (B, J) the fault's signature: the largest statistic of a noise-free
+        twin of the observer (same commands, true joint angles) on the faulty joint after
+        onset, V (-inf on healthy joints).
+      noise_peak: (B, J) the largest noise part ``|x_c1 - x_c1 of the twin|`` on the faulty
+        joint after onset, V (0 on healthy joints).
+    """
+
+    faulty: jax.Array
+    excited: jax.Array
+    undetectable: jax.Array
+    marginal: jax.Array
+    alarm: jax.Array
+    alarm_time: jax.Array
+    detected: jax.Array
+    detection_time: jax.Array
+    detection_delay: jax.Array
+    isolation_correct: jax.Array
+    isolation_delay: jax.Array
+    false_alarm: jax.Array
+    missed: jax.Array
+    theta0_true: jax.Array
+    theta0_hat: jax.Array
+    k_hat: jax.Array
+    peak_healthy_stat: jax.Array
+    signature_peak: jax.Array
+    noise_peak: jax.Array
+
+
+def summarize(
+    *,
+    fault,
+    onset_step,
+    settings: DetectorSettings,
+    det: DetectorState,
+    signature,
+    noise_peak,
+    theta_block,
+    khat_num,
+    khat_den,
+    peak_healthy,
+    dt,
+    n_steps: int,
+) -> FdiOutcome:
+    """Turns one scenario's streamed detector accumulators into its ``FdiOutcome`` (unbatched)."""
+    dtype = det.theta0_hat.dtype
+    onset_time = onset_step.astype(dtype) * dt
+    faulty_joint = (fault > 0) & (onset_step < n_steps)
+    faulty = jnp.any(faulty_joint)
+    alarm = det.alarm_step < n_steps
+    inf = jnp.asarray(jnp.inf, dtype)
+    alarm_time = jnp.where(alarm, det.alarm_step.astype(dtype) * dt, inf)
+    after = alarm & (det.alarm_step >= onset_step)
+    detection_time = jnp.min(jnp.where(after, alarm_time, inf))
+    detected = faulty & jnp.any(after)
+    excited = excitation(settings, signature) & faulty_joint
+    # |x_c1| - a e <= (twin statistic) + |noise part|: below h everywhere, no alarm is possible
+    undetectable = faulty & jnp.all(~faulty_joint | (signature + noise_peak < settings.threshold))
+    # every excited faulty joint in alarm, no healthy one; a faulty joint that was never
+    # excited may be isolated or not (nothing could reveal it)
+    isolation_correct = detected & jnp.all(alarm <= faulty_joint) & jnp.all(excited <= alarm)
+    # when isolation is correct the alarmed joints are all faulty and include every excited one
+    last_isolated = jnp.max(jnp.where(alarm & faulty_joint, alarm_time, -inf))
+    false_joint = alarm & ((~faulty_joint) | (det.alarm_step < onset_step))
+    nan = jnp.asarray(jnp.nan, dtype)
+    return FdiOutcome(
+        faulty=faulty,
+        excited=excited,
+        undetectable=undetectable,
+        marginal=faulty & ~jnp.any(excited) & ~undetectable,
+        alarm=alarm,
+        alarm_time=alarm_time,
+        detected=detected,
+        detection_time=detection_time,
+        detection_delay=jnp.where(detected, detection_time - onset_time, nan),
+        isolation_correct=isolation_correct,
+        isolation_delay=jnp.where(isolation_correct, last_isolated - onset_time, nan),
+        false_alarm=jnp.any(false_joint),
+        missed=jnp.any(excited) & ~detected,
+        theta0_true=jnp.where(faulty_joint, theta_block, nan),
+        theta0_hat=det.theta0_hat,
+        k_hat=jnp.where(khat_den > 0, khat_num / jnp.where(khat_den > 0, khat_den, 1), nan),
+        peak_healthy_stat=peak_healthy,
+        signature_peak=signature,
+        noise_peak=noise_peak,
+    )

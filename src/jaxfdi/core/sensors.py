@@ -1,0 +1,72 @@
+"""TODO docstring (from sensors)."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+# Chris Wellons' "lowbias32" integer hash constants (public domain).
+_M1 = np.uint32(0x21F0AAAD)
+
+
+_M2 = np.uint32(0x735A2D97)
+
+
+_GOLDEN = np.uint32(0x9E3779B9)
+
+
+ENCODER_CHANNELS = 0  # channels 0..J-1 are the encoders
+
+
+GRIPPER_CHANNELS = 8  # channels 8, 9 are the gripper x, y
+
+
+def mix32(x):
+    """Bijective avalanche hash of uint32 arrays (works on jax and numpy arrays alike)."""
+    x = x ^ (x >> 16)
+    x = x * _M1
+    x = x ^ (x >> 15)
+    x = x * _M2
+    x = x ^ (x >> 15)
+    return x
+
+
+def stream_key(seed) -> jnp.ndarray:
+    """Per-scenario stream key from an integer seed: () uint32."""
+    return mix32(jnp.asarray(seed).astype(jnp.uint32) ^ _GOLDEN)
+
+
+def _uniform(key, sample, channel, dtype):
+    """Uniform in (0, 1) with 24 random bits, from ``mix32(mix32(key + sample G) + channel M2)``."""
+    h = mix32(mix32(key + jnp.asarray(sample).astype(jnp.uint32) * _GOLDEN) + channel * _M2)
+    return ((h >> 8).astype(dtype) + 0.5) * dtype(2.0**-24)
+
+
+def _cos_sin_turn(u):
+    """``(cos, sin)`` of ``2 pi (u - 1/2)`` for ``u`` in [0, 1), by polynomials.
+
+    XLA's CPU ``cos``/``sin`` cost ~13 ns each (general range reduction); here the argument
+    is bounded, so Taylor series of the half angle (|x| <= pi/2, error < 6e-8) and the
+    double-angle formulas do it in a few fused multiply-adds.
+    """
+    x = (u - 0.5) * np.pi  # half of the angle in [-pi, pi)
+    x2 = x * x
+    s = x * (1 + x2 * (-1 / 6 + x2 * (1 / 120 + x2 * (-1 / 5040 + x2 * (1 / 362880 + x2 * (-1 / 39916800))))))
+    c = 1 + x2 * (-1 / 2 + x2 * (1 / 24 + x2 * (-1 / 720 + x2 * (1 / 40320 + x2 * (-1 / 3628800 + x2 / 479001600)))))
+    return c * c - s * s, 2 * s * c
+
+
+def normals(key, sample, first_channel: int, count: int, dtype=jnp.float32):
+    """``count`` standard normals for one scenario at one sample: (count,).
+
+    Channel ``c = first_channel + i`` draws two uniforms (counters ``2c``, ``2c + 1``) and
+    takes the cosine branch of Box-Muller, ``sqrt(-2 ln u1) cos(2 pi (u2 - 1/2))``. The sine
+    branch is dropped on purpose: one normal per lane keeps every operation on plain
+    (count,) vectors, with no interleaving, so the whole draw fuses into the step.
+    """
+    dtype = jnp.dtype(dtype).type
+    ch = (jnp.arange(count, dtype=jnp.uint32) + np.uint32(first_channel)) * np.uint32(2)
+    u1 = _uniform(key, sample, ch, dtype)
+    u2 = _uniform(key, sample, ch + np.uint32(1), dtype)
+    c, _ = _cos_sin_turn(u2)
+    return jnp.sqrt(-2.0 * jnp.log(u1)) * c

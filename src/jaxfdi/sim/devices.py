@@ -1,0 +1,97 @@
+"""TODO docstring (from parallel)."""
+
+from __future__ import annotations
+
+import os
+import warnings
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+SCENARIO_AXIS = "scenario"
+
+
+# Single-threaded CPU kernels make the small per-sample kernels of the scan ~1.5x faster
+# (benchmarks/bench_simulate.py: cores are used through one device each instead); the classic
+# fusion emitters compile the simulator ~30 % faster at equal speed (measured side by side).
+CPU_FLAGS = {"xla_cpu_multi_thread_eigen": "false", "xla_cpu_use_fusion_emitters": "false"}
+
+
+def backends_started() -> bool:
+    """True once JAX has started a backend (from then on XLA flags and device counts are fixed)."""
+    try:
+        from jax._src import xla_bridge  # noqa: PLC0415 (JAX has no public query; guarded)
+
+        return bool(xla_bridge.backends_are_initialized())
+    except (ImportError, AttributeError):  # private API moved: assume started, stay safe
+        return True
+
+
+def configure_cpu(n_devices: int | None = None) -> bool:
+    """Splits the host CPU into ``n_devices`` JAX devices (default: one per core) with
+    single-threaded kernels (``CPU_FLAGS`` appended to ``XLA_FLAGS``, unless
+    ``JAXFDI_KEEP_XLA_FLAGS`` is set). Call before any JAX computation.
+
+    Returns True when the configuration was applied, False when JAX had already started
+    (a warning says so and nothing changes). Does nothing to GPU or TPU backends.
+    """
+    if backends_started():
+        warnings.warn("jaxfdi.configure_cpu() called after JAX started; CPU layout left unchanged", stacklevel=2)
+        return False
+    n = n_devices if n_devices is not None else (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+    if int(n) < 1:
+        raise ValueError(f"n_devices must be >= 1, got {n_devices}")
+    flags = os.environ.get("XLA_FLAGS", "")
+    if not os.environ.get("JAXFDI_KEEP_XLA_FLAGS"):
+        flags += "".join(f" --{k}={v}" for k, v in CPU_FLAGS.items() if k not in flags)
+        os.environ["XLA_FLAGS"] = flags.strip()
+    if "xla_force_host_platform_device_count" not in flags:
+        jax.config.update("jax_num_cpu_devices", int(n))
+    return True
+
+
+def scenario_mesh(devices=None) -> Mesh:
+    """A 1-D mesh over ``devices`` (default: all local devices) along the scenario axis."""
+    devices = jax.local_devices() if devices is None else devices
+    return Mesh(np.asarray(devices), (SCENARIO_AXIS,))
+
+
+def shard_scenarios(tree, mesh: Mesh):
+    """Places a pytree with a leading scenario axis (divisible by the mesh size) on the mesh."""
+    return jax.device_put(tree, NamedSharding(mesh, PartitionSpec(SCENARIO_AXIS)))
+
+
+def process_share(n_items: int, process_id: int, num_processes: int) -> list[int]:
+    """The items (e.g. sweep chunks) of one process: item ``i`` goes to ``i % num_processes``."""
+    if isinstance(num_processes, bool) or int(num_processes) < 1:
+        raise ValueError(f"num_processes must be >= 1, got {num_processes}")
+    if not 0 <= int(process_id) < int(num_processes):
+        raise ValueError(f"process_id must be in [0, {int(num_processes) - 1}], got {process_id}")
+    return list(range(int(process_id), int(n_items), int(num_processes)))
+
+
+def init_distributed(coordinator: str | None = None, num_processes: int | None = None, process_id: int | None = None, auto: bool = False) -> tuple[int, int]:
+    """Starts ``jax.distributed`` (several hosts, one process each) and returns
+    ``(process_id, num_processes)``.
+
+    With ``coordinator`` (``host:port`` of process 0), ``num_processes`` and ``process_id``
+    given, they are passed on; with ``auto`` the cluster is detected from the environment
+    (SLURM, Open MPI, ``JAX_COORDINATOR_ADDRESS``/``JAX_NUM_PROCESSES``/``JAX_PROCESS_ID``;
+    see ``jax.distributed.initialize``). Without either, nothing starts and ``(0, 1)`` is
+    returned (or the given id/count: independent processes that share out work by index
+    need no coordinator). Call before any JAX computation, after :func:`configure_cpu`.
+    """
+    if coordinator is None and not auto:
+        n = 1 if num_processes is None else int(num_processes)
+        i = 0 if process_id is None else int(process_id)
+        process_share(0, i, n)  # validates
+        return i, n
+    if coordinator is not None and (num_processes is None or process_id is None):
+        raise ValueError("a coordinator address needs num_processes and process_id too")
+    kwargs = {}
+    if coordinator is not None:
+        process_share(0, process_id, num_processes)
+        kwargs = dict(coordinator_address=coordinator, num_processes=int(num_processes), process_id=int(process_id))
+    jax.distributed.initialize(**kwargs)
+    return jax.process_index(), jax.process_count()

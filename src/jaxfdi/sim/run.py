@@ -1,0 +1,232 @@
+"""TODO docstring (from cli_demo, simulate)."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxfdi._validation import as_float_array, check_positive, check_positive_int, check_range, check_within_limits
+from jaxfdi.batching import Progress, map_chunks, n_rows, pad_batch
+from jaxfdi.core.arm import Arm, forward_kinematics
+from jaxfdi.core.faults import Lock
+from jaxfdi.kinematics.reach import nearest_reachable
+from jaxfdi.sim.devices import SCENARIO_AXIS, scenario_mesh, shard_scenarios
+from jaxfdi.sim.loop import rollout
+from jaxfdi.sim.supervisor import Supervisor
+from jaxfdi.sim.types import Metrics, Scenario, SimParams, Trajectory, default_params
+
+
+@jax.jit
+def _optimal_error(arm, fault, theta0_true, final_theta, theta_goal):
+    blocked = (fault >= 1) & jnp.isfinite(theta0_true)
+    lock = Lock(blocked, jnp.where(blocked, theta0_true, jnp.asarray(arm.lower, final_theta.dtype)))
+    target = forward_kinematics(arm, theta_goal)
+    return nearest_reachable(arm, lock, target, final_theta).distance
+
+
+def with_optimal_error(metrics: Metrics, scenarios: Scenario, arm: Arm | None = None, unreachable_tol: float = 1e-4) -> Metrics:
+    """Fills ``optimal_tip_error`` (exact nearest distance to the target with the truly
+    blocked joints, ``k = 1``, at their true blocking positions), ``excess_error``,
+    ``truly_unreachable`` (optimal error above ``unreachable_tol`` m) and ``alarm_correct``.
+
+    ``simulate`` does this itself when the supervisor is on; call it for plain runs.
+    """
+    arm = Arm() if arm is None else arm
+    dtype = jnp.asarray(metrics.final_theta).dtype
+    opt = _optimal_error(
+        cast_floats(arm, dtype), *(cast_floats(x, dtype) for x in (scenarios.fault, metrics.theta0_true, metrics.final_theta, scenarios.theta_goal))
+    )
+    truly = opt > unreachable_tol
+    return dataclasses.replace(
+        metrics,
+        optimal_tip_error=opt,
+        excess_error=metrics.final_tip_error - opt,
+        truly_unreachable=truly,
+        alarm_correct=metrics.alarm_unreachable == truly,
+    )
+
+
+@functools.cache
+def compiled_runner(devices: tuple, n_steps: int, record: bool, supervised: bool):
+    """The jitted batch run for a device set; the scenario axis is split with ``shard_map``
+    so each device steps its own scenarios with no communication inside the loop."""
+    mesh = scenario_mesh(list(devices))
+    spec = jax.sharding.PartitionSpec(SCENARIO_AXIS)
+    rep = jax.sharding.PartitionSpec()
+
+    def local(arm, params, scenarios, supervisor):
+        return rollout(arm, params, scenarios, n_steps, record, supervisor if supervised else None)
+
+    # check_vma=False: the carry starts from replicated zeros and becomes per-device data
+    return jax.jit(jax.shard_map(local, mesh=mesh, in_specs=(rep, rep, spec, rep), out_specs=spec, check_vma=False))
+
+
+def _simulate_batch(arm, params, scenarios, n_steps: int, record: bool, supervisor: Supervisor | None = None, devices=None):
+    """Runs a (B, ...) batch whose size is a multiple of the number of ``devices``."""
+    devices = tuple(jax.local_devices() if devices is None else devices)
+    fn = compiled_runner(devices, n_steps, record, supervisor is not None)
+    return fn(arm, params, scenarios, Supervisor() if supervisor is None else supervisor)
+
+
+def validate_inputs(arm: Arm, params: SimParams, scenarios: Scenario, n_steps) -> tuple[int, tuple]:
+    """Checks concrete inputs before tracing; returns ``(n_steps, batch_shape)``."""
+    n_steps = check_positive_int("n_steps (horizon)", n_steps)
+    check_positive("params.dt (sample time)", np.asarray(params.dt))
+    n_joints = arm.n_joints
+    start = as_float_array("scenario.theta_start", scenarios.theta_start)
+    if start.ndim not in (1, 2) or start.shape[-1] != n_joints:
+        raise ValueError(f"scenario.theta_start must have shape (J,) or (B, J) with J = {n_joints}, got {start.shape}")
+    batch = start.shape[:-1]
+    order = np.shape(scenarios.plant.b)[-1]
+    expected = {
+        "theta_goal": batch + (n_joints,),
+        "move_start": batch,
+        "move_duration": batch,
+        "fault": batch + (n_joints,),
+        "encoder_noise": batch,
+        "gripper_noise": batch,
+        "seed": batch,
+        "plant.a": batch + (n_joints, order, order),
+        "plant.b": batch + (n_joints, order),
+    }
+    for name, shape in expected.items():
+        value = scenarios.plant.a if name == "plant.a" else scenarios.plant.b if name == "plant.b" else getattr(scenarios, name)
+        if np.shape(value) != shape:
+            raise ValueError(f"scenario.{name} has shape {np.shape(value)}; expected {shape} to match theta_start {start.shape}")
+    onset = np.asarray(scenarios.onset, np.float64)
+    if onset.shape != batch:
+        raise ValueError(f"scenario.onset has shape {onset.shape}; expected {batch} to match theta_start {start.shape}")
+    if np.any(np.isnan(onset)) or np.any(onset < 0):
+        raise ValueError("scenario.onset must be >= 0 s (inf for a fault that never starts), not NaN")
+    check_within_limits("scenario.theta_start", start, arm.lower, arm.upper)
+    check_within_limits("scenario.theta_goal", scenarios.theta_goal, arm.lower, arm.upper)
+    check_range("scenario.fault", as_float_array("scenario.fault", scenarios.fault), 0.0, 1.0)
+    check_range("scenario.move_start", as_float_array("scenario.move_start", scenarios.move_start), 0.0, None)
+    check_range("scenario.move_duration", as_float_array("scenario.move_duration", scenarios.move_duration), 0.0, None, lo_open=True)
+    check_range("scenario.encoder_noise", as_float_array("scenario.encoder_noise", scenarios.encoder_noise), 0.0, None)
+    check_range("scenario.gripper_noise", as_float_array("scenario.gripper_noise", scenarios.gripper_noise), 0.0, None)
+    as_float_array("scenario.plant.a", scenarios.plant.a)
+    as_float_array("scenario.plant.b", scenarios.plant.b)
+    for name in ("kp", "ki", "u_max"):
+        if np.shape(getattr(params.controller, name)) != (n_joints,):
+            raise ValueError(f"params.controller.{name} must have shape ({n_joints},)")
+    for name in ("k_r", "k_i"):
+        if np.shape(getattr(params.observer, name)) != (n_joints,):
+            raise ValueError(f"params.observer.{name} must have shape ({n_joints},)")
+    if np.shape(params.observer.model.b) != (n_joints, order):
+        raise ValueError(f"params.observer.model must have order {order} like the plant, shape ({n_joints}, {order})")
+    return n_steps, batch
+
+
+def cast_floats(tree, dtype):
+    """Floating leaves to ``dtype``; integer and boolean leaves keep their kind."""
+
+    def cast(x):
+        x = jnp.asarray(x)
+        return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
+
+    return jax.tree_util.tree_map(cast, tree)
+
+
+def run_batch(arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, record: bool, dtype, devices=None, supervisor: Supervisor | None = None):
+    """Runs a validated (B, ...) batch, sharded over ``devices`` (default: all local ones).
+
+    The batch is padded to a multiple of the device count and the padding dropped again,
+    so results do not depend on how many devices there are (events, times and angles bitwise;
+    float32 running sums such as ``k_hat`` to the last bits, as XLA vectorises other row counts
+    differently).
+    """
+    devices = jax.local_devices() if devices is None else devices
+    scen = dataclasses.replace(scenarios, seed=np.asarray(scenarios.seed).astype(np.uint32))
+    scen, size = pad_batch(scen, len(devices))
+    scen = shard_scenarios(cast_floats(scen, dtype), scenario_mesh(devices))
+    sup = None if supervisor is None else cast_floats(supervisor, dtype)
+    metrics, signals = _simulate_batch(cast_floats(arm, dtype), cast_floats(params, dtype), scen, n_steps, record, sup, tuple(devices))
+    trim = lambda x: x[:size]  # noqa: E731
+    return jax.tree_util.tree_map(trim, metrics), (jax.tree_util.tree_map(trim, signals) if record else None)
+
+
+def simulate(
+    scenarios: Scenario,
+    *,
+    arm: Arm | None = None,
+    params: SimParams | None = None,
+    n_steps: int = 3000,
+    record: bool = False,
+    dtype=jnp.float32,
+    supervisor: Supervisor | bool | None = None,
+):
+    """Simulates a batch of scenarios (jit-compiled, vmapped over the leading axis).
+
+    Args:
+      scenarios: a ``Scenario`` with fields of shape (B, ...) (or unbatched, (...)).
+      arm: the arm (default ``Arm()``); used for limits, tip and gripper.
+      params: shared parameters (default ``default_params()``).
+      n_steps: horizon in samples (static: a new value compiles once).
+      record: also return the ``Trajectory``.
+      dtype: ``jnp.float32`` (default) or ``jnp.float64`` (needs ``jax_enable_x64``).
+      supervisor: the fault-tolerant supervisor (steps 1-4): a ``Supervisor``, ``True`` for
+        the default one, or ``None``/``False`` (default) for plain FDI without re-planning.
+    Returns:
+      ``Metrics`` with leading axis B, or ``(Metrics, Trajectory)`` when ``record``.
+    """
+    arm = Arm() if arm is None else arm
+    params = default_params() if params is None else params
+    n_steps, batch = validate_inputs(arm, params, scenarios, n_steps)
+    dtype = jnp.dtype(dtype)
+    if dtype == jnp.float64 and not jax.config.jax_enable_x64:
+        raise ValueError("dtype float64 needs jax.config.update('jax_enable_x64', True) before any JAX work")
+    if dtype not in (jnp.float32, jnp.float64):
+        raise ValueError(f"dtype must be float32 or float64, got {dtype}")
+    scen = scenarios
+    if not batch:
+        scen = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], scenarios)
+    if supervisor is True:
+        supervisor = Supervisor()
+    elif supervisor is False:
+        supervisor = None
+    if supervisor is not None:
+        check_positive("supervisor.speed", np.asarray(supervisor.speed))
+        check_positive("supervisor.min_duration", np.asarray(supervisor.min_duration))
+        check_positive_int("supervisor.period", supervisor.period)
+    metrics, signals = run_batch(arm, params, scen, n_steps, record, dtype, supervisor=supervisor)
+    if supervisor is not None:
+        metrics = with_optimal_error(metrics, scen, arm)
+    if not batch:
+        metrics = jax.tree_util.tree_map(lambda x: x[0], metrics)
+    if not record:
+        return metrics
+    t = jnp.arange(n_steps, dtype=dtype) * jnp.asarray(params.dt, dtype)
+    traj = Trajectory(t=t, **signals)
+    if not batch:
+        traj = dataclasses.replace(jax.tree_util.tree_map(lambda x: x[0], traj), t=t)
+    return metrics, traj
+
+
+def run_chunked(scen, n_chunks: int, *, progress: Progress | None = None, **simulate_kwargs):
+    """``simulate`` in ``n_chunks`` equal chunks (the last one padded, so one compilation
+    serves all). Returns ``(metrics as numpy, seconds of the first chunk, throughput of the
+    others in scenario-steps/s or nan)``; ``progress(done, total, info)`` after each chunk."""
+    total = n_rows(scen)
+    size = -(-total // max(1, min(n_chunks, total)))
+    steps = simulate_kwargs.get("n_steps", 3000)
+    took = []
+
+    def run(chunk):
+        start = time.perf_counter()
+        out = jax.block_until_ready(simulate(chunk, **simulate_kwargs))
+        took.append(time.perf_counter() - start)
+        return out
+
+    def report(done, total_, info):
+        if progress is not None:
+            progress(done, total_, dict(scen_steps_per_s=f"{size * steps / took[-1]:.3g}"))
+
+    metrics = map_chunks(run, scen, size, progress=report)
+    later = sum(took[1:])
+    return metrics, took[0], ((len(took) - 1) * size * steps / later if later > 0 else float("nan"))

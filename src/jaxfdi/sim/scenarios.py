@@ -1,0 +1,194 @@
+"""TODO docstring (from scenarios)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from jaxfdi._validation import as_float_array, check_positive, check_positive_int, check_range, check_within_limits
+from jaxfdi.core.arm import Arm
+from jaxfdi.core.faults import Lock, all_fault_matrices
+from jaxfdi.core.plant import DEFAULT_DT, DEFAULT_GAIN, DEFAULT_TAU, JointModel, servo_zoh
+from jaxfdi.kinematics.reach import nearest_reachable
+from jaxfdi.sim.types import Scenario
+
+
+def joints_for_tip(tip, *, arm: Arm | None = None, current=None) -> np.ndarray:
+    """Fault-free inverse kinematics: joint angles (..., J) that put the tip at ``tip (..., 2)`` m,
+    the solution nearest ``current`` (default: the middle of the limits). Exact.
+
+    Raises ``ValueError`` for NaN/inf tips, tips beyond the arm's total reach, and tips
+    outside the fault-free workspace (the joint limits).
+    """
+
+    arm = Arm() if arm is None else arm
+    tip = as_float_array("target tip", tip)
+    if tip.ndim < 1 or tip.shape[-1] != 2:
+        raise ValueError(f"target tip must have shape (..., 2) (x, y in m), got {tip.shape}")
+    dist = np.linalg.norm(tip, axis=-1)
+    if np.any(dist > arm.reach + 1e-12):
+        raise ValueError(f"target tip at {float(dist.max()):.4g} m from the base is outside any conceivable reach (total link length {arm.reach:.4g} m)")
+    n = arm.n_joints
+    lock = Lock(np.zeros(tip.shape[:-1] + (n,), bool), np.zeros(tip.shape[:-1] + (n,)))
+    res = nearest_reachable(arm, lock, tip, current)
+    if not np.all(np.asarray(res.reachable)):
+        bad = np.argwhere(~np.asarray(res.reachable).reshape(-1))[0, 0]
+        raise ValueError(f"target tip {tip.reshape(-1, 2)[bad].tolist()} is outside the fault-free workspace of the arm (joint limits)")
+    return np.clip(np.asarray(res.theta, np.float64), arm.lower, arm.upper)
+
+
+def make_scenarios(
+    theta_start=None,
+    theta_goal=None,
+    *,
+    start_tip=None,
+    goal_tip=None,
+    arm: Arm | None = None,
+    move_start=0.1,
+    move_duration=1.5,
+    fault=(0.0, 0.0, 0.0),
+    onset=np.inf,
+    tau=DEFAULT_TAU,
+    gain=DEFAULT_GAIN,
+    plant: JointModel | None = None,
+    encoder_noise=0.0,
+    gripper_noise=0.0,
+    seed=0,
+    dt: float = DEFAULT_DT,
+) -> Scenario:
+    """A scenario batch from hand-set fields, broadcast against each other.
+
+    Args:
+      theta_start, theta_goal: (..., J) joint angles in rad; or
+      start_tip, goal_tip: (..., 2) tip positions in m instead, turned into joint angles by
+        exact fault-free IK on ``arm`` (the goal's solution nearest the start).
+      move_start, move_duration: (...) minimum-jerk move timing in s.
+      fault: (..., J) fault matrix diagonal ``k`` in [0, 1]; onset: (...) ``t_f`` in s.
+      tau, gain: (..., J) real DC-servo parameters (s, rad/s/V), discretised at ``dt``;
+        or ``plant``: an already discretised ``JointModel`` with leading axes (..., J).
+      encoder_noise (rad), gripper_noise (m): (...) sensor noise standard deviations.
+      seed: (...) integer noise seeds.
+    Returns:
+      ``Scenario`` with leading axes the broadcast batch shape (numpy float64 arrays).
+    """
+    for name, joints, tip in (("start", theta_start, start_tip), ("goal", theta_goal, goal_tip)):
+        if (joints is None) == (tip is None):
+            raise ValueError(f"give exactly one of theta_{name} (joint angles) and {name}tip_point (tip position)")
+    if start_tip is not None:
+        theta_start = joints_for_tip(start_tip, arm=arm)
+    if goal_tip is not None:
+        theta_goal = joints_for_tip(goal_tip, arm=arm, current=np.broadcast_to(theta_start, np.shape(goal_tip)[:-1] + np.shape(theta_start)[-1:]))
+    start = as_float_array("theta_start", theta_start)
+    goal = as_float_array("theta_goal", theta_goal)
+    if arm is not None:
+        check_within_limits("theta_start", start, arm.lower, arm.upper)
+        check_within_limits("theta_goal", goal, arm.lower, arm.upper)
+    fault = as_float_array("fault", fault)
+    n_joints = start.shape[-1]
+    per_joint = [start, goal, fault]
+    scalars = [
+        as_float_array(n, v)
+        for n, v in (("move_start", move_start), ("move_duration", move_duration), ("encoder_noise", encoder_noise), ("gripper_noise", gripper_noise))
+    ]
+    onset = np.asarray(onset, np.float64)
+    seed = np.asarray(seed)
+    if plant is None:
+        plant = servo_zoh(np.broadcast_to(tau, np.broadcast_shapes(np.shape(tau), (n_joints,))), gain, dt)
+    try:
+        batch = np.broadcast_shapes(*(a.shape[:-1] for a in per_joint), *(s.shape for s in scalars), onset.shape, seed.shape, np.shape(plant.b)[:-2])
+    except ValueError as exc:
+        raise ValueError(f"scenario fields have shapes that do not broadcast to one batch: {exc}") from exc
+    for name, arr in zip(("theta_start", "theta_goal", "fault"), per_joint):
+        if arr.shape[-1] != n_joints:
+            raise ValueError(f"{name} must have {n_joints} joints in its last axis, got shape {arr.shape}")
+    j = (n_joints,)
+    order = np.shape(plant.b)[-1]
+    return Scenario(
+        theta_start=np.broadcast_to(start, batch + j).copy(),
+        theta_goal=np.broadcast_to(goal, batch + j).copy(),
+        move_start=np.broadcast_to(scalars[0], batch).copy(),
+        move_duration=np.broadcast_to(scalars[1], batch).copy(),
+        fault=np.broadcast_to(fault, batch + j).copy(),
+        onset=np.broadcast_to(onset, batch).copy(),
+        plant=JointModel(
+            a=np.broadcast_to(plant.a, batch + j + (order, order)).copy(),
+            b=np.broadcast_to(plant.b, batch + j + (order,)).copy(),
+        ),
+        encoder_noise=np.broadcast_to(scalars[2], batch).copy(),
+        gripper_noise=np.broadcast_to(scalars[3], batch).copy(),
+        seed=np.broadcast_to(seed, batch).astype(np.uint32),
+    )
+
+
+def sample_scenarios(
+    n: int,
+    *,
+    seed: int = 0,
+    arm: Arm | None = None,
+    dt: float = DEFAULT_DT,
+    faults=None,
+    mismatch: float = 0.05,
+    encoder_noise: float = 2e-4,
+    gripper_noise: float = 1e-3,
+    min_move: float = 0.2,
+    move_start: float = 0.1,
+    duration_range=(1.0, 2.0),
+    onset_range=(0.1, 0.8),
+    tau=DEFAULT_TAU,
+    gain=DEFAULT_GAIN,
+) -> Scenario:
+    """A random batch of ``n`` scenarios that cycles through the fault matrices.
+
+    Scenario ``i`` gets fault row ``i % len(faults)`` (default: all ``2**J`` binary fault
+    matrices, so every matrix is covered evenly). Start and goal are uniform inside the
+    joint limits with every joint moving at least ``min_move`` rad (where the range allows);
+    the move lasts ``U(duration_range)`` s from ``move_start``; the onset falls during the
+    motion, at a fraction ``U(onset_range)`` of it; the real servo parameters differ from
+    the nominal by ``U(-mismatch, mismatch)`` relative; sensor noise as given.
+    """
+    n = check_positive_int("n (number of scenarios)", n)
+    arm = Arm() if arm is None else arm
+    check_range("mismatch", mismatch, 0.0, 0.9)
+    check_range("encoder_noise", encoder_noise, 0.0, None)
+    check_range("gripper_noise", gripper_noise, 0.0, None)
+    check_range("min_move", min_move, 0.0, None)
+    lo_d, hi_d = (check_positive("duration_range", d) for d in duration_range)
+    if lo_d > hi_d:
+        raise ValueError(f"duration_range must be (low, high) with low <= high, got {duration_range}")
+    lo_o, hi_o = onset_range
+    check_range("onset_range", np.asarray([lo_o, hi_o]), 0.0, 1.0)
+    if lo_o > hi_o:
+        raise ValueError(f"onset_range must be (low, high) with low <= high, got {onset_range}")
+    n_joints = arm.n_joints
+    faults = all_fault_matrices(n_joints) if faults is None else as_float_array("faults", faults)
+    if faults.ndim != 2 or faults.shape[1] != n_joints:
+        raise ValueError(f"faults must have shape (F, {n_joints}), got {faults.shape}")
+    check_range("faults", faults, 0.0, 1.0)
+
+    rng = np.random.default_rng(seed)
+    lower, upper = np.asarray(arm.lower), np.asarray(arm.upper)
+    span = upper - lower
+    need = np.minimum(min_move, 0.45 * span)  # always satisfiable
+    start = lower + span * rng.random((n, n_joints))
+    goal = lower + span * rng.random((n, n_joints))
+    for _ in range(200):  # rejection until every joint moves enough
+        short = np.abs(goal - start) < need
+        if not short.any():
+            break
+        goal = np.where(short, lower + span * rng.random((n, n_joints)), goal)
+    duration = rng.uniform(lo_d, hi_d, n)
+    onset = move_start + duration * rng.uniform(lo_o, hi_o, n)
+    rel = lambda: 1.0 + rng.uniform(-mismatch, mismatch, (n, n_joints))  # noqa: E731
+    return make_scenarios(
+        start,
+        goal,
+        move_start=move_start,
+        move_duration=duration,
+        fault=faults[np.arange(n) % len(faults)],
+        onset=onset,
+        tau=np.asarray(tau) * rel(),
+        gain=np.asarray(gain) * rel(),
+        encoder_noise=encoder_noise,
+        gripper_noise=gripper_noise,
+        seed=rng.integers(0, 2**32, n, dtype=np.uint64).astype(np.uint32),
+        dt=dt,
+    )

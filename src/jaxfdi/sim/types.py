@@ -1,0 +1,210 @@
+"""TODO docstring (from detection, simulate)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import numpy as np
+
+from jaxfdi._validation import as_float_array, check_positive, check_positive_int, check_range
+from jaxfdi.core.control import PIGains
+from jaxfdi.core.detection import DetectorSettings, FdiOutcome
+from jaxfdi.core.observer import ObserverGains
+from jaxfdi.core.plant import DEFAULT_DT, DEFAULT_GAIN, DEFAULT_TAU, JointModel, servo_zoh
+from jaxfdi.sim.supervisor import SupervisorOutcome
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class SimParams:
+    """Everything shared by the scenarios of a batch: sample time, controller, observer, detector.
+
+    Attributes:
+      dt: () sample time ``Ts`` in s (the plant and model matrices are discretised with it).
+      controller: the real PI controller of eq. 2.
+      observer: the FDI structure of fig. 2 (gains ``K_R``, ``K_I`` and the nominal model).
+      detector: alarm thresholds.
+    """
+
+    dt: jax.Array
+    controller: PIGains
+    observer: ObserverGains
+    detector: DetectorSettings
+
+
+def default_params(
+    dt: float = DEFAULT_DT,
+    *,
+    tau=DEFAULT_TAU,
+    gain=DEFAULT_GAIN,
+    kp=(30.0, 30.0, 30.0),
+    ki=(150.0, 150.0, 150.0),
+    u_max=(12.0, 12.0, 12.0),
+    k_r=(237.4, 199.4, 161.0),
+    k_i=(1366.4, 1159.8, 945.3),
+    threshold=(0.1299, 0.1065, 0.0863),
+    hold: int = 5,
+    smoothing: float = 0.0,
+    effort_gain=(0.15, 0.15, 0.15),
+    effort_pole: float = 0.98,
+    drive_level: float = 1.0,
+) -> SimParams:
+    """The default parameters; every argument can be overridden.
+
+    The nominal DC servos (``tau``, ``gain``), the PI controller of eq. 2, and an FDI
+    structure that obeys the paper's rules (section 2): its loop is asymptotically stable and
+    faster than the plant's PI loop on every joint (spectral radius 0.99414 / 0.99407 /
+    0.99401 against 0.99421 / 0.99430 / 0.99443). ``K_R``, ``K_I`` are gradient-tuned
+    (``jaxfdi.tuning``); the adaptive-threshold gain ``a = 0.15`` covers the 5 % plant
+    mismatch (``x_c1 ~ (dK/K - dtau/tau) u``, at most 0.1 ``|u|``) with a margin for the
+    observer's transients; ``h`` is calibrated for 2.5e-4 false alarms per noisy fault-free
+    run, re-plan speeds included (``experiments/default_params.py`` reproduces it)."""
+    dt = check_positive("dt (sample time)", dt)
+    n = len(np.atleast_1d(tau))
+
+    def vec(name, value, lo=None, lo_open=False):
+        arr = as_float_array(name, np.broadcast_to(value, (n,)) if np.ndim(value) == 0 else value, (n,))
+        check_range(name, arr, lo, None, lo_open=lo_open)
+        return arr
+
+    hold = check_positive_int("hold (consecutive samples)", hold)
+    effort_gain = vec("effort_gain", effort_gain, 0.0)
+    check_range("effort_gain", effort_gain, 0.0, 1.0, hi_open=True)
+    effort_pole = float(as_float_array("effort_pole", effort_pole, ()))
+    check_range("effort_pole", effort_pole, 0.0, 1.0, hi_open=True)
+    smoothing = float(as_float_array("smoothing", smoothing, ()))
+    check_range("smoothing", smoothing, 0.0, 1.0, hi_open=True)
+    return SimParams(
+        dt=np.float64(dt),
+        controller=PIGains(kp=vec("kp", kp, 0.0, True), ki=vec("ki", ki, 0.0), u_max=vec("u_max", u_max, 0.0, True)),
+        observer=ObserverGains(k_r=vec("k_r", k_r, 0.0, True), k_i=vec("k_i", k_i, 0.0), model=servo_zoh(vec("tau", tau), vec("gain", gain), dt)),
+        detector=DetectorSettings(
+            threshold=vec("threshold", threshold, 0.0, True),
+            hold=np.int32(hold),
+            smoothing=np.float64(smoothing),
+            effort_gain=effort_gain,
+            effort_pole=np.float64(effort_pole),
+            drive_level=np.float64(check_positive("drive_level", drive_level)),
+        ),
+    )
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """One arm + observer pair (or a batch: every field with a leading axis ``B``).
+
+    Attributes:
+      theta_start: (J,) start configuration in rad (plant and model start at rest there).
+      theta_goal: (J,) goal configuration in rad.
+      move_start: () start of the minimum-jerk move in s.
+      move_duration: () its duration in s (> 0).
+      fault: (J,) diagonal ``k`` of the fault matrix ``K_D``, each in [0, 1].
+      onset: () fault onset ``t_f`` in s (``inf``: never).
+      plant: the real joints (discretised at ``SimParams.dt``); differs from the model by
+        the plant mismatch.
+      encoder_noise: () standard deviation of the joint encoders in rad (0: off).
+      gripper_noise: () standard deviation of the gripper position sensor in m (0: off).
+      seed: () uint32 seed of the sensor noise.
+    """
+
+    theta_start: jax.Array
+    theta_goal: jax.Array
+    move_start: jax.Array
+    move_duration: jax.Array
+    fault: jax.Array
+    onset: jax.Array
+    plant: JointModel
+    encoder_noise: jax.Array
+    gripper_noise: jax.Array
+    seed: jax.Array
+
+    @property
+    def batch_shape(self) -> tuple:
+        return tuple(np.shape(self.theta_start)[:-1])
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Trajectory:
+    """Recorded signals, (B, N, ...) for a batch of ``B`` scenarios over ``N`` samples.
+
+    Attributes:
+      t: (N,) sample times in s.
+      setpoint: (B, N, J) set points ``v`` in rad.
+      theta: (B, N, J) true joint angles in rad.
+      measured: (B, N, J) encoder readings ``y`` in rad.
+      theta_model: (B, N, J) model angles ``y_m`` in rad.
+      u: (B, N, J) controller commands in V.
+      x_c1: (B, N, J) corrective control in V.
+      stat: (B, N, J) detection statistic ``s`` in V.
+      alarm: (B, N, J) joint in alarm.
+      tip: (B, N, 2) true tip position in m.
+      gripper: (B, N, 2) measured gripper position in m.
+    """
+
+    t: jax.Array
+    setpoint: jax.Array
+    theta: jax.Array
+    measured: jax.Array
+    theta_model: jax.Array
+    u: jax.Array
+    x_c1: jax.Array
+    stat: jax.Array
+    alarm: jax.Array
+    tip: jax.Array
+    gripper: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Metrics:
+    """The outcome of each scenario: the fields of ``FdiOutcome`` (detection, isolation,
+    blocking estimates) followed by those of ``SupervisorOutcome`` (final pose, nearest
+    reachable point, re-plans, alarm), flat so that ``m.detected`` and ``m.final_tip_error``
+    sit side by side. ``m.fdi`` and ``m.supervision`` give the two parts.
+    """
+
+    faulty: jax.Array
+    excited: jax.Array
+    undetectable: jax.Array
+    marginal: jax.Array
+    alarm: jax.Array
+    alarm_time: jax.Array
+    detected: jax.Array
+    detection_time: jax.Array
+    detection_delay: jax.Array
+    isolation_correct: jax.Array
+    isolation_delay: jax.Array
+    false_alarm: jax.Array
+    missed: jax.Array
+    theta0_true: jax.Array
+    theta0_hat: jax.Array
+    k_hat: jax.Array
+    peak_healthy_stat: jax.Array
+    signature_peak: jax.Array
+    noise_peak: jax.Array
+    final_theta: jax.Array
+    final_tip: jax.Array
+    final_tip_error: jax.Array
+    optimal_tip_error: jax.Array
+    excess_error: jax.Array
+    replanned: jax.Array
+    alarm_unreachable: jax.Array
+    truly_unreachable: jax.Array
+    alarm_correct: jax.Array
+    recovery_time: jax.Array
+    joint_motion: jax.Array
+
+    @classmethod
+    def combine(cls, fdi: FdiOutcome, supervision: SupervisorOutcome) -> Metrics:
+        return cls(**{f.name: getattr(part, f.name) for part in (fdi, supervision) for f in dataclasses.fields(part)})
+
+    @property
+    def fdi(self) -> FdiOutcome:
+        return FdiOutcome(**{f.name: getattr(self, f.name) for f in dataclasses.fields(FdiOutcome)})
+
+    @property
+    def supervision(self) -> SupervisorOutcome:
+        return SupervisorOutcome(**{f.name: getattr(self, f.name) for f in dataclasses.fields(SupervisorOutcome)})

@@ -1,0 +1,175 @@
+"""TODO docstring (from sweep)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxfdi import io
+from jaxfdi.batching import pad_to
+from jaxfdi.core.plant import DEFAULT_GAIN, DEFAULT_TAU
+from jaxfdi.kinematics.reach import nearest_chunked
+from jaxfdi.sim.run import simulate
+from jaxfdi.sim.scenarios import make_scenarios
+from jaxfdi.sim.supervisor import Supervisor
+from jaxfdi.sweep.spec import SCENARIO_FACTORS, SweepSpec, cell_params
+
+
+def chunk_rows(spec: SweepSpec, chunk: int) -> tuple[int, int, int]:
+    """``(param_cell, first, stop)``: chunk ``chunk`` covers scenarios ``first:stop`` of its
+    params cell (0-based within the cell; ``stop - first <= chunk_size``)."""
+    if not 0 <= chunk < spec.n_chunks:
+        raise ValueError(f"chunk index must be in [0, {spec.n_chunks - 1}], got {chunk}")
+    p, j = divmod(chunk, spec.chunks_per_param_cell)
+    first = j * spec.chunk_size
+    return p, first, min(first + spec.chunk_size, spec.per_param_cell)
+
+
+def chunk_scenarios(spec: SweepSpec, chunk: int):
+    """The scenarios of one chunk: a pure function of ``(spec, chunk)``.
+
+    Returns:
+      ``(scenario, params, columns)``: a ``Scenario`` batch of ``stop - first`` rows (numpy,
+      float64), the chunk's ``SimParams``, and per-scenario input columns
+      (``index``, ``cell``, ``param_cell``, ``sample``, the factor values, realised onset,
+      start and goal).
+    """
+
+    p, first, stop = chunk_rows(spec, chunk)
+    n = stop - first
+    arm = spec.arm
+    J = arm.n_joints
+    C = spec.n_scenario_cells
+    s = np.arange(first, stop, dtype=np.int64)
+    scen_cell = s % C
+    sample = s // C
+    axes = spec.scenario_axes
+    sub = np.unravel_index(scen_cell, [len(f.values) for f in axes]) if axes else ()
+    j = chunk % spec.chunks_per_param_cell
+    rng = np.random.default_rng(np.random.SeedSequence([spec.seed, j, 0x5EE9]))
+
+    vals = {}
+    for key in SCENARIO_FACTORS:  # fixed order: the random stream does not depend on file order
+        f = spec.factors.get(f"scenario.{key}")
+        if f is None:
+            continue
+        d = J if f.per_joint else 1
+        if f.kind == "fixed":
+            v = np.broadcast_to(f.values, (n, d))
+        elif f.kind == "grid":
+            v = f.values[sub[axes.index(f)]]
+        else:
+            v = f.low + (f.high - f.low) * rng.random((n, d))
+        vals[key] = v if f.per_joint else v[:, 0]
+
+    lower, upper = np.asarray(arm.lower), np.asarray(arm.upper)
+    span = upper - lower
+    fault = vals["fault"]
+    start = vals["theta_start"] if "theta_start" in vals else lower + span * rng.random((n, J))
+    if "blocking_angle" in vals:
+        start = np.where(fault > 0, vals["blocking_angle"][:, None], start)
+    if "theta_goal" in vals:
+        goal = vals["theta_goal"]
+    elif "target_x" in vals:
+        target = np.stack([vals["target_x"], vals["target_y"]], -1)
+        theta, target_reachable, _ = nearest_chunked(arm, np.zeros((n, J), bool), np.zeros((n, J)), target, start)
+        goal = np.clip(theta, lower, upper)
+    else:
+        need = np.minimum(vals["min_move"][:, None], 0.45 * span)
+        goal = lower + span * rng.random((n, J))
+        for _ in range(200):
+            short = np.abs(goal - start) < need
+            if not short.any():
+                break
+            goal = np.where(short, lower + span * rng.random((n, J)), goal)
+    move_start, duration = vals["move_start"], vals["duration"]
+    if "blocking_angle" in vals:
+        onset = np.zeros(n)
+    elif "onset" in vals:
+        onset = vals["onset"]
+    else:
+        onset = move_start + duration * vals["onset_fraction"]
+    m = vals["mismatch"][:, None]
+    tau = np.asarray(DEFAULT_TAU) * (1.0 + m * rng.uniform(-1.0, 1.0, (n, J)))
+    gain = np.asarray(DEFAULT_GAIN) * (1.0 + m * rng.uniform(-1.0, 1.0, (n, J)))
+    seeds = rng.integers(0, 2**32, n, dtype=np.uint64).astype(np.uint32)
+    scen = make_scenarios(
+        start,
+        goal,
+        move_start=move_start,
+        move_duration=duration,
+        fault=fault,
+        onset=onset,
+        tau=tau,
+        gain=gain,
+        encoder_noise=vals["encoder_noise"],
+        gripper_noise=vals["gripper_noise"],
+        seed=seeds,
+        dt=spec.dt,
+    )
+    cols = dict(index=p * spec.per_param_cell + s, cell=p * C + scen_cell, param_cell=np.full(n, p, np.int64), sample=sample)
+    for key, v in vals.items():
+        if key in ("theta_start", "theta_goal"):
+            continue
+        put_column(cols, key, v)
+    if spec.param_axes:  # the params cell's grid values
+        pidx = np.unravel_index(p, [len(f.values) for f in spec.param_axes])
+        for pf, i in zip(spec.param_axes, pidx):
+            v = np.broadcast_to(pf.values[i], (n, len(pf.values[i])))
+            put_column(cols, f"params_{pf.name}", v if pf.per_joint else v[:, 0])
+    cols["onset_time"] = scen.onset
+    if "target_x" in vals:
+        cols["target_reachable"] = target_reachable
+    put_column(cols, "theta_start", scen.theta_start)
+    put_column(cols, "theta_goal", scen.theta_goal)
+    return scen, cell_params(spec, p), cols
+
+
+def put_column(cols, name, v):
+    v = np.asarray(v)
+    if v.ndim == 1:
+        cols[name] = v
+    else:
+        for i in range(v.shape[1]):
+            cols[f"{name}_{i + 1}"] = v[:, i]
+
+
+def metrics_columns(metrics) -> dict:
+    """Batched ``Metrics`` as flat per-scenario columns: (B, J) fields become ``name_1..J``,
+    ``final_tip`` becomes ``final_tip_x``, ``final_tip_y``."""
+    cols = {}
+    for k, v in io.metrics_arrays(metrics).items():
+        if k == "final_tip":
+            cols["final_tip_x"], cols["final_tip_y"] = v[:, 0], v[:, 1]
+        else:
+            put_column(cols, k, v)
+    return cols
+
+
+def run_chunk(spec: SweepSpec, chunk: int) -> dict:
+    """Simulates one chunk, padded to ``chunk_size`` rows (one compiled shape for the whole
+    sweep); returns its per-scenario columns (inputs and metrics), padding dropped."""
+    return finish_chunk(spec, *start_chunk(spec, chunk))
+
+
+def start_chunk(spec: SweepSpec, chunk: int, generated=None):
+    """Generates (unless ``generated = chunk_scenarios(spec, chunk)`` is given) and
+    dispatches one chunk; see :func:`finish_chunk`."""
+
+    scen, params, cols = chunk_scenarios(spec, chunk) if generated is None else generated
+    size = len(cols["index"])
+    padded = pad_to(scen, spec.chunk_size)
+    sup = None
+    if spec.supervisor is not None:
+        sup = Supervisor(**spec.supervisor)
+    metrics = simulate(padded, arm=spec.arm, params=params, n_steps=spec.steps, dtype=jnp.dtype(spec.dtype), supervisor=sup)
+    return metrics, cols, size
+
+
+def finish_chunk(spec: SweepSpec, metrics, cols, size) -> dict:
+
+    m = jax.device_get(metrics)
+    out = dict(cols)
+    out.update({k: v[:size] for k, v in metrics_columns(m).items()})
+    return out

@@ -1,0 +1,126 @@
+"""TODO docstring (from sweep)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from jaxfdi import io
+from jaxfdi.sweep.chunks import put_column
+from jaxfdi.sweep.spec import RECOVER_TOL, SweepSpec
+from jaxfdi.sweep.store import load_results
+
+
+def cell_table(spec: SweepSpec) -> dict:
+    """Per-cell grid values: ``cell`` (n_cells,), and per axis its value index and value
+    columns (vectors as ``name_1..J``) and a ``_label`` column."""
+    sizes = [len(f.values) for f in spec.axes]
+    cells = np.arange(spec.n_cells)
+    C = spec.n_scenario_cells
+    sc_sizes = [len(f.values) for f in spec.scenario_axes]
+    pa_sizes = [len(f.values) for f in spec.param_axes]
+    p, c = np.divmod(cells, C)
+    idx = list(np.unravel_index(c, sc_sizes)) if sc_sizes else []
+    idx += list(np.unravel_index(p, pa_sizes)) if pa_sizes else []
+    table = dict(cell=cells)
+    for f, i in zip(spec.axes, idx):
+        prefix = f.name if f.section == "scenario" else f"params_{f.name}"
+        v = f.values[i]
+        put_column(table, prefix, v if f.per_joint else v[:, 0])
+        table[f"{prefix}_label"] = np.asarray([f.label(k) for k in i])
+        table[f"{prefix}_index"] = np.asarray(i)
+    del sizes
+    return table
+
+
+def summarize_cells(spec: SweepSpec, res: dict) -> dict:
+    """Per-cell summaries (vectorised over all scenarios with ``bincount``).
+
+    Columns (besides the grid values of :func:`cell_table`): ``n``; ``faulty`` and
+    ``undetectable`` and ``marginal`` counts (``Metrics``), ``marginal_detection_rate``;
+    ``detection_rate`` and ``isolation_accuracy`` over the detectable (excited) faulty scenarios; ``delay_mean_ms``, ``delay_p50_ms``, ``delay_p95_ms`` of
+    the detected ones; ``isolation_delay_mean_ms``; ``false_alarm_rate`` and
+    ``missed_rate`` over all scenarios of the cell; ``final_tip_error_mean_m``. ``nan``
+    where a rate has no scenario to count.
+    """
+    n_cells = spec.n_cells
+    cell = res["cell"]
+    cnt = lambda mask: np.bincount(cell, weights=mask.astype(np.float64), minlength=n_cells)  # noqa: E731
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n = cnt(np.ones_like(cell, bool))
+        faulty = res["faulty"].astype(bool)
+        und = res["undetectable"].astype(bool)
+        marg = res["marginal"].astype(bool)
+        detectable = faulty & ~und & ~marg
+        det = res["detected"].astype(bool)
+        n_detectable = cnt(detectable)
+        delay = np.where(det, res["detection_delay"].astype(np.float64), 0.0) * 1e3
+        n_det = cnt(det)
+        iso = res["isolation_correct"].astype(bool)
+        table = cell_table(spec)
+        table.update(
+            n=n.astype(np.int64),
+            faulty=cnt(faulty).astype(np.int64),
+            undetectable=cnt(faulty & und).astype(np.int64),
+            marginal=cnt(faulty & marg).astype(np.int64),
+            marginal_detection_rate=cnt(det & marg) / cnt(faulty & marg),
+            detection_rate=cnt(det & detectable) / n_detectable,
+            delay_mean_ms=np.bincount(cell, weights=delay, minlength=n_cells) / n_det,
+            isolation_accuracy=cnt(iso & detectable) / n_detectable,
+            isolation_delay_mean_ms=np.bincount(cell, weights=np.where(iso, res["isolation_delay"].astype(np.float64), 0.0) * 1e3, minlength=n_cells)
+            / cnt(iso),
+            false_alarm_rate=cnt(res["false_alarm"].astype(bool)) / n,
+            missed_rate=cnt(res["missed"].astype(bool)) / n,
+            final_tip_error_mean_m=np.bincount(cell, weights=res["final_tip_error"].astype(np.float64), minlength=n_cells) / n,
+            target_reachable_rate=cnt(res["target_reachable"].astype(bool)) / n if "target_reachable" in res else np.ones(n_cells),
+        )
+        if "alarm_unreachable" in res:
+            alarm = res["alarm_unreachable"].astype(bool)
+            recovered = faulty & ~alarm & (res["final_tip_error"] <= RECOVER_TOL)
+            opt = res["optimal_tip_error"]
+            has = np.isfinite(opt)
+            table.update(
+                replanned_rate=cnt(res["replanned"].astype(bool)) / n,
+                alarm_rate=cnt(alarm) / n,
+                alarm_correct_rate=cnt(res["alarm_correct"].astype(bool) & has) / cnt(has),
+                recovered_rate=cnt(recovered) / cnt(faulty),
+                optimal_error_mean_m=np.bincount(cell, weights=np.where(has, opt, 0.0), minlength=n_cells) / cnt(has),
+                excess_error_mean_m=np.bincount(cell, weights=np.where(has, res["excess_error"], 0.0), minlength=n_cells) / cnt(has),
+            )
+    # percentiles: sort once by (cell, delay)
+    order = np.lexsort((delay, cell))
+    sel = order[det[order]]
+    cs, ds = cell[sel], delay[sel]
+    bounds = np.searchsorted(cs, np.arange(n_cells + 1))
+    p50, p95 = np.full(n_cells, np.nan), np.full(n_cells, np.nan)
+    for q, arr in ((50, p50), (95, p95)):
+        for k in np.flatnonzero(np.diff(bounds) > 0):
+            arr[k] = np.percentile(ds[bounds[k] : bounds[k + 1]], q)
+    table["delay_p50_ms"], table["delay_p95_ms"] = p50, p95
+    return table
+
+
+def merge(spec: SweepSpec, out, *, scenario_csv: bool | None = None, plot: Callable | None = None) -> dict:
+    """Merges the chunk files into ``results.npz`` (+ ``results.csv``), per-cell
+    ``cells.npz``/``cells.csv`` and the figures (``plot(spec, cells, out)``, when given and
+    the spec asks for plots: ``jaxfdi.viz.sweep_figures`` draws them). Returns ``{"results": ..., "cells": ...}``
+    paths and timing ``merge_s``."""
+    t0 = time.perf_counter()
+    out = Path(out)
+    res = load_results(spec, out)
+    cells = summarize_cells(spec, res)
+    io.save_npz(out / "results.npz", **res)
+    io.save_npz(out / "cells.npz", **cells)
+    io.save_csv(out / "cells.csv", cells)
+    written = ["results.npz", "cells.npz", "cells.csv"]
+    if spec.outputs["scenario_csv"] if scenario_csv is None else scenario_csv:
+        io.save_csv(out / "results.csv", res)
+        written.append("results.csv")
+    t_data = time.perf_counter() - t0
+    if plot is not None and spec.outputs["plots"]:
+        written += [p.name for p in plot(spec, cells, out)]
+    io.save_json(out / "done.json", dict(config_hash=spec.config_hash, n_scenarios=spec.n_scenarios, files=written, merge_s=time.perf_counter() - t0))
+    return dict(files=written, merge_data_s=t_data, merge_s=time.perf_counter() - t0, n_scenarios=len(res["index"]))

@@ -1,0 +1,22 @@
+"""Gradient tuning of the FDI gains through a smooth surrogate of the simulator, empirical threshold calibration, and the grid/random baselines."""
+
+from jaxfdi.tuning.baselines import evaluation_batches, grid_candidates, hard_score, hard_statistics, random_candidates, search
+from jaxfdi.tuning.calibrate import REPLAN_MIN_DURATION, REPLAN_SPEEDS, calibrate_thresholds, fault_free_runs, window_peaks
+from jaxfdi.tuning.params import EFFORT_FLOOR, TRAINABLE, current_values, from_log, natural, to_log, with_gains, with_threshold
+from jaxfdi.tuning.stability import char_poly, controller_radius, default_radius, loop_radii, n_feasible, schur_cohn, stability_margins
+from jaxfdi.tuning.surrogate import (
+    SurrogateSettings,
+    SurrogateTerms,
+    batched_surrogate,
+    check_false_alarm_rate,
+    make_settings,
+    min_calibration_runs,
+    objective,
+    objective_terms,
+    per_joint_rate,
+    stability_penalty,
+    surrogate_rollout,
+    tail_factor,
+    tail_threshold,
+)
+from jaxfdi.tuning.train import TuneConfig, TuneResult, check_start, pick_final, train, tune

@@ -1,0 +1,199 @@
+"""TODO docstring (from tuning)."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxfdi._validation import check_positive, check_range
+from jaxfdi.core.detection import excitation
+from jaxfdi.core.plant import split
+from jaxfdi.core.sensors import stream_key
+from jaxfdi.sim.loop import init_state, step
+from jaxfdi.sim.types import Scenario, SimParams
+from jaxfdi.tuning.params import from_log, with_threshold
+from jaxfdi.tuning.stability import default_radius, stability_margins
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class SurrogateSettings:
+    """Weights of the objective (numbers: changing them never recompiles).
+
+    Attributes:
+      temperature: () ``T`` of the sigmoids in V.
+      tail_z: () ``z`` of ``tail_threshold``: the per-joint Gumbel quantile factor of the
+        false-alarm rate per run (``tail_factor``).
+      stability_weight: () weight of the stability penalty (ms).
+      stability_delta: () width of the penalty band on ``1 - k_i^2``.
+      radius: (J,) pole-radius bound ``r_j`` of the observer loop.
+      threshold_scale: (J,) factor on the Gumbel thresholds: the empirical quantile over the
+        Gumbel one, measured on a large fault-free pool by ``tune``'s re-calibrations (1:
+        the Gumbel law as it is).
+    """
+
+    temperature: jax.Array
+    tail_z: jax.Array
+    stability_weight: jax.Array
+    stability_delta: jax.Array
+    radius: jax.Array
+    threshold_scale: jax.Array
+
+
+def per_joint_rate(false_alarm_rate: float, n_joints: int) -> float:
+    """``alpha_j = 1 - (1 - alpha)^(1/J)``: the per-joint rate whose union over ``J``
+    independent joints is ``alpha`` per run."""
+    return float(-np.expm1(np.log1p(-false_alarm_rate) / n_joints))
+
+
+def tail_factor(false_alarm_rate: float, n_joints: int) -> float:
+    """``z`` such that ``mean + z std`` is the ``1 - alpha_j`` quantile of a Gumbel law
+    (method of moments: scale ``std sqrt(6) / pi``, location ``mean - euler_gamma scale``)."""
+    a = per_joint_rate(false_alarm_rate, n_joints)
+    return float(np.sqrt(6.0) / np.pi * (-np.log(-np.log1p(-a)) - np.euler_gamma))
+
+
+def tail_threshold(peaks: jax.Array, z) -> jax.Array:
+    """Gumbel moment estimate of the threshold from per-run peaks ``(R, J)`` (V), ``R >= 2``
+    fault-free runs: ``mean + z std`` over runs, (J,). Differentiable in the peaks."""
+    return jnp.mean(peaks, 0) + z * jnp.std(peaks, 0, ddof=1)
+
+
+def min_calibration_runs(false_alarm_rate: float, n_joints: int) -> int:
+    """Fewest fault-free runs whose ``1 - alpha_j`` quantile has one run above it per joint."""
+    return int(np.ceil(1.0 / per_joint_rate(false_alarm_rate, n_joints)))
+
+
+def check_false_alarm_rate(false_alarm_rate: float) -> float:
+    """The target false-alarm rate per fault-free run must lie in (0, 0.5)."""
+    check_range("false_alarm_rate", false_alarm_rate, 0.0, 0.5, lo_open=True, hi_open=True)
+    return float(false_alarm_rate)
+
+
+def make_settings(
+    params: SimParams, *, temperature=0.02, false_alarm_rate=2.5e-4, stability_weight=1e3, stability_delta=2e-4, rho_max=0.999, speed_ratio=1.0
+) -> SurrogateSettings:
+    """``SurrogateSettings`` with checked values, the Gumbel factor of ``false_alarm_rate``
+    (per fault-free run, all joints together) and the radius bound of ``default_radius``."""
+    n_joints = int(np.shape(params.observer.k_r)[-1])
+    return SurrogateSettings(
+        temperature=np.float64(check_positive("temperature", temperature)),
+        tail_z=np.float64(tail_factor(check_false_alarm_rate(false_alarm_rate), n_joints)),
+        stability_weight=np.float64(check_positive("stability_weight", stability_weight)),
+        stability_delta=np.float64(check_positive("stability_delta", stability_delta)),
+        radius=default_radius(params, rho_max, speed_ratio),
+        threshold_scale=np.ones(n_joints),
+    )
+
+
+def stability_penalty(params: SimParams, settings: SurrogateSettings) -> jax.Array:
+    """``sum relu(delta - margin)^2 / delta^2`` over joints and Schur-Cohn margins: ()."""
+    margin = stability_margins(params.observer, params.dt, settings.radius)
+    delta = settings.stability_delta
+    return jnp.sum(jnp.square(jax.nn.relu(delta - margin) / delta))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class SurrogateTerms:
+    """Per-scenario accumulators (leading axis B when batched).
+
+    Attributes:
+      run_delay: () expected isolation delay of the run (its last faulty joint's alarm), samples.
+      run_mask: () bool, a faulty run with onset in the horizon whose faulty joints were all excited.
+      peak: (J,) largest window minimum ``w`` while the joint was healthy, V.
+    """
+
+    run_delay: jax.Array
+    run_mask: jax.Array
+    peak: jax.Array
+
+
+def surrogate_rollout(params: SimParams, scenario: Scenario, temperature, n_steps: int, hold: int, block: int) -> SurrogateTerms:
+    """One (unbatched) scenario through ``jaxfdi.simulate.step``, accumulating the surrogate.
+
+    Args:
+      params: parameters (the traced gains and thresholds inside).
+      scenario: one scenario (no batch axis).
+      temperature: () sigmoid temperature ``T`` in V.
+      n_steps: horizon (static); hold: ``m`` (static); block: checkpoint block length (static).
+    """
+    consts = (stream_key(scenario.seed), split(scenario.plant), split(params.observer.model))
+    state = init_state(params, scenario, consts[0], n_steps)
+    n_joints = scenario.theta_start.shape[-1]
+    dtype = scenario.theta_start.dtype
+    h = params.detector.threshold
+    zeros = jnp.zeros(n_joints, dtype)
+    acc = dict(window=jnp.zeros((max(hold - 1, 0), n_joints), dtype), log_surv=zeros, run_delay=jnp.zeros((), dtype), peak=zeros)
+
+    def one(carry, _):
+        state, acc, n = carry
+        state, sig = step(params, scenario, consts, state, n, n_steps)
+        s = sig["stat"]
+        win = acc["window"]
+        w = jnp.minimum(s, jnp.min(win, 0)) if hold > 1 else s
+        z = (w - h) / temperature
+        active = n.astype(dtype) * params.dt >= scenario.onset
+        faulty = active & (scenario.fault > 0)
+        log_surv = acc["log_surv"] + jnp.where(faulty, -jax.nn.softplus(z), 0.0)
+        # P(every faulty joint has alarmed) = prod (1 - S_j); -expm1 keeps 1 - S exact near S = 1
+        all_alarmed = jnp.prod(jnp.where(faulty, -jnp.expm1(log_surv), 1.0))
+        acc = dict(
+            window=jnp.concatenate([win[1:], s[None]], 0) if hold > 1 else win,
+            log_surv=log_surv,
+            run_delay=acc["run_delay"] + jnp.where(jnp.any(faulty), 1.0 - all_alarmed, 0.0),
+            peak=jnp.maximum(acc["peak"], jnp.where(faulty, 0.0, w)),
+        )
+        return (state, acc, n + 1), None
+
+    def run(carry, length):
+        return jax.lax.scan(one, carry, None, length=length)[0]
+
+    block = min(block, n_steps)
+    n_blocks, rest = divmod(n_steps, block)
+    inner = jax.checkpoint(functools.partial(run, length=block), prevent_cse=False)
+    carry = (state, acc, jnp.asarray(0, jnp.int32))
+    carry = jax.lax.scan(lambda c, _: (inner(c), None), carry, None, length=n_blocks)[0]
+    if rest:
+        carry = jax.checkpoint(functools.partial(run, length=rest), prevent_cse=False)(carry)
+    final, acc, _ = carry
+    faulty = scenario.fault > 0
+    run_mask = jnp.any(faulty) & (final.onset_step < n_steps) & jnp.all(excitation(params.detector, final.signature) | ~faulty)
+    return SurrogateTerms(run_delay=jnp.where(run_mask, acc["run_delay"], 0.0), run_mask=run_mask, peak=acc["peak"])
+
+
+batched_surrogate = jax.vmap(surrogate_rollout, in_axes=(None, 0, None, None, None, None))
+
+
+def objective_terms(params: SimParams, faulty: Scenario, fault_free: Scenario, settings: SurrogateSettings, n_steps: int, hold: int, block: int = 64) -> dict:
+    """The surrogate over a (B, ...) batch of faulty runs and an (R, ...) batch of fault-free
+    runs (``R >= 2``): dict of terms. Traceable (jit it).
+
+    ``threshold`` (J,) the Gumbel thresholds ``h(K_R, K_I)`` from the fault-free peaks (V);
+    ``delay_ms`` () mean expected isolation delay of the runs (``SurrogateTerms.run_mask``)
+    at those thresholds (ms); ``stability`` () the loop penalty; ``objective`` () their weighted sum;
+    ``peak_max`` () largest healthy window minimum over both batches (V) and
+    ``fa_faulty`` () the fraction of faulty runs with a healthy joint or a pre-onset sample
+    over ``h`` (hard count, a diagnostic: no gradient).
+    """
+    free = batched_surrogate(params, fault_free, settings.temperature, n_steps, hold, block)
+    h = tail_threshold(free.peak, settings.tail_z) * settings.threshold_scale
+    terms = batched_surrogate(with_threshold(params, h), faulty, settings.temperature, n_steps, hold, block)
+    count = jnp.maximum(jnp.sum(terms.run_mask), 1)
+    delay_ms = jnp.sum(terms.run_delay) / count * params.dt * 1e3
+    stab = stability_penalty(params, settings)
+    total = delay_ms + settings.stability_weight * stab
+    fa_faulty = jnp.mean(jnp.any(terms.peak > jax.lax.stop_gradient(h), -1).astype(delay_ms.dtype))
+    peak_max = jnp.maximum(jnp.max(terms.peak), jnp.max(free.peak))
+    return dict(objective=total, delay_ms=delay_ms, stability=stab, threshold=h, peak_max=peak_max, fa_faulty=fa_faulty)
+
+
+def objective(log_params: dict, base: SimParams, faulty: Scenario, fault_free: Scenario, settings: SurrogateSettings, n_steps: int, hold: int, block: int = 64):
+    """``(objective (), terms dict)`` as a function of the log gains (see ``to_log``);
+    ``jax.value_and_grad(objective, has_aux=True)`` differentiates it."""
+    terms = objective_terms(from_log(base, log_params), faulty, fault_free, settings, n_steps, hold, block)
+    return terms["objective"], terms

@@ -1,0 +1,341 @@
+"""The gradient tuner: configuration, minibatches, the Adam loop, the choice of the final
+iterate and the closing threshold calibration."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from jaxfdi._validation import check_nonnegative_int, check_positive, check_positive_int, check_range
+from jaxfdi.batching import Progress
+from jaxfdi.core.arm import Arm
+from jaxfdi.core.faults import all_fault_matrices
+from jaxfdi.core.observer import spectral_radius
+from jaxfdi.seeds import stream_seed
+from jaxfdi.sim.devices import scenario_mesh, shard_scenarios
+from jaxfdi.sim.run import cast_floats, validate_inputs
+from jaxfdi.sim.scenarios import sample_scenarios
+from jaxfdi.sim.types import SimParams, default_params
+from jaxfdi.tuning.calibrate import calibrate_thresholds, fault_free_runs
+from jaxfdi.tuning.params import TRAINABLE, current_values, natural, to_log, with_gains
+from jaxfdi.tuning.stability import loop_radii
+from jaxfdi.tuning.surrogate import SurrogateSettings, check_false_alarm_rate, make_settings, min_calibration_runs, objective
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneResult:
+    """Outcome of ``tune``: ``params`` (the final gains with the calibrated thresholds,
+    concrete float64); ``history`` a list of per-iteration dicts (iteration, seconds,
+    temperature, learning_rate, objective, delay_ms, stability, peak_max, fa_faulty, k_r, k_i, threshold:
+    the scaled Gumbel thresholds of that iterate, threshold_scale, scenario_steps: simulated
+    so far); ``seconds`` the whole run, calibration included; ``calibration`` the dict of
+    ``calibrate_thresholds`` (None when skipped); ``scenario_steps`` every simulated
+    scenario-step of the run, re-calibrations and the final calibration included (a gradient
+    step counts its minibatch once)."""
+
+    params: SimParams
+    history: list
+    seconds: float
+    spectral_radius: np.ndarray
+    calibration: dict | None = None
+    scenario_steps: int = 0
+
+
+def check_start(params: SimParams, settings: SurrogateSettings) -> None:
+    """Raises ``ValueError`` for a start point the tuner cannot use (unstable observer loop,
+    non-positive gains)."""
+    for name, v in (("k_r", params.observer.k_r), ("k_i", params.observer.k_i)):
+        check_range(f"start {name}", np.asarray(v, np.float64), 0.0, None, lo_open=True)
+    rho = np.asarray(spectral_radius(cast_floats(params.observer, jnp.float64) if jax.config.jax_enable_x64 else params.observer, params.dt))
+    if np.any(rho >= 1.0):
+        j = int(np.argmax(rho))
+        raise ValueError(f"the starting observer loop is unstable: spectral radius {rho[j]:.6g} >= 1 on joint {j + 1} (lower K_R/K_I)")
+
+
+def _value_and_grad(base, faulty, fault_free, settings, n_steps, hold, block, log_params):
+    return jax.value_and_grad(objective, has_aux=True)(log_params, base, faulty, fault_free, settings, n_steps, hold, block)
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneConfig:
+    """Every option of ``tune``, checked when built (``ValueError`` naming the field).
+
+    Attributes:
+      iterations: maximum number of optimiser steps.
+      budget: wall-clock limit of the optimisation in s (None: none), checked after each
+        step (the first includes compilation); the calibration comes on top.
+      batch_size: scenarios per fresh minibatch: a ``fault_free_fraction`` of them (at least
+        2) fault-free, for the thresholds, the rest cycling through the ``2**J - 1`` non-zero
+        fault matrices, for the delay.
+      n_steps: horizon in samples.
+      seed: the user seed; minibatches, re-calibrations and the final calibration draw from
+        its named streams (``jaxfdi.seeds``), never from each other's runs.
+      learning_rate: Adam step in log space at the start (0.05: about 5 % per step), decayed
+        by an optax cosine schedule to a tenth over the run's progress ``max(i /
+        (iterations - 1), elapsed / budget)``, so the last iterate settles.
+      temperature_start, temperature_end: sigmoid temperature in V, geometric (optax
+        exponential) schedule over the same progress, so a budget-limited run still ends cold.
+      false_alarm_rate: target false alarms per noisy fault-free run (all joints together).
+      calibration_runs: fault-free runs of the final calibration (0: keep the Gumbel
+        thresholds of the last iterate).
+      stability_weight, rho_max, speed_ratio: see ``make_settings``.
+      block: checkpoint block length in samples.
+      mismatch, encoder_noise: scenario randomisation (as ``sample_scenarios``), rad.
+      fault_free_fraction: share of each minibatch that is fault-free, in (0, 1).
+      trainable: the parameters optimised, a subset of ``TRAINABLE``.
+      recalibrate_every, recalibrate_runs: every ``recalibrate_every`` iterations (0: never)
+        the current thresholds are calibrated on ``recalibrate_runs`` fresh fault-free runs,
+        and the ratio of that quantile to the Gumbel estimate on the same runs scales the
+        minibatch thresholds (``SurrogateSettings.threshold_scale``): a few hundred
+        fault-free runs cannot see a per-joint tail of 1e-4, and uncorrected the optimiser
+        drifts to where the estimate is most optimistic.
+    """
+
+    iterations: int = 100
+    budget: float | None = None
+    batch_size: int = 512
+    n_steps: int = 3000
+    seed: int = 0
+    learning_rate: float = 0.05
+    temperature_start: float = 0.1
+    temperature_end: float = 0.01
+    false_alarm_rate: float = 2.5e-4
+    calibration_runs: int = 65536
+    stability_weight: float = 1e3
+    rho_max: float = 0.999
+    speed_ratio: float = 1.0
+    block: int = 64
+    mismatch: float = 0.05
+    encoder_noise: float = 2e-4
+    fault_free_fraction: float = 0.25
+    trainable: tuple = TRAINABLE
+    recalibrate_every: int = 40
+    recalibrate_runs: int = 24000
+
+    def __post_init__(self):
+        for k in ("iterations", "batch_size", "n_steps", "block"):
+            check_positive_int(k, getattr(self, k))
+        for k in ("calibration_runs", "recalibrate_every", "recalibrate_runs", "seed"):
+            check_nonnegative_int(k, getattr(self, k))
+        if self.budget is not None:
+            check_positive("budget (s)", self.budget)
+        for k in ("learning_rate", "temperature_start", "temperature_end", "stability_weight", "rho_max", "speed_ratio"):
+            check_positive(k, getattr(self, k))
+        check_false_alarm_rate(self.false_alarm_rate)
+        check_range("fault_free_fraction", self.fault_free_fraction, 0.0, 1.0, lo_open=True, hi_open=True)
+        check_range("mismatch", self.mismatch, 0.0, 0.9)
+        check_range("encoder_noise (rad)", self.encoder_noise, 0.0, None)
+        object.__setattr__(self, "trainable", tuple(self.trainable))
+        if not self.trainable or not set(self.trainable) <= set(TRAINABLE):
+            raise ValueError(f"trainable must be a non-empty subset of {TRAINABLE}, got {self.trainable}")
+        if self.batch_size - self.n_fault_free < 1:
+            raise ValueError(
+                f"batch_size must be at least {self.n_fault_free + 1} ({self.n_fault_free} fault-free runs for the thresholds and one faulty run), got {self.batch_size}"
+            )
+
+    @property
+    def n_fault_free(self) -> int:
+        return max(2, int(round(self.batch_size * self.fault_free_fraction)))
+
+    def check_for(self, n_joints: int) -> None:
+        """The checks that depend on the arm: enough calibration runs for the per-joint tail."""
+        need = min_calibration_runs(self.false_alarm_rate, n_joints)
+        if 0 < self.calibration_runs < need:
+            raise ValueError(f"calibration_runs must be 0 or at least {need} for false_alarm_rate {self.false_alarm_rate:g}, got {self.calibration_runs}")
+        if self.recalibrate_every and self.recalibrate_runs < need:
+            raise ValueError(f"recalibrate_runs must be at least {need} for false_alarm_rate {self.false_alarm_rate:g}, got {self.recalibrate_runs}")
+
+
+def minibatch_sampler(config: TuneConfig, base: SimParams, arm: Arm, dtype):
+    """``i -> (faulty, fault_free)``: minibatch ``i`` as float ``dtype`` scenario batches,
+    sharded over the local devices when they divide it."""
+    n_free = config.n_fault_free
+    kw = dict(arm=arm, dt=float(base.dt), mismatch=config.mismatch, encoder_noise=config.encoder_noise)
+    faults = all_fault_matrices(arm.n_joints)[1:]
+    devices = jax.local_devices()
+    split_ok = len(devices) > 1 and config.batch_size % len(devices) == 0 and n_free % len(devices) == 0
+    mesh = scenario_mesh(devices) if split_ok else None
+
+    def prepare(sc):
+        validate_inputs(arm, base, sc, config.n_steps)
+        sc = cast_floats(dataclasses.replace(sc, seed=np.asarray(sc.seed).astype(np.uint32)), dtype)
+        return shard_scenarios(sc, mesh) if mesh is not None else sc
+
+    def sample(i):
+        faulty = sample_scenarios(config.batch_size - n_free, seed=stream_seed(config.seed, "tune_faulty", i), faults=faults, **kw)
+        free = fault_free_runs(n_free, seed=stream_seed(config.seed, "tune_fault_free", i), **kw)
+        return prepare(faulty), prepare(free)
+
+    return sample
+
+
+def schedules(config: TuneConfig):
+    """``progress in [0, 1] -> (learning-rate factor, temperature V)``: optax schedules
+    evaluated on the run's progress (steps or wall clock, whichever is further)."""
+    resolution = 10_000  # schedule steps per run: progress is continuous
+    lr = optax.cosine_decay_schedule(1.0, resolution, alpha=0.1)
+    temp = optax.exponential_decay(config.temperature_start, resolution, config.temperature_end / config.temperature_start)
+    return lambda frac: (float(lr(round(frac * resolution))), float(temp(round(frac * resolution))))
+
+
+def recalibrated(settings: SurrogateSettings, config: TuneConfig, params: SimParams, i: int, arm: Arm, dtype) -> SurrogateSettings:
+    """``settings`` with ``threshold_scale`` = empirical / Gumbel thresholds of ``params``."""
+    cal = calibrate_thresholds(
+        params,
+        false_alarm_rate=config.false_alarm_rate,
+        n_runs=config.recalibrate_runs,
+        n_steps=config.n_steps,
+        seed=stream_seed(config.seed, "tune_recalibration", i),
+        arm=arm,
+        mismatch=config.mismatch,
+        encoder_noise=config.encoder_noise,
+        dtype=dtype,
+    )
+    return dataclasses.replace(settings, threshold_scale=np.asarray(cal["threshold"] / cal["pool_gumbel_threshold"], np.float64))
+
+
+def train(base: SimParams, config: TuneConfig, settings: SurrogateSettings, arm: Arm, dtype, progress: Progress | None = None) -> tuple[list, dict]:
+    """The Adam loop on the log gains. Returns ``(history, final natural values)`` and the
+    settings' last threshold scale inside each history record."""
+    sample = minibatch_sampler(config, base, arm, dtype)
+    schedule = schedules(config)
+    hold = int(np.asarray(base.detector.hold))
+    grad_fn = jax.jit(_value_and_grad, static_argnums=(4, 5, 6))
+    opt = optax.apply_if_finite(optax.chain(optax.clip_by_global_norm(1.0), optax.adam(config.learning_rate)), max_consecutive_errors=5)
+
+    @jax.jit  # one dispatch instead of dozens of small eager optax ops per step
+    def opt_step(grads, opt_state, log_params, lr_scale):
+        updates, opt_state = opt.update(grads, opt_state, log_params)
+        updates = jax.tree_util.tree_map(lambda u: u * lr_scale, updates)
+        return optax.apply_updates(log_params, updates), opt_state
+
+    base_c = cast_floats(base, dtype)
+    log_params = {k: jnp.asarray(v, dtype) for k, v in to_log(base).items() if k in config.trainable}
+    fixed = current_values(base)
+    values = lambda lp: {k: np.asarray(v, np.float64) for k, v in (fixed | natural(jax.device_get(lp))).items()}  # noqa: E731
+    opt_state = opt.init(log_params)
+    history, sim_steps, start = [], 0, time.perf_counter()
+    for i in range(config.iterations):
+        frac = i / max(config.iterations - 1, 1)
+        if config.budget is not None:
+            frac = min(1.0, max(frac, (time.perf_counter() - start) / config.budget))
+        lr_scale, temp = schedule(frac)
+        current = values(log_params)
+        if config.recalibrate_every and i % config.recalibrate_every == 0:
+            now = with_gains(base, current["k_r"], current["k_i"], base.detector.threshold, current["effort_gain"])
+            settings = recalibrated(settings, config, now, i, arm, dtype)
+            sim_steps += config.recalibrate_runs * config.n_steps
+        faulty, free = sample(i)
+        sim_steps += config.batch_size * config.n_steps
+        sett = cast_floats(dataclasses.replace(settings, temperature=np.float64(temp)), dtype)
+        (_, terms), grads = grad_fn(base_c, faulty, free, sett, config.n_steps, hold, config.block, log_params)
+        log_params, opt_state = opt_step(grads, opt_state, log_params, jnp.asarray(lr_scale, dtype))
+        terms = jax.device_get(terms)
+        rec = dict(
+            iteration=i,
+            seconds=time.perf_counter() - start,
+            temperature=temp,
+            learning_rate=config.learning_rate * lr_scale,
+            **{k: float(v) for k, v in terms.items() if k != "threshold"},
+            **{k: v.tolist() for k, v in current.items()},
+            threshold=np.asarray(terms["threshold"], np.float64).tolist(),
+            threshold_scale=np.asarray(settings.threshold_scale).tolist(),
+            scenario_steps=sim_steps,
+        )
+        history.append(rec)
+        if progress is not None:
+            progress(
+                i + 1,
+                config.iterations,
+                dict(obj=f"{rec['objective']:.4g}", delay=f"{rec['delay_ms']:.1f}ms", h=f"{max(rec['threshold']):.3g}V", T=f"{temp:.3g}"),
+            )
+        if config.budget is not None and rec["seconds"] >= config.budget:
+            break
+    # the last iterate's Gumbel thresholds were never computed: it takes the previous step's,
+    # which the calibration replaces anyway
+    return history, values(log_params) | {"threshold": np.asarray(history[-1]["threshold"])}
+
+
+def pick_final(base: SimParams, history: list, last: dict, radius) -> dict:
+    """The last iterate, unless it breaks the loop bound (the penalty is soft): then the
+    latest iterate that keeps it (at worst the start, when the start is inside it)."""
+    feasible = lambda r: bool(np.all(loop_radii(base, r["k_r"], r["k_i"]) < np.asarray(radius)))  # noqa: E731
+    if feasible(last):
+        return last
+    return next(({k: np.asarray(r[k]) for k in (*TRAINABLE, "threshold")} for r in reversed(history) if feasible(r)), last)
+
+
+def tune(
+    base: SimParams | None = None,
+    config: TuneConfig | None = None,
+    *,
+    arm: Arm | None = None,
+    dtype=jnp.float32,
+    progress: Progress | None = None,
+    calibration_progress: Progress | None = None,
+    **options,
+) -> TuneResult:
+    """Adam on the log gains, one fresh minibatch of scenarios per iteration, then the
+    empirical threshold calibration.
+
+    Args:
+      base: the starting parameters (default ``default_params()``); its other fields stay
+        (its thresholds are not used: they follow from the gains).
+      config: a ``TuneConfig``; ``options`` override its fields (``tune(iterations=50)``),
+        ``temperature=(start, end)`` sets both temperatures.
+      arm: the arm (default ``Arm()``); dtype: float32 (default, fast) or float64.
+      progress: ``progress(done, total, info)`` after every iteration;
+        calibration_progress: the same for the chunks of the final calibration.
+    Returns:
+      ``TuneResult``; ``params`` (float64 numpy leaves) holds the last iterate, or, if that
+      breaks the loop bound, the latest iterate that keeps it, with calibrated thresholds.
+    """
+    if "temperature" in options:
+        options["temperature_start"], options["temperature_end"] = options.pop("temperature")
+    config = dataclasses.replace(config or TuneConfig(), **options)
+    base = default_params() if base is None else base
+    arm = Arm() if arm is None else arm
+    config.check_for(arm.n_joints)
+    settings = make_settings(
+        base,
+        temperature=config.temperature_start,
+        false_alarm_rate=config.false_alarm_rate,
+        stability_weight=config.stability_weight,
+        rho_max=config.rho_max,
+        speed_ratio=config.speed_ratio,
+    )
+    check_start(base, settings)
+    start = time.perf_counter()
+    history, last = train(base, config, settings, arm, dtype, progress)
+    final = pick_final(base, history, last, settings.radius)
+    params = with_gains(base, final["k_r"], final["k_i"], final["threshold"], final["effort_gain"])
+    calibration = None
+    if config.calibration_runs:
+        calibration = calibrate_thresholds(
+            params,
+            false_alarm_rate=config.false_alarm_rate,
+            n_runs=config.calibration_runs,
+            n_steps=config.n_steps,
+            seed=stream_seed(config.seed, "tune_calibration"),
+            arm=arm,
+            mismatch=config.mismatch,
+            encoder_noise=config.encoder_noise,
+            dtype=dtype,
+            progress=calibration_progress,
+        )
+        calibration["gumbel_threshold"] = np.asarray(final["threshold"], np.float64)
+        params = with_gains(base, final["k_r"], final["k_i"], calibration["threshold"], final["effort_gain"])
+    steps = history[-1]["scenario_steps"] + config.calibration_runs * config.n_steps
+    return TuneResult(
+        params=params,
+        history=history,
+        seconds=time.perf_counter() - start,
+        spectral_radius=np.asarray(spectral_radius(params.observer, params.dt)),
+        calibration=calibration,
+        scenario_steps=steps,
+    )

@@ -1,0 +1,109 @@
+"""TODO docstring (from plotting)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from jaxfdi.kinematics.zones import border_samples
+from jaxfdi.viz.figures import JOINT_COLOURS, new_figure, save_figure
+
+
+def plot_cases(traj, metrics, threshold, titles, path, onsets=None) -> Path:
+    """Joint angles in rad (top row) and corrective controls ``x_c1`` in V (bottom row), one
+    column per case, against time in s.
+
+    Args:
+      traj: ``Trajectory`` with a leading axis of C cases.
+      metrics: ``Metrics`` of the same C cases (alarm times are marked).
+      threshold: (J,) alarm threshold in V (drawn as dashed lines).
+      titles: C column titles.
+      onsets: (C,) fault onset times in s (drawn as a grey line), optional.
+    """
+    t = np.asarray(traj.t)
+    n_cases = len(titles)
+    fig, axes = new_figure(2, n_cases, figsize=(3.1 * n_cases, 5.6), sharex=True, squeeze=False)
+    alarm_time = np.asarray(metrics.alarm_time)
+    for c in range(n_cases):
+        top, bottom = axes[0, c], axes[1, c]
+        for j in range(np.shape(traj.theta)[-1]):
+            col = JOINT_COLOURS[j % len(JOINT_COLOURS)]
+            top.plot(t, np.asarray(traj.setpoint)[c, :, j], color=col, lw=0.8, ls=":")
+            top.plot(t, np.asarray(traj.theta)[c, :, j], color=col, lw=1.2, label=f"J{j + 1}")
+            bottom.plot(t, np.asarray(traj.x_c1)[c, :, j], color=col, lw=1.0)
+            if np.isfinite(alarm_time[c, j]):
+                bottom.axvline(alarm_time[c, j], color=col, lw=0.8, ls="--")
+        h = float(np.max(threshold))
+        bottom.axhspan(-h, h, color="0.9", zorder=0)
+        if onsets is not None and np.isfinite(onsets[c]):
+            for ax in (top, bottom):
+                ax.axvline(onsets[c], color="0.4", lw=1.0)
+        top.set_title(titles[c], fontsize=10)
+        bottom.set_xlabel("time (s)")
+        if c == 0:
+            top.set_ylabel("joint angle (rad)\nsolid: real, dotted: set point")
+            bottom.set_ylabel("corrective control $x_{c1}$ (V)\nshaded: |x| < h (alarm level h + a e)")
+            top.legend(fontsize=8, loc="best")
+    fig.suptitle("One case per fault matrix: grey line = onset, dashed = alarm of that joint", fontsize=11)
+    return save_figure(fig, path)
+
+
+def plot_delay_histograms(rows_delays: dict, path) -> Path:
+    """Histograms of detection delays (ms), one panel per fault matrix label."""
+    labels = [k for k, v in rows_delays.items() if len(v)]
+    if not labels:
+        labels = list(rows_delays)
+    cols = min(4, max(1, len(labels)))
+    rows = int(np.ceil(len(labels) / cols))
+    fig, axes = new_figure(rows, cols, figsize=(3.2 * cols, 2.6 * rows), squeeze=False, sharex=True)
+    finite = [np.asarray(v) for v in rows_delays.values() if len(v)]
+    top = max(float(np.percentile(np.concatenate(finite), 99.5)), 1.0) if finite else 1.0
+    bins = np.linspace(0, top, 40)
+    for ax, label in zip(axes.flat, labels):
+        d = np.asarray(rows_delays[label])
+        ax.hist(np.clip(d, 0, top), bins=bins, color="tab:blue")
+        ax.set_title(f"{label}  (n={d.size}, mean {d.mean():.0f} ms)" if d.size else f"{label} (none)", fontsize=9)
+        ax.set_xlabel("detection delay (ms)")
+    for ax in list(axes.flat)[len(labels) :]:
+        ax.axis("off")
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_tip_paths(arm, traj, targets, locks, titles, path) -> Path:
+    """Tip paths of supervised runs over the fault zone of their (true) lock.
+
+    Args:
+      traj: ``Trajectory`` of C cases; targets: (C, 2) target tips in m;
+      locks: C ``Lock`` values (true blocked joints and blocking positions);
+      titles: C panel titles.
+    """
+
+    n = len(titles)
+    cols = min(3, n)
+    rows = int(np.ceil(n / cols))
+    fig, axes = new_figure(rows, cols, figsize=(4.2 * cols, 4.0 * rows), squeeze=False)
+    tip = np.asarray(traj.tip)
+    for c, ax in enumerate(axes.flat):
+        if c >= n:
+            ax.axis("off")
+            continue
+        pts, on, _ = border_samples(arm, locks[c], n_samples=97)
+        pts, on = np.asarray(pts), np.asarray(on)
+        for a in range(pts.shape[0]):
+            seg = np.where(on[a][:, None], pts[a], np.nan)
+            ax.plot(seg[:, 0], seg[:, 1], color="0.55", lw=1.0)
+        ax.plot(tip[c, :, 0], tip[c, :, 1], color="tab:blue", lw=1.4, label="tip path")
+        ax.plot(*tip[c, 0], "o", color="tab:blue", ms=5, label="start")
+        ax.plot(*tip[c, -1], "s", color="tab:green", ms=6, label="end")
+        ax.plot(*targets[c], "x", color="tab:red", ms=9, mew=2, label="target")
+        ax.set_title(titles[c], fontsize=9)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        if c == 0:
+            ax.legend(fontsize=7, loc="lower left")
+    fig.suptitle("Supervised runs: tip path over the border of the fault zone (grey)", fontsize=11)
+    fig.tight_layout()
+    return save_figure(fig, path)

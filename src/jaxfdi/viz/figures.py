@@ -1,0 +1,25 @@
+"""TODO docstring (from plotting)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from matplotlib.figure import Figure
+
+JOINT_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")
+
+
+def new_figure(nrows: int = 1, ncols: int = 1, **subplots_kw):
+    """``(figure, axes)`` like ``pyplot.subplots`` (``figsize`` goes to the figure)."""
+    fig = Figure(figsize=subplots_kw.pop("figsize", None))
+    return fig, fig.subplots(nrows, ncols, **subplots_kw)
+
+
+def save_figure(fig, path, dpi: int = 110) -> Path:
+    """Writes ``fig`` atomically (temp file, then rename) and returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
+    tmp.replace(path)
+    return path
