@@ -112,8 +112,7 @@ def main() -> None:
     d32 = np.asarray(d_exact)[idx]
     worse = ls_d - d64
     out = {
-        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "jax": jax.__version__,
-                    "device": str(jax.devices()[0]), "n_devices": int(n_dev)},
+        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "jax": jax.__version__, "device": str(jax.devices()[0]), "n_devices": int(n_dev)},
         "n_exact": n,
         "chunk": args.chunk,
         "exact_compile_s": compile_s,
@@ -142,10 +141,11 @@ def main() -> None:
     for r in rows:
         print("  ".join(c.ljust(w[i]) for i, c in enumerate(r)))
     print(f"throughput ratio: {out['throughput_ratio']:,.0f}x   (compile {compile_s:.1f} s, not counted)")
-    print(f"exact never farther than least_squares: {out['exact_never_larger']} "
-          f"(max exact - ls = {out['max_exact_minus_ls_m']:.2e} m)")
-    print(f"least_squares non-optimal: {100 * out['ls_nonoptimal_fraction_1e-6']:.1f}% by > 1e-6 m, "
-          f"{100 * out['ls_nonoptimal_fraction_1e-3']:.1f}% by > 1e-3 m (worst {out['ls_max_excess_m']:.3f} m)")
+    print(f"exact never farther than least_squares: {out['exact_never_larger']} (max exact - ls = {out['max_exact_minus_ls_m']:.2e} m)")
+    print(
+        f"least_squares non-optimal: {100 * out['ls_nonoptimal_fraction_1e-6']:.1f}% by > 1e-6 m, "
+        f"{100 * out['ls_nonoptimal_fraction_1e-3']:.1f}% by > 1e-3 m (worst {out['ls_max_excess_m']:.3f} m)"
+    )
     print(f"float32 vs float64 exact distance: max |diff| = {out['float32_vs_float64_max_abs_m']:.2e} m")
     print(f"wrote {args.out}")
 

@@ -54,11 +54,36 @@ def numpy_batch(n, steps):
 
     p = jaxfdi.default_params()
     sc = jaxfdi.sample_scenarios(n, seed=1)
-    s = dict(theta_start=sc.theta_start, theta_goal=sc.theta_goal, move_start=sc.move_start, move_duration=sc.move_duration,
-             fault=sc.fault, onset=sc.onset, plant_a=sc.plant.a, plant_b=sc.plant.b, encoder_noise=sc.encoder_noise, seed=sc.seed)
+    s = dict(
+        theta_start=sc.theta_start,
+        theta_goal=sc.theta_goal,
+        move_start=sc.move_start,
+        move_duration=sc.move_duration,
+        fault=sc.fault,
+        onset=sc.onset,
+        plant_a=sc.plant.a,
+        plant_b=sc.plant.b,
+        encoder_noise=sc.encoder_noise,
+        seed=sc.seed,
+    )
     t0 = time.perf_counter()
-    simulate_numpy(s, None, p.dt, p.controller.kp, p.controller.ki, p.controller.u_max, p.observer.k_r, p.observer.k_i,
-                   p.observer.model.a, p.observer.model.b, p.detector.threshold, int(p.detector.hold), steps, dtype=np.float32, record=False)
+    simulate_numpy(
+        s,
+        None,
+        p.dt,
+        p.controller.kp,
+        p.controller.ki,
+        p.controller.u_max,
+        p.observer.k_r,
+        p.observer.k_i,
+        p.observer.model.a,
+        p.observer.model.b,
+        p.detector.threshold,
+        int(p.detector.hold),
+        steps,
+        dtype=np.float32,
+        record=False,
+    )
     dt = time.perf_counter() - t0
     return dict(seconds=dt, steps_per_s=n * steps / dt)
 

@@ -53,7 +53,8 @@ def main():
     opt = timed(lambda: jaxfdi.with_optimal_error(metrics, sc, arm).optimal_tip_error, args.repeats)
     n = args.scenarios * args.steps
     res = dict(
-        scenarios=args.scenarios, steps=args.steps,
+        scenarios=args.scenarios,
+        steps=args.steps,
         plain=dict(first_call_s=plain[0], seconds=plain[1], steps_per_s=n / plain[1]),
         supervised=dict(first_call_s=sup[0], seconds=sup[1], steps_per_s=n / sup[1], replanned=int(metrics.replanned.sum())),
         optimal_error_pass=dict(first_call_s=opt[0], seconds=opt[1]),
@@ -61,7 +62,9 @@ def main():
     )
     print(f"{args.scenarios} scenarios x {args.steps} steps, float32, metrics streamed")
     print(f"supervisor off: {res['plain']['steps_per_s']:.3g} scenario-steps/s (first call {plain[0]:.1f} s)")
-    print(f"supervisor on:  {res['supervised']['steps_per_s']:.3g} scenario-steps/s (first call {sup[0]:.1f} s), {res['supervised']['replanned']} scenarios re-planned")
+    print(
+        f"supervisor on:  {res['supervised']['steps_per_s']:.3g} scenario-steps/s (first call {sup[0]:.1f} s), {res['supervised']['replanned']} scenarios re-planned"
+    )
     print(f"re-plan overhead per step: {100 * res['overhead']:.1f} %; exact optimal-error pass {opt[1]:.3f} s (first call {opt[0]:.1f} s)")
     jaxfdi.io.save_json(Path(__file__).parent / "results" / "supervisor.json", res)
 

@@ -24,8 +24,9 @@ import argparse
 import json
 import shutil
 import time
-import tomllib
 from pathlib import Path
+
+import tomllib
 
 from jaxfdi import configure_cpu
 
@@ -66,8 +67,9 @@ def main():
     spec = sw.load_sweep(cfg)
     if args.out.exists():
         shutil.rmtree(args.out)
-    print(f"{spec.n_scenarios} scenarios x {spec.steps} steps, {spec.n_chunks} chunks of {spec.chunk_size}, "
-          f"{len(jax.devices())} {jax.default_backend()} devices")
+    print(
+        f"{spec.n_scenarios} scenarios x {spec.steps} steps, {spec.n_chunks} chunks of {spec.chunk_size}, {len(jax.devices())} {jax.default_backend()} devices"
+    )
     before, tb = pure_chunk_time(spec)
     print(f"pure simulate per chunk (before): {before:.3f} s  {tb}")
     t = sw.run_sweep(spec, args.out, progress=None)
@@ -78,14 +80,28 @@ def main():
     pure = per_chunk * spec.n_chunks
     pure_mean = 0.5 * (before + after) * spec.n_chunks
     res = dict(
-        scenarios=spec.n_scenarios, steps=spec.steps, chunks=spec.n_chunks, chunk_size=spec.chunk_size,
-        devices=len(jax.devices()), backend=jax.default_backend(),
-        sweep_wall_s=t["wall_s"], sim_s=t["sim_s"], gen_s=t["gen_s"], chunk_write_s=t["write_s"], merge_s=m["merge_s"],
+        scenarios=spec.n_scenarios,
+        steps=spec.steps,
+        chunks=spec.n_chunks,
+        chunk_size=spec.chunk_size,
+        devices=len(jax.devices()),
+        backend=jax.default_backend(),
+        sweep_wall_s=t["wall_s"],
+        sim_s=t["sim_s"],
+        gen_s=t["gen_s"],
+        chunk_write_s=t["write_s"],
+        merge_s=m["merge_s"],
         host_overhead=(t["wall_s"] - t["sim_s"] + m["merge_data_s"]) / (t["wall_s"] + m["merge_data_s"]),
-        merge_data_s=m["merge_data_s"], total_s=t["wall_s"] + m["merge_s"],
-        pure_sim_s=pure, pure_sim_mean_s=pure_mean, pure_chunk_s_before=before, pure_chunk_s_after=after,
-        overhead_vs_best=(t["wall_s"] - pure) / t["wall_s"], overhead_vs_mean=(t["wall_s"] - pure_mean) / t["wall_s"],
-        scenarios_per_s=spec.n_scenarios / t["wall_s"], scenario_steps_per_s=spec.n_scenarios * spec.steps / t["wall_s"],
+        merge_data_s=m["merge_data_s"],
+        total_s=t["wall_s"] + m["merge_s"],
+        pure_sim_s=pure,
+        pure_sim_mean_s=pure_mean,
+        pure_chunk_s_before=before,
+        pure_chunk_s_after=after,
+        overhead_vs_best=(t["wall_s"] - pure) / t["wall_s"],
+        overhead_vs_mean=(t["wall_s"] - pure_mean) / t["wall_s"],
+        scenarios_per_s=spec.n_scenarios / t["wall_s"],
+        scenario_steps_per_s=spec.n_scenarios * spec.steps / t["wall_s"],
         pure_scenario_steps_per_s=spec.chunk_size * spec.steps / per_chunk,
     )
     print(json.dumps(res, indent=2))

@@ -54,7 +54,9 @@ def main() -> None:
     a = ap.parse_args()
     rows = []
     for steps in a.steps:
-        out = subprocess.run([sys.executable, "-c", CHILD, str(a.scenarios), str(steps), str(a.devices), str(a.block)], capture_output=True, text=True, check=True)
+        out = subprocess.run(
+            [sys.executable, "-c", CHILD, str(a.scenarios), str(steps), str(a.devices), str(a.block)], capture_output=True, text=True, check=True
+        )
         rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
         print(json.dumps(rows[-1]))
     a.out.parent.mkdir(parents=True, exist_ok=True)

@@ -50,8 +50,17 @@ def main() -> None:
     bound = tuning.default_radius(chosen)
     print(f"observer loop spectral radius {np.round(rho, 5).tolist()} < plant PI loop {np.round(bound, 5).tolist()}: {bool(np.all(rho < bound))}")
     a.out.mkdir(parents=True, exist_ok=True)
-    io.save_json(a.out / "defaults.json", dict(k_r=K_R, k_i=K_I, runs=a.runs, thresholds_by_effort_gain={f"{g:g}": h.tolist() for g, h in rows.items()},
-                                                spectral_radius=rho.tolist(), plant_pi_radius=np.asarray(bound).tolist()))
+    io.save_json(
+        a.out / "defaults.json",
+        dict(
+            k_r=K_R,
+            k_i=K_I,
+            runs=a.runs,
+            thresholds_by_effort_gain={f"{g:g}": h.tolist() for g, h in rows.items()},
+            spectral_radius=rho.tolist(),
+            plant_pi_radius=np.asarray(bound).tolist(),
+        ),
+    )
     print(json.dumps({f"{g:g}": np.round(h, 4).tolist() for g, h in rows.items()}))
 
 

@@ -79,10 +79,15 @@ def main():
         initial_deg=np.degrees(initial).tolist(),
         point1_m=point1.tolist(),
         point2_m=point2.tolist(),
-        sequential=dict(control_time_s=seq_time, stage1_s=t_stage1, stage2_s=t_stage2, joint_motion_rad=seq_motion,
-                        final_error_mm=float(m2.final_tip_error) * 1e3),
-        simultaneous=dict(control_time_s=sim_time, joint_motion_rad=sim_motion, goal_deg=np.degrees(np.asarray(best.theta)).tolist(),
-                          final_error_mm=float(ms.final_tip_error) * 1e3),
+        sequential=dict(
+            control_time_s=seq_time, stage1_s=t_stage1, stage2_s=t_stage2, joint_motion_rad=seq_motion, final_error_mm=float(m2.final_tip_error) * 1e3
+        ),
+        simultaneous=dict(
+            control_time_s=sim_time,
+            joint_motion_rad=sim_motion,
+            goal_deg=np.degrees(np.asarray(best.theta)).tolist(),
+            final_error_mm=float(ms.final_tip_error) * 1e3,
+        ),
         control_time_reduction=1 - sim_time / seq_time,
         motion_reduction=1 - sim_motion / seq_motion,
     )
@@ -108,7 +113,12 @@ def main():
     t_seq = np.concatenate([np.asarray(tr1.t)[: int(t_stage1 / DT)], t_stage1 + np.asarray(tr2.t)])
     e_seq = np.concatenate([np.linalg.norm(np.asarray(tr1.tip)[: int(t_stage1 / DT)] - point2, axis=-1), np.linalg.norm(np.asarray(tr2.tip) - point2, axis=-1)])
     bx.semilogy(t_seq, e_seq, color="tab:red", label=f"sequential: {seq_time:.2f} s, {seq_motion:.2f} rad")
-    bx.semilogy(np.asarray(trs.t), np.linalg.norm(np.asarray(trs.tip) - point2, axis=-1), color="tab:blue", label=f"simultaneous: {sim_time:.2f} s, {sim_motion:.2f} rad")
+    bx.semilogy(
+        np.asarray(trs.t),
+        np.linalg.norm(np.asarray(trs.tip) - point2, axis=-1),
+        color="tab:blue",
+        label=f"simultaneous: {sim_time:.2f} s, {sim_motion:.2f} rad",
+    )
     bx.axhline(1e-3, color="0.5", ls="--", lw=0.8)
     bx.set_xlabel("time (s)")
     bx.set_ylabel("distance of the tip to point 2 (m)")
@@ -118,7 +128,9 @@ def main():
     save_figure(fig, args.out / "fig5_replay.png")
     print(f"sequential (paper): control time {seq_time:.3f} s ({t_stage1:.3f} + {t_stage2:.3f}), joint motion {seq_motion:.3f} rad")
     print(f"simultaneous re-plan: control time {sim_time:.3f} s, joint motion {sim_motion:.3f} rad")
-    print(f"control time {100 * result['control_time_reduction']:.0f} % shorter, joint motion {100 * result['motion_reduction']:.0f} % less; written {args.out}")
+    print(
+        f"control time {100 * result['control_time_reduction']:.0f} % shorter, joint motion {100 * result['motion_reduction']:.0f} % less; written {args.out}"
+    )
 
 
 if __name__ == "__main__":

@@ -53,7 +53,6 @@ Intermediate results are cached in ``--cache`` so an interrupted run resumes.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import platform
@@ -144,8 +143,12 @@ class FeasibleRandom:
 def params_dict(p) -> dict:
     import numpy as np
 
-    return dict(k_r=np.asarray(p.observer.k_r, np.float64).tolist(), k_i=np.asarray(p.observer.k_i, np.float64).tolist(),
-                threshold=np.asarray(p.detector.threshold, np.float64).tolist(), effort_gain=np.asarray(p.detector.effort_gain, np.float64).tolist())
+    return dict(
+        k_r=np.asarray(p.observer.k_r, np.float64).tolist(),
+        k_i=np.asarray(p.observer.k_i, np.float64).tolist(),
+        threshold=np.asarray(p.detector.threshold, np.float64).tolist(),
+        effort_gain=np.asarray(p.detector.effort_gain, np.float64).tolist(),
+    )
 
 
 def from_dict(base, d: dict):
@@ -183,20 +186,31 @@ def evaluate(sets: dict, faulty, free, steps: int):
         stats = tuning.hard_statistics(m_f, m_0)
         sup = tuning.hard_statistics(m_s, m_0)
         stats.update(
-            supervised_isolation_delay_mean_ms=sup["isolation_delay_mean_ms"], supervised_isolation_delay_p95_ms=sup["isolation_delay_p95_ms"],
-            supervised_false_alarm_rate_faulty=sup["false_alarm_rate_faulty"], supervised_missed=sup["missed"],
-            spectral_radius=np.asarray(jaxfdi.spectral_radius(p.observer, p.dt)).tolist(), **params_dict(p),
+            supervised_isolation_delay_mean_ms=sup["isolation_delay_mean_ms"],
+            supervised_isolation_delay_p95_ms=sup["isolation_delay_p95_ms"],
+            supervised_false_alarm_rate_faulty=sup["false_alarm_rate_faulty"],
+            supervised_missed=sup["missed"],
+            spectral_radius=np.asarray(jaxfdi.spectral_radius(p.observer, p.dt)).tolist(),
+            **params_dict(p),
         )
         rows[name] = stats
         delays[name] = run_delays(m_f)
-        print(f"{name}: evaluated in {time.perf_counter() - t0:.1f} s: iso {stats['isolation_delay_mean_ms']:.2f} ms, FA free {stats['false_alarms_fault_free']}")
+        print(
+            f"{name}: evaluated in {time.perf_counter() - t0:.1f} s: iso {stats['isolation_delay_mean_ms']:.2f} ms, FA free {stats['false_alarms_fault_free']}"
+        )
     return rows, delays
 
 
-COLS = [("isolation_delay_mean_ms", "iso mean ms", "{:.2f}"), ("isolation_delay_p95_ms", "iso p95 ms", "{:.1f}"),
-        ("false_alarms_fault_free", "FA fault-free", "{:d}"), ("false_alarm_rate_faulty", "FA faulty", "{:.2%}"),
-        ("supervised_isolation_delay_mean_ms", "sup iso ms", "{:.2f}"), ("supervised_false_alarm_rate_faulty", "sup FA faulty", "{:.2%}"),
-        ("missed", "missed", "{:d}"), ("isolation_accuracy", "isolated", "{:.2%}")]
+COLS = [
+    ("isolation_delay_mean_ms", "iso mean ms", "{:.2f}"),
+    ("isolation_delay_p95_ms", "iso p95 ms", "{:.1f}"),
+    ("false_alarms_fault_free", "FA fault-free", "{:d}"),
+    ("false_alarm_rate_faulty", "FA faulty", "{:.2%}"),
+    ("supervised_isolation_delay_mean_ms", "sup iso ms", "{:.2f}"),
+    ("supervised_false_alarm_rate_faulty", "sup FA faulty", "{:.2%}"),
+    ("missed", "missed", "{:d}"),
+    ("isolation_accuracy", "isolated", "{:.2%}"),
+]
 
 
 def table_text(rows: dict) -> str:
@@ -206,8 +220,11 @@ def table_text(rows: dict) -> str:
     from jaxfdi import report
 
     table = report.format_table([dict(fault=name, **s) for name, s in rows.items()], columns=[("fault", "parameters", "{}")] + COLS)
-    gains = "\n".join(f"{name}: K_R {np.round(s['k_r'], 1).tolist()}, K_I {np.round(s['k_i'], 1).tolist()}, a {np.round(s['effort_gain'], 3).tolist()}, "
-                      f"h {np.round(s['threshold'], 4).tolist()}, rho {np.round(s['spectral_radius'], 5).tolist()}" for name, s in rows.items())
+    gains = "\n".join(
+        f"{name}: K_R {np.round(s['k_r'], 1).tolist()}, K_I {np.round(s['k_i'], 1).tolist()}, a {np.round(s['effort_gain'], 3).tolist()}, "
+        f"h {np.round(s['threshold'], 4).tolist()}, rho {np.round(s['spectral_radius'], 5).tolist()}"
+        for name, s in rows.items()
+    )
     return table + "\n\n" + gains + "\n"
 
 
@@ -235,8 +252,11 @@ def paired(delays: dict, labels, reference: str) -> dict:
         diff = (ref - d)[both]
         boot = diff[rng.integers(0, diff.size, size=(10_000, diff.size))].mean(1)
         out[name] = dict(
-            runs=int(both.sum()), mean_difference_ms=float(diff.mean()), ci95_ms=np.percentile(boot, [2.5, 97.5]).tolist(),
-            reference_faster=float(np.mean(diff < 0)), reference_slower=float(np.mean(diff > 0)),
+            runs=int(both.sum()),
+            mean_difference_ms=float(diff.mean()),
+            ci95_ms=np.percentile(boot, [2.5, 97.5]).tolist(),
+            reference_faster=float(np.mean(diff < 0)),
+            reference_slower=float(np.mean(diff > 0)),
             per_fault_ms={lab: float(np.mean((ref - d)[both & (labels == lab)])) for lab in dict.fromkeys(labels)},
         )
     return dict(reference=reference, against=out)
@@ -244,8 +264,11 @@ def paired(delays: dict, labels, reference: str) -> dict:
 
 def paired_text(result: dict) -> str:
     ref = result["reference"]
-    return "\n".join(f"{ref} - {name}: {r['mean_difference_ms']:+.3f} ms (95 % CI {r['ci95_ms'][0]:+.3f} .. {r['ci95_ms'][1]:+.3f}) over {r['runs']} runs isolated by both; "
-                     f"faster on {r['reference_faster']:.1%}, slower on {r['reference_slower']:.1%}" for name, r in result["against"].items())
+    return "\n".join(
+        f"{ref} - {name}: {r['mean_difference_ms']:+.3f} ms (95 % CI {r['ci95_ms'][0]:+.3f} .. {r['ci95_ms'][1]:+.3f}) over {r['runs']} runs isolated by both; "
+        f"faster on {r['reference_faster']:.1%}, slower on {r['reference_slower']:.1%}"
+        for name, r in result["against"].items()
+    )
 
 
 def plot(path: Path, studies: dict, delays: dict) -> None:
@@ -333,10 +356,24 @@ def main() -> None:
         spec = STUDIES[key]
 
         def run_tune(spec=spec):
-            r = tuning.tune(base, iterations=a.iterations, batch_size=a.batch_size, n_steps=a.steps, seed=0, false_alarm_rate=a.false_alarm_rate,
-                            trainable=spec["trainable"], calibration_runs=a.calibration_runs)
-            return dict(params=params_dict(r.params), history=r.history, seconds=r.seconds, scenario_steps=int(r.scenario_steps),
-                        spectral_radius=np.asarray(r.spectral_radius).tolist(), calibration=r.calibration)
+            r = tuning.tune(
+                base,
+                iterations=a.iterations,
+                batch_size=a.batch_size,
+                n_steps=a.steps,
+                seed=0,
+                false_alarm_rate=a.false_alarm_rate,
+                trainable=spec["trainable"],
+                calibration_runs=a.calibration_runs,
+            )
+            return dict(
+                params=params_dict(r.params),
+                history=r.history,
+                seconds=r.seconds,
+                scenario_steps=int(r.scenario_steps),
+                spectral_radius=np.asarray(r.spectral_radius).tolist(),
+                calibration=r.calibration,
+            )
 
         tuned = cached(a.cache / f"tune_{key}_{tag}.json", run_tune)
         budget = int(tuned["scenario_steps"])
@@ -348,8 +385,14 @@ def main() -> None:
             t0 = time.perf_counter()
             cands = FeasibleRandom(base, bound, seed=1 if key == "A" else 2, **RANGES, **extra)
             r = tuning.search(cands, base, batch, n_steps=a.steps, radius=bound, max_evaluated=n_cand)
-            return dict(params=params_dict(r["params"]), score=r["score"], evaluated=r["evaluated"], skipped=r["skipped"] + cands.rejected,
-                        seconds=time.perf_counter() - t0, history=r["history"])
+            return dict(
+                params=params_dict(r["params"]),
+                score=r["score"],
+                evaluated=r["evaluated"],
+                skipped=r["skipped"] + cands.rejected,
+                seconds=time.perf_counter() - t0,
+                history=r["history"],
+            )
 
         rnd = cached(a.cache / f"random_{key}_{tag}.json", run_random)
         n = 2
@@ -358,10 +401,11 @@ def main() -> None:
         cands = tuning.grid_candidates(n, **RANGES, **extra)
         n_grid_feasible = tuning.n_feasible(cands, base, bound)
 
-        def run_grid(cands=cands, key=key, n=n):
+        def run_grid(cands=cands, key=key, n=n, n_cand=n_cand):
             r = tuning.search(cands, base, batch, n_steps=a.steps, radius=bound, max_evaluated=n_cand)
-            return dict(params=params_dict(r["params"]), score=r["score"], evaluated=r["evaluated"], skipped=r["skipped"], seconds=r["seconds"],
-                        history=r["history"])
+            return dict(
+                params=params_dict(r["params"]), score=r["score"], evaluated=r["evaluated"], skipped=r["skipped"], seconds=r["seconds"], history=r["history"]
+            )
 
         grid = cached(a.cache / f"grid_{key}_{tag}.json", run_grid)
         dims = 4 if spec["effort"] else 3
@@ -369,68 +413,134 @@ def main() -> None:
         for d in (rnd, grid):
             d.update(batch=a.search_batch, steps=a.steps, scenario_steps=d["evaluated"] * cost)
         grid.update(n_per_axis=n, axes=dims, points=len(cands), feasible_points=n_grid_feasible)
-        studies[key] = dict(title=spec["title"], trainable=list(spec["trainable"]), effort=spec["effort"], budget_scenario_steps=budget, candidates_per_baseline=n_cand,
-                            per_joint_grid_points_per_axis=float(n_cand ** (1.0 / (12 if spec["effort"] else 9))),
-                            tuned=tuned, random=rnd, grid=grid)
-        print(f"study {key}: random {rnd['evaluated']} evaluated ({rnd['skipped']} skipped) in {rnd['seconds']:.0f} s, best {rnd['score']:.2f} ms; "
-              f"grid {n}^{dims} ({n_grid_feasible} feasible) {grid['evaluated']} evaluated in {grid['seconds']:.0f} s, best {grid['score']:.2f} ms")
+        studies[key] = dict(
+            title=spec["title"],
+            trainable=list(spec["trainable"]),
+            effort=spec["effort"],
+            budget_scenario_steps=budget,
+            candidates_per_baseline=n_cand,
+            per_joint_grid_points_per_axis=float(n_cand ** (1.0 / (12 if spec["effort"] else 9))),
+            tuned=tuned,
+            random=rnd,
+            grid=grid,
+        )
+        print(
+            f"study {key}: random {rnd['evaluated']} evaluated ({rnd['skipped']} skipped) in {rnd['seconds']:.0f} s, best {rnd['score']:.2f} ms; "
+            f"grid {n}^{dims} ({n_grid_feasible} feasible) {grid['evaluated']} evaluated in {grid['seconds']:.0f} s, best {grid['score']:.2f} ms"
+        )
 
     # equal false-alarm rate: the same calibration for every method's best gains
     sets, calib = {}, {}
-    start_cal = cached(a.cache / f"cal_start_{a.calibration_runs}.json", lambda: tuning.calibrate_thresholds(base, false_alarm_rate=a.false_alarm_rate, n_runs=a.calibration_runs,
-                                                                                                              n_steps=a.steps, seed=CAL_SEED))
+    start_cal = cached(
+        a.cache / f"cal_start_{a.calibration_runs}.json",
+        lambda: tuning.calibrate_thresholds(base, false_alarm_rate=a.false_alarm_rate, n_runs=a.calibration_runs, n_steps=a.steps, seed=CAL_SEED),
+    )
     calib["start"] = start_cal
     sets["start (K_R 100, K_I 600), calibrated h"] = tuning.with_gains(base, base.observer.k_r, base.observer.k_i, start_cal["threshold"])
     for key, st in studies.items():
         for method, label in (("tuned", "tuned (gradient)"), ("random", "random search"), ("grid", "grid search")):
             p = from_dict(base, st[method]["params"])
             sets[f"{key}: {label}, own h"] = p
-            cal = cached(a.cache / f"cal_{key}_{method}_{tag}_{a.calibration_runs}.json",
-                         lambda p=p: tuning.calibrate_thresholds(p, false_alarm_rate=a.false_alarm_rate, n_runs=a.calibration_runs, n_steps=a.steps, seed=CAL_SEED))
+            cal = cached(
+                a.cache / f"cal_{key}_{method}_{tag}_{a.calibration_runs}.json",
+                lambda p=p: tuning.calibrate_thresholds(p, false_alarm_rate=a.false_alarm_rate, n_runs=a.calibration_runs, n_steps=a.steps, seed=CAL_SEED),
+            )
             calib[f"{key}: {method}"] = cal
             sets[f"{key}: {label}, calibrated h"] = tuning.with_gains(p, p.observer.k_r, p.observer.k_i, cal["threshold"], p.detector.effort_gain)
 
     faulty, free = tuning.evaluation_batches(a.heldout, a.heldout, seed=HELDOUT_SEED)
     rows, delays = evaluate(sets, faulty, free, a.steps)
     labels = labels_of(faulty)
-    pairs = {key: paired({k: d for k, d in delays.items() if k.startswith(f"{key}:") and "calibrated" in k}, labels, f"{key}: tuned (gradient), calibrated h")
-             for key in studies}
+    pairs = {
+        key: paired({k: d for k, d in delays.items() if k.startswith(f"{key}:") and "calibrated" in k}, labels, f"{key}: tuned (gradient), calibrated h")
+        for key in studies
+    }
     if "A" in studies and "B" in studies:
-        pairs["B vs A"] = paired({k: delays[k] for k in ("B: tuned (gradient), calibrated h", "A: tuned (gradient), calibrated h")}, labels, "B: tuned (gradient), calibrated h")
+        pairs["B vs A"] = paired(
+            {k: delays[k] for k in ("B: tuned (gradient), calibrated h", "A: tuned (gradient), calibrated h")}, labels, "B: tuned (gradient), calibrated h"
+        )
 
     # text
-    lines = [f"CPU: {cpu_model()} ({os.cpu_count()} cores); held-out seed {HELDOUT_SEED}: {a.heldout} faulty runs (7 fault matrices; plain and supervised) + "
-             f"{a.heldout} noisy fault-free runs, {a.steps} steps; hold m = 5 for all",
-             f"calibrated h: calibrate_thresholds on {a.calibration_runs} fault-free runs, seed {CAL_SEED}, target {a.false_alarm_rate:g} per run, the same for every row",
-             f"observer loop bound for all methods {np.round(bound, 5).tolist()}; gradient start K_R {START['k_r']:g}, K_I {START['k_i']:g} (rho {np.round(start_rho, 5).tolist()})", ""]
+    lines = [
+        f"CPU: {cpu_model()} ({os.cpu_count()} cores); held-out seed {HELDOUT_SEED}: {a.heldout} faulty runs (7 fault matrices; plain and supervised) + "
+        f"{a.heldout} noisy fault-free runs, {a.steps} steps; hold m = 5 for all",
+        f"calibrated h: calibrate_thresholds on {a.calibration_runs} fault-free runs, seed {CAL_SEED}, target {a.false_alarm_rate:g} per run, the same for every row",
+        f"observer loop bound for all methods {np.round(bound, 5).tolist()}; gradient start K_R {START['k_r']:g}, K_I {START['k_i']:g} (rho {np.round(start_rho, 5).tolist()})",
+        "",
+    ]
     for key, st in studies.items():
         t, r, g = st["tuned"], st["random"], st["grid"]
-        lines += [f"study {key}: {st['title']}",
-                  f"  budget W = {st['budget_scenario_steps']:.4g} scenario-steps -> {st['candidates_per_baseline']} candidates x {a.search_batch} runs x {a.steps} steps per baseline"
-                  + (f"; a per-joint grid over 12 axes would get {st['per_joint_grid_points_per_axis']:.2f} points per axis" if st["effort"] else
-                     f"; a per-joint grid over 9 axes would get {st['per_joint_grid_points_per_axis']:.2f} points per axis"),
-                  f"  gradient: {len(t['history'])} it x {a.batch_size} + re-calibrations + final calibration: {t['scenario_steps']:.4g} scenario-steps, {t['seconds']:.0f} s",
-                  f"  random:   {r['evaluated']} candidates ({r['skipped']} outside the loop bound skipped): {r['scenario_steps']:.4g} scenario-steps, {r['seconds']:.0f} s, best search score {r['score']:.2f} ms",
-                  f"  grid:     {g['n_per_axis']}^{g['axes']} = {g['points']} points, {g['feasible_points']} inside the bound, {g['evaluated']} evaluated: {g['scenario_steps']:.4g} scenario-steps, "
-                  f"{g['seconds']:.0f} s, best search score {g['score']:.2f} ms", ""]
-    text = "\n".join(lines) + "\n" + table_text(rows) + "\npaired differences (calibrated h, plain FDI, held-out runs):\n" + "\n".join(paired_text(p) for p in pairs.values()) + "\n"
+        lines += [
+            f"study {key}: {st['title']}",
+            f"  budget W = {st['budget_scenario_steps']:.4g} scenario-steps -> {st['candidates_per_baseline']} candidates x {a.search_batch} runs x {a.steps} steps per baseline"
+            + (
+                f"; a per-joint grid over 12 axes would get {st['per_joint_grid_points_per_axis']:.2f} points per axis"
+                if st["effort"]
+                else f"; a per-joint grid over 9 axes would get {st['per_joint_grid_points_per_axis']:.2f} points per axis"
+            ),
+            f"  gradient: {len(t['history'])} it x {a.batch_size} + re-calibrations + final calibration: {t['scenario_steps']:.4g} scenario-steps, {t['seconds']:.0f} s",
+            f"  random:   {r['evaluated']} candidates ({r['skipped']} outside the loop bound skipped): {r['scenario_steps']:.4g} scenario-steps, {r['seconds']:.0f} s, best search score {r['score']:.2f} ms",
+            f"  grid:     {g['n_per_axis']}^{g['axes']} = {g['points']} points, {g['feasible_points']} inside the bound, {g['evaluated']} evaluated: {g['scenario_steps']:.4g} scenario-steps, "
+            f"{g['seconds']:.0f} s, best search score {g['score']:.2f} ms",
+            "",
+        ]
+    text = (
+        "\n".join(lines)
+        + "\n"
+        + table_text(rows)
+        + "\npaired differences (calibrated h, plain FDI, held-out runs):\n"
+        + "\n".join(paired_text(p) for p in pairs.values())
+        + "\n"
+    )
     print("\n" + text)
     io.save_text(a.out / "table.txt", text)
-    slim = {key: dict({k: v for k, v in st.items() if k not in ("tuned", "random", "grid")},
-                      tuned={k: v for k, v in st["tuned"].items() if k != "history"} | dict(iterations=len(st["tuned"]["history"])),
-                      random={k: v for k, v in st["random"].items() if k != "history"}, grid={k: v for k, v in st["grid"].items() if k != "history"})
-            for key, st in studies.items()}
-    io.save_json(a.out / "results.json", dict(
-        cpu=cpu_model(), cpu_count=os.cpu_count(), budget="scenario-steps", iterations=a.iterations, batch_size=a.batch_size, search_batch=a.search_batch,
-        steps=a.steps, heldout=a.heldout, heldout_seed=HELDOUT_SEED, calibration_seed=CAL_SEED, calibration_runs=a.calibration_runs,
-        false_alarm_rate=a.false_alarm_rate, hold=5, start=START, ranges=RANGES, effort_range=EFFORT_RANGE, radius_bound=bound,
-        studies=slim, calibrations=calib, rows=rows,
-    ))
+    slim = {
+        key: dict(
+            {k: v for k, v in st.items() if k not in ("tuned", "random", "grid")},
+            tuned={k: v for k, v in st["tuned"].items() if k != "history"} | dict(iterations=len(st["tuned"]["history"])),
+            random={k: v for k, v in st["random"].items() if k != "history"},
+            grid={k: v for k, v in st["grid"].items() if k != "history"},
+        )
+        for key, st in studies.items()
+    }
+    io.save_json(
+        a.out / "results.json",
+        dict(
+            cpu=cpu_model(),
+            cpu_count=os.cpu_count(),
+            budget="scenario-steps",
+            iterations=a.iterations,
+            batch_size=a.batch_size,
+            search_batch=a.search_batch,
+            steps=a.steps,
+            heldout=a.heldout,
+            heldout_seed=HELDOUT_SEED,
+            calibration_seed=CAL_SEED,
+            calibration_runs=a.calibration_runs,
+            false_alarm_rate=a.false_alarm_rate,
+            hold=5,
+            start=START,
+            ranges=RANGES,
+            effort_range=EFFORT_RANGE,
+            radius_bound=bound,
+            studies=slim,
+            calibrations=calib,
+            rows=rows,
+        ),
+    )
     io.save_json(a.out / "paired.json", pairs)
     if "B" in studies:
         tb = studies["B"]["tuned"]
-        io.save_params(a.out / "tuned_params.json", sets["B: tuned (gradient), calibrated h"], study="B", history=tb["history"], seconds=tb["seconds"],
-                       scenario_steps=tb["scenario_steps"], calibration=calib["B: tuned"], calibration_seed=CAL_SEED)
+        io.save_params(
+            a.out / "tuned_params.json",
+            sets["B: tuned (gradient), calibrated h"],
+            study="B",
+            history=tb["history"],
+            seconds=tb["seconds"],
+            scenario_steps=tb["scenario_steps"],
+            calibration=calib["B: tuned"],
+            calibration_seed=CAL_SEED,
+        )
     plot(a.out / "tuning.png", studies, delays)
     print(f"results in {a.out}/")
 

@@ -55,8 +55,7 @@ def fig4_movement(out: Path):
     cmap = plt.get_cmap("viridis")
     angles = [0, 15, 30, 45, 60, 75, 90]
     for k, a in enumerate(angles):
-        plot_zone(ARM, Lock.from_joints({1: a * DEG}), ax=ax, color=cmap(k / (len(angles) - 1)), fill=False,
-                  extent=EXTENT, label=f"zone I, θ1 = {a}°")
+        plot_zone(ARM, Lock.from_joints({1: a * DEG}), ax=ax, color=cmap(k / (len(angles) - 1)), fill=False, extent=EXTENT, label=f"zone I, θ1 = {a}°")
     ax.legend(loc="lower left", fontsize=8, ncol=2)
     ax.set_title("Movement of zone I for θ1 from 0° to 90° (borders)")
     fig.savefig(out / "fig4_zone1_movement.png", dpi=110)
@@ -73,8 +72,7 @@ def fig5(out: Path):
     fig, axes = plt.subplots(1, 2, figsize=(13, 6.3), constrained_layout=True)
     for ax, t3 in zip(axes, (0.0, 90.0)):
         plot_zone(arm12, Lock.free(2), ax=ax, color="tab:orange", extent=EXTENT, label="work area of J3")
-        plot_zone(ARM, Lock.from_joints({3: t3 * DEG}), ax=ax, color="tab:red", extent=EXTENT,
-                  label=f"work area of T (zone III, θ3 = {t3:.0f}°)")
+        plot_zone(ARM, Lock.from_joints({3: t3 * DEG}), ax=ax, color="tab:red", extent=EXTENT, label=f"work area of T (zone III, θ3 = {t3:.0f}°)")
         ax.set_title(f"θ3 blocked at {t3:.0f}°")
     # two-stage motion of fig. 5 with theta_3 blocked at 0
     ax = axes[0]
@@ -91,8 +89,9 @@ def fig5(out: Path):
     # point 2 is in zone III (theta_3 = 0) and in zone I for theta_1 fixed at its last command
     both = is_reachable(ARM, Lock.from_joints({1: float(theta_1[0]), 3: 0.0}), np.stack([p_1, p_2]))
     assert bool(np.all(np.asarray(both)))
-    plot_zone(ARM, Lock.from_joints({1: float(theta_1[0])}), ax=ax, color="tab:blue", fill=False, extent=EXTENT,
-              label=f"zone I, θ1 fixed at {theta_1[0] / DEG:.1f}°")
+    plot_zone(
+        ARM, Lock.from_joints({1: float(theta_1[0])}), ax=ax, color="tab:blue", fill=False, extent=EXTENT, label=f"zone I, θ1 fixed at {theta_1[0] / DEG:.1f}°"
+    )
     s = np.linspace(0, 1, 60)[:, None]
     path1 = np.asarray(forward_kinematics(ARM, theta_i + s * (theta_1 - theta_i)))
     path2 = np.asarray(forward_kinematics(ARM, theta_1 + s * (theta_2 - theta_1)))

@@ -11,3 +11,5 @@ import jaxfdi  # noqa: E402
 # one CPU device with jaxfdi's single-threaded kernels, as a script that calls it gets
 jaxfdi.configure_cpu(1)
 jax.config.update("jax_enable_x64", True)
+# implicit rank promotion hides shape bugs (a (J,) vector meeting a (B, J) batch): an error here
+jax.config.update("jax_numpy_rank_promotion", "raise")

@@ -35,8 +35,26 @@ def _gaussian(keys, n, first_channel, count, dtype):
     return np.stack(out, axis=-1)
 
 
-def simulate_numpy(s, lengths, dt, kp, ki, umax, kr, kint, model_a, model_b, h, hold, n_steps, dtype=np.float64, record=True,
-                   effort_gain=0.0, effort_pole=0.98, drive_level=1.0):
+def simulate_numpy(
+    s,
+    lengths,
+    dt,
+    kp,
+    ki,
+    umax,
+    kr,
+    kint,
+    model_a,
+    model_b,
+    h,
+    hold,
+    n_steps,
+    dtype=np.float64,
+    record=True,
+    effort_gain=0.0,
+    effort_pole=0.98,
+    drive_level=1.0,
+):
     """Runs a batch; ``s`` has numpy arrays theta_start (B,J), theta_goal, move_start (B,),
     move_duration, fault (B,J), onset (B,), plant_a (B,J,2,2), plant_b (B,J,2), encoder_noise (B,),
     seed (B,). Returns dict of trajectories (B, N, J) (when ``record``) and the streamed
@@ -119,7 +137,18 @@ def simulate_numpy(s, lengths, dt, kp, ki, umax, kr, kint, model_a, model_b, h, 
         peak = np.maximum(peak, np.where(healthy, stat, 0))
     out = {name: np.stack(vals, axis=1) for name, vals in rec.items()} if record else {}
     faulty = (k > 0) & (onset_step < n_steps)[:, None]
-    out.update(excited=(signature > h) & faulty, undetectable=faulty.any(1) & np.all(~faulty | (signature + noise_peak < h), 1), alarm_step=alarm_step, final_theta=th, theta0_hat=theta0_hat, theta_block=theta_block, onset_step=onset_step,
-               signature_peak=signature, noise_peak=noise_peak, k_hat=np.where(den > 0, num / np.where(den > 0, den, 1), np.nan),
-               peak_healthy_stat=peak, joint_motion=motion)
+    out.update(
+        excited=(signature > h) & faulty,
+        undetectable=faulty.any(1) & np.all(~faulty | (signature + noise_peak < h), 1),
+        alarm_step=alarm_step,
+        final_theta=th,
+        theta0_hat=theta0_hat,
+        theta_block=theta_block,
+        onset_step=onset_step,
+        signature_peak=signature,
+        noise_peak=noise_peak,
+        k_hat=np.where(den > 0, num / np.where(den > 0, den, 1), np.nan),
+        peak_healthy_stat=peak,
+        joint_motion=motion,
+    )
     return out

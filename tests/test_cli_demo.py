@@ -26,8 +26,7 @@ def test_demo_writes_tables_results_and_plots(tmp_path, capsys, monkeypatch):
     figures, save = {}, viz_demo.save_figure
 
     def spy(fig, path):  # what each figure shows, read before it is written
-        figures[Path(path).name] = [(ax.get_xlabel(), ax.get_ylabel(), [np.asarray(line.get_ydata(), float) for line in ax.get_lines()])
-                                    for ax in fig.axes]
+        figures[Path(path).name] = [(ax.get_xlabel(), ax.get_ylabel(), [np.asarray(line.get_ydata(), float) for line in ax.get_lines()]) for ax in fig.axes]
         return save(fig, path)
 
     monkeypatch.setattr(viz_demo, "save_figure", spy)
@@ -57,19 +56,25 @@ def test_demo_writes_tables_results_and_plots(tmp_path, capsys, monkeypatch):
     assert totals["n_faulty"] == int(faulty.sum()) == sum(r["n_faulty"] for r in summary["supervisor"])
     assert totals["n_isolated"] == int((m["detected"] & m["isolation_correct"]).sum())
     assert totals["false_alarms"] == int((faulty & m["false_alarm"]).sum())
-    line = (f"supervised: {totals['n_faulty']} faulty runs, {totals['n_isolated']} isolated (denominator of the outcome columns), "
-            f"{totals['false_alarms']} false alarms ({totals['false_alarms_after_replan']} on healthy joints after a re-plan)")
+    line = (
+        f"supervised: {totals['n_faulty']} faulty runs, {totals['n_isolated']} isolated (denominator of the outcome columns), "
+        f"{totals['false_alarms']} false alarms ({totals['false_alarms_after_replan']} on healthy joints after a re-plan)"
+    )
     assert line in text
     header = next(ln for ln in text.splitlines() if ln.startswith("fault") and "excess<=1mm" in ln).split()
     assert header[:5] == ["fault", "faulty", "isolated", "false", "alarms"] and "excess<=1mm" in header
 
     # summary.txt is the console report: headings, tables and summary lines
     report_txt = (out / "summary.txt").read_text()
-    for needed in ("Fault detection and isolation (supervisor off):", "Fault-tolerant positioning (supervisor on)",
-                   "false alarms: ", line, "excess error <= 1 mm in "):
+    for needed in (
+        "Fault detection and isolation (supervisor off):",
+        "Fault-tolerant positioning (supervisor on)",
+        "false alarms: ",
+        line,
+        "excess error <= 1 mm in ",
+    ):
         assert needed in report_txt
-    assert [ln for ln in report_txt.splitlines() if ln.strip()] == [
-        ln for ln in text.splitlines() if ln.strip() and not ln.startswith("results and plots in")]
+    assert [ln for ln in report_txt.splitlines() if ln.strip()] == [ln for ln in text.splitlines() if ln.strip() and not ln.startswith("results and plots in")]
 
     # cases.png: joint angles in rad (set points inside the limits [0, pi/2]), axes with units
     top, bottom = figures["cases.png"][0], figures["cases.png"][8]
@@ -112,8 +117,10 @@ def test_outcome_rows_count_faulty_isolated_and_late_false_alarms():
         # run 1: J2 alarms after the J3 alarm (after the re-plan); run 2: J1 alarms first
         alarm_time=np.array([[inf, inf, 0.5], [inf, 0.9, 0.5], [0.4, inf, 0.5], [inf] * 3, [inf] * 3]),
         excess_error=np.array([0.0, 0.1, 0.1, nan, nan]),
-        alarm_unreachable=np.zeros(5, bool), alarm_correct=np.ones(5, bool),
-        recovery_time=np.array([0.3, 0.3, 0.3, nan, nan]), joint_motion=np.ones((5, 3)),
+        alarm_unreachable=np.zeros(5, bool),
+        alarm_correct=np.ones(5, bool),
+        recovery_time=np.array([0.3, 0.3, 0.3, nan, nan]),
+        joint_motion=np.ones((5, 3)),
     )
     (row,) = report.outcome_by_fault(m, fault)
     assert (row["fault"], row["n_faulty"], row["n_isolated"], row["false_alarms"], row["false_alarms_after_replan"]) == ("J3", 3, 1, 2, 1)

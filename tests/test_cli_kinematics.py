@@ -18,8 +18,7 @@ def run(capsys, *argv):
 def test_reach_json_reachable_with_current(capsys):
     theta = np.array([0.4, 0.7, 0.3])
     x, y = np.asarray(forward_kinematics(Arm(), theta))
-    code, out, _ = run(capsys, "reach", "--target", str(x), str(y), "--lock", "1=0.4",
-                       "--current", "0.4", "0.7", "0.3", "--json")
+    code, out, _ = run(capsys, "reach", "--target", str(x), str(y), "--lock", "1=0.4", "--current", "0.4", "0.7", "0.3", "--json")
     assert code == 0
     d = json.loads(out)
     assert d["reachable"] is True and d["alarm"] is None

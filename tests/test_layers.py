@@ -1,39 +1,195 @@
-"""House rules checked on the source: no module, test, benchmark or experiment uses another
-module's private names, and only the command-line modules import the command line."""
+"""House rules checked on the source (docs/architecture.md, "What may import what").
+
+- Layers: a unit (a subpackage, or a top-level module) imports only units of a lower layer,
+  and no module import cycle exists anywhere in the package.
+- Only ``jaxfdi.cli`` prints, draws progress bars (tqdm) or names a command-line flag; nothing
+  in the library imports ``cli``; only ``viz`` imports matplotlib and only ``cli`` imports ``viz``.
+- No module, test, benchmark or experiment uses another module's private names.
+
+Each rule has a negative case below: the checker must find a planted violation.
+"""
 
 import ast
+import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+PACKAGE = ROOT / "src" / "jaxfdi"
 SOURCES = sorted(p for d in ("src/jaxfdi", "tests", "benchmarks", "experiments") for p in (ROOT / d).rglob("*.py"))
+
+# unit -> layer; a unit may import units of strictly lower layers (and itself)
+LAYERS = {
+    "_validation": 0,
+    "batching": 0,
+    "seeds": 0,
+    "core": 1,
+    "kinematics": 2,
+    "sim": 3,
+    "io": 4,
+    "report": 4,
+    "tuning": 5,
+    "sweep": 5,
+    "__init__": 6,  # the public namespace: everything but viz and cli
+    "viz": 7,
+    "cli": 8,
+}
+FLAG = re.compile(r"(?<![\w-])--[a-z][a-z0-9-]+")
+
+
+def module_name(path: Path) -> str:
+    rel = path.relative_to(PACKAGE.parent).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__":
+        parts = parts[:-1]
+    return ".".join(parts)
+
+
+def unit(module: str) -> str:
+    parts = module.split(".")
+    return "__init__" if len(parts) == 1 else parts[1]
+
+
+def library_sources() -> dict:
+    return {module_name(p): p.read_text() for p in sorted(PACKAGE.rglob("*.py"))}
+
+
+def imported_modules(module: str, tree: ast.AST, known: set) -> list[tuple[int, str]]:
+    """``(line, jaxfdi module)`` for every import of a jaxfdi module in ``tree``."""
+    out = []
+    package = module if module in known and any(k.startswith(module + ".") for k in known) else module.rsplit(".", 1)[0]
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out += [(node.lineno, a.name) for a in node.names if a.name.split(".")[0] == "jaxfdi"]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join(anchor + ([base] if base else []))
+            if base.split(".")[0] != "jaxfdi":
+                continue
+            for a in node.names:  # "from jaxfdi import io" imports a module
+                out.append((node.lineno, f"{base}.{a.name}" if f"{base}.{a.name}" in known else base))
+    return out
+
+
+def layer_violations(sources: dict) -> list[str]:
+    """Layer, cycle, print/progress-bar/flag, cli and matplotlib rules on ``{module: source}``."""
+    known, found, graph = set(sources), [], {}
+    for mod, text in sources.items():
+        tree = ast.parse(text, mod)
+        me = unit(mod)
+        graph[mod] = set()
+        for line, target in imported_modules(mod, tree, known):
+            graph[mod].add(target)
+            other = unit(target)
+            if other == me:
+                continue
+            if other == "cli":
+                found.append(f"{mod}:{line}: imports the command line ({target})")
+            elif LAYERS[other] >= LAYERS[me]:
+                found.append(f"{mod}:{line}: layer {me} ({LAYERS[me]}) imports {target} (layer {other}, {LAYERS[other]})")
+        if me == "cli":
+            continue
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "print":
+                found.append(f"{mod}:{node.lineno}: prints (only the command line prints)")
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                names = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module or ""]
+                for n in names:
+                    if n.split(".")[0] == "tqdm":
+                        found.append(f"{mod}:{node.lineno}: draws progress bars (tqdm; take a progress callback)")
+                    if n.split(".")[0] == "matplotlib" and me != "viz":
+                        found.append(f"{mod}:{node.lineno}: imports matplotlib outside viz")
+            if isinstance(node, ast.Constant) and isinstance(node.value, str) and FLAG.search(node.value):
+                found.append(f"{mod}:{node.lineno}: names a command-line flag {FLAG.search(node.value).group()!r}")
+    found += [f"import cycle: {' -> '.join(c)}" for c in cycles(graph)]
+    return found
+
+
+def cycles(graph: dict) -> list[list[str]]:
+    """One cycle per strongly connected part of ``graph`` that has one (depth-first search)."""
+    state, stack, out = {}, [], []
+
+    def visit(n):
+        state[n] = 1
+        stack.append(n)
+        for m in sorted(graph.get(n, ())):
+            if state.get(m) == 1:
+                out.append(stack[stack.index(m) :] + [m])
+            elif m not in state:
+                visit(m)
+        stack.pop()
+        state[n] = 2
+
+    for n in sorted(graph):
+        if n not in state:
+            visit(n)
+    return out
+
+
+def test_layers_cycles_and_command_line_rules_hold_in_the_package():
+    problems = layer_violations(library_sources())
+    assert not problems, "\n".join(problems)
+
+
+def test_every_unit_of_the_package_has_a_layer():
+    units = {unit(m) for m in library_sources()}
+    assert units == set(LAYERS), units ^ set(LAYERS)
+
+
+def test_the_layer_checker_catches_violations():
+    bad = {
+        "jaxfdi": "",
+        "jaxfdi.core": "",
+        "jaxfdi.core.arm": "from jaxfdi.sim.run import simulate\n",  # core imports sim
+        "jaxfdi.sim": "",
+        "jaxfdi.sim.run": "from jaxfdi.sim.loop import step\nprint('hi')\n",  # prints
+        "jaxfdi.sim.loop": "from jaxfdi.sim import run\nfrom tqdm import tqdm\n",  # cycle, progress bar
+        "jaxfdi.sweep": "",
+        "jaxfdi.sweep.runner": "from jaxfdi.cli import main\nimport matplotlib\nX = 'pass --resume'\n",  # cli, matplotlib, flag
+        "jaxfdi.tuning": "",
+        "jaxfdi.tuning.train": "from jaxfdi import sweep\n",  # sibling tools are independent
+        "jaxfdi.cli": "",
+        "jaxfdi.cli.main": "from jaxfdi.viz import figures\nprint('--ok')\n",  # allowed in cli
+        "jaxfdi.viz": "",
+        "jaxfdi.viz.figures": "import matplotlib\n",  # allowed in viz
+    }
+    found = layer_violations(bad)
+    expected = [
+        "core.arm:1: layer core",
+        "sim.run:2: prints",
+        "tqdm",
+        "imports the command line",
+        "matplotlib outside viz",
+        "'--resume'",
+        "layer tuning (5) imports jaxfdi.sweep",
+        "import cycle: jaxfdi.sim.run -> jaxfdi.sim.loop -> jaxfdi.sim.run",
+    ]
+    for e in expected:
+        assert any(e in f for f in found), (e, found)
+    assert len(found) == len(expected), found
+
+
+# ----------------------------------------------------------------------------- private names
 
 
 def private(name: str) -> bool:
     return name.startswith("_") and not name.startswith("__")
 
 
-def jaxfdi_module(module: str | None, level: int) -> bool:
-    return level > 0 or (module or "").split(".")[0] == "jaxfdi"
-
-
-def violations(source: str, path: str = "<string>", in_package: bool = False) -> list[str]:
+def private_violations(source: str, path: str = "<string>") -> list[str]:
     """Private names taken from jaxfdi modules (``from m import _x``, ``m._x`` on an imported
-    jaxfdi module), and, for library modules, imports of the command line."""
+    jaxfdi module)."""
     tree = ast.parse(source, path)
     found, aliases = [], set()
     for node in ast.walk(tree):
-        if isinstance(node, ast.ImportFrom) and jaxfdi_module(node.module, node.level):
+        if isinstance(node, ast.ImportFrom) and (node.level > 0 or (node.module or "").split(".")[0] == "jaxfdi"):
             for a in node.names:
                 if private(a.name):
                     found.append(f"{path}:{node.lineno}: imports private name {a.name} from {node.module}")
                 aliases.add(a.asname or a.name)  # may be a module (from jaxfdi import sweep as sw)
-            target = node.module or ""
-            if in_package and (target.startswith("cli") or target.startswith("jaxfdi.cli") or any(a.name.startswith("cli") for a in node.names)):
-                found.append(f"{path}:{node.lineno}: library module imports the command line ({target})")
         elif isinstance(node, ast.Import):
-            for a in node.names:
-                if a.name.split(".")[0] == "jaxfdi":
-                    aliases.add(a.asname or a.name.split(".")[0])
+            aliases.update(a.asname or "jaxfdi" for a in node.names if a.name.split(".")[0] == "jaxfdi")
     for node in ast.walk(tree):
         if isinstance(node, ast.Attribute) and private(node.attr):
             base = node.value
@@ -44,24 +200,12 @@ def violations(source: str, path: str = "<string>", in_package: bool = False) ->
     return found
 
 
-def test_no_private_names_across_modules_and_no_cli_imports_in_the_library():
-    problems = []
-    for p in SOURCES:
-        rel = p.relative_to(ROOT)
-        in_package = rel.parts[0] == "src" and not p.name.startswith("cli")
-        problems += violations(p.read_text(), str(rel), in_package)
+def test_no_private_names_across_modules():
+    problems = [v for p in SOURCES for v in private_violations(p.read_text(), str(p.relative_to(ROOT)))]
     assert not problems, "\n".join(problems)
 
 
-def test_the_checker_catches_violations():
-    bad = (
-        "from jaxfdi.simulate import _cast\n"
-        "from jaxfdi import plotting\n"
-        "plotting._save(None, 'x')\n"
-        "import jaxfdi\n"
-        "jaxfdi.parallel._backends_started()\n"
-        "from .cli_demo import run_chunked\n"
-    )
-    found = violations(bad, "bad.py", in_package=True)
-    assert len(found) == 4, found
-    assert not violations("from jaxfdi.sim.run import cast_floats\nimport numpy as np\nnp._NoValue\n", "ok.py", True)
+def test_the_private_name_checker_catches_violations():
+    bad = "from jaxfdi.sim.run import _cast\nfrom jaxfdi.viz import figures\nfigures._save(None, 'x')\nimport jaxfdi\njaxfdi.sim.devices._started()\n"
+    assert len(private_violations(bad, "bad.py")) == 3, private_violations(bad, "bad.py")
+    assert not private_violations("from jaxfdi.sim.run import cast_floats\nimport numpy as np\nnp._NoValue\n", "ok.py")

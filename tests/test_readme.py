@@ -113,7 +113,7 @@ def readme_blocks(text: str | None = None) -> list[Block]:
         stripped = lines[i].strip()
         if stripped.startswith("<!-- doctest"):
             start = i
-            body = [stripped[len("<!-- doctest"):].lstrip(":")]
+            body = [stripped[len("<!-- doctest") :].lstrip(":")]
             while "-->" not in body[-1]:
                 i += 1
                 body.append(lines[i].strip())
@@ -129,7 +129,7 @@ def readme_blocks(text: str | None = None) -> list[Block]:
             j = i + 1
             while lines[j].strip() != "```":
                 j += 1
-            code = "\n".join(ln[indent:] if ln[:indent].strip() == "" else ln for ln in lines[i + 1:j]) + "\n"
+            code = "\n".join(ln[indent:] if ln[:indent].strip() == "" else ln for ln in lines[i + 1 : j]) + "\n"
             rules = parse_rules(pending[1], pending[0] + 1) if pending else []
             blocks.append(Block(lang, code, i + 1, rules))
             pending, i = None, j
@@ -146,6 +146,7 @@ SETUP, EXAMPLES = BLOCKS[:2], BLOCKS[2:]
 
 
 # --- running things -----------------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def work(tmp_path_factory) -> Path:
@@ -173,8 +174,9 @@ def environment() -> dict:
 
 
 def run(cmd, cwd: Path, what: str, shell: bool = False) -> str:
-    proc = subprocess.run(cmd, cwd=cwd, env=environment(), capture_output=True, text=True, timeout=TIMEOUT, shell=shell,
-                          executable="/bin/bash" if shell else None)
+    proc = subprocess.run(
+        cmd, cwd=cwd, env=environment(), capture_output=True, text=True, timeout=TIMEOUT, shell=shell, executable="/bin/bash" if shell else None
+    )
     if proc.returncode != 0:
         pytest.fail(f"{what} exited {proc.returncode}\n--- stdout\n{proc.stdout[-4000:]}\n--- stderr\n{proc.stderr[-4000:]}")
     return proc.stdout + proc.stderr
@@ -189,7 +191,7 @@ def split_comment(line: str) -> tuple[str, str]:
         elif ch in "'\"":
             quote = ch
         elif ch == "#" and (k == 0 or line[k - 1].isspace()):
-            return line[:k].rstrip(), line[k + 1:].strip()
+            return line[:k].rstrip(), line[k + 1 :].strip()
     return line.rstrip(), ""
 
 
@@ -298,7 +300,7 @@ def matches(claim: list, printed: list) -> bool:
             if not isinstance(p, tuple):
                 return False
             value, decimals, approx = c
-            unit = 10.0 ** -decimals
+            unit = 10.0**-decimals
             tol = max(0.1 * abs(value), unit) if approx else 0.5 * unit * (1 + 1e-9) + 1e-12
             if not math.isfinite(p[0]) or abs(p[0] - value) > tol:
                 return False
@@ -322,6 +324,7 @@ def check_claims(claims: list[tuple[int, str]], output: str, block: Block) -> No
 
 # --- the tests -----------------------------------------------------------------------------
 
+
 def test_setup_commands_are_the_ones_ci_runs():
     """Not run (they make a venv): the README's set-up lines are exactly what .ci/run runs."""
     ci = (ROOT / ".ci" / "run").read_text().strip().splitlines()[-1]
@@ -334,15 +337,16 @@ def test_claim_matching():
     assert matches(tokens("[2.4, 0.0]"), tokens("[2.4 0. ]"))
     assert matches(tokens("~0.023 s, [F, T, F]"), tokens("0.022999978 [False  True False]"))
     assert not matches(tokens("~0.04 s"), tokens("0.022999978"))
-    assert matches(tokens("[nan, ~0.436, nan] [nan, 0.436, nan]: theta_2(t_f)"),
-                   tokens("[      nan 0.4356423       nan] [      nan 0.4356792       nan]"))
+    assert matches(tokens("[nan, ~0.436, nan] [nan, 0.436, nan]: theta_2(t_f)"), tokens("[      nan 0.4356423       nan] [      nan 0.4356792       nan]"))
     assert not matches(tokens("0.436"), tokens("0.4366"))
     assert matches(tokens("1e-4"), tokens("0.0001")) and not matches(tokens("[T, F]"), tokens("[ True  True]"))
 
 
 def test_rules_are_read():
-    text = ("<!-- doctest:\nfoo --x => append --n 2   # smaller\nbar.py => parse\n-->\n```bash\nfoo --x\npython bar.py\n```\n"
-            "<!-- doctest: replace `a=1` with `a=2` -->\n```python\nprint(1)\n```\n")
+    text = (
+        "<!-- doctest:\nfoo --x => append --n 2   # smaller\nbar.py => parse\n-->\n```bash\nfoo --x\npython bar.py\n```\n"
+        "<!-- doctest: replace `a=1` with `a=2` -->\n```python\nprint(1)\n```\n"
+    )
     bash, py = readme_blocks(text)
     assert bash.rules == [("foo --x", "append", "--n 2"), ("bar.py", "parse", "")]
     assert py.rules == [(None, "replace", ("a=1", "a=2"))]
@@ -446,8 +450,10 @@ def run_two_hosts(block: Block, work: Path) -> None:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     local = [c.replace("host0:1234", f"127.0.0.1:{port}").replace("/nfs/S", "nfs/S") + " --no-progress" for c in cmds]
-    procs = [subprocess.Popen(c, shell=True, executable="/bin/bash", cwd=work, env=environment(), stdout=subprocess.PIPE,
-                              stderr=subprocess.STDOUT, text=True) for c in local]
+    procs = [
+        subprocess.Popen(c, shell=True, executable="/bin/bash", cwd=work, env=environment(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        for c in local
+    ]
     try:
         outs = [p.communicate(timeout=TIMEOUT)[0] for p in procs]
     finally:

@@ -24,14 +24,35 @@ PARAMS = jaxfdi.default_params(kp=30.0, ki=150.0, u_max=12.0, k_r=20.0, k_i=200.
 
 def reference_run(sc, params, n_steps, record=True):
     s = dict(
-        theta_start=sc.theta_start, theta_goal=sc.theta_goal, move_start=sc.move_start, move_duration=sc.move_duration,
-        fault=sc.fault, onset=sc.onset, plant_a=sc.plant.a, plant_b=sc.plant.b, encoder_noise=sc.encoder_noise, seed=sc.seed,
+        theta_start=sc.theta_start,
+        theta_goal=sc.theta_goal,
+        move_start=sc.move_start,
+        move_duration=sc.move_duration,
+        fault=sc.fault,
+        onset=sc.onset,
+        plant_a=sc.plant.a,
+        plant_b=sc.plant.b,
+        encoder_noise=sc.encoder_noise,
+        seed=sc.seed,
     )
     p = params
     return simulate_numpy(
-        s, ARM.lengths, p.dt, p.controller.kp, p.controller.ki, p.controller.u_max, p.observer.k_r, p.observer.k_i,
-        p.observer.model.a, p.observer.model.b, p.detector.threshold, int(p.detector.hold), n_steps, record=record,
-        effort_gain=p.detector.effort_gain, effort_pole=p.detector.effort_pole,
+        s,
+        ARM.lengths,
+        p.dt,
+        p.controller.kp,
+        p.controller.ki,
+        p.controller.u_max,
+        p.observer.k_r,
+        p.observer.k_i,
+        p.observer.model.a,
+        p.observer.model.b,
+        p.detector.threshold,
+        int(p.detector.hold),
+        n_steps,
+        record=record,
+        effort_gain=p.detector.effort_gain,
+        effort_pole=p.detector.effort_pole,
     )
 
 

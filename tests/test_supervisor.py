@@ -17,8 +17,13 @@ def hand_batch():
     start = np.array([[0.2, 0.3, 0.4], [0.1, 0.2, 0.3], [0.2, 0.2, 0.2], [0.3, 0.6, 0.2]])
     goal = np.array([[0.9, 1.0, 1.2], [1.4, 0.3, 0.2], [1.0, 0.5, 1.1], [0.9, 0.9, 0.9]])
     return jaxfdi.make_scenarios(
-        start, goal, move_duration=1.0, fault=[[0, 0, 1], [1, 0, 0], [0, 0, 0], [0, 1, 0]],
-        onset=[0.5, 0.3, np.inf, 1.5], encoder_noise=2e-4, seed=[1, 2, 3, 4],
+        start,
+        goal,
+        move_duration=1.0,
+        fault=[[0, 0, 1], [1, 0, 0], [0, 0, 0], [0, 1, 0]],
+        onset=[0.5, 0.3, np.inf, 1.5],
+        encoder_noise=2e-4,
+        seed=[1, 2, 3, 4],
     )
 
 
@@ -76,8 +81,9 @@ def test_fdi_metrics_before_replanning_match_plain_run(runs):
 
 def test_one_slot_per_tick_still_serves_every_isolated_scenario():
     # 24 scenarios whose J3 blocks at the same instant: one re-plan per 5 ms tick
-    sc = jaxfdi.make_scenarios(np.full((24, 3), 0.2), np.linspace([0.8, 0.9, 1.2], [1.0, 0.5, 1.4], 24), move_duration=1.0,
-                               fault=[0, 0, 1], onset=0.4, seed=np.arange(24))
+    sc = jaxfdi.make_scenarios(
+        np.full((24, 3), 0.2), np.linspace([0.8, 0.9, 1.2], [1.0, 0.5, 1.4], 24), move_duration=1.0, fault=[0, 0, 1], onset=0.4, seed=np.arange(24)
+    )
     m = jaxfdi.simulate(sc, n_steps=2500, supervisor=jaxfdi.Supervisor(slots=1, period=5))
     assert np.all(np.asarray(m.isolation_correct)) and np.all(np.asarray(m.replanned))
     # the re-plan instants t0 = onset + recovery - duration are 24 distinct ticks

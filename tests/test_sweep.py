@@ -12,7 +12,6 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
-
 from helpers import float_tolerance
 
 import jaxfdi
@@ -65,8 +64,13 @@ def subprocess_env(**extra):
 
 
 def cli(*args, **env):
-    return subprocess.Popen([sys.executable, "-m", "jaxfdi.cli", "sweep", *map(str, args), "--no-progress"],
-                            env=subprocess_env(**env), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "jaxfdi.cli", "sweep", *map(str, args), "--no-progress"],
+        env=subprocess_env(**env),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
 
 
 @pytest.fixture(scope="module")

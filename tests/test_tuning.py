@@ -213,12 +213,16 @@ def test_calibrated_thresholds_bound_the_hard_false_alarm_rate():
 def test_hard_score_and_statistics_on_hand_made_metrics():
     nan, inf = np.nan, np.inf
     m = dict(
-        faulty=np.array([True, True, True, True, False]), undetectable=np.array([False, False, True, False, False]),
+        faulty=np.array([True, True, True, True, False]),
+        undetectable=np.array([False, False, True, False, False]),
         marginal=np.array([False, False, False, True, False]),
         excited=np.array([[1, 0, 0], [0, 1, 1], [0, 0, 0], [0, 0, 0], [0, 0, 0]], bool),  # runs 0, 1 detectable
-        isolation_correct=np.array([True, False, False, True, False]), isolation_delay=np.array([0.05, nan, nan, 0.9, nan]),
-        detected=np.array([True, True, False, True, False]), detection_delay=np.array([0.04, 0.03, nan, 0.9, nan]),
-        false_alarm=np.array([False, False, False, False, False]), missed=np.array([False, False, False, False, False]),
+        isolation_correct=np.array([True, False, False, True, False]),
+        isolation_delay=np.array([0.05, nan, nan, 0.9, nan]),
+        detected=np.array([True, True, False, True, False]),
+        detection_delay=np.array([0.04, 0.03, nan, 0.9, nan]),
+        false_alarm=np.array([False, False, False, False, False]),
+        missed=np.array([False, False, False, False, False]),
     )
     ns = type("M", (), {})()
     vars(ns).update(m)
@@ -247,8 +251,29 @@ def run_cli(capsys, *argv):
 def test_tune_cli_writes_loadable_params_and_reduces_objective(tmp_path, capsys):
     out = tmp_path / "tuned.json"
     io.save_params(tmp_path / "start.json", PARAMS)
-    code, text, err = run_cli(capsys, "tune", "--start", str(tmp_path / "start.json"), "--iterations", "8", "--batch-size", "8", "--steps", "300", "--learning-rate", "0.1",
-                              "--calibration-runs", "600", "--false-alarm-rate", "0.02", "--eval-scenarios", "8", "--no-progress", "--out", str(out))
+    code, text, err = run_cli(
+        capsys,
+        "tune",
+        "--start",
+        str(tmp_path / "start.json"),
+        "--iterations",
+        "8",
+        "--batch-size",
+        "8",
+        "--steps",
+        "300",
+        "--learning-rate",
+        "0.1",
+        "--calibration-runs",
+        "600",
+        "--false-alarm-rate",
+        "0.02",
+        "--eval-scenarios",
+        "8",
+        "--no-progress",
+        "--out",
+        str(out),
+    )
     assert code == 0, err
     assert "spectral radius" in text and "held-out check" in text and "calibrated on 600 fault-free runs" in text
     data = json.loads(out.read_text())
@@ -265,7 +290,9 @@ def test_tune_cli_writes_loadable_params_and_reduces_objective(tmp_path, capsys)
     assert not np.allclose(p.observer.k_i, PARAMS.observer.k_i)
     assert not np.allclose(p.detector.effort_gain, PARAMS.detector.effort_gain)  # the adaptive gain is tuned too
     np.testing.assert_allclose(data["spectral_radius"], jaxfdi.spectral_radius(p.observer, p.dt), rtol=1e-6)
-    code, text, err = run_cli(capsys, "demo", "--params", str(out), "--scenarios", "8", "--steps", "300", "--chunks", "1", "--no-plots", "--out", str(tmp_path / "demo"))
+    code, text, err = run_cli(
+        capsys, "demo", "--params", str(out), "--scenarios", "8", "--steps", "300", "--chunks", "1", "--no-plots", "--out", str(tmp_path / "demo")
+    )
     assert code == 0, err
 
 

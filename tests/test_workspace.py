@@ -1,6 +1,5 @@
 """Exact kinematics (workspace.py) against an independent brute force, properties, gradients."""
 
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -59,15 +58,12 @@ def brute_nearest(mask, theta0, target, n_grid=41, n_refine=3):
         T = fk_np(th)
         r = T - target
         # dT/dtheta_i = sum_{j>=i} l_j (-sin phi_j, cos phi_j)
-        jac = np.stack(
-            [np.cumsum((-L * np.sin(phi))[::-1])[::-1], np.cumsum((L * np.cos(phi))[::-1])[::-1]], 0
-        )
+        jac = np.stack([np.cumsum((-L * np.sin(phi))[::-1])[::-1], np.cumsum((L * np.cos(phi))[::-1])[::-1]], 0)
         return float(r @ r), 2 * (jac.T @ r)[free]
 
     out_d, out_th = np.inf, None
     for k in best:
-        res = minimize(f, X[k], jac=True, method="L-BFGS-B", bounds=[(LO[i], HI[i]) for i in free],
-                       options={"ftol": 1e-20, "gtol": 1e-14, "maxiter": 500})
+        res = minimize(f, X[k], jac=True, method="L-BFGS-B", bounds=[(LO[i], HI[i]) for i in free], options={"ftol": 1e-20, "gtol": 1e-14, "maxiter": 500})
         dd = float(np.sqrt(max(res.fun, 0.0)))
         if dd < out_d:
             out_d, out_th = dd, theta_of(res.x)
@@ -185,9 +181,7 @@ def test_traced_lock_inside_jit_vmap_scan_and_float32():
     np.testing.assert_allclose(d[0], expect.distance, atol=1e-12)
     np.testing.assert_array_equal(reach[0], expect.reachable)
     arm32 = Arm()
-    r32 = jax.jit(lambda m, t0, p: jaxfdi.nearest_reachable(arm32, Lock(m, t0), p))(
-        masks, theta0.astype(np.float32), targets.astype(np.float32)
-    )
+    r32 = jax.jit(lambda m, t0, p: jaxfdi.nearest_reachable(arm32, Lock(m, t0), p))(masks, theta0.astype(np.float32), targets.astype(np.float32))
     assert r32.distance.dtype == jnp.float32
     np.testing.assert_allclose(r32.distance, expect.distance, atol=2e-5)
 
@@ -275,7 +269,7 @@ def test_gradients_match_finite_differences_where_smooth():
             target = np.asarray(target)
             if float(_dist(target, theta0, mask)) < 1e-3:
                 continue
-            check_grads(lambda t, a: _dist(t, a, mask), (target, theta0), order=1, modes=["rev"], eps=1e-6)
+            check_grads(lambda t, a, mask=mask: _dist(t, a, mask), (target, theta0), order=1, modes=["rev"], eps=1e-6)
     # the distance gradient of an unreachable target is the unit vector from the point to it
     res = jaxfdi.nearest_reachable(ARM, Lock.from_joints({3: 0.0}), np.array([2.5, 1.5]))
     g = jax.grad(lambda t: _dist(t, np.zeros(3), np.array([False, False, True])))(np.array([2.5, 1.5]))

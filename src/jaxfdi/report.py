@@ -1,4 +1,4 @@
-"""TODO docstring (from report)."""
+"""Tables of FDI outcomes per fault matrix (the DAMADICS / DX-benchmark vocabulary)."""
 
 from __future__ import annotations
 

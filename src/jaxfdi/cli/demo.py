@@ -1,4 +1,4 @@
-"""TODO docstring (from cli_demo)."""
+"""``jaxfdi demo``: the embedded default batch, a table per fault matrix, and plots."""
 
 from __future__ import annotations
 

@@ -1,4 +1,8 @@
-"""TODO docstring (from cli_kinematics)."""
+"""``jaxfdi reach`` and ``jaxfdi zones``: the kinematics questions from the command line.
+
+Joints are numbered 1..J as in the paper; angles are in radians unless ``--degrees``;
+the default arm has l = (1.0, 0.8, 0.6) m and every joint in [0, pi/2].
+"""
 
 from __future__ import annotations
 

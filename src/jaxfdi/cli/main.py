@@ -1,4 +1,9 @@
-"""TODO docstring (from cli)."""
+"""The ``jaxfdi`` command line: one sub-command per job.
+
+Each command module exposes ``register(subparsers)``, which adds its parser and sets
+``func`` to a callable taking the parsed namespace and returning an exit status. Bad input
+(``ValueError``) is printed as ``error: ...`` with exit status 2, never a traceback.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,6 @@
-"""TODO docstring (from cli_sweep)."""
+"""``jaxfdi sweep FILE --out DIR``: a TOML sweep in fixed-size chunks, resumable, over many
+devices and processes, with per-scenario results, per-cell summaries and plots.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""TODO docstring (from cli_tune)."""
+"""``jaxfdi tune``: gradient tuning of the FDI gains ``K_R``, ``K_I`` and thresholds ``h``."""
 
 from __future__ import annotations
 

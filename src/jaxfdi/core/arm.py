@@ -1,4 +1,9 @@
-"""TODO docstring (from arm)."""
+"""The planar poly-articulated arm: link lengths, joint limits, forward kinematics.
+
+Angles are relative (``theta_2`` is measured from link 1), in radians; lengths in metres.
+Joints are numbered 1..J where people read them and indexed 0..J-1 in arrays.
+All functions broadcast over leading axes: ``theta: (..., J)``.
+"""
 
 from __future__ import annotations
 

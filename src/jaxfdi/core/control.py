@@ -1,4 +1,6 @@
-"""TODO docstring (from control)."""
+"""The real controller (eq. 2): per-joint PI with saturation and clamping anti-windup,
+and minimum-jerk (quintic) set-point trajectories.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,12 @@
-"""TODO docstring (from detection)."""
+"""Detection and isolation on the corrective control ``x_c1`` (the FDI outcome of a run).
+
+Per joint statistic ``s = r - a e``: the residual ``r = |x_c1|`` (optionally smoothed) less
+``a`` times the low-passed command magnitude ``e`` (``e_n = lambda e_{n-1} + (1 - lambda)
+|u_n|``): the adaptive threshold ``h + a e`` of robust FDI, since a healthy joint with a
+relative mismatch ``delta`` has ``x_c1`` of about ``delta u``. A joint is in alarm once
+``s > h`` for ``m`` consecutive samples (latched); the estimated blocking position is the
+measured angle over the ``m`` confirming samples.
+"""
 
 from __future__ import annotations
 

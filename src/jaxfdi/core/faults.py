@@ -1,4 +1,8 @@
-"""TODO docstring (from faults)."""
+"""The blocking fault of eq. 10-12: fault matrix ``K_D = diag(k)``, blocking positions.
+
+``k_i = 0`` is a healthy actuator, ``k_i = 1`` a blocked one; values in between model a
+partially sticking joint and keep everything differentiable in ``k``.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,11 @@
-"""TODO docstring (from observer)."""
+"""The FDI structure of fig. 2 (eq. 3-5, 9): a nominal plant model that is made to follow
+the measured joints by a corrective PI control ``x_c1``.
+
+The model ``x_m`` is driven by ``u + x_c1`` with ``x_c1 = K_R (y - y_m) + K_I q`` and
+``q_{n+1} = q_n + Ts (y_n - y_m,n)``. In steady state ``x_c1`` carries the fault (eq. 9);
+for a blocked joint the model must stand still, so ``x_c1 -> -u`` and
+``k_hat = -x_c1 / u`` estimates ``k`` while the joint is driven.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,14 @@
-"""TODO docstring (from plant)."""
+"""Joint actuator models (eq. 8) and their exact zero-order-hold discretisation.
+
+A joint is a single-input LTI system ``x' = A x + b u``, ``y = x[0]`` (the joint angle
+is state 0). The default is the DC servo ``theta' = omega``, ``omega' = (-omega + K u)/tau``.
+Discretisation is done once, on the host, in float64: ``exp([[A, b], [0, 0]] Ts)``
+(closed form for the servo), never by Euler steps.
+
+The plant step is the pluggable interface of the simulator: ``plant_step(model, x, u, k)``
+advances every joint one sample with the blocking fault of eq. 10-12 applied. A coupled
+rigid-body arm can later implement the same signature.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,10 @@
-"""TODO docstring (from sensors)."""
+"""Sensors (section 5): joint encoders and the gripper position, with Gaussian noise.
+
+Noise is drawn inside the scan from a counter-based generator: a uint32 hash of
+``(seed, sample, channel)`` turned into normals by Box-Muller. It needs no state in the
+carry, gives the same numbers in streamed and recorded runs and in any batch order, and
+costs a few integer operations per number (``jax.random`` would dominate the step on CPU).
+"""
 
 from __future__ import annotations
 

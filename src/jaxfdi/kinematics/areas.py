@@ -1,4 +1,4 @@
-"""TODO docstring (from sweep)."""
+"""Zone areas: exact by Green's theorem over the border arcs, and by a grid count as a check."""
 
 from __future__ import annotations
 

@@ -1,4 +1,6 @@
-"""TODO docstring (from workspace)."""
+"""The gradient route to a nearest reachable point: projected Adam (optax) and a Newton
+polish over the free joints, for criteria with no closed form.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,6 @@
-"""TODO docstring (from sweep, workspace)."""
+"""Exact reachability and the exact nearest reachable point for a lock (step 4), on any
+batch shape, plus fixed-size chunked versions for long lists of points.
+"""
 
 from __future__ import annotations
 

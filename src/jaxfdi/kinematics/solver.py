@@ -1,4 +1,7 @@
-"""TODO docstring (from workspace)."""
+"""The closed-form solver behind the exact kinematics (paper, section 4): candidate
+configurations of the free joints (limits, folds, two-link inverse kinematics, sweep
+samples), evaluated with ``where`` so a traced lock selects its case without a branch.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,6 @@
-"""TODO docstring (from cli_kinematics, workspace)."""
+"""Fault zones: the circular arcs that bound the tip's reachable set for a lock (fig. 4,
+step 1), their joint states, and samples along them that say which lie on the border.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,10 @@
-"""TODO docstring (from parallel)."""
+"""Devices: how a batch is spread over them.
+
+On CPU the fast set-up is one host device per core, single-threaded kernels, and the scenario
+axis sharded over the devices; ``configure_cpu()`` sets it up and must run before JAX starts
+its backend (importing jaxfdi changes nothing). On accelerators the same sharding spreads the
+batch over all local devices; ``init_distributed`` joins several hosts.
+"""
 
 from __future__ import annotations
 

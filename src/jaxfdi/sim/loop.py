@@ -1,4 +1,9 @@
-"""TODO docstring (from simulate)."""
+"""One scenario's pure step and the scan over time, batched with ``vmap`` at the edge.
+
+Order of one sample ``n``: measure ``y_n``; set point ``v_n``; controller ``u_n``; observer
+``x_c1,n``; plant and model step to ``n + 1``; detection on ``x_c1,n``. Metrics are streamed in
+the carry (memory independent of the horizon); ``record=True`` also returns the signals.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,7 @@
-"""TODO docstring (from cli_demo, simulate)."""
+"""``simulate``: checks the inputs, casts them, pads the batch and runs it sharded over the
+devices (one compiled program per device set, horizon and switches); chunked runs and the
+exact optimal error for plain runs.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""TODO docstring (from scenarios)."""
+"""Building scenario batches: every field by hand, or a random sampler covering all fault matrices."""
 
 from __future__ import annotations
 

@@ -1,4 +1,11 @@
-"""TODO docstring (from supervisor)."""
+"""Fault-tolerant command synthesis: the paper's steps 1-4 inside the batched simulation.
+
+On isolation the supervisor takes the estimated blocking positions, checks whether the target
+lies in the fault zone (exact), and either re-plans the healthy joints with a fresh quintic
+move from the current set point, or raises "can't reach the final position" and moves to the
+exact nearest reachable point. It runs at its own period at the batch level of the scan,
+re-planning only the scenarios whose isolated set changed, in fixed-size slots.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,7 @@
-"""TODO docstring (from detection, simulate)."""
+"""The simulator's data: ``SimParams`` (sample time, controller, observer, detector),
+``Scenario`` (one arm/observer pair with its fault), ``Trajectory`` (recorded signals) and
+``Metrics`` (the FDI outcome and the supervisor outcome of each scenario).
+"""
 
 from __future__ import annotations
 

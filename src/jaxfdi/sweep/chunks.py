@@ -1,4 +1,6 @@
-"""TODO docstring (from sweep)."""
+"""Deterministic chunks of a sweep: the scenarios of chunk ``c`` are a pure function of the
+spec and ``c`` (seeded by the chunk's own stream), so resumed and multi-host runs agree.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,6 @@
-"""TODO docstring (from sweep)."""
+"""Kinematic sweeps (no simulation): zone areas over blocked joints and angles, and a map of
+targets the supervisor is predicted to reach or to raise the alarm for.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""TODO docstring (from sweep)."""
+"""Runs this process's share of a sweep's chunks, overlapping host work with the devices."""
 
 from __future__ import annotations
 

@@ -1,4 +1,6 @@
-"""TODO docstring (from sweep)."""
+"""The sweep spec: a TOML file (README, "Parameter sweeps") parsed and checked into a
+``SweepSpec`` of fixed, grid and random factors, before anything runs.
+"""
 
 from __future__ import annotations
 

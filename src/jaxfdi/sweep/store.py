@@ -1,4 +1,6 @@
-"""TODO docstring (from sweep)."""
+"""Run folders of a sweep: the manifest, one atomically written file per chunk, waiting for
+other processes, and reading the finished chunks back in order.
+"""
 
 from __future__ import annotations
 

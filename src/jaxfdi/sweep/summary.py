@@ -1,4 +1,4 @@
-"""TODO docstring (from sweep)."""
+"""Per-cell summaries of a finished sweep and the merge into results and cell tables."""
 
 from __future__ import annotations
 

@@ -1,4 +1,6 @@
-"""TODO docstring (from tuning)."""
+"""Hard evaluation of gains (held-out batches, statistics, a score) and the baselines the
+gradient tuner is compared with: random and grid search at equal work.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,6 @@
-"""TODO docstring (from tuning)."""
+"""Empirical false-alarm calibration: fault-free runs that move like the sampler and like the
+supervisor's re-plans, their peak window minima, and the quantile thresholds.
+"""
 
 from __future__ import annotations
 

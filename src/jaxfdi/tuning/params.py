@@ -1,4 +1,6 @@
-"""TODO docstring (from tuning)."""
+"""The tuner's parametrisation: gains in log space (the effort gain through a logit), and
+``SimParams`` rebuilt from new gains and thresholds.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,6 @@
-"""TODO docstring (from tuning)."""
+"""Bounds on the observer loop: characteristic polynomial, Schur-Cohn margins, the loop
+radius bound (stable with margin and faster than the plant's PI loop).
+"""
 
 from __future__ import annotations
 

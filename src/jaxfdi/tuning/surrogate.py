@@ -1,4 +1,6 @@
-"""TODO docstring (from tuning)."""
+"""The smooth surrogate of the hard FDI rule: sigmoid alarms streamed in one checkpointed
+scan per scenario, Gumbel thresholds for a false-alarm rate, and the objective.
+"""
 
 from __future__ import annotations
 

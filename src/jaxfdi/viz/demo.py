@@ -1,4 +1,4 @@
-"""TODO docstring (from plotting)."""
+"""Figures of simulated runs: signals of a few cases, delay histograms, tip paths."""
 
 from __future__ import annotations
 

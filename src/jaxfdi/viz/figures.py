@@ -1,4 +1,6 @@
-"""TODO docstring (from plotting)."""
+"""Figures with matplotlib's object API (``matplotlib.figure.Figure``), not pyplot: no
+global backend, nothing registered with a GUI, works without a screen.
+"""
 
 from __future__ import annotations
 

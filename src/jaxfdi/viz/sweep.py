@@ -1,4 +1,4 @@
-"""TODO docstring (from sweep)."""
+"""Figures of finished sweeps: lines and heatmaps of cell summaries, zone areas, reach maps."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""TODO docstring (from cli_kinematics)."""
+"""The reachable zone of a lock drawn on a grid, with its border arcs."""
 
 from __future__ import annotations
 
