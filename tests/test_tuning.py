@@ -301,7 +301,7 @@ def test_tune_cli_writes_loadable_params_and_reduces_objective(tmp_path, capsys)
     [
         (["--budget", "-5"], "--budget (s) must be a finite number > 0"),
         (["--iterations", "0"], "--iterations must be a positive integer"),
-        (["--false-alarm-rate", "0.7"], "--false-alarm-rate must lie in (0, 0.5)"),
+        (["--false-alarm-rate", "0.7"], "--false-alarm-rate = 0.7 is outside its allowed range (0, 0.5)"),
         (["--calibration-runs", "100"], "calibration_runs must be 0 or at least 11999"),
         (["--config", "CONFIG_UNKNOWN"], "unknown keys ['itrations']"),
         (["--config", "CONFIG_BADTYPE"], "'batch_size' must be an integer"),

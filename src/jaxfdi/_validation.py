@@ -38,24 +38,30 @@ def as_float_array(name: str, value, shape: tuple | None = None) -> np.ndarray:
     return arr
 
 
-def check_range(name: str, arr, lo=None, hi=None, *, lo_open=False, hi_open=False) -> None:
-    """Checks ``lo <= arr <= hi`` elementwise (open ends where asked)."""
-    arr = np.asarray(arr)
-    bad = np.zeros(arr.shape, bool)
+def format_range(lo=None, hi=None, *, lo_open=False, hi_open=False, unit: str = "") -> str:
+    """``[lo, hi] unit`` with ``(``/``)`` at open ends; None or an infinite end prints as inf."""
+    lo_s = "-inf" if lo is None or lo == -np.inf else f"{lo:g}"
+    hi_s = "inf" if hi is None or hi == np.inf else f"{hi:g}"
+    return f"{'(' if lo_open else '['}{lo_s}, {hi_s}{')' if hi_open else ']'}" + (f" {unit}" if unit else "")
+
+
+def check_range(name: str, arr, lo=None, hi=None, *, lo_open=False, hi_open=False, unit: str = "") -> None:
+    """Checks ``lo <= arr <= hi`` elementwise (open ends where asked; NaN always fails).
+
+    The error names the field, the first bad value (and its index for arrays) and the
+    allowed range with its unit.
+    """
+    arr = np.asarray(arr, np.float64)
+    bad = np.isnan(arr)
     if lo is not None:
         bad |= (arr <= lo) if lo_open else (arr < lo)
     if hi is not None:
         bad |= (arr >= hi) if hi_open else (arr > hi)
-    bad |= np.isnan(arr)
     if np.any(bad):
-        left = "(" if lo_open else "["
-        right = ")" if hi_open else "]"
-        lo_s = "-inf" if lo is None else f"{lo:g}"
-        hi_s = "inf" if hi is None else f"{hi:g}"
         first = np.unravel_index(int(np.argmax(bad)), arr.shape) if arr.ndim else ()
-        raise ValueError(
-            f"{name} must lie in {left}{lo_s}, {hi_s}{right}; got {float(arr[first] if arr.ndim else arr):.6g} at index {tuple(int(i) for i in first)}"
-        )
+        where = f" (at index {tuple(int(i) for i in first)})" if arr.size > 1 else ""
+        allowed = format_range(lo, hi, lo_open=lo_open, hi_open=hi_open, unit=unit)
+        raise ValueError(f"{name} = {float(arr[first]):g} is outside its allowed range {allowed}{where}")
 
 
 def check_within_limits(name: str, theta, lower, upper, tol: float = 1e-9) -> None:

@@ -45,30 +45,54 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+class Report:
+    """The console report, kept to be written to summary.txt too."""
+
+    def __init__(self):
+        self.lines = []
+
+    def __call__(self, text: str = "") -> None:
+        print(text)
+        self.lines.append(text)
+
+    def text(self) -> str:
+        return "\n".join(self.lines).lstrip("\n") + "\n"
+
+
 def run(args: argparse.Namespace) -> int:
-
     configure_cpu()
-
-    if args.scenarios < 1:
-        raise ValueError(f"--scenarios must be >= 1, got {args.scenarios}")
-    if args.chunks < 1:
-        raise ValueError(f"--chunks must be >= 1, got {args.chunks}")
-    if args.steps < 1:
-        raise ValueError(f"--steps must be >= 1, got {args.steps}")
+    for flag in ("scenarios", "chunks", "steps"):
+        if getattr(args, flag) < 1:
+            raise ValueError(f"--{flag} must be >= 1, got {getattr(args, flag)}")
     params = io.load_params(args.params) if args.params else default_params()
     scen = sample_scenarios(args.scenarios, seed=args.seed, mismatch=args.mismatch, encoder_noise=args.encoder_noise)
     out = Path(args.out)
-    horizon = args.steps * float(params.dt)
-    report_lines = []  # the console report, also written to summary.txt
-
-    def say(text: str = "") -> None:
-        print(text)
-        report_lines.append(text)
-
+    say = Report()
     say(
         f"jaxfdi demo: {args.scenarios} scenarios x {args.steps} steps of {float(params.dt) * 1e3:g} ms on {len(jax.devices())} {jax.default_backend()} device(s)"
     )
     t0 = time.perf_counter()
+    metrics, summary = fdi_section(args, scen, params, say)
+    io.save_npz(out / "metrics.npz", fault=scen.fault, onset=scen.onset, **io.metrics_arrays(metrics))
+    written = ["summary.txt", "summary.json", "metrics.npz"]
+    sup_metrics = None
+    if not args.no_supervisor:
+        sup_metrics, outcome, totals = supervised_section(args, scen, params, metrics, bool(summary["notes"]), say)
+        io.save_npz(out / "metrics_supervised.npz", fault=scen.fault, onset=scen.onset, **io.metrics_arrays(sup_metrics))
+        summary.update(supervisor=outcome, supervisor_totals=totals)
+        written.append("metrics_supervised.npz")
+    summary["seconds"] = time.perf_counter() - t0
+    io.save_json(out / "summary.json", summary)
+    io.save_text(out / "summary.txt", say.text())
+    if not args.no_plots:
+        written += plots(args, scen, params, metrics, sup_metrics, out)
+    print(f"results and plots in {out}/ ({', '.join(written)})")
+    return 0
+
+
+def fdi_section(args, scen, params, say) -> tuple:
+    """The plain FDI run and its table; returns ``(metrics, summary dict)``."""
+    horizon = args.steps * float(params.dt)
     with Bar("FDI", "scen") as bar:
         metrics, first, rate = run_chunked(scen, args.chunks, progress=bar, params=params, n_steps=args.steps)
     rows = report.summary_by_fault(metrics, scen.fault)
@@ -82,81 +106,73 @@ def run(args: argparse.Namespace) -> int:
         f"false alarms: {int(fa.sum())} of {fa.size} runs; first chunk with compile {first:.1f} s"
         + (f", then {rate:.3g} scenario-steps/s" if np.isfinite(rate) else "")
     )
-    io.save_npz(out / "metrics.npz", fault=scen.fault, onset=scen.onset, **io.metrics_arrays(metrics))
-    summary = dict(scenarios=args.scenarios, steps=args.steps, seed=args.seed, fdi=rows, notes=notes)
+    return metrics, dict(scenarios=args.scenarios, steps=args.steps, seed=args.seed, fdi=rows, notes=notes)
 
-    sup_metrics = None
-    if not args.no_supervisor:
-        with Bar("supervised", "scen") as bar:
-            sup_metrics, first_s, rate_s = run_chunked(scen, args.chunks, progress=bar, params=params, n_steps=args.steps, supervisor=True)
-        outcome = report.outcome_by_fault(sup_metrics, scen.fault, plain_metrics=metrics)
-        totals = report.outcome_totals(outcome)
-        say("\nFault-tolerant positioning (supervisor on); outcome columns over the correctly isolated runs:")
-        say(report.format_table(outcome, report.OUTCOME_COLUMNS))
-        if notes:
-            say(f"note: faulty = runs whose onset falls inside the {horizon:.2f} s horizon (see the notes above)")
-        say(
-            f"supervised: {totals['n_faulty']} faulty runs, {totals['n_isolated']} isolated (denominator of the outcome columns), "
-            f"{totals['false_alarms']} false alarms ({totals['false_alarms_after_replan']} on healthy joints after a re-plan)"
-        )
-        ok = np.asarray(sup_metrics.detected & sup_metrics.isolation_correct)
-        ex = np.asarray(sup_metrics.excess_error)[ok]
-        share = lambda x: f"{np.mean(x):.2%}" if np.size(x) else "-"  # noqa: E731
-        say(
-            f"excess error <= 1 mm in {share(ex <= 1e-3)} of {ok.sum()} isolated scenarios; "
-            f"alarm right in {share(np.asarray(sup_metrics.alarm_correct)[ok])}; first chunk with compile {first_s:.1f} s"
-            + (f", then {rate_s:.3g} scenario-steps/s" if np.isfinite(rate_s) else "")
-        )
-        io.save_npz(out / "metrics_supervised.npz", fault=scen.fault, onset=scen.onset, **io.metrics_arrays(sup_metrics))
-        summary["supervisor"] = outcome
-        summary["supervisor_totals"] = totals
-    summary["seconds"] = time.perf_counter() - t0
-    io.save_json(out / "summary.json", summary)
-    io.save_text(out / "summary.txt", "\n".join(report_lines).lstrip("\n") + "\n")
 
-    written = ["summary.txt", "summary.json", "metrics.npz"] + ([] if sup_metrics is None else ["metrics_supervised.npz"])
-    if not args.no_plots:
-        codes = fault_code(scen.fault)
-        faults = all_fault_matrices(np.shape(scen.fault)[-1])
-        picks = [int(np.argmax(codes == c)) for c in range(len(faults)) if np.any(codes == c)]
-        paths = []
-        if sup_metrics is not None:  # single-joint faults, correctly isolated: 3 recovered, 3 alarmed
-            single = np.isin(codes, [1, 2, 4]) & np.asarray(sup_metrics.isolation_correct)
-            alarmed = np.asarray(sup_metrics.alarm_unreachable)
-            paths = list(np.where(single & ~alarmed)[0][:3]) + list(np.where(single & alarmed)[0][:3])
-        with tqdm(total=3, desc="plots", dynamic_ncols=True) as bar:
-            cases = jax.tree_util.tree_map(lambda x: np.asarray(x)[picks + paths], scen)
-            case_metrics, traj = simulate(cases, params=params, n_steps=args.steps, record=True, supervisor=sup_metrics is not None)
-            titles = [f"K_D = diag({', '.join(f'{k:g}' for k in scen.fault[i])})  [{fault_label(scen.fault[i])}]" for i in picks]
-            first = np.arange(len(picks))
-            plot_cases(
-                take_rows(traj, first),
-                take_rows(case_metrics, first),
-                params.detector.threshold,
-                titles,
-                out / "cases.png",
-                onsets=np.asarray(scen.onset)[picks],
-            )
-            written.append("cases.png")
-            bar.update()
-            delays = {
-                fault_label(faults[c]): np.asarray(metrics.detection_delay)[(codes == c) & np.asarray(metrics.detected)] * 1e3 for c in range(1, len(faults))
-            }
-            plot_delay_histograms(delays, out / "delay_histograms.png")
-            written.append("delay_histograms.png")
-            bar.update()
-            if paths:
-                traj_p = take_rows(traj, np.arange(len(picks), len(picks) + len(paths)))
-                locks = [Lock(scen.fault[i] >= 1, np.nan_to_num(np.asarray(sup_metrics.theta0_true)[i])) for i in paths]
-                targets = np.asarray(forward_kinematics(Arm(), scen.theta_goal[paths]))
-                titles_p = [
-                    f"{fault_label(scen.fault[i])} blocked at {np.nanmax(np.asarray(sup_metrics.theta0_true)[i]):.2f} rad: "
-                    + ("alarm, nearest point" if sup_metrics.alarm_unreachable[i] else "recovered")
-                    + f"\nfinal error {float(sup_metrics.final_tip_error[i]) * 1e3:.1f} mm (optimal {float(sup_metrics.optimal_tip_error[i]) * 1e3:.1f})"
-                    for i in paths
-                ]
-                plot_tip_paths(Arm(), traj_p, targets, locks, titles_p, out / "tip_paths.png")
-                written.append("tip_paths.png")
-            bar.update()
-    print(f"results and plots in {out}/ ({', '.join(written)})")
-    return 0
+def supervised_section(args, scen, params, metrics, horizon_notes: bool, say) -> tuple:
+    """The supervised run and its outcome table; returns ``(metrics, outcome rows, totals)``."""
+    with Bar("supervised", "scen") as bar:
+        sup_metrics, first, rate = run_chunked(scen, args.chunks, progress=bar, params=params, n_steps=args.steps, supervisor=True)
+    outcome = report.outcome_by_fault(sup_metrics, scen.fault, plain_metrics=metrics)
+    totals = report.outcome_totals(outcome)
+    say("\nFault-tolerant positioning (supervisor on); outcome columns over the correctly isolated runs:")
+    say(report.format_table(outcome, report.OUTCOME_COLUMNS))
+    if horizon_notes:
+        say(f"note: faulty = runs whose onset falls inside the {args.steps * float(params.dt):.2f} s horizon (see the notes above)")
+    say(
+        f"supervised: {totals['n_faulty']} faulty runs, {totals['n_isolated']} isolated (denominator of the outcome columns), "
+        f"{totals['false_alarms']} false alarms ({totals['false_alarms_after_replan']} on healthy joints after a re-plan)"
+    )
+    ok = np.asarray(sup_metrics.detected & sup_metrics.isolation_correct)
+    ex = np.asarray(sup_metrics.excess_error)[ok]
+    share = lambda x: f"{np.mean(x):.2%}" if np.size(x) else "-"  # noqa: E731
+    say(
+        f"excess error <= 1 mm in {share(ex <= 1e-3)} of {ok.sum()} isolated scenarios; "
+        f"alarm right in {share(np.asarray(sup_metrics.alarm_correct)[ok])}; first chunk with compile {first:.1f} s"
+        + (f", then {rate:.3g} scenario-steps/s" if np.isfinite(rate) else "")
+    )
+    return sup_metrics, outcome, totals
+
+
+def plots(args, scen, params, metrics, sup_metrics, out: Path) -> list[str]:
+    """Cases (one per fault matrix), delay histograms and, with the supervisor, tip paths of
+    single-joint faults (up to 3 recovered, 3 alarmed); returns the file names."""
+    n_joints = np.shape(scen.fault)[-1]
+    codes = fault_code(scen.fault)
+    faults = all_fault_matrices(n_joints)
+    picks = [int(np.argmax(codes == c)) for c in range(len(faults)) if np.any(codes == c)]
+    paths = []
+    if sup_metrics is not None:
+        single = np.isin(codes, [2**j for j in range(n_joints)]) & np.asarray(sup_metrics.isolation_correct)
+        alarmed = np.asarray(sup_metrics.alarm_unreachable)
+        paths = list(np.where(single & ~alarmed)[0][:3]) + list(np.where(single & alarmed)[0][:3])
+    written = []
+    with tqdm(total=3, desc="plots", dynamic_ncols=True) as bar:
+        cases = jax.tree_util.tree_map(lambda x: np.asarray(x)[picks + paths], scen)
+        case_metrics, traj = simulate(cases, params=params, n_steps=args.steps, record=True, supervisor=sup_metrics is not None)
+        titles = [f"K_D = diag({', '.join(f'{k:g}' for k in scen.fault[i])})  [{fault_label(scen.fault[i])}]" for i in picks]
+        first = np.arange(len(picks))
+        plot_cases(
+            take_rows(traj, first), take_rows(case_metrics, first), params.detector.threshold, titles, out / "cases.png", onsets=np.asarray(scen.onset)[picks]
+        )
+        written.append("cases.png")
+        bar.update()
+        delays = {fault_label(faults[c]): np.asarray(metrics.detection_delay)[(codes == c) & np.asarray(metrics.detected)] * 1e3 for c in range(1, len(faults))}
+        plot_delay_histograms(delays, out / "delay_histograms.png")
+        written.append("delay_histograms.png")
+        bar.update()
+        if paths:
+            traj_p = take_rows(traj, np.arange(len(picks), len(picks) + len(paths)))
+            theta0 = np.asarray(sup_metrics.theta0_true)
+            locks = [Lock(scen.fault[i] >= 1, np.nan_to_num(theta0[i])) for i in paths]
+            targets = np.asarray(forward_kinematics(Arm(), scen.theta_goal[paths]))
+            titles_p = [
+                f"{fault_label(scen.fault[i])} blocked at {np.nanmax(theta0[i]):.2f} rad: "
+                + ("alarm, nearest point" if sup_metrics.alarm_unreachable[i] else "recovered")
+                + f"\nfinal error {float(sup_metrics.final_tip_error[i]) * 1e3:.1f} mm (optimal {float(sup_metrics.optimal_tip_error[i]) * 1e3:.1f})"
+                for i in paths
+            ]
+            plot_tip_paths(Arm(), traj_p, targets, locks, titles_p, out / "tip_paths.png")
+            written.append("tip_paths.png")
+        bar.update()
+    return written

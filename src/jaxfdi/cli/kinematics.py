@@ -18,10 +18,9 @@ from jaxfdi.core.arm import Arm
 from jaxfdi.core.faults import Lock, validate_lock
 from jaxfdi.kinematics.reach import nearest_reachable
 from jaxfdi.kinematics.zones import STATUS_NAMES, border_arc_indices, border_samples
+from jaxfdi.sim.supervisor import CANT_REACH
 from jaxfdi.viz.figures import save_figure
 from jaxfdi.viz.zones import plot_zone
-
-ALARM = "can't reach the final position"
 
 
 def register(subparsers) -> None:
@@ -116,7 +115,7 @@ def _reach(args) -> int:
     unit = "deg" if args.degrees else "rad"
     out = {
         "reachable": reachable,
-        "alarm": None if reachable else ALARM,
+        "alarm": None if reachable else CANT_REACH,
         "target": target.tolist(),
         "point": np.asarray(res.point).tolist(),
         "theta": theta.tolist(),
@@ -132,7 +131,7 @@ def _reach(args) -> int:
     print(f"target:    ({target[0]:.6f}, {target[1]:.6f}) m")
     print(f"reachable: {'yes' if reachable else 'no'}")
     if not reachable:
-        print(f"ALARM: {ALARM}; going to the nearest reachable point")
+        print(f"CANT_REACH: {CANT_REACH}; going to the nearest reachable point")
     p = out["point"]
     print(f"point:     ({p[0]:.6f}, {p[1]:.6f}) m")
     print("angles:    " + ", ".join(f"theta{i + 1}={t:.6f}" for i, t in enumerate(theta)) + f" {unit}")

@@ -119,6 +119,21 @@ def make_scenarios(
     )
 
 
+def random_goals(rng: np.random.Generator, start, lower, upper, min_move) -> np.ndarray:
+    """Goals uniform inside the limits with every joint at least ``min_move`` rad (scalar or
+    (n,)) from ``start (n, J)``, capped at 0.45 of the joint's range so it is always possible;
+    by rejection, redrawing only the joints that move too little."""
+    span = upper - lower
+    need = np.minimum(np.reshape(min_move, (-1, 1)), 0.45 * span)
+    goal = lower + span * rng.random(start.shape)
+    for _ in range(200):
+        short = np.abs(goal - start) < need
+        if not short.any():
+            break
+        goal = np.where(short, lower + span * rng.random(start.shape), goal)
+    return goal
+
+
 def sample_scenarios(
     n: int,
     *,
@@ -167,14 +182,8 @@ def sample_scenarios(
     rng = np.random.default_rng(seed)
     lower, upper = np.asarray(arm.lower), np.asarray(arm.upper)
     span = upper - lower
-    need = np.minimum(min_move, 0.45 * span)  # always satisfiable
     start = lower + span * rng.random((n, n_joints))
-    goal = lower + span * rng.random((n, n_joints))
-    for _ in range(200):  # rejection until every joint moves enough
-        short = np.abs(goal - start) < need
-        if not short.any():
-            break
-        goal = np.where(short, lower + span * rng.random((n, n_joints)), goal)
+    goal = random_goals(rng, start, lower, upper, min_move)
     duration = rng.uniform(lo_d, hi_d, n)
     onset = move_start + duration * rng.uniform(lo_o, hi_o, n)
     rel = lambda: 1.0 + rng.uniform(-mismatch, mismatch, (n, n_joints))  # noqa: E731

@@ -93,6 +93,37 @@ def default_params(
     )
 
 
+# the flat names of default_params -> the SimParams group that holds the field
+PARAM_GROUPS = dict(
+    kp="controller",
+    ki="controller",
+    u_max="controller",
+    k_r="observer",
+    k_i="observer",
+    threshold="detector",
+    hold="detector",
+    smoothing="detector",
+    effort_gain="detector",
+    effort_pole="detector",
+    drive_level="detector",
+)
+
+
+def with_values(params: SimParams, **values) -> SimParams:
+    """``params`` with fields named as ``default_params`` names them replaced (concrete:
+    per-joint values broadcast to (J,) float64, ``hold`` an int32); the rest is kept."""
+    unknown = sorted(set(values) - set(PARAM_GROUPS))
+    if unknown:
+        raise ValueError(f"unknown parameter {unknown[0]!r}; known: {', '.join(PARAM_GROUPS)}")
+    groups = {}
+    for name, v in values.items():
+        group = getattr(params, PARAM_GROUPS[name])
+        old = np.shape(getattr(group, name))
+        new = np.int32(v) if name == "hold" else np.broadcast_to(np.asarray(v, np.float64), old).copy()
+        groups.setdefault(PARAM_GROUPS[name], {})[name] = new
+    return dataclasses.replace(params, **{g: dataclasses.replace(getattr(params, g), **kv) for g, kv in groups.items()})
+
+
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Scenario:

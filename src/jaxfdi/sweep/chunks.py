@@ -12,8 +12,9 @@ from jaxfdi import io
 from jaxfdi.batching import pad_to
 from jaxfdi.core.plant import DEFAULT_GAIN, DEFAULT_TAU
 from jaxfdi.kinematics.reach import nearest_chunked
+from jaxfdi.seeds import stream
 from jaxfdi.sim.run import simulate
-from jaxfdi.sim.scenarios import make_scenarios
+from jaxfdi.sim.scenarios import make_scenarios, random_goals
 from jaxfdi.sim.supervisor import Supervisor
 from jaxfdi.sweep.spec import SCENARIO_FACTORS, SweepSpec, cell_params
 
@@ -26,6 +27,28 @@ def chunk_rows(spec: SweepSpec, chunk: int) -> tuple[int, int, int]:
     p, j = divmod(chunk, spec.chunks_per_param_cell)
     first = j * spec.chunk_size
     return p, first, min(first + spec.chunk_size, spec.per_param_cell)
+
+
+def factor_values(spec: SweepSpec, scen_cell, rng: np.random.Generator) -> dict:
+    """Every scenario factor's value per row: fixed, the grid value of the row's scenario
+    cell ``scen_cell (n,)``, or a uniform draw; (n, J) per joint, else (n,)."""
+    n, J = len(scen_cell), spec.arm.n_joints
+    axes = spec.scenario_axes
+    sub = np.unravel_index(scen_cell, [len(f.values) for f in axes]) if axes else ()
+    vals = {}
+    for key in SCENARIO_FACTORS:  # fixed order: the random stream does not depend on file order
+        f = spec.factors.get(f"scenario.{key}")
+        if f is None:
+            continue
+        d = J if f.per_joint else 1
+        if f.kind == "fixed":
+            v = np.broadcast_to(f.values, (n, d))
+        elif f.kind == "grid":
+            v = f.values[sub[axes.index(f)]]
+        else:
+            v = f.low + (f.high - f.low) * rng.random((n, d))
+        vals[key] = v if f.per_joint else v[:, 0]
+    return vals
 
 
 def chunk_scenarios(spec: SweepSpec, chunk: int):
@@ -46,24 +69,8 @@ def chunk_scenarios(spec: SweepSpec, chunk: int):
     s = np.arange(first, stop, dtype=np.int64)
     scen_cell = s % C
     sample = s // C
-    axes = spec.scenario_axes
-    sub = np.unravel_index(scen_cell, [len(f.values) for f in axes]) if axes else ()
-    j = chunk % spec.chunks_per_param_cell
-    rng = np.random.default_rng(np.random.SeedSequence([spec.seed, j, 0x5EE9]))
-
-    vals = {}
-    for key in SCENARIO_FACTORS:  # fixed order: the random stream does not depend on file order
-        f = spec.factors.get(f"scenario.{key}")
-        if f is None:
-            continue
-        d = J if f.per_joint else 1
-        if f.kind == "fixed":
-            v = np.broadcast_to(f.values, (n, d))
-        elif f.kind == "grid":
-            v = f.values[sub[axes.index(f)]]
-        else:
-            v = f.low + (f.high - f.low) * rng.random((n, d))
-        vals[key] = v if f.per_joint else v[:, 0]
+    rng = np.random.default_rng(stream(spec.seed, "sweep_chunk", chunk % spec.chunks_per_param_cell))
+    vals = factor_values(spec, scen_cell, rng)
 
     lower, upper = np.asarray(arm.lower), np.asarray(arm.upper)
     span = upper - lower
@@ -78,13 +85,7 @@ def chunk_scenarios(spec: SweepSpec, chunk: int):
         theta, target_reachable, _ = nearest_chunked(arm, np.zeros((n, J), bool), np.zeros((n, J)), target, start)
         goal = np.clip(theta, lower, upper)
     else:
-        need = np.minimum(vals["min_move"][:, None], 0.45 * span)
-        goal = lower + span * rng.random((n, J))
-        for _ in range(200):
-            short = np.abs(goal - start) < need
-            if not short.any():
-                break
-            goal = np.where(short, lower + span * rng.random((n, J)), goal)
+        goal = random_goals(rng, start, lower, upper, vals["min_move"])
     move_start, duration = vals["move_start"], vals["duration"]
     if "blocking_angle" in vals:
         onset = np.zeros(n)

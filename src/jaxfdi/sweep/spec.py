@@ -14,11 +14,11 @@ import numpy as np
 import tomllib
 
 from jaxfdi import io
-from jaxfdi._validation import check_positive_int
+from jaxfdi._validation import check_positive_int, check_range
 from jaxfdi.core.arm import Arm
 from jaxfdi.core.faults import all_fault_matrices, fault_label
 from jaxfdi.core.plant import DEFAULT_DT
-from jaxfdi.sim.types import SimParams, default_params
+from jaxfdi.sim.types import default_params, with_values
 
 FORMAT = "jaxfdi-sweep-1"
 
@@ -225,12 +225,6 @@ class SweepSpec:
         return self.n_param_cells * self.chunks_per_param_cell
 
 
-def _fmt_range(lo, hi, lo_open, hi_open, unit):
-    lo_s = "-inf" if lo is None or lo == -INF else f"{lo:g}"
-    hi_s = "inf" if hi is None or hi == INF else f"{hi:g}"
-    return f"{'(' if lo_open else '['}{lo_s}, {hi_s}{')' if hi_open else ']'}" + (f" {unit}" if unit else "")
-
-
 def _check_keys(where: str, table, allowed) -> None:
     if not isinstance(table, dict):
         raise ValueError(f"'{where}' must be a table, got {type(table).__name__}")
@@ -255,16 +249,9 @@ def _numbers(key, value, d):
 
 
 def _range_check(key, arr, bounds):
+    """``check_range`` with the bounds of a factor table row."""
     _, lo, hi, lo_open, hi_open, unit, _ = bounds
-    arr = np.asarray(arr, np.float64)
-    bad = np.isnan(arr)
-    if lo is not None:
-        bad |= (arr <= lo) if lo_open else (arr < lo)
-    if hi is not None:
-        bad |= (arr >= hi) if hi_open else (arr > hi)
-    if np.any(bad):
-        v = arr[np.unravel_index(int(np.argmax(bad)), arr.shape)] if arr.ndim else arr
-        raise ValueError(f"{key} = {float(v):g} is outside its allowed range {_fmt_range(lo, hi, lo_open, hi_open, unit)}")
+    check_range(key, arr, lo, hi, lo_open=lo_open, hi_open=hi_open, unit=unit)
 
 
 def _parse_factor(section, name, raw, bounds, n_joints, arm) -> Factor:
@@ -377,7 +364,48 @@ def load_sweep(source, *, base_dir=None) -> SweepSpec:
     if base_dir is None:
         base_dir = Path(where).parent if where != "<dict>" else Path.cwd()
     _check_keys("", config, TOP_KEYS)
-    sweep = config.get("sweep", {})
+    head = _parse_sweep_table(config.get("sweep", {}), where, base_dir)
+    kind = head["kind"]
+    arm_cfg = config.get("arm", {})
+    _check_keys("arm", arm_cfg, ARM_KEYS)
+    arm = Arm(**{k: np.asarray(v, np.float64) for k, v in arm_cfg.items()}) if arm_cfg else Arm()
+    outputs = config.get("outputs", {})
+    _check_keys("outputs", outputs, OUTPUT_KEYS)
+    for k in OUTPUT_KEYS:
+        if k in outputs and not isinstance(outputs[k], bool):
+            raise ValueError(f"outputs.{k} must be true or false, got {outputs[k]!r}")
+    factors, extra = {}, {}
+    if kind == "simulate":
+        for section in ("zone_area", "reach_map"):
+            if section in config:
+                raise ValueError(f"[{section}] belongs to sweep.kind = '{section}', not '{kind}'")
+        factors = _parse_factors(config, arm)
+    else:
+        for section in ("scenario", "params", "supervisor"):
+            if section in config:
+                raise ValueError(f"[{section}] is for sweep.kind = 'simulate'; a '{kind}' sweep is purely kinematic")
+        extra = _parse_kinematic(kind, config.get(kind, {}), arm)
+    params_text = head.pop("params_text")
+    spec = SweepSpec(
+        **head,
+        arm=arm,
+        factors=factors,
+        plots=tuple(_parse_plot(i, p, factors, kind) for i, p in enumerate(config.get("plot", []))),
+        outputs=dict(dict(scenario_csv=True, plots=True), **outputs),
+        extra=extra,
+        supervisor=_parse_supervisor(config["supervisor"]) if "supervisor" in config else None,
+        config_hash=config_hash(config, params_text),
+        config=config,
+    )
+    if kind == "simulate":
+        cell_params(spec)  # gains out of range are caught here, before anything runs
+        if spec.n_scenarios > 2**40:
+            raise ValueError(f"sweep has {spec.n_scenarios} scenarios; at most 2**40")
+    return spec
+
+
+def _parse_sweep_table(sweep: dict, where: str, base_dir) -> dict:
+    """The ``[sweep]`` table as ``SweepSpec`` fields (and the params file's text, for the hash)."""
     _check_keys("sweep", sweep, SWEEP_KEYS)
     kind = sweep.get("kind", "simulate")
     if kind not in KINDS:
@@ -388,14 +416,11 @@ def load_sweep(source, *, base_dir=None) -> SweepSpec:
     seed = sweep.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"sweep.seed must be an integer >= 0, got {seed!r}")
-    samples = check_positive_int("sweep.samples (scenarios per cell)", sweep.get("samples", 16))
-    steps = check_positive_int("sweep.steps (horizon in samples)", sweep.get("steps", 3000))
-    chunk_size = check_positive_int("sweep.chunk_size (scenarios per chunk)", sweep.get("chunk_size", 4096))
     dtype = sweep.get("dtype", "float32")
     if dtype not in ("float32", "float64"):
         raise ValueError(f"sweep.dtype must be 'float32' or 'float64', got {dtype!r}")
     dt = sweep.get("dt", DEFAULT_DT)
-    _range_check("sweep.dt", np.asarray(dt, np.float64) if not isinstance(dt, (str, bool)) else np.nan, (False, 0.0, INF, True, True, "s", ""))
+    check_range("sweep.dt", np.nan if isinstance(dt, (str, bool)) else dt, 0.0, None, lo_open=True, unit="s")
     params_file, params_text = sweep.get("params_file"), None
     if params_file is not None:
         if not isinstance(params_file, str):
@@ -404,89 +429,57 @@ def load_sweep(source, *, base_dir=None) -> SweepSpec:
         params_file = str(pf if pf.is_absolute() else Path(base_dir) / pf)
         io.load_params(params_file)  # validates
         params_text = io.read_text(params_file, "params file")
-
-    arm_cfg = config.get("arm", {})
-    _check_keys("arm", arm_cfg, ARM_KEYS)
-    arm = Arm(**{k: np.asarray(v, np.float64) for k, v in arm_cfg.items()}) if arm_cfg else Arm()
-    n_joints = arm.n_joints
-
-    outputs = config.get("outputs", {})
-    _check_keys("outputs", outputs, OUTPUT_KEYS)
-    for k in OUTPUT_KEYS:
-        if k in outputs and not isinstance(outputs[k], bool):
-            raise ValueError(f"outputs.{k} must be true or false, got {outputs[k]!r}")
-    outputs = dict(dict(scenario_csv=True, plots=True), **outputs)
-
-    factors = {}
-    extra = {}
-    if kind == "simulate":
-        for section in ("zone_area", "reach_map"):
-            if section in config:
-                raise ValueError(f"[{section}] belongs to sweep.kind = '{section}', not '{kind}'")
-        scen_cfg = config.get("scenario", {})
-        _check_keys("scenario", scen_cfg, SCENARIO_FACTORS)
-        _check_conflicts(scen_cfg)
-        merged = dict(scen_cfg)
-        for k, v in SCENARIO_DEFAULTS.items():
-            if k == "onset_fraction" and ("onset" in scen_cfg or "blocking_angle" in scen_cfg):
-                continue
-            merged.setdefault(k, v)
-        for k, v in merged.items():  # file order first, then the defaults
-            factors[f"scenario.{k}"] = _parse_factor("scenario", k, v, SCENARIO_FACTORS[k], n_joints, arm)
-        par_cfg = config.get("params", {})
-        _check_keys("params", par_cfg, PARAM_FACTORS)
-        for k, v in par_cfg.items():
-            factors[f"params.{k}"] = _parse_factor("params", k, v, PARAM_FACTORS[k], n_joints, arm)
-        if "scenario.blocking_angle" in factors:
-            _check_blocking(factors, arm)
-    else:
-        for section in ("scenario", "params"):
-            if section in config:
-                raise ValueError(f"[{section}] is for sweep.kind = 'simulate'; a '{kind}' sweep is purely kinematic")
-        extra = _parse_kinematic(kind, config.get(kind, {}), arm)
-
-    supervisor = None
-    if "supervisor" in config:
-        if kind != "simulate":
-            raise ValueError(f"[supervisor] is for sweep.kind = 'simulate', not '{kind}'")
-        sup = config["supervisor"]
-        _check_keys("supervisor", sup, SUPERVISOR_KEYS)
-        supervisor = {}
-        for k, lo, open_, unit in (("speed", 0.0, True, "rad/s"), ("min_duration", 0.0, True, "s")):
-            if k in sup:
-                _range_check(f"supervisor.{k}", np.asarray(_numbers(f"supervisor.{k}", sup[k], 1)[0]), (False, lo, INF, open_, True, unit, ""))
-                supervisor[k] = float(sup[k])
-        for k, lo in (("period", 1), ("slots", 0)):
-            if k in sup:
-                v = sup[k]
-                if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-                    raise ValueError(f"supervisor.{k} must be an integer >= {lo}, got {v!r}")
-                supervisor[k] = v
-    plots = tuple(_parse_plot(i, p, factors, kind) for i, p in enumerate(config.get("plot", [])))
-    spec = SweepSpec(
+    return dict(
         name=name,
         kind=kind,
         seed=seed,
-        samples=samples,
-        steps=steps,
-        chunk_size=chunk_size,
+        samples=check_positive_int("sweep.samples (scenarios per cell)", sweep.get("samples", 16)),
+        steps=check_positive_int("sweep.steps (horizon in samples)", sweep.get("steps", 3000)),
+        chunk_size=check_positive_int("sweep.chunk_size (scenarios per chunk)", sweep.get("chunk_size", 4096)),
         dtype=dtype,
         dt=float(dt),
-        arm=arm,
         params_file=params_file,
-        factors=factors,
-        plots=plots,
-        outputs=outputs,
-        extra=extra,
-        supervisor=supervisor,
-        config_hash=config_hash(config, params_text),
-        config=config,
+        params_text=params_text,
     )
-    if kind == "simulate":
-        cell_params(spec)  # gains out of range are caught here, before anything runs
-        if spec.n_scenarios > 2**40:
-            raise ValueError(f"sweep has {spec.n_scenarios} scenarios; at most 2**40")
-    return spec
+
+
+def _parse_factors(config: dict, arm) -> dict:
+    """``[scenario]`` (with the defaults of the factors not given) and ``[params]``."""
+    scen_cfg = config.get("scenario", {})
+    _check_keys("scenario", scen_cfg, SCENARIO_FACTORS)
+    _check_conflicts(scen_cfg)
+    merged = dict(scen_cfg)
+    for k, v in SCENARIO_DEFAULTS.items():
+        if k == "onset_fraction" and ("onset" in scen_cfg or "blocking_angle" in scen_cfg):
+            continue
+        merged.setdefault(k, v)
+    factors = {}
+    for k, v in merged.items():  # file order first, then the defaults
+        factors[f"scenario.{k}"] = _parse_factor("scenario", k, v, SCENARIO_FACTORS[k], arm.n_joints, arm)
+    par_cfg = config.get("params", {})
+    _check_keys("params", par_cfg, PARAM_FACTORS)
+    for k, v in par_cfg.items():
+        factors[f"params.{k}"] = _parse_factor("params", k, v, PARAM_FACTORS[k], arm.n_joints, arm)
+    if "scenario.blocking_angle" in factors:
+        _check_blocking(factors, arm)
+    return factors
+
+
+def _parse_supervisor(sup) -> dict:
+    """``[supervisor]``: ``Supervisor`` fields."""
+    _check_keys("supervisor", sup, SUPERVISOR_KEYS)
+    out = {}
+    for k, unit in (("speed", "rad/s"), ("min_duration", "s")):
+        if k in sup:
+            check_range(f"supervisor.{k}", _numbers(f"supervisor.{k}", sup[k], 1)[0], 0.0, None, lo_open=True, unit=unit)
+            out[k] = float(sup[k])
+    for k, lo in (("period", 1), ("slots", 0)):
+        if k in sup:
+            v = sup[k]
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise ValueError(f"supervisor.{k} must be an integer >= {lo}, got {v!r}")
+            out[k] = v
+    return out
 
 
 def _check_conflicts(cfg):
@@ -596,28 +589,7 @@ def cell_params(spec: SweepSpec, param_cell: int = 0):
         v = f.values if f.kind == "fixed" else f.values[idx[spec.param_axes.index(f)]]
         chosen[f.name] = v if f.per_joint else v[0]
     if spec.params_file:
-        base = io.load_params(spec.params_file)
-        if "hold" in chosen:
-            chosen["hold"] = int(chosen["hold"])
-        c, o, d = base.controller, base.observer, base.detector
-        pick = lambda k, old: np.asarray(chosen.get(k, old), np.float64)  # noqa: E731
-        try:
-            return SimParams(
-                dt=base.dt,
-                controller=dataclasses.replace(c, kp=pick("kp", c.kp), ki=pick("ki", c.ki), u_max=pick("u_max", c.u_max)),
-                observer=dataclasses.replace(o, k_r=pick("k_r", o.k_r), k_i=pick("k_i", o.k_i)),
-                detector=dataclasses.replace(
-                    d,
-                    threshold=pick("threshold", d.threshold),
-                    hold=np.int32(chosen.get("hold", d.hold)),
-                    smoothing=pick("smoothing", d.smoothing),
-                    effort_gain=pick("effort_gain", d.effort_gain),
-                    effort_pole=pick("effort_pole", d.effort_pole),
-                    drive_level=pick("drive_level", d.drive_level),
-                ),
-            )
-        except ValueError as exc:
-            raise ValueError(f"params: {exc}") from exc
+        return with_values(io.load_params(spec.params_file), **chosen)
     if "hold" in chosen:
         chosen["hold"] = int(chosen["hold"])
     try:

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxfdi.sim.types import SimParams
+from jaxfdi.sim.types import SimParams, with_values
 
 TRAINABLE = ("k_r", "k_i", "effort_gain")
 
@@ -58,9 +58,5 @@ def with_threshold(params: SimParams, threshold) -> SimParams:
 def with_gains(base: SimParams, k_r, k_i, threshold, effort_gain=None) -> SimParams:
     """``base`` with new concrete gains, thresholds and (unless None) adaptive-threshold
     gains (each broadcast to (J,), float64)."""
-    n = np.shape(base.observer.k_r)
-    f = lambda v: np.broadcast_to(np.asarray(v, np.float64), n).copy()  # noqa: E731
-    det = dataclasses.replace(base.detector, threshold=f(threshold))
-    if effort_gain is not None:
-        det = dataclasses.replace(det, effort_gain=f(effort_gain))
-    return dataclasses.replace(base, observer=dataclasses.replace(base.observer, k_r=f(k_r), k_i=f(k_i)), detector=det)
+    extra = {} if effort_gain is None else dict(effort_gain=effort_gain)
+    return with_values(base, k_r=k_r, k_i=k_i, threshold=threshold, **extra)

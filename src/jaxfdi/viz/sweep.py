@@ -57,98 +57,98 @@ def _mean_over(cells, keys_idx, col):
 
 def plot_sweep(spec: SweepSpec, cells: dict, out) -> list:
     """The ``[[plot]]`` figures of a simulate sweep from its per-cell table; where a plot
-    leaves grid axes unused, each point is the mean over them. Returns the PNG paths."""
+    leaves grid axes unused, each point is the mean over them. Returns the PNG paths.
+
+    Panels: one row per ``y`` column and one column per facet value (with no facet, the ``y``
+    columns side by side)."""
     paths = []
     for p in spec.plots:
-        xp, xv, xl, xname, xnum = _axis_info(spec, p["x"])
         facets = [(None, None)]
         if p["facet"]:
-            fp, _, fl, fname, _ = _axis_info(spec, p["facet"])
+            fp, _, fl, _, _ = _axis_info(spec, p["facet"])
             facets = [(fp, i) for i in range(len(fl))]
-        if p["kind"] == "line":
-            groups = [(None, None, None)]
-            if p["group"]:
-                gp, _, gl, gname, _ = _axis_info(spec, p["group"])
-                groups = [(gp, i, gl[i]) for i in range(len(gl))]
-            nr, nc = len(p["y"]), len(facets)
-            flat = nc == 1  # no facets: the y columns side by side
-            if flat:
-                nr, nc = 1, nr
-            fig, axes = new_figure(nr, nc, figsize=(4.2 * nc + 1.0, 3.2 * nr + 0.8), squeeze=False, sharex=True)
-            for r, col in enumerate(p["y"]):
-                for c, (fp_, fi) in enumerate(facets):
-                    ax = axes[0, r] if flat else axes[r, c]
-                    for gp_, gi, glabel in groups:
-                        ys = []
-                        for xi in range(len(xv)):
-                            key = {xp: xi}
-                            if gp_:
-                                key[gp_] = gi
-                            if fp_:
-                                key[fp_] = fi
-                            ys.append(_mean_over(cells, key, col))
-                        ax.plot(xv, ys, marker="o", ms=3, lw=1.2, label=glabel)
-                    if not xnum:
-                        ax.set_xticks(xv, xl, rotation=30)
-                    if p["logx"]:
-                        ax.set_xscale("log")
-                    if p["logy"]:
-                        ax.set_yscale("log")
-                    ax.grid(alpha=0.3)
-                    if col.endswith(("_rate", "_accuracy")) and not p["logy"]:
-                        ax.set_ylim(-0.03, 1.03)
-                    if c == 0 or flat:
-                        ax.set_ylabel(YLABELS.get(col, col))
-                    if flat or r == nr - 1:
-                        ax.set_xlabel(xname)
-                    if r == 0 and fp_:
-                        ax.set_title(f"{p['facet']} = {fl[fi]}", fontsize=10)
-            if p["group"]:
-                axes[0, 0].legend(title=p["group"], fontsize=8, title_fontsize=8, loc="best")
-        else:  # heatmap: x horizontal, group vertical; one row per y column, one column per facet
-            gp, gv, gl, gname, gnum = _axis_info(spec, p["group"])
-            nr, nc = len(p["y"]), len(facets)
-            flat = nc == 1  # no facets: the y columns side by side
-            if flat:
-                nr, nc = 1, nr
-            fig, axes = new_figure(nr, nc, figsize=(4.8 * nc + 0.8, 3.6 * nr + 0.6), squeeze=False)
-            for r, col in enumerate(p["y"]):
-                for c, (fp_, fi) in enumerate(facets):
-                    ax = axes[0, r] if flat else axes[r, c]
-                    z = np.full((len(gv), len(xv)), np.nan)
-                    for gi in range(len(gv)):
-                        for xi in range(len(xv)):
-                            key = {xp: xi, gp: gi}
-                            if fp_:
-                                key[fp_] = fi
-                            z[gi, xi] = _mean_over(cells, key, col)
-                            if "target_reachable_rate" in cells and _mean_over(cells, key, "target_reachable_rate") == 0:
-                                z[gi, xi] = np.nan  # target outside zone 0: no valid target
-                    if xnum and gnum:  # numeric axes: cells centred on the grid values
-                        ex = lambda v: np.concatenate(
-                            [
-                                [v[0] - (v[1] - v[0]) / 2 if len(v) > 1 else v[0] - 0.5],
-                                (v[1:] + v[:-1]) / 2,
-                                [v[-1] + (v[-1] - v[-2]) / 2 if len(v) > 1 else v[0] + 0.5],
-                            ]
-                        )  # noqa: E731
-                        im = ax.pcolormesh(ex(np.asarray(xv, float)), ex(np.asarray(gv, float)), z, shading="flat", cmap="viridis")
-                        if spec.factors[p["x"]].name == "target_x" and spec.factors[p["group"]].name == "target_y":
-                            ax.set_aspect("equal")
-                            ax.plot(0, 0, "k^", ms=6)
-                    else:
-                        im = ax.pcolormesh(np.arange(len(xv) + 1) - 0.5, np.arange(len(gv) + 1) - 0.5, z, shading="flat", cmap="viridis")
-                        step_x, step_g = max(1, len(xv) // 8), max(1, len(gv) // 8)
-                        ax.set_xticks(np.arange(len(xv))[::step_x], xl[::step_x], rotation=30)
-                        ax.set_yticks(np.arange(len(gv))[::step_g], gl[::step_g])
-                    ax.set_xlabel(xname)
-                    ax.set_ylabel(gname)
-                    if fp_:
-                        ax.set_title(f"{p['facet']} = {fl[fi]}", fontsize=10)
-                    fig.colorbar(im, ax=ax, label=YLABELS.get(col, col))
+        nr, nc = len(p["y"]), len(facets)
+        flat = nc == 1
+        if flat:
+            nr, nc = 1, nr
+        line = p["kind"] == "line"
+        size = (4.2 * nc + 1.0, 3.2 * nr + 0.8) if line else (4.8 * nc + 0.8, 3.6 * nr + 0.6)
+        fig, axes = new_figure(nr, nc, figsize=size, squeeze=False, **(dict(sharex=True) if line else {}))
+        for r, col in enumerate(p["y"]):
+            for c, (fp_, fi) in enumerate(facets):
+                ax = axes[0, r] if flat else axes[r, c]
+                fixed = {fp_: fi} if fp_ else {}
+                if line:
+                    _line_panel(ax, spec, cells, p, col, fixed, ylabel=c == 0 or flat, xlabel=flat or r == nr - 1)
+                else:
+                    _heatmap_panel(fig, ax, spec, cells, p, col, fixed)
+                if fp_ and (r == 0 or not line):
+                    ax.set_title(f"{p['facet']} = {_axis_info(spec, p['facet'])[2][fi]}", fontsize=10)
+        if line and p["group"]:
+            axes[0, 0].legend(title=p["group"], fontsize=8, title_fontsize=8, loc="best")
         fig.suptitle(p["title"] or f"{spec.name}: {spec.n_scenarios} scenarios, {spec.samples} per cell", fontsize=11)
         paths.append(save_figure(fig, Path(out) / p["file"]))
     return paths
+
+
+def _line_panel(ax, spec, cells, p, col, fixed, ylabel: bool, xlabel: bool) -> None:
+    """``col`` against the x axis, one line per group value, the facet fixed."""
+    xp, xv, xl, xname, xnum = _axis_info(spec, p["x"])
+    groups = [(None, None, None)]
+    if p["group"]:
+        gp, _, gl, _, _ = _axis_info(spec, p["group"])
+        groups = [(gp, i, gl[i]) for i in range(len(gl))]
+    for gp_, gi, glabel in groups:
+        ys = [_mean_over(cells, {xp: xi, **({gp_: gi} if gp_ else {}), **fixed}, col) for xi in range(len(xv))]
+        ax.plot(xv, ys, marker="o", ms=3, lw=1.2, label=glabel)
+    if not xnum:
+        ax.set_xticks(xv, xl, rotation=30)
+    if p["logx"]:
+        ax.set_xscale("log")
+    if p["logy"]:
+        ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    if col.endswith(("_rate", "_accuracy")) and not p["logy"]:
+        ax.set_ylim(-0.03, 1.03)
+    if ylabel:
+        ax.set_ylabel(YLABELS.get(col, col))
+    if xlabel:
+        ax.set_xlabel(xname)
+
+
+def _cell_edges(v) -> np.ndarray:
+    """Edges of cells centred on the grid values ``v``."""
+    v = np.asarray(v, float)
+    if len(v) == 1:
+        return np.array([v[0] - 0.5, v[0] + 0.5])
+    return np.concatenate([[v[0] - (v[1] - v[0]) / 2], (v[1:] + v[:-1]) / 2, [v[-1] + (v[-1] - v[-2]) / 2]])
+
+
+def _heatmap_panel(fig, ax, spec, cells, p, col, fixed) -> None:
+    """``col`` over x (horizontal) and group (vertical), the facet fixed; cells whose target
+    lies outside zone 0 are blank."""
+    xp, xv, xl, xname, xnum = _axis_info(spec, p["x"])
+    gp, gv, gl, gname, gnum = _axis_info(spec, p["group"])
+    z = np.full((len(gv), len(xv)), np.nan)
+    for gi in range(len(gv)):
+        for xi in range(len(xv)):
+            key = {xp: xi, gp: gi, **fixed}
+            z[gi, xi] = _mean_over(cells, key, col)
+            if "target_reachable_rate" in cells and _mean_over(cells, key, "target_reachable_rate") == 0:
+                z[gi, xi] = np.nan  # target outside zone 0: no valid target
+    if xnum and gnum:
+        im = ax.pcolormesh(_cell_edges(xv), _cell_edges(gv), z, shading="flat", cmap="viridis")
+        if spec.factors[p["x"]].name == "target_x" and spec.factors[p["group"]].name == "target_y":
+            ax.set_aspect("equal")
+            ax.plot(0, 0, "k^", ms=6)
+    else:
+        im = ax.pcolormesh(np.arange(len(xv) + 1) - 0.5, np.arange(len(gv) + 1) - 0.5, z, shading="flat", cmap="viridis")
+        step_x, step_g = max(1, len(xv) // 8), max(1, len(gv) // 8)
+        ax.set_xticks(np.arange(len(xv))[::step_x], xl[::step_x], rotation=30)
+        ax.set_yticks(np.arange(len(gv))[::step_g], gl[::step_g])
+    ax.set_xlabel(xname)
+    ax.set_ylabel(gname)
+    fig.colorbar(im, ax=ax, label=YLABELS.get(col, col))
 
 
 def plot_zone_areas(table, free, p, out) -> Path:
