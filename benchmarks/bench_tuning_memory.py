@@ -33,7 +33,7 @@ def batch(k, seed, faults):
     return shard_scenarios(sc, scenario_mesh()) if len(jax.devices()) > 1 else sc
 faulty = batch(n - n_free, 0, jaxfdi.all_fault_matrices(3)[1:])
 free = batch(n_free, 1, np.zeros((1, 3)))
-f = jax.jit(tuning._value_and_grad, static_argnums=(4, 5, 6))
+f = jax.jit(tuning.objective_and_grad, static_argnums=(4, 5, 6))
 lp = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), tuning.to_log(base))
 args = (cast_floats(base, jnp.float32), faulty, free, settings, steps, 5, block, lp)
 rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

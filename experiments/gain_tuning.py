@@ -103,7 +103,8 @@ def concat(a, b):
 def search_batch(n: int, steps_dt: float):
     """The baselines' fixed search batch: 3/4 faulty (7 fault matrices), 1/4 fault-free
     (``fault_free_runs``: sampler moves and re-plan-speed moves)."""
-    from jaxfdi import faults, tuning
+    from jaxfdi import tuning
+    from jaxfdi.core import faults
 
     n_free = n // 4
     faulty = jaxfdi.sample_scenarios(n - n_free, seed=SEARCH_SEED, faults=faults.all_fault_matrices(3)[1:])
@@ -231,7 +232,7 @@ def table_text(rows: dict) -> str:
 def labels_of(scenarios):
     import numpy as np
 
-    from jaxfdi import faults
+    from jaxfdi.core import faults
 
     return np.array([faults.fault_label(f) for f in np.asarray(scenarios.fault)])
 

@@ -15,7 +15,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "src" / "jaxfdi"
-SOURCES = sorted(p for d in ("src/jaxfdi", "tests", "benchmarks", "experiments") for p in (ROOT / d).rglob("*.py"))
+# every source but this file, whose negative cases plant violations on purpose
+SOURCES = sorted(p for d in ("src/jaxfdi", "tests", "benchmarks", "experiments") for p in (ROOT / d).rglob("*.py") if p != Path(__file__).resolve())
 
 # unit -> layer; a unit may import units of strictly lower layers (and itself)
 LAYERS = {
@@ -190,6 +191,12 @@ def private_violations(source: str, path: str = "<string>") -> list[str]:
                 aliases.add(a.asname or a.name)  # may be a module (from jaxfdi import sweep as sw)
         elif isinstance(node, ast.Import):
             aliases.update(a.asname or "jaxfdi" for a in node.names if a.name.split(".")[0] == "jaxfdi")
+    for node in ast.walk(tree):  # code in strings (scripts run in a subprocess) too
+        if isinstance(node, ast.Constant) and isinstance(node.value, str) and "jaxfdi" in node.value and "import" in node.value:
+            try:
+                found += private_violations(node.value, f"{path}:{node.lineno} (code in a string)")
+            except SyntaxError:
+                pass
     for node in ast.walk(tree):
         if isinstance(node, ast.Attribute) and private(node.attr):
             base = node.value
@@ -209,3 +216,5 @@ def test_the_private_name_checker_catches_violations():
     bad = "from jaxfdi.sim.run import _cast\nfrom jaxfdi.viz import figures\nfigures._save(None, 'x')\nimport jaxfdi\njaxfdi.sim.devices._started()\n"
     assert len(private_violations(bad, "bad.py")) == 3, private_violations(bad, "bad.py")
     assert not private_violations("from jaxfdi.sim.run import cast_floats\nimport numpy as np\nnp._NoValue\n", "ok.py")
+    in_string = 'CODE = """\nfrom jaxfdi import tuning\ntuning._value_and_grad\n"""\n'
+    assert len(private_violations(in_string, "script.py")) == 1

@@ -19,4 +19,4 @@ from jaxfdi.tuning.surrogate import (
     tail_factor,
     tail_threshold,
 )
-from jaxfdi.tuning.train import TuneConfig, TuneResult, check_start, pick_final, train, tune
+from jaxfdi.tuning.train import TuneConfig, TuneResult, check_start, objective_and_grad, pick_final, train, tune

@@ -57,7 +57,7 @@ def check_start(params: SimParams, settings: SurrogateSettings) -> None:
         raise ValueError(f"the starting observer loop is unstable: spectral radius {rho[j]:.6g} >= 1 on joint {j + 1} (lower K_R/K_I)")
 
 
-def _value_and_grad(base, faulty, fault_free, settings, n_steps, hold, block, log_params):
+def objective_and_grad(base, faulty, fault_free, settings, n_steps, hold, block, log_params):
     return jax.value_and_grad(objective, has_aux=True)(log_params, base, faulty, fault_free, settings, n_steps, hold, block)
 
 
@@ -205,7 +205,7 @@ def train(base: SimParams, config: TuneConfig, settings: SurrogateSettings, arm:
     sample = minibatch_sampler(config, base, arm, dtype)
     schedule = schedules(config)
     hold = int(np.asarray(base.detector.hold))
-    grad_fn = jax.jit(_value_and_grad, static_argnums=(4, 5, 6))
+    grad_fn = jax.jit(objective_and_grad, static_argnums=(4, 5, 6))
     opt = optax.apply_if_finite(optax.chain(optax.clip_by_global_norm(1.0), optax.adam(config.learning_rate)), max_consecutive_errors=5)
 
     @jax.jit  # one dispatch instead of dozens of small eager optax ops per step
