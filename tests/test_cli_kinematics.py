@@ -56,7 +56,7 @@ def test_reach_custom_arm_and_limits(capsys):
         (["--target", "1", "1", "--lock", "3"], "JOINT=ANGLE"),
         (["--target", "1", "1", "--lock", "2=100", "--degrees"], "outside its limits"),
         (["--target", "1", "1", "--limits", "0", "1", "2"], "--limits needs 2 or 6"),
-        (["--target", "1", "1", "--lengths", "1", "-1", "1"], "arm.lengths = -1 is outside its allowed range (0, inf)"),
+        (["--target", "1", "1", "--lengths", "1", "-1", "1"], "arm.lengths = -1 is outside its allowed range"),
         (["--target", "1", "1", "--current", "0", "0"], "--current needs 3"),
     ],
 )

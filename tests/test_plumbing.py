@@ -80,7 +80,7 @@ def test_metrics_is_the_fdi_outcome_and_the_supervisor_outcome():
     sup_names = [f.name for f in dataclasses.fields(SupervisorOutcome)]
     assert [f.name for f in dataclasses.fields(jaxfdi.Metrics)] == fdi_names + sup_names
     assert not set(fdi_names) & set(sup_names)
-    m = jaxfdi.simulate(jaxfdi.sample_scenarios(8, seed=2), n_steps=300, dtype=jnp.float64)
+    m = jaxfdi.simulate(jaxfdi.sample_scenarios(8, seed=2), n_steps=257, dtype=jnp.float64)  # a horizon no other test compiles
     again = jaxfdi.Metrics.combine(m.fdi, m.supervision)
     for f in dataclasses.fields(m):
         np.testing.assert_array_equal(getattr(again, f.name), getattr(m, f.name))

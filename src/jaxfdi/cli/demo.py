@@ -15,7 +15,7 @@ from jaxfdi.batching import take_rows
 from jaxfdi.cli.progress import Bar
 from jaxfdi.core.arm import Arm, forward_kinematics
 from jaxfdi.core.faults import Lock, all_fault_matrices, fault_code, fault_label
-from jaxfdi.sim.devices import configure_cpu
+from jaxfdi.sim.devices import backends_started, configure_cpu
 from jaxfdi.sim.run import run_chunked, simulate
 from jaxfdi.sim.scenarios import sample_scenarios
 from jaxfdi.sim.types import default_params
@@ -60,7 +60,8 @@ class Report:
 
 
 def run(args: argparse.Namespace) -> int:
-    configure_cpu()
+    if not backends_started():  # in-process callers (tests, notebooks) keep their layout
+        configure_cpu()
     for flag in ("scenarios", "chunks", "steps"):
         if getattr(args, flag) < 1:
             raise ValueError(f"--{flag} must be >= 1, got {getattr(args, flag)}")

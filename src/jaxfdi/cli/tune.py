@@ -12,7 +12,7 @@ import numpy as np
 from jaxfdi import io, tuning
 from jaxfdi.cli.progress import Bar
 from jaxfdi.io import read_json
-from jaxfdi.sim.devices import configure_cpu
+from jaxfdi.sim.devices import backends_started, configure_cpu
 from jaxfdi.sim.run import simulate
 from jaxfdi.sim.types import default_params
 from jaxfdi.tuning.train import TuneConfig
@@ -102,7 +102,8 @@ def resolve_options(args: argparse.Namespace) -> tuple[TuneConfig, int]:
 
 def run(args: argparse.Namespace) -> int:
 
-    configure_cpu()
+    if not backends_started():  # in-process callers (tests, notebooks) keep their layout
+        configure_cpu()
     config, n_eval = resolve_options(args)
     base = io.load_params(args.start) if args.start else default_params()
     print(

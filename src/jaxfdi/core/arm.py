@@ -46,12 +46,12 @@ class Arm:
         n = lengths.shape[0]
         lower = as_float_array("arm.lower", np.broadcast_to(self.lower, (n,)) if np.ndim(self.lower) == 0 else self.lower, (n,))
         upper = as_float_array("arm.upper", np.broadcast_to(self.upper, (n,)) if np.ndim(self.upper) == 0 else self.upper, (n,))
-        check_range("arm.lengths", lengths, 0.0, None, lo_open=True)
+        check_range("arm.lengths", lengths, 0.0, None, lo_open=True, unit="m")
         if np.any(lower > upper):
             j = int(np.argmax(lower > upper))
             raise ValueError(f"arm limits: joint {j + 1} has lower {lower[j]:.6g} > upper {upper[j]:.6g} rad (need lower <= upper)")
-        check_range("arm.lower", lower, -2 * np.pi, 2 * np.pi)
-        check_range("arm.upper", upper, -2 * np.pi, 2 * np.pi)
+        check_range("arm.lower", lower, -2 * np.pi, 2 * np.pi, unit="rad")
+        check_range("arm.upper", upper, -2 * np.pi, 2 * np.pi, unit="rad")
         object.__setattr__(self, "lengths", lengths)
         object.__setattr__(self, "lower", lower)
         object.__setattr__(self, "upper", upper)
@@ -79,6 +79,7 @@ def joint_positions(arm: Arm, theta: jax.Array) -> jax.Array:
     theta = jnp.asarray(theta)
     lengths = jnp.asarray(arm.lengths, dtype=theta.dtype)
     phi = absolute_angles(theta)
+    lengths = jnp.broadcast_to(lengths, phi.shape)  # (J,) over the batch
     steps = jnp.stack([lengths * jnp.cos(phi), lengths * jnp.sin(phi)], axis=-1)
     points = jnp.cumsum(steps, axis=-2)
     base = jnp.zeros(points.shape[:-2] + (1, 2), points.dtype)
@@ -90,6 +91,7 @@ def forward_kinematics(arm: Arm, theta: jax.Array) -> jax.Array:
     theta = jnp.asarray(theta)
     lengths = jnp.asarray(arm.lengths, dtype=theta.dtype)
     phi = absolute_angles(theta)
+    lengths = jnp.broadcast_to(lengths, phi.shape)  # (J,) over the batch
     return jnp.stack([jnp.sum(lengths * jnp.cos(phi), -1), jnp.sum(lengths * jnp.sin(phi), -1)], axis=-1)
 
 

@@ -19,7 +19,8 @@ from jaxfdi._validation import as_float_array, check_range, check_within_limits,
 def fault_matrix(k: jax.Array) -> jax.Array:
     """``K_D = diag(k)``: (..., J) -> (..., J, J)."""
     k = jnp.asarray(k)
-    return k[..., :, None] * jnp.eye(k.shape[-1], dtype=k.dtype)
+    n = k.shape[-1]
+    return k[..., :, None] * jnp.broadcast_to(jnp.eye(n, dtype=k.dtype), k.shape + (n,))
 
 
 def all_fault_matrices(n_joints: int = 3) -> np.ndarray:
@@ -116,4 +117,7 @@ def blocked_command(theta: jax.Array, lock: Lock) -> jax.Array:
     """
     theta = jnp.asarray(theta)
     k = jnp.asarray(lock.mask).astype(theta.dtype if jnp.issubdtype(theta.dtype, jnp.floating) else float)
-    return (1 - k) * theta + k * jnp.asarray(lock.theta0, k.dtype)
+    theta0 = jnp.asarray(lock.theta0, k.dtype)
+    shape = jnp.broadcast_shapes(theta.shape, k.shape, theta0.shape)  # a lock (J,) holds for every command row
+    theta, k, theta0 = (jnp.broadcast_to(x, shape) for x in (theta, k, theta0))
+    return (1 - k) * theta + k * theta0

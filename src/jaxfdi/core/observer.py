@@ -45,22 +45,25 @@ def observer_update(model_coeffs, y, xm, q, u, x_c1, dt):
     return model_step(model_coeffs, xm, u + x_c1), q + dt * (y - xm[0])
 
 
-def loop_matrix(gains: ObserverGains, dt) -> np.ndarray:
-    """Closed-loop matrix of the discrete observer loop, per joint: (J, n + 1, n + 1).
+def loop_matrix(gains: ObserverGains, dt, xp=jnp):
+    """Closed-loop matrix of the discrete observer loop, per joint: (..., J, n + 1, n + 1).
 
     State ``(x_m, q)`` with the measurement held at zero:
     ``x_m+ = (a - b K_R c) x_m + b K_I q``, ``q+ = q - Ts c x_m``.
-    Its spectral radius below 1 means the FDI structure is asymptotically stable.
+    Its spectral radius below 1 means the FDI structure is asymptotically stable. Gains may
+    carry leading batch axes ``k_r, k_i (..., J)``; ``xp=numpy`` builds it on the host in
+    float64 (for many candidate gains at once).
     """
-    a = jnp.asarray(gains.model.a)
-    b = jnp.asarray(gains.model.b)
-    k_r = jnp.asarray(gains.k_r)
-    k_i = jnp.asarray(gains.k_i)
-    n = a.shape[-1]
-    c = jnp.zeros(n, a.dtype).at[0].set(1.0)
-    top = jnp.concatenate([a - b[..., :, None] * k_r[..., None, None] * c, (b * k_i[..., None])[..., :, None]], -1)
-    bottom = jnp.concatenate([jnp.broadcast_to(-dt * c, a.shape[:-2] + (1, n)), jnp.ones(a.shape[:-2] + (1, 1), a.dtype)], -1)
-    return jnp.concatenate([top, bottom], -2)
+    k_r, k_i = xp.asarray(gains.k_r), xp.asarray(gains.k_i)
+    batch = xp.broadcast_shapes(k_r.shape, k_i.shape, np.shape(gains.model.b)[:-1])
+    n = np.shape(gains.model.a)[-1]
+    a = xp.broadcast_to(xp.asarray(gains.model.a), batch + (n, n))
+    b = xp.broadcast_to(xp.asarray(gains.model.b), batch + (n,))
+    k_r, k_i = xp.broadcast_to(k_r, batch), xp.broadcast_to(k_i, batch)
+    c = xp.broadcast_to(xp.eye(1, n, dtype=a.dtype)[0], batch + (1, n))  # the angle is state 0
+    top = xp.concatenate([a - b[..., :, None] * k_r[..., None, None] * c, (b * k_i[..., None])[..., :, None]], -1)
+    bottom = xp.concatenate([-dt * c, xp.ones(batch + (1, 1), a.dtype)], -1)
+    return xp.concatenate([top, bottom], -2)
 
 
 def spectral_radius(gains: ObserverGains, dt) -> jax.Array:

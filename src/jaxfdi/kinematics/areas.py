@@ -64,11 +64,11 @@ def _arc_pieces(center, radius, start, span, tol=1e-9):
 
 def zone_areas(arm: Arm, lock_mask, lock_theta0, *, offset: float = 1e-7):
     """Exact area of the tip's reachable set (fault zone) of each lock, by Green's theorem
-    over the border pieces of the arcs of :func:`jaxfdi.workspace.zone_arcs`.
+    over the border pieces of the arcs of :func:`jaxfdi.zone_arcs`.
 
     The arcs are cut where they cross; a piece lies on the border when exactly one of the
     two points ``offset`` m off its midpoint (along the normal) is reachable
-    (:func:`jaxfdi.workspace.is_reachable`, exact); it contributes
+    (:func:`jaxfdi.is_reachable`, exact); it contributes
     ``+-(r^2 dt + r (c_x d sin t - c_y d cos t)) / 2``, signed so the zone lies on the left.
     Needs ``jax_enable_x64`` for the offset test to be meaningful (float32 headroom is
     5e-5 m).

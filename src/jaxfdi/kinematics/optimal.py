@@ -74,7 +74,7 @@ def optimal_reachable(
     def one(blocked, theta0, tgt, key):
         u = jax.random.uniform(key, (n_starts, n), dtype)
         u = u.at[0].set(0.5)
-        starts = lo + (hi - lo) * u
+        starts = lo[None, :] + (hi - lo)[None, :] * u
 
         def full(th):
             return jnp.where(blocked, theta0, th)

@@ -21,7 +21,7 @@ def prepare_query(arm: Arm, lock: Lock, target, current):
     """Validates concrete inputs, picks the dtype, broadcasts the batch axes."""
     n = int(np.shape(arm.lengths)[-1])
     if not 1 <= n <= MAX_JOINTS:
-        raise ValueError(f"workspace functions support arms of 1 to {MAX_JOINTS} joints, got {n}")
+        raise ValueError(f"the kinematics functions support arms of 1 to {MAX_JOINTS} joints, got {n}")
     if is_concrete(target):
         t = as_float_array("target", target)
         if t.ndim < 1 or t.shape[-1] != 2:

@@ -132,7 +132,7 @@ def _base(lengths, th, a):
 def tip_point(lengths, theta):
     """Tip as complex, ``theta (..., J)`` -> (...)."""
     phi = jnp.cumsum(theta, axis=-1)
-    return jnp.sum(lengths * _cis(phi), axis=-1)
+    return jnp.sum(jnp.broadcast_to(lengths, phi.shape) * _cis(phi), axis=-1)
 
 
 def joint_groups(n):
@@ -359,7 +359,7 @@ def nearest_one(lengths, lo, hi, blocked, theta0, target, ref, tol, dtol):
     dmin = jnp.min(jnp.where(valid, d, jnp.inf))
     # ties (several equally near points) go to the least joint motion from ref
     tie = valid & (d <= dmin + dtol)
-    motion = jnp.sum((cands - ref) ** 2, axis=-1)
+    motion = jnp.sum((cands - ref[None, :]) ** 2, axis=-1)
     _, th_c = _argmin_take(jnp.where(tie, motion, jnp.inf), cands)
     # a candidate hitting the target is an IK solution too (0 or 1 free joint: the only one)
     reachable = ik_hit | (dmin <= dtol)

@@ -142,7 +142,7 @@ def border_samples(arm: Arm, lock: Lock, n_samples: int = 129, offset: float | N
     arcs = zone_arcs(arm, lock)
     if offset is None:  # well above the reachability headroom of the dtype
         offset = 1e-6 if jnp.finfo(arcs.radius.dtype).bits >= 64 else 1e-3
-    t = arcs.start[:, None] + arcs.span[:, None] * jnp.linspace(0.0, 1.0, n_samples)
+    t = arcs.start[:, None] + arcs.span[:, None] * jnp.linspace(0.0, 1.0, n_samples)[None, :]
     dirs = jnp.stack([jnp.cos(t), jnp.sin(t)], -1)
     pts = arcs.center[:, None, :] + arcs.radius[:, None, None] * dirs
     inner = is_reachable(arm, lock, pts - offset * dirs)

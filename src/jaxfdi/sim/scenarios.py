@@ -163,9 +163,9 @@ def sample_scenarios(
     n = check_positive_int("n (number of scenarios)", n)
     arm = Arm() if arm is None else arm
     check_range("mismatch", mismatch, 0.0, 0.9)
-    check_range("encoder_noise", encoder_noise, 0.0, None)
-    check_range("gripper_noise", gripper_noise, 0.0, None)
-    check_range("min_move", min_move, 0.0, None)
+    check_range("encoder_noise", encoder_noise, 0.0, None, unit="rad")
+    check_range("gripper_noise", gripper_noise, 0.0, None, unit="m")
+    check_range("min_move", min_move, 0.0, None, unit="rad")
     lo_d, hi_d = (check_positive("duration_range", d) for d in duration_range)
     if lo_d > hi_d:
         raise ValueError(f"duration_range must be (low, high) with low <= high, got {duration_range}")

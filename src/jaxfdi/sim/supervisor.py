@@ -158,7 +158,7 @@ class SupervisorOutcome:
       final_tip_error: (B,) distance from the target tip (the goal's tip), m.
       optimal_tip_error: (B,) exact nearest distance to the target with the truly blocked
         joints (``k = 1``) at their true blocking positions, m (0 when reachable); filled in
-        with the supervisor on or by ``simulate.with_optimal_error``, else nan.
+        with the supervisor on or by ``jaxfdi.with_optimal_error``, else nan.
       excess_error: (B,) ``final_tip_error - optimal_tip_error``, m.
       replanned: (B,) the supervisor re-planned at least once.
       alarm_unreachable: (B,) the alarm "can't reach the final position" was raised.

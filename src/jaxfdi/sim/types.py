@@ -66,9 +66,9 @@ def default_params(
     dt = check_positive("dt (sample time)", dt)
     n = len(np.atleast_1d(tau))
 
-    def vec(name, value, lo=None, lo_open=False):
+    def vec(name, value, lo=None, lo_open=False, unit=""):
         arr = as_float_array(name, np.broadcast_to(value, (n,)) if np.ndim(value) == 0 else value, (n,))
-        check_range(name, arr, lo, None, lo_open=lo_open)
+        check_range(name, arr, lo, None, lo_open=lo_open, unit=unit)
         return arr
 
     hold = check_positive_int("hold (consecutive samples)", hold)
@@ -80,10 +80,14 @@ def default_params(
     check_range("smoothing", smoothing, 0.0, 1.0, hi_open=True)
     return SimParams(
         dt=np.float64(dt),
-        controller=PIGains(kp=vec("kp", kp, 0.0, True), ki=vec("ki", ki, 0.0), u_max=vec("u_max", u_max, 0.0, True)),
-        observer=ObserverGains(k_r=vec("k_r", k_r, 0.0, True), k_i=vec("k_i", k_i, 0.0), model=servo_zoh(vec("tau", tau), vec("gain", gain), dt)),
+        controller=PIGains(kp=vec("kp", kp, 0.0, True, "V/rad"), ki=vec("ki", ki, 0.0, unit="V/(rad s)"), u_max=vec("u_max", u_max, 0.0, True, "V")),
+        observer=ObserverGains(
+            k_r=vec("k_r", k_r, 0.0, True, "V/rad"),
+            k_i=vec("k_i", k_i, 0.0, unit="V/(rad s)"),
+            model=servo_zoh(vec("tau", tau, 0.0, True, "s"), vec("gain", gain), dt),
+        ),
         detector=DetectorSettings(
-            threshold=vec("threshold", threshold, 0.0, True),
+            threshold=vec("threshold", threshold, 0.0, True, "V"),
             hold=np.int32(hold),
             smoothing=np.float64(smoothing),
             effort_gain=effort_gain,

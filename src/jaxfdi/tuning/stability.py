@@ -4,6 +4,8 @@ radius bound (stable with margin and faster than the plant's PI loop).
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -52,7 +54,7 @@ def stability_margins(gains: ObserverGains, dt, radius) -> jax.Array:
     c = char_poly(m)
     d = c.shape[-1] - 1
     r = jnp.broadcast_to(jnp.asarray(radius, c.dtype), c.shape[:-1])
-    scaled = c / r[..., None] ** jnp.arange(d + 1, dtype=c.dtype)  # coefficient of z^(d-i) over r^i
+    scaled = c / r[..., None] ** jnp.broadcast_to(jnp.arange(d + 1, dtype=c.dtype), c.shape)  # coefficient of z^(d-i) over r^i
     k = schur_cohn(scaled)
     return 1.0 - k * k
 
@@ -75,19 +77,10 @@ def default_radius(params: SimParams, rho_max: float = 0.999, speed_ratio: float
 
 def loop_radii(base: SimParams, k_r, k_i) -> np.ndarray:
     """Spectral radii of the observer loop (``observer.loop_matrix``) for many gain sets at
-    once, on the host: ``k_r, k_i (..., J)`` -> (..., J)."""
-    a = np.asarray(base.observer.model.a, np.float64)
-    b = np.asarray(base.observer.model.b, np.float64)
-    k_r = np.asarray(k_r, np.float64)[..., None]
-    k_i = np.asarray(k_i, np.float64)[..., None]
-    n = a.shape[-1]
-    shape = np.broadcast_shapes(k_r.shape[:-1], a.shape[:-2])
-    m = np.zeros(shape + (n + 1, n + 1))
-    m[..., :n, :n] = a
-    m[..., :n, 0] -= b * k_r
-    m[..., :n, n] = b * k_i
-    m[..., n, 0] = -float(base.dt)
-    m[..., n, n] = 1.0
+    once, on the host in float64: ``k_r, k_i (..., J)`` -> (..., J)."""
+    gains = dataclasses.replace(base.observer, k_r=np.asarray(k_r, np.float64), k_i=np.asarray(k_i, np.float64))
+    model = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), gains.model)
+    m = loop_matrix(dataclasses.replace(gains, model=model), float(base.dt), xp=np)
     return np.abs(np.linalg.eigvals(m)).max(-1)
 
 

@@ -116,7 +116,7 @@ class SurrogateTerms:
 
 
 def surrogate_rollout(params: SimParams, scenario: Scenario, temperature, n_steps: int, hold: int, block: int) -> SurrogateTerms:
-    """One (unbatched) scenario through ``jaxfdi.simulate.step``, accumulating the surrogate.
+    """One (unbatched) scenario through ``jaxfdi.sim.loop.step``, accumulating the surrogate.
 
     Args:
       params: parameters (the traced gains and thresholds inside).
@@ -189,7 +189,7 @@ def objective_terms(params: SimParams, faulty: Scenario, fault_free: Scenario, s
     delay_ms = jnp.sum(terms.run_delay) / count * params.dt * 1e3
     stab = stability_penalty(params, settings)
     total = delay_ms + settings.stability_weight * stab
-    fa_faulty = jnp.mean(jnp.any(terms.peak > jax.lax.stop_gradient(h), -1).astype(delay_ms.dtype))
+    fa_faulty = jnp.mean(jnp.any(terms.peak > jax.lax.stop_gradient(h)[None, :], -1).astype(delay_ms.dtype))
     peak_max = jnp.maximum(jnp.max(terms.peak), jnp.max(free.peak))
     return dict(objective=total, delay_ms=delay_ms, stability=stab, threshold=h, peak_max=peak_max, fa_faulty=fa_faulty)
 

@@ -49,8 +49,8 @@ class TuneResult:
 def check_start(params: SimParams, settings: SurrogateSettings) -> None:
     """Raises ``ValueError`` for a start point the tuner cannot use (unstable observer loop,
     non-positive gains)."""
-    for name, v in (("k_r", params.observer.k_r), ("k_i", params.observer.k_i)):
-        check_range(f"start {name}", np.asarray(v, np.float64), 0.0, None, lo_open=True)
+    for name, v, unit in (("k_r", params.observer.k_r, "V/rad"), ("k_i", params.observer.k_i, "V/(rad s)")):
+        check_range(f"start {name}", np.asarray(v, np.float64), 0.0, None, lo_open=True, unit=unit)
     rho = np.asarray(spectral_radius(cast_floats(params.observer, jnp.float64) if jax.config.jax_enable_x64 else params.observer, params.dt))
     if np.any(rho >= 1.0):
         j = int(np.argmax(rho))
@@ -129,7 +129,7 @@ class TuneConfig:
         check_false_alarm_rate(self.false_alarm_rate)
         check_range("fault_free_fraction", self.fault_free_fraction, 0.0, 1.0, lo_open=True, hi_open=True)
         check_range("mismatch", self.mismatch, 0.0, 0.9)
-        check_range("encoder_noise (rad)", self.encoder_noise, 0.0, None)
+        check_range("encoder_noise", self.encoder_noise, 0.0, None, unit="rad")
         object.__setattr__(self, "trainable", tuple(self.trainable))
         if not self.trainable or not set(self.trainable) <= set(TRAINABLE):
             raise ValueError(f"trainable must be a non-empty subset of {TRAINABLE}, got {self.trainable}")
