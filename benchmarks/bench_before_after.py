@@ -15,12 +15,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+from jaxfdi.sim.devices import cpu_name
 
 NEW = Path(__file__).resolve().parents[1]
 # (label, benchmark, path into its JSON, higher is better)
@@ -33,16 +34,6 @@ FIGURES = (
     ("nearest, exact (targets/s)", "nearest", ("exact_targets_per_s",), True),
     ("nearest, compile (s)", "nearest", ("exact_compile_s",), False),
 )
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def run_tree(tree: Path, work: Path) -> dict:

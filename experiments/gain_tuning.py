@@ -55,11 +55,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import time
 from pathlib import Path
 
 import jaxfdi
+from jaxfdi.sim.devices import cpu_name
 
 OUT = Path(__file__).resolve().parent / "results" / "gain_tuning"
 HELDOUT_SEED = 424242
@@ -72,16 +72,6 @@ STUDIES = {
     "A": dict(title="6 gains (K_R, K_I per joint; a = 0.15 fixed)", trainable=("k_r", "k_i"), effort=False),
     "B": dict(title="9 gains + 3 thresholds (K_R, K_I, a per joint; h per joint)", trainable=("k_r", "k_i", "effort_gain"), effort=True),
 }
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def run_delays(metrics):
@@ -463,7 +453,7 @@ def main() -> None:
 
     # text
     lines = [
-        f"CPU: {cpu_model()} ({os.cpu_count()} cores); held-out seed {HELDOUT_SEED}: {a.heldout} faulty runs (7 fault matrices; plain and supervised) + "
+        f"CPU: {cpu_name()} ({os.cpu_count()} cores); held-out seed {HELDOUT_SEED}: {a.heldout} faulty runs (7 fault matrices; plain and supervised) + "
         f"{a.heldout} noisy fault-free runs, {a.steps} steps; hold m = 5 for all",
         f"calibrated h: calibrate_thresholds on {a.calibration_runs} fault-free runs, seed {CAL_SEED}, target {a.false_alarm_rate:g} per run, the same for every row",
         f"observer loop bound for all methods {np.round(bound, 5).tolist()}; gradient start K_R {START['k_r']:g}, K_I {START['k_i']:g} (rho {np.round(start_rho, 5).tolist()})",
@@ -507,7 +497,7 @@ def main() -> None:
     io.save_json(
         a.out / "results.json",
         dict(
-            cpu=cpu_model(),
+            cpu=cpu_name(),
             cpu_count=os.cpu_count(),
             budget="scenario-steps",
             iterations=a.iterations,

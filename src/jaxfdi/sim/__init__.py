@@ -1,6 +1,16 @@
 """The batch simulator: data types, one scenario's step, the scan over time, batching over devices, scenario builders and the supervisor."""
 
-from jaxfdi.sim.devices import CPU_FLAGS, SCENARIO_AXIS, backends_started, configure_cpu, init_distributed, process_share, scenario_mesh, shard_scenarios
+from jaxfdi.sim.devices import (
+    CPU_FLAGS,
+    SCENARIO_AXIS,
+    backends_started,
+    configure_cpu,
+    cpu_name,
+    init_distributed,
+    process_share,
+    scenario_mesh,
+    shard_scenarios,
+)
 from jaxfdi.sim.loop import SimState, finish, init_state, rollout, sample_inputs, step
 from jaxfdi.sim.run import cast_floats, compiled_runner, run_batch, run_chunked, simulate, validate_inputs, with_optimal_error
 from jaxfdi.sim.scenarios import joints_for_tip, make_scenarios, sample_scenarios

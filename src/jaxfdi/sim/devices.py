@@ -9,7 +9,9 @@ batch over all local devices; ``init_distributed`` joins several hosts.
 from __future__ import annotations
 
 import os
+import platform
 import warnings
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -101,3 +103,15 @@ def init_distributed(coordinator: str | None = None, num_processes: int | None =
         kwargs = dict(coordinator_address=coordinator, num_processes=int(num_processes), process_id=int(process_id))
     jax.distributed.initialize(**kwargs)
     return jax.process_index(), jax.process_count()
+
+
+def cpu_name() -> str:
+    """The host CPU's model name (``/proc/cpuinfo``; else what ``platform`` knows), for
+    benchmark and experiment records."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown"
