@@ -21,18 +21,18 @@ SOURCES = sorted(p for d in ("src/jaxfdi", "tests", "benchmarks", "experiments")
 # unit -> layer; a unit may import units of strictly lower layers (and itself)
 LAYERS = {
     "_validation": 0,
-    "batching": 0,
-    "seeds": 0,
-    "core": 1,
-    "kinematics": 2,
-    "sim": 3,
-    "io": 4,
-    "report": 4,
-    "tuning": 5,
-    "sweep": 5,
-    "__init__": 6,  # the public namespace: everything but viz and cli
-    "viz": 7,
-    "cli": 8,
+    "batching": 1,
+    "seeds": 1,
+    "core": 2,
+    "kinematics": 3,
+    "sim": 4,
+    "io": 5,
+    "report": 5,
+    "tuning": 6,
+    "sweep": 6,
+    "__init__": 7,  # the public namespace: everything but viz and cli
+    "viz": 8,
+    "cli": 9,
 }
 FLAG = re.compile(r"(?<![\w-])--[a-z][a-z0-9-]+")
 
@@ -163,7 +163,7 @@ def test_the_layer_checker_catches_violations():
         "imports the command line",
         "matplotlib outside viz",
         "'--resume'",
-        "layer tuning (5) imports jaxfdi.sweep",
+        "layer tuning (6) imports jaxfdi.sweep",
         "import cycle: jaxfdi.sim.run -> jaxfdi.sim.loop -> jaxfdi.sim.run",
     ]
     for e in expected:

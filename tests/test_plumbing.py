@@ -2,6 +2,7 @@
 setter, the split of Metrics, TuneConfig checks and the progress callbacks."""
 
 import dataclasses
+import re
 
 import jax
 import jax.numpy as jnp
@@ -98,9 +99,10 @@ def test_tune_config_checks_every_field_before_anything_runs():
         (dict(mismatch=1.5), "mismatch = 1.5"),
         (dict(trainable=("k_r", "hold")), "trainable must be a non-empty subset"),
         (dict(batch_size=2), "batch_size must be at least 3"),
-        (dict(seed=-1), "seed must be an integer >= 0"),
+        (dict(seed=-1), "seed must be an integer in [0, 2**32)"),
+        (dict(seed=1.5), "seed must be an integer in [0, 2**32)"),
     ]:
-        with pytest.raises(ValueError, match=match.replace("(", r"\(")):
+        with pytest.raises(ValueError, match=re.escape(match)):
             tuning.TuneConfig(**bad)
     with pytest.raises(ValueError, match="calibration_runs must be 0 or at least"):
         tuning.TuneConfig(calibration_runs=10).check_for(3)

@@ -293,7 +293,7 @@ def test_process_shares_then_merge(small_run, tmp_path):
     spec, cfg, ref, _ = small_run
     out = tmp_path / "multi"
     sw.run_sweep(spec, out, process_id=0, num_processes=2)  # process 0 writes the manifest
-    assert sorted(f.name for f in (out / "chunks").iterdir()) == ["chunk_0000000.npz", "chunk_0000002.npz"]
+    assert sorted(f.name for f in (out / "chunks").glob("*.npz")) == ["chunk_0000000.npz", "chunk_0000002.npz"]
     with pytest.raises(ValueError, match="1 of 3 chunks are missing"):
         sw.merge(spec, out)
     sw.run_sweep(spec, out, process_id=1, num_processes=2)

@@ -7,30 +7,45 @@ number never turns into a silent NaN deep inside a compiled scan.
 from __future__ import annotations
 
 import numbers
+import os
 
 import jax
 import numpy as np
 
 
 def is_concrete(*values) -> bool:
-    """True when every value is a host number/array (not a tracer or a pytree sentinel)."""
+    """True when every value is a host value to check (a number, an array, or a list of
+    them, strings included so that they are refused), not a tracer or a pytree sentinel."""
     for v in values:
         if isinstance(v, jax.core.Tracer):
             return False
-        if isinstance(v, (np.ndarray, jax.Array, numbers.Number)):
+        if isinstance(v, (np.ndarray, jax.Array, numbers.Number, str)):
             continue
-        if isinstance(v, (list, tuple)) and all(isinstance(e, numbers.Number) for e in np.ravel(np.asarray(v, dtype=object))):
-            continue
+        if isinstance(v, (list, tuple)):
+            items = np.ravel(np.asarray(v, dtype=object))
+            if all(isinstance(e, (numbers.Number, str, bytes)) for e in items):
+                continue
         return False
     return True
 
 
-def as_float_array(name: str, value, shape: tuple | None = None) -> np.ndarray:
-    """Converts ``value`` to a float64 numpy array, checking it is finite and of ``shape``."""
+def numeric_array(name: str, value) -> np.ndarray:
+    """``value`` as a real numpy array; strings, complex numbers and other objects are refused
+    (converting them would drop an imaginary part or raise deep inside numpy)."""
     try:
-        arr = np.asarray(value, dtype=np.float64)
+        raw = np.asarray(value)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name} must be numeric, got {value!r}") from exc
+    if raw.dtype.kind == "c":
+        raise ValueError(f"{name} must be real, got complex values {value!r}")
+    if raw.dtype.kind not in "biuf":
+        raise ValueError(f"{name} must be numeric, got {value!r} ({raw.dtype})")
+    return raw
+
+
+def as_float_array(name: str, value, shape: tuple | None = None) -> np.ndarray:
+    """Converts ``value`` to a float64 numpy array, checking it is real, finite and of ``shape``."""
+    arr = numeric_array(name, value).astype(np.float64)
     if shape is not None and arr.shape != tuple(shape):
         raise ValueError(f"{name} must have shape {tuple(shape)}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -38,11 +53,35 @@ def as_float_array(name: str, value, shape: tuple | None = None) -> np.ndarray:
     return arr
 
 
+SEED_LIMIT = 2**32
+
+
+def check_seed(name: str, value) -> np.ndarray:
+    """Integer seeds in ``[0, 2**32)`` (scalar or array), as uint32. Floats are refused, even
+    whole ones: a NaN or 1.5 would otherwise become another seed without a word."""
+    arr = numeric_array(name, value)
+    if arr.dtype.kind not in "iu" or arr.dtype == bool:
+        raise ValueError(f"{name} must be an integer in [0, 2**32), got {value!r}")
+    wide = arr.astype(object) if arr.dtype.kind == "u" else arr.astype(np.int64)
+    if arr.size and (np.min(wide) < 0 or np.max(wide) >= SEED_LIMIT):
+        raise ValueError(f"{name} must be an integer in [0, 2**32), got {value!r}")
+    return arr.astype(np.uint32)
+
+
+def headroom(dtype) -> float:
+    """Rounding headroom of comparisons with limits for values of ``dtype``: a float32 angle
+    of exactly pi/2 is at its limit, not beyond it."""
+    dtype = np.dtype(dtype)
+    return 4 * float(np.finfo(dtype).eps) if dtype.kind == "f" else 1e-9
+
+
 def format_range(lo=None, hi=None, *, lo_open=False, hi_open=False, unit: str = "") -> str:
-    """``[lo, hi] unit`` with ``(``/``)`` at open ends; None or an infinite end prints as inf."""
+    """``[lo, hi] unit`` with ``(``/``)`` at open ends; a missing bound prints as an open inf."""
     lo_s = "-inf" if lo is None or lo == -np.inf else f"{lo:g}"
     hi_s = "inf" if hi is None or hi == np.inf else f"{hi:g}"
-    return f"{'(' if lo_open else '['}{lo_s}, {hi_s}{')' if hi_open else ']'}" + (f" {unit}" if unit else "")
+    left = "(" if lo_open or lo is None else "["  # no bound: the infinite end is not a value
+    right = ")" if hi_open or hi is None else "]"
+    return f"{left}{lo_s}, {hi_s}{right}" + (f" {unit}" if unit else "")
 
 
 def check_range(name: str, arr, lo=None, hi=None, *, lo_open=False, hi_open=False, unit: str = "") -> None:
@@ -64,13 +103,17 @@ def check_range(name: str, arr, lo=None, hi=None, *, lo_open=False, hi_open=Fals
         raise ValueError(f"{name} = {float(arr[first]):g} is outside its allowed range {allowed}{where}")
 
 
-def check_within_limits(name: str, theta, lower, upper, tol: float = 1e-9) -> None:
-    """Checks joint angles ``theta (..., J)`` against limits ``lower, upper (J,)``."""
+def check_within_limits(name: str, theta, lower, upper, tol: float | None = None) -> None:
+    """Checks joint angles ``theta (..., J)`` against limits ``lower, upper (J,)``, allowing
+    ``tol`` rad plus the rounding headroom of ``theta``'s dtype (relative to the limit)."""
+    dtype = np.asarray(theta).dtype
     theta = np.asarray(theta, dtype=np.float64)
     if not np.all(np.isfinite(theta)):
         raise ValueError(f"{name} must be finite (no NaN or inf)")
-    below = theta < np.asarray(lower) - tol
-    above = theta > np.asarray(upper) + tol
+    lower, upper = np.asarray(lower, np.float64), np.asarray(upper, np.float64)
+    tol = 1e-9 if tol is None else tol
+    below = theta < lower - tol - headroom(dtype) * np.maximum(1.0, np.abs(lower))
+    above = theta > upper + tol + headroom(dtype) * np.maximum(1.0, np.abs(upper))
     if np.any(below | above):
         idx = np.argwhere(below | above)[0]
         j = int(idx[-1])
@@ -103,3 +146,19 @@ def check_nonnegative_int(name: str, value) -> int:
     if isinstance(value, bool) or not isinstance(value, (numbers.Integral, np.integer)) or int(value) < 0:
         raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
     return int(value)
+
+
+def physical_memory() -> int | None:
+    """Bytes of physical memory of this machine (None where the OS does not say)."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_memory(what: str, needed: float, advice: str, share: float = 0.8) -> None:
+    """Refuses, before anything is allocated, a request that needs more than ``share`` of
+    this machine's memory: names what, how much it would need and what to change."""
+    total = physical_memory()
+    if total is not None and needed > share * total:
+        raise ValueError(f"{what} needs about {needed / 2**30:.3g} GiB, more than this machine's {total / 2**30:.3g} GiB allows; {advice}")

@@ -5,36 +5,139 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
 import json
 import os
+import socket
 import tempfile
+import zipfile
 from pathlib import Path
 
 import jax
 import numpy as np
 
+from jaxfdi._validation import numeric_array
 from jaxfdi.core.control import PIGains
 from jaxfdi.core.detection import DetectorSettings
 from jaxfdi.core.observer import ObserverGains
 from jaxfdi.core.plant import JointModel
-from jaxfdi.sim.types import SimParams
+from jaxfdi.sim.types import SimParams, check_params
 
 
-def _atomic(path: Path, write, mode: str) -> Path:
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _atomic(path: Path, write, mode: str, exclusive: bool = False) -> Path:
+    """Writes through a temporary file in the same folder, then renames it into place: a
+    reader sees the old file or the complete new one. Permissions follow the umask (as
+    ``open`` would). ``exclusive``: fail with ``FileExistsError`` if ``path`` exists (no race)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, mode) as fh:
             write(fh)
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        if exclusive:
+            os.link(tmp, path)  # atomic create-if-absent
+            os.unlink(tmp)
+        else:
+            os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
     return path
+
+
+def writable_folder(path, what: str) -> Path:
+    """Creates folder ``path`` if needed and checks a file can be written in it, before any
+    work starts (``ValueError`` naming ``what`` and the reason)."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{what} {path} is a file, not a folder; pick a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".write_test.", dir=path)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ValueError(f"{what} {path} is not writable: {exc.strerror or exc}; pick another folder") from exc
+    return path
+
+
+def sha256(path) -> str:
+    """Hex sha256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def load_npz(path, what: str) -> dict:
+    """The arrays of an ``.npz`` written by ``save_npz`` (no pickles); a truncated or foreign
+    file is a ``ValueError`` naming it."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
+        raise ValueError(f"{what} {path} is damaged or not a jaxfdi result file ({type(exc).__name__}: {exc})") from exc
+
+
+class FolderLock:
+    """An exclusive lock file (``O_CREAT | O_EXCL``) holding ``pid host``: a second run into
+    the same folder is refused; a lock whose process is gone on this host is stale and taken
+    over. Use as a context manager; the lock file is removed on exit."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+
+    def __enter__(self) -> FolderLock:
+        me = f"{os.getpid()} {socket.gethostname()}"
+        for _ in range(2):
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
+            except FileExistsError:
+                if not self._stale():
+                    owner = self._owner()
+                    raise ValueError(
+                        f"another run (process {owner[0]} on {owner[1]}) is writing into {self.path.parent}; "
+                        f"wait for it to finish, or remove {self.path} if that run is dead"
+                    ) from None
+                self.path.unlink(missing_ok=True)  # a killed run's lock: take it over
+                continue
+            with os.fdopen(fd, "w") as fh:
+                fh.write(me + "\n")
+            return self
+        raise ValueError(f"could not take the lock {self.path}; remove it if no run is using the folder")
+
+    def __exit__(self, *exc) -> None:
+        self.path.unlink(missing_ok=True)
+
+    def _owner(self) -> tuple[str, str]:
+        try:
+            pid, host = (self.path.read_text().split() + ["?", "?"])[:2]
+        except OSError:
+            return "?", "?"
+        return pid, host
+
+    def _stale(self) -> bool:
+        pid, host = self._owner()
+        if host != socket.gethostname() or not pid.isdigit():
+            return False  # another host's run, or a lock being written: cannot tell, keep it
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            return True
+        except PermissionError:
+            return False
+        return False
 
 
 def read_text(path, what: str) -> str:
@@ -72,9 +175,10 @@ def jsonable(obj):
     return obj
 
 
-def save_json(path, obj) -> Path:
-    """Writes ``obj`` as indented strict JSON (numpy converted, ``nan``/``inf`` as null)."""
-    return _atomic(path, lambda fh: json.dump(jsonable(obj), fh, indent=2, allow_nan=False), "w")
+def save_json(path, obj, exclusive: bool = False) -> Path:
+    """Writes ``obj`` as indented strict JSON (numpy converted, ``nan``/``inf`` as null);
+    ``exclusive``: only if ``path`` does not exist yet (``FileExistsError`` otherwise)."""
+    return _atomic(path, lambda fh: json.dump(jsonable(obj), fh, indent=2, allow_nan=False), "w", exclusive)
 
 
 def save_npz(path, **arrays) -> Path:
@@ -124,7 +228,9 @@ def load_params(path):
     data = read_json(path, "params file")
     if not isinstance(data, dict) or data.get("format") not in (PARAMS_FORMAT, "jaxfdi-params-1"):
         raise ValueError(f"{path} is not a jaxfdi params file (format '{PARAMS_FORMAT}')")
-    if data["format"] == "jaxfdi-params-1" and isinstance(data.get("params", {}).get("detector"), dict):
+    if not isinstance(data.get("params"), dict):
+        raise ValueError(f"params file {path} has no 'params' table")
+    if data["format"] == "jaxfdi-params-1" and isinstance(data["params"].get("detector"), dict):
         data["params"]["detector"] = _upgrade_format_1(data["params"]["detector"])
 
     def build(cls, d, where):
@@ -140,20 +246,22 @@ def load_params(path):
     o = build(ObserverGains, p["observer"], "observer")
     m = build(JointModel, o["model"], "observer.model")
     d = build(DetectorSettings, p["detector"], "detector")
-    f64 = lambda v: np.asarray(v, np.float64)  # noqa: E731
-    return SimParams(
-        dt=f64(p["dt"]),
-        controller=PIGains(**{k: f64(v) for k, v in c.items()}),
-        observer=ObserverGains(k_r=f64(o["k_r"]), k_i=f64(o["k_i"]), model=JointModel(a=f64(m["a"]), b=f64(m["b"]))),
-        detector=DetectorSettings(
-            threshold=f64(d["threshold"]),
-            hold=np.int32(d["hold"]),
-            smoothing=f64(d["smoothing"]),
-            effort_gain=f64(d["effort_gain"]),
-            effort_pole=f64(d["effort_pole"]),
-            drive_level=f64(d["drive_level"]),
-        ),
-    )
+    try:
+        num = lambda v, where: np.asarray(numeric_array(where, v), np.float64)  # noqa: E731 (NaN stays NaN: refused below)
+        if isinstance(d["hold"], bool) or not isinstance(d["hold"], int):
+            raise ValueError(f"detector.hold must be an integer >= 1, got {d['hold']!r}")
+        params = SimParams(
+            dt=num(p["dt"], "dt"),
+            controller=PIGains(**{k: num(v, f"controller.{k}") for k, v in c.items()}),
+            observer=ObserverGains(
+                k_r=num(o["k_r"], "observer.k_r"), k_i=num(o["k_i"], "observer.k_i"), model=JointModel(a=num(m["a"], "model.a"), b=num(m["b"], "model.b"))
+            ),
+            detector=DetectorSettings(**{k: np.int32(v) if k == "hold" else num(v, f"detector.{k}") for k, v in d.items()}),
+        )
+        check_params(params)
+    except ValueError as exc:
+        raise ValueError(f"params file {path}: {exc}") from exc
+    return params
 
 
 def _csv_strings(col: np.ndarray) -> list:

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from jaxfdi._validation import check_seed
+
 STREAMS = (
     "replan_speeds",  # fault-free runs: re-plan speeds of the fast half
     "sweep_chunk",  # sweep: scenarios of one chunk (index: chunk within its params cell)
@@ -25,7 +27,7 @@ def stream(seed: int, name: str, *index: int) -> np.random.SeedSequence:
     """The ``SeedSequence`` of stream ``name`` (one of ``STREAMS``), entry ``index``."""
     if name not in STREAMS:
         raise ValueError(f"unknown random stream {name!r}; streams: {', '.join(STREAMS)}")
-    return np.random.SeedSequence(int(seed), spawn_key=(STREAMS.index(name), *map(int, index)))
+    return np.random.SeedSequence(int(check_seed("seed", seed)), spawn_key=(STREAMS.index(name), *map(int, index)))
 
 
 def stream_seed(seed: int, name: str, *index: int) -> int:

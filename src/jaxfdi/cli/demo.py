@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--{flag} must be >= 1, got {getattr(args, flag)}")
     params = io.load_params(args.params) if args.params else default_params()
     scen = sample_scenarios(args.scenarios, seed=args.seed, mismatch=args.mismatch, encoder_noise=args.encoder_noise)
-    out = Path(args.out)
+    out = io.writable_folder(args.out, "--out")  # before the simulation, not after it
     say = Report()
     say(
         f"jaxfdi demo: {args.scenarios} scenarios x {args.steps} steps of {float(params.dt) * 1e3:g} ms on {len(jax.devices())} {jax.default_backend()} device(s)"

@@ -9,10 +9,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from pathlib import Path
 
 import jax
 import numpy as np
 
+from jaxfdi import io
 from jaxfdi._validation import check_positive_int
 from jaxfdi.core.arm import Arm
 from jaxfdi.core.faults import Lock, validate_lock
@@ -145,6 +147,9 @@ def _zones(args) -> int:
     validate_lock(arm, lock)
     if not str(args.out).lower().endswith(".png"):
         raise ValueError(f"--out must be a .png file, got {args.out!r}")
+    if Path(args.out).is_dir():
+        raise ValueError(f"--out {args.out} is a folder; give a file name ending in .png")
+    io.writable_folder(Path(args.out).resolve().parent, "the folder of --out")
     pts, on, arcs = border_samples(arm, lock, n_samples=65)
     on = np.asarray(on)
     rows = []

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import traceback
 
 import jax
 
@@ -53,9 +54,17 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # the file system said no: name the file, no traceback
+        where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
+        print(f"error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         return 130
+    except Exception:  # not the user's input: a bug, shown in full
+        traceback.print_exc()
+        print("error: an internal error in jaxfdi (a bug, not your input); please report it with the traceback above", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

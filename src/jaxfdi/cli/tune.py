@@ -105,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
     if not backends_started():  # in-process callers (tests, notebooks) keep their layout
         configure_cpu()
     config, n_eval = resolve_options(args)
+    io.writable_folder(Path(args.out).resolve().parent, "the folder of --out")
     base = io.load_params(args.start) if args.start else default_params()
     print(
         f"jaxfdi tune: minibatches of {config.batch_size} scenarios x {config.n_steps} steps on {len(jax.devices())} {jax.default_backend()} device(s), "

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxfdi._validation import as_float_array, check_range, is_concrete
+from jaxfdi._validation import as_float_array, check_range, is_concrete, numeric_array
 
 DEFAULT_LENGTHS = (1.0, 0.8, 0.6)
 
@@ -76,7 +76,7 @@ def joint_positions(arm: Arm, theta: jax.Array) -> jax.Array:
 
     Row 0 is the base (origin), row i the position of joint i+1, row J the tip T.
     """
-    theta = jnp.asarray(theta)
+    theta = joint_angles(arm, theta)
     lengths = jnp.asarray(arm.lengths, dtype=theta.dtype)
     phi = absolute_angles(theta)
     lengths = jnp.broadcast_to(lengths, phi.shape)  # (J,) over the batch
@@ -86,9 +86,20 @@ def joint_positions(arm: Arm, theta: jax.Array) -> jax.Array:
     return jnp.concatenate([base, points], axis=-2)
 
 
+def joint_angles(arm: Arm, theta) -> jax.Array:
+    """``theta`` as an array of shape (..., J) for ``arm`` (static shape check, so it holds
+    under tracing too; concrete values must be real numbers)."""
+    if is_concrete(theta):
+        numeric_array("theta", theta)
+    theta = jnp.asarray(theta)
+    if theta.ndim < 1 or theta.shape[-1] != arm.n_joints:
+        raise ValueError(f"theta must have shape (..., {arm.n_joints}) (one angle per joint of the arm), got {theta.shape}")
+    return theta
+
+
 def forward_kinematics(arm: Arm, theta: jax.Array) -> jax.Array:
     """Tip position ``T = sum_i l_i (cos phi_i, sin phi_i)``: (..., J) -> (..., 2) in m."""
-    theta = jnp.asarray(theta)
+    theta = joint_angles(arm, theta)
     lengths = jnp.asarray(arm.lengths, dtype=theta.dtype)
     phi = absolute_angles(theta)
     lengths = jnp.broadcast_to(lengths, phi.shape)  # (J,) over the batch

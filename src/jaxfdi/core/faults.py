@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxfdi._validation import as_float_array, check_range, check_within_limits, is_concrete
+from jaxfdi._validation import as_float_array, check_range, check_within_limits, is_concrete, numeric_array
 
 
 def fault_matrix(k: jax.Array) -> jax.Array:
@@ -69,8 +69,10 @@ class Lock:
         theta0 = as_float_array("lock.theta0", self.theta0)
         if theta0.shape != mask.shape:
             raise ValueError(f"lock.theta0 has shape {theta0.shape} but lock.mask has shape {mask.shape}")
+        given = np.asarray(self.theta0)
         object.__setattr__(self, "mask", mask)
-        object.__setattr__(self, "theta0", theta0)
+        # a float32 lock stays float32: its angles are checked against the limits with float32 headroom
+        object.__setattr__(self, "theta0", given if given.dtype.kind == "f" else theta0)
 
     @classmethod
     def free(cls, n_joints: int = 3) -> Lock:
@@ -102,8 +104,9 @@ def validate_lock(arm, lock: Lock) -> None:
     n = arm.n_joints
     if np.shape(lock.mask)[-1] != n:
         raise ValueError(f"lock has {np.shape(lock.mask)[-1]} joints but the arm has {n}")
-    theta0 = np.where(np.asarray(lock.mask) > 0, lock.theta0, np.asarray(arm.lower))
-    check_within_limits("lock.theta0 (blocking position)", theta0, arm.lower, arm.upper)
+    given = numeric_array("lock.theta0", lock.theta0)
+    theta0 = np.where(np.asarray(lock.mask) > 0, given, np.asarray(arm.lower)).astype(given.dtype if given.dtype.kind == "f" else np.float64)
+    check_within_limits("lock.theta0 (blocking position)", theta0, arm.lower, arm.upper)  # with the dtype's headroom
 
 
 def blocked_command(theta: jax.Array, lock: Lock) -> jax.Array:

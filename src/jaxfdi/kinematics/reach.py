@@ -14,7 +14,7 @@ from jaxfdi._validation import as_float_array, is_concrete
 from jaxfdi.batching import map_chunks
 from jaxfdi.core.arm import Arm
 from jaxfdi.core.faults import Lock, validate_lock
-from jaxfdi.kinematics.solver import MAX_JOINTS, NearestResult, nearest_one, tolerances
+from jaxfdi.kinematics.solver import MAX_JOINTS, NearestResult, nearest_one, tolerances, with_fixed_joints
 
 
 def prepare_query(arm: Arm, lock: Lock, target, current):
@@ -42,7 +42,7 @@ def prepare_query(arm: Arm, lock: Lock, target, current):
     hi = jnp.asarray(arm.upper, dtype)
     mask = jnp.asarray(lock.mask)
     blocked = mask if mask.dtype == jnp.bool_ else mask > 0.5
-    theta0 = jnp.asarray(lock.theta0, dtype)
+    blocked, theta0 = with_fixed_joints(blocked, jnp.asarray(lock.theta0, dtype), lo, hi)
     if current is None:
         current = jnp.broadcast_to(0.5 * (lo + hi), (n,))  # no preference: the middle of the box
     current = jnp.asarray(current, dtype)

@@ -37,6 +37,14 @@ class NearestResult:
     reachable: jax.Array
 
 
+def with_fixed_joints(blocked, theta0, lo, hi):
+    """A joint whose limits coincide (``lower == upper``) cannot move: it is blocked at that
+    angle, whatever the lock says. Returns ``(blocked, theta0)`` broadcast to ``blocked``'s shape."""
+    shape = jnp.broadcast_shapes(jnp.shape(blocked), jnp.shape(theta0))
+    fixed = jnp.broadcast_to(hi <= lo, shape)
+    return jnp.broadcast_to(blocked, shape) | fixed, jnp.where(fixed, jnp.broadcast_to(lo, shape), jnp.broadcast_to(theta0, shape))
+
+
 def _cis(t):
     return jax.lax.complex(jnp.cos(t), jnp.sin(t))
 
@@ -350,7 +358,14 @@ def _ik_all(lengths, lo, hi, blocked, theta0, target, ref, tol, dtol):
     return theta, found
 
 
+FAR = 1e8  # m; beyond it the problem is solved scaled down (squares of 1e30 overflow float32)
+
+
 def nearest_one(lengths, lo, hi, blocked, theta0, target, ref, tol, dtol):
+    # similarity: nearest(l, P) = s * nearest(l / s, P / s) with the same angles; s = 1 (and
+    # every operation bitwise as without it) for targets within FAR
+    scale = jnp.maximum(1.0, jnp.max(jnp.abs(target)) / FAR)
+    lengths, target, dtol = lengths / scale, target / scale, dtol / scale
     ctol = 1e-12 if jnp.finfo(lo.dtype).bits >= 64 else 1e-6
     th_ik, ik_hit = _ik_all(lengths, lo, hi, blocked, theta0, target, ref, tol, dtol)
     # no arccos among the candidates: a tight angle tolerance keeps clipping negligible
@@ -366,4 +381,4 @@ def nearest_one(lengths, lo, hi, blocked, theta0, target, ref, tol, dtol):
     theta = jnp.where(ik_hit, th_ik, th_c)
     tip = tip_point(lengths, theta)
     point = jnp.stack([jnp.real(tip), jnp.imag(tip)])
-    return NearestResult(point, theta, safe_abs(tip - P), reachable)
+    return NearestResult(point * scale, theta, safe_abs(tip - P) * scale, reachable)

@@ -15,7 +15,7 @@ from jaxfdi._validation import check_positive_int
 from jaxfdi.core.arm import Arm
 from jaxfdi.core.faults import Lock, validate_lock
 from jaxfdi.kinematics.reach import is_reachable
-from jaxfdi.kinematics.solver import MAX_JOINTS, TWO_PI, group_chain, joint_groups, safe_abs, safe_arg, tip_point, tolerances
+from jaxfdi.kinematics.solver import MAX_JOINTS, TWO_PI, group_chain, joint_groups, safe_abs, safe_arg, tip_point, tolerances, with_fixed_joints
 
 # Joint states in :class:`ZoneArcs.status` (why an arc exists).
 BLOCKED, AT_LOWER, AT_UPPER, MOVING, STRAIGHT, FOLDED = range(6)
@@ -79,6 +79,7 @@ def zone_arcs(arm: Arm, lock: Lock) -> ZoneArcs:
     lengths, lo, hi = (jnp.asarray(x, dtype) for x in (arm.lengths, arm.lower, arm.upper))
     mask = jnp.asarray(lock.mask)
     blocked = mask if mask.dtype == jnp.bool_ else mask > 0.5
+    blocked, theta0 = with_fixed_joints(blocked, theta0.astype(dtype), lo, hi)
     tol, _ = tolerances(dtype)
     batch = jnp.broadcast_shapes(blocked.shape[:-1], theta0.shape[:-1])
 

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxfdi._validation import as_float_array, check_positive, check_positive_int, check_range, check_within_limits
+from jaxfdi._validation import as_float_array, check_memory, check_positive, check_positive_int, check_range, check_seed, check_within_limits, numeric_array
 from jaxfdi.batching import Progress, map_chunks, n_rows, pad_batch
 from jaxfdi.core.arm import Arm, forward_kinematics
 from jaxfdi.core.faults import Lock
@@ -21,7 +21,7 @@ from jaxfdi.kinematics.reach import nearest_reachable
 from jaxfdi.sim.devices import SCENARIO_AXIS, scenario_mesh, shard_scenarios
 from jaxfdi.sim.loop import rollout
 from jaxfdi.sim.supervisor import Supervisor
-from jaxfdi.sim.types import Metrics, Scenario, SimParams, Trajectory, default_params
+from jaxfdi.sim.types import Metrics, Scenario, SimParams, Trajectory, check_params, default_params
 
 
 @jax.jit
@@ -76,10 +76,15 @@ def _simulate_batch(arm, params, scenarios, n_steps: int, record: bool, supervis
     return fn(arm, params, scenarios, Supervisor() if supervisor is None else supervisor)
 
 
+MAX_STEPS = 2**31 - 1  # sample counters are int32
+
+
 def validate_inputs(arm: Arm, params: SimParams, scenarios: Scenario, n_steps) -> tuple[int, tuple]:
     """Checks concrete inputs before tracing; returns ``(n_steps, batch_shape)``."""
     n_steps = check_positive_int("n_steps (horizon)", n_steps)
-    check_positive("params.dt (sample time)", np.asarray(params.dt))
+    if n_steps > MAX_STEPS:
+        raise ValueError(f"n_steps (horizon) = {n_steps} is more than {MAX_STEPS} samples (the step counters are int32); simulate in shorter runs")
+    check_params(params)
     n_joints = arm.n_joints
     start = as_float_array("scenario.theta_start", scenarios.theta_start)
     if start.ndim not in (1, 2) or start.shape[-1] != n_joints:
@@ -101,7 +106,8 @@ def validate_inputs(arm: Arm, params: SimParams, scenarios: Scenario, n_steps) -
         value = scenarios.plant.a if name == "plant.a" else scenarios.plant.b if name == "plant.b" else getattr(scenarios, name)
         if np.shape(value) != shape:
             raise ValueError(f"scenario.{name} has shape {np.shape(value)}; expected {shape} to match theta_start {start.shape}")
-    onset = np.asarray(scenarios.onset, np.float64)
+    check_seed("scenario.seed", scenarios.seed)
+    onset = numeric_array("scenario.onset", scenarios.onset).astype(np.float64)
     if onset.shape != batch:
         raise ValueError(f"scenario.onset has shape {onset.shape}; expected {batch} to match theta_start {start.shape}")
     if np.any(np.isnan(onset)) or np.any(onset < 0):
@@ -134,6 +140,15 @@ def cast_floats(tree, dtype):
         return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
 
     return jax.tree_util.tree_map(cast, tree)
+
+
+def memory_needed(batch: int, n_steps: int, n_joints: int, record: bool, itemsize: int) -> float:
+    """Bytes a run of ``batch`` scenarios needs, roughly: the carry and inputs of every
+    scenario (about 200 numbers), and with ``record`` the trajectories (7 per-joint signals,
+    the alarm flags, tip and gripper, per sample), twice (the scan's output, then swapped)."""
+    state = batch * 200 * 8
+    signals = 2.0 * batch * n_steps * ((7 * n_joints + 4) * itemsize + n_joints) if record else 0.0
+    return state + signals
 
 
 def run_batch(arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, record: bool, dtype, devices=None, supervisor: Supervisor | None = None):
@@ -186,6 +201,9 @@ def simulate(
         raise ValueError("dtype float64 needs jax.config.update('jax_enable_x64', True) before any JAX work")
     if dtype not in (jnp.float32, jnp.float64):
         raise ValueError(f"dtype must be float32 or float64, got {dtype}")
+    size = int(np.prod(batch, dtype=np.int64)) if batch else 1
+    advice = "record fewer scenarios or steps (metrics without record= are streamed)" if record else "simulate the batch in chunks (run_chunked)"
+    check_memory(f"simulate({size} scenarios x {n_steps} steps, record={record})", memory_needed(size, n_steps, arm.n_joints, record, dtype.itemsize), advice)
     scen = scenarios
     if not batch:
         scen = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], scenarios)

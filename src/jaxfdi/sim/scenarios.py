@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from jaxfdi._validation import as_float_array, check_positive, check_positive_int, check_range, check_within_limits
+from jaxfdi._validation import as_float_array, check_positive, check_positive_int, check_range, check_seed, check_within_limits, numeric_array
 from jaxfdi.core.arm import Arm
 from jaxfdi.core.faults import Lock, all_fault_matrices
 from jaxfdi.core.plant import DEFAULT_DT, DEFAULT_GAIN, DEFAULT_TAU, JointModel, servo_zoh
@@ -89,8 +89,8 @@ def make_scenarios(
         as_float_array(n, v)
         for n, v in (("move_start", move_start), ("move_duration", move_duration), ("encoder_noise", encoder_noise), ("gripper_noise", gripper_noise))
     ]
-    onset = np.asarray(onset, np.float64)
-    seed = np.asarray(seed)
+    onset = numeric_array("onset", onset).astype(np.float64)  # inf allowed: never
+    seed = check_seed("seed", seed)
     if plant is None:
         plant = servo_zoh(np.broadcast_to(tau, np.broadcast_shapes(np.shape(tau), (n_joints,))), gain, dt)
     try:
@@ -179,7 +179,7 @@ def sample_scenarios(
         raise ValueError(f"faults must have shape (F, {n_joints}), got {faults.shape}")
     check_range("faults", faults, 0.0, 1.0)
 
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(int(check_seed("seed", seed)))
     lower, upper = np.asarray(arm.lower), np.asarray(arm.upper)
     span = upper - lower
     start = lower + span * rng.random((n, n_joints))

@@ -10,7 +10,7 @@ import dataclasses
 import jax
 import numpy as np
 
-from jaxfdi._validation import as_float_array, check_positive, check_positive_int, check_range
+from jaxfdi._validation import as_float_array, check_positive, check_positive_int, check_range, numeric_array
 from jaxfdi.core.control import PIGains
 from jaxfdi.core.detection import DetectorSettings, FdiOutcome
 from jaxfdi.core.observer import ObserverGains
@@ -64,37 +64,62 @@ def default_params(
     observer's transients; ``h`` is calibrated for 2.5e-4 false alarms per noisy fault-free
     run, re-plan speeds included (``experiments/default_params.py`` reproduces it)."""
     dt = check_positive("dt (sample time)", dt)
-    n = len(np.atleast_1d(tau))
-
-    def vec(name, value, lo=None, lo_open=False, unit=""):
-        arr = as_float_array(name, np.broadcast_to(value, (n,)) if np.ndim(value) == 0 else value, (n,))
-        check_range(name, arr, lo, None, lo_open=lo_open, unit=unit)
-        return arr
-
-    hold = check_positive_int("hold (consecutive samples)", hold)
-    effort_gain = vec("effort_gain", effort_gain, 0.0)
-    check_range("effort_gain", effort_gain, 0.0, 1.0, hi_open=True)
-    effort_pole = float(as_float_array("effort_pole", effort_pole, ()))
-    check_range("effort_pole", effort_pole, 0.0, 1.0, hi_open=True)
-    smoothing = float(as_float_array("smoothing", smoothing, ()))
-    check_range("smoothing", smoothing, 0.0, 1.0, hi_open=True)
-    return SimParams(
+    per_joint = dict(tau=tau, gain=gain, kp=kp, ki=ki, u_max=u_max, k_r=k_r, k_i=k_i, threshold=threshold, effort_gain=effort_gain)
+    sizes = {k: np.size(v) for k, v in per_joint.items() if np.ndim(v) > 0}
+    n = max(sizes.values(), default=1)  # a scalar is the same value on every joint
+    for name, size in sizes.items():
+        if size != n:
+            raise ValueError(f"{name} has {size} entries but other per-joint values have {n}: give {n} (one per joint) or a scalar")
+    vec = {k: as_float_array(k, np.broadcast_to(numeric_array(k, v), (n,))) for k, v in per_joint.items()}
+    check_range("tau", vec["tau"], 0.0, None, lo_open=True, unit="s")
+    params = SimParams(
         dt=np.float64(dt),
-        controller=PIGains(kp=vec("kp", kp, 0.0, True, "V/rad"), ki=vec("ki", ki, 0.0, unit="V/(rad s)"), u_max=vec("u_max", u_max, 0.0, True, "V")),
-        observer=ObserverGains(
-            k_r=vec("k_r", k_r, 0.0, True, "V/rad"),
-            k_i=vec("k_i", k_i, 0.0, unit="V/(rad s)"),
-            model=servo_zoh(vec("tau", tau, 0.0, True, "s"), vec("gain", gain), dt),
-        ),
+        controller=PIGains(kp=vec["kp"], ki=vec["ki"], u_max=vec["u_max"]),
+        observer=ObserverGains(k_r=vec["k_r"], k_i=vec["k_i"], model=servo_zoh(vec["tau"], vec["gain"], dt)),
         detector=DetectorSettings(
-            threshold=vec("threshold", threshold, 0.0, True, "V"),
-            hold=np.int32(hold),
-            smoothing=np.float64(smoothing),
-            effort_gain=effort_gain,
-            effort_pole=np.float64(effort_pole),
-            drive_level=np.float64(check_positive("drive_level", drive_level)),
+            threshold=vec["threshold"],
+            hold=np.int32(check_positive_int("hold (consecutive samples)", hold)),
+            smoothing=np.float64(as_float_array("smoothing", smoothing, ())),
+            effort_gain=vec["effort_gain"],
+            effort_pole=np.float64(as_float_array("effort_pole", effort_pole, ())),
+            drive_level=np.float64(as_float_array("drive_level", drive_level, ())),
         ),
     )
+    check_params(params)
+    return params
+
+
+# name, lower bound, open at the lower bound, upper bound (open), unit; every SimParams number
+PARAM_RANGES = dict(
+    kp=(0.0, True, None, "V/rad"),
+    ki=(0.0, False, None, "V/(rad s)"),
+    u_max=(0.0, True, None, "V"),
+    k_r=(0.0, True, None, "V/rad"),
+    k_i=(0.0, False, None, "V/(rad s)"),
+    threshold=(0.0, True, None, "V"),
+    smoothing=(0.0, False, 1.0, ""),
+    effort_gain=(0.0, False, 1.0, "V per V of command"),
+    effort_pole=(0.0, False, 1.0, ""),
+    drive_level=(0.0, True, None, "V"),
+)
+
+
+def check_params(params: SimParams) -> None:
+    """Every number of a concrete ``SimParams`` inside its range (``ValueError`` naming the
+    field): the one check for ``default_params``, params files, sweeps, tuning and ``simulate``."""
+    check_positive("params.dt (sample time)", as_float_array("params.dt", params.dt, ()))
+    n = np.shape(params.observer.k_r)[-1:] or (1,)
+    for name, (lo, lo_open, hi, unit) in PARAM_RANGES.items():
+        group = getattr(params, PARAM_GROUPS[name])
+        value = as_float_array(f"params.{PARAM_GROUPS[name]}.{name}", getattr(group, name))
+        if name in ("kp", "ki", "u_max", "k_r", "k_i", "threshold", "effort_gain") and value.shape != n:
+            raise ValueError(f"params.{PARAM_GROUPS[name]}.{name} must have shape {n} (one per joint), got {value.shape}")
+        check_range(f"params.{PARAM_GROUPS[name]}.{name}", value, lo, hi, lo_open=lo_open, hi_open=hi is not None, unit=unit)
+    hold = numeric_array("params.detector.hold", params.detector.hold)
+    if hold.shape != () or hold.dtype.kind not in "iu" or int(hold) < 1:
+        raise ValueError(f"params.detector.hold must be an integer >= 1 (consecutive samples), got {params.detector.hold!r}")
+    as_float_array("params.observer.model.a", params.observer.model.a)
+    as_float_array("params.observer.model.b", params.observer.model.b)
 
 
 # the flat names of default_params -> the SimParams group that holds the field
@@ -123,9 +148,11 @@ def with_values(params: SimParams, **values) -> SimParams:
     for name, v in values.items():
         group = getattr(params, PARAM_GROUPS[name])
         old = np.shape(getattr(group, name))
-        new = np.int32(v) if name == "hold" else np.broadcast_to(np.asarray(v, np.float64), old).copy()
+        new = np.int32(v) if name == "hold" else np.broadcast_to(as_float_array(name, v), old).copy()
         groups.setdefault(PARAM_GROUPS[name], {})[name] = new
-    return dataclasses.replace(params, **{g: dataclasses.replace(getattr(params, g), **kv) for g, kv in groups.items()})
+    out = dataclasses.replace(params, **{g: dataclasses.replace(getattr(params, g), **kv) for g, kv in groups.items()})
+    check_params(out)
+    return out
 
 
 @jax.tree_util.register_dataclass

@@ -9,7 +9,7 @@ from jaxfdi.batching import Progress
 from jaxfdi.sim.devices import process_share
 from jaxfdi.sweep.chunks import chunk_rows, chunk_scenarios, finish_chunk, start_chunk
 from jaxfdi.sweep.spec import SweepSpec
-from jaxfdi.sweep.store import chunk_path, prepare_out, wait_for_manifest
+from jaxfdi.sweep.store import bad_chunks, checksum_path, chunk_path, discard_chunk, lock_path, prepare_out, wait_for_manifest, write_chunk
 
 
 def my_chunks(n_chunks: int, process_id: int, num_processes: int) -> list[int]:
@@ -31,11 +31,24 @@ def run_sweep(
     Returns timing in s: ``wall_s``; ``gen_s`` (generating scenarios on the host),
     ``sim_s`` (dispatching and waiting for the devices: the simulation), ``write_s``
     (columns and atomic chunk files); and ``chunks_run``, ``chunks_skipped``,
-    ``scenarios_run``. The host overhead is ``wall_s - sim_s``.
+    ``scenarios_run``, ``chunks_recomputed`` (``{chunk: why}``: files on disk that failed
+    verification: damaged, unfinished, another chunk's or another sweep's). The host overhead
+    is ``wall_s - sim_s``. A lock file refuses a second run of this process's share into
+    ``out`` (a killed run's lock is taken over).
     """
-    out = prepare_out(spec, out, resume) if process_id == 0 else wait_for_manifest(spec, out)
+    out = io.writable_folder(out, "sweep output folder")
+    with io.FolderLock(lock_path(out, process_id)):
+        out = prepare_out(spec, out, resume) if process_id == 0 else wait_for_manifest(spec, out)
+        return _run_chunks(spec, out, process_id, num_processes, progress, pause)
+
+
+def _run_chunks(spec: SweepSpec, out, process_id: int, num_processes: int, progress, pause: float) -> dict:
     mine = my_chunks(spec.n_chunks, process_id, num_processes)
-    todo = [c for c in mine if not chunk_path(out, c).exists()]
+    started = [c for c in mine if chunk_path(out, c).exists() or checksum_path(out, c).exists()]
+    damaged = bad_chunks(spec, out, started)  # verified before they are trusted
+    for c in damaged:
+        discard_chunk(out, c)
+    todo = [c for c in mine if c in damaged or c not in started]
     skipped = len(mine) - len(todo)
     size = lambda c: chunk_rows(spec, c)[2] - chunk_rows(spec, c)[1]  # noqa: E731
     total = sum(size(c) for c in mine)
@@ -51,7 +64,7 @@ def run_sweep(
         t = time.perf_counter()
         cols = finish_chunk(spec, *handle)
         t2 = time.perf_counter()
-        io.save_npz(chunk_path(out, c), **cols)
+        write_chunk(spec, out, c, cols)
         t3 = time.perf_counter()
         wait_s += t2 - t
         write_s += t3 - t2
@@ -79,6 +92,7 @@ def run_sweep(
     return dict(
         chunks_run=len(todo),
         chunks_skipped=skipped,
+        chunks_recomputed=damaged,
         scenarios_run=run_scen,
         wall_s=wall,
         gen_s=gen_s,

@@ -14,10 +14,11 @@ import numpy as np
 import tomllib
 
 from jaxfdi import io
-from jaxfdi._validation import check_positive_int, check_range
+from jaxfdi._validation import check_memory, check_positive_int, check_range, check_seed
 from jaxfdi.core.arm import Arm
 from jaxfdi.core.faults import all_fault_matrices, fault_label
 from jaxfdi.core.plant import DEFAULT_DT
+from jaxfdi.sim.run import MAX_STEPS, memory_needed
 from jaxfdi.sim.types import default_params, with_values
 
 FORMAT = "jaxfdi-sweep-1"
@@ -401,6 +402,12 @@ def load_sweep(source, *, base_dir=None) -> SweepSpec:
         cell_params(spec)  # gains out of range are caught here, before anything runs
         if spec.n_scenarios > 2**40:
             raise ValueError(f"sweep has {spec.n_scenarios} scenarios; at most 2**40")
+        # the per-cell tables hold a row per cell, the merged results a row per scenario
+        check_memory(
+            f"the sweep's {spec.n_scenarios} scenarios ({spec.n_cells} cells) merged",
+            400.0 * spec.n_scenarios + 2000.0 * spec.n_cells,
+            "fewer grid values or samples per cell, or split the sweep",
+        )
     return spec
 
 
@@ -413,9 +420,7 @@ def _parse_sweep_table(sweep: dict, where: str, base_dir) -> dict:
     name = sweep.get("name", Path(where).stem if where != "<dict>" else "sweep")
     if not isinstance(name, str) or not name:
         raise ValueError(f"sweep.name must be a non-empty string, got {name!r}")
-    seed = sweep.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ValueError(f"sweep.seed must be an integer >= 0, got {seed!r}")
+    seed = int(check_seed("sweep.seed", sweep.get("seed", 0)))
     dtype = sweep.get("dtype", "float32")
     if dtype not in ("float32", "float64"):
         raise ValueError(f"sweep.dtype must be 'float32' or 'float64', got {dtype!r}")
@@ -434,13 +439,27 @@ def _parse_sweep_table(sweep: dict, where: str, base_dir) -> dict:
         kind=kind,
         seed=seed,
         samples=check_positive_int("sweep.samples (scenarios per cell)", sweep.get("samples", 16)),
-        steps=check_positive_int("sweep.steps (horizon in samples)", sweep.get("steps", 3000)),
-        chunk_size=check_positive_int("sweep.chunk_size (scenarios per chunk)", sweep.get("chunk_size", 4096)),
+        steps=_checked_steps(sweep.get("steps", 3000)),
+        chunk_size=_checked_chunk_size(sweep.get("chunk_size", 4096)),
         dtype=dtype,
         dt=float(dt),
         params_file=params_file,
         params_text=params_text,
     )
+
+
+def _checked_steps(steps) -> int:
+    steps = check_positive_int("sweep.steps (horizon in samples)", steps)
+    if steps > MAX_STEPS:
+        raise ValueError(f"sweep.steps = {steps} is more than {MAX_STEPS} samples (the step counters are int32)")
+    return steps
+
+
+def _checked_chunk_size(size) -> int:
+    """Scenarios per chunk: positive, and a chunk (host inputs and device state) fits in memory."""
+    size = check_positive_int("sweep.chunk_size (scenarios per chunk)", size)
+    check_memory(f"sweep.chunk_size = {size} (one chunk)", 2 * memory_needed(size, 1, 3, False, 8), "lower sweep.chunk_size (4096 is the default)")
+    return size
 
 
 def _parse_factors(config: dict, arm) -> dict:

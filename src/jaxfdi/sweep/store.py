@@ -10,11 +10,62 @@ from pathlib import Path
 import numpy as np
 
 from jaxfdi import io
+from jaxfdi.sweep.chunks import chunk_rows
 from jaxfdi.sweep.spec import FORMAT, SweepSpec
 
 
 def chunk_path(out: Path, chunk: int) -> Path:
     return Path(out) / "chunks" / f"chunk_{chunk:07d}.npz"
+
+
+def checksum_path(out: Path, chunk: int) -> Path:
+    """The chunk's sha256, written after the chunk file: a chunk without it is unfinished."""
+    return Path(out) / "chunks" / f"chunk_{chunk:07d}.sha256"
+
+
+def lock_path(out: Path, process_id: int) -> Path:
+    return Path(out) / f".lock-process-{process_id}"
+
+
+def write_chunk(spec: SweepSpec, out, chunk: int, cols: dict) -> None:
+    """The chunk's columns, its index and the config hash (so a file copied from another
+    chunk or sweep is recognised), then its checksum."""
+    path = io.save_npz(chunk_path(out, chunk), **cols, meta_chunk=np.int64(chunk), meta_config_hash=np.asarray(spec.config_hash))
+    io.save_text(checksum_path(out, chunk), io.sha256(path) + "\n")
+
+
+def chunk_problem(spec: SweepSpec, out, chunk: int) -> str | None:
+    """Why chunk ``chunk`` in ``out`` cannot be used (None: it is complete and this sweep's)."""
+    path, digest = chunk_path(out, chunk), checksum_path(out, chunk)
+    if not path.exists():
+        return "missing"
+    if not digest.exists():
+        return "unfinished (no checksum)"
+    try:
+        if digest.read_text().strip() != io.sha256(path):
+            return "checksum mismatch (damaged or replaced)"
+        cols = io.load_npz(path, "chunk file")
+    except (OSError, ValueError) as exc:
+        return f"unreadable ({exc})"
+    if "meta_chunk" not in cols or int(cols["meta_chunk"]) != chunk:
+        return f"holds chunk {int(cols['meta_chunk']) if 'meta_chunk' in cols else '?'}, not {chunk}"
+    if str(cols.get("meta_config_hash")) != spec.config_hash:
+        return "belongs to another sweep (config hash differs)"
+    _, first, stop = chunk_rows(spec, chunk)
+    if len(cols.get("index", ())) != stop - first:
+        return f"has {len(cols.get('index', ()))} rows, not {stop - first}"
+    return None
+
+
+def bad_chunks(spec: SweepSpec, out, chunks) -> dict:
+    """``{chunk: problem}`` for the chunks of ``chunks`` that are not complete and valid."""
+    found = {c: chunk_problem(spec, out, c) for c in chunks}
+    return {c: why for c, why in found.items() if why is not None}
+
+
+def discard_chunk(out, chunk: int) -> None:
+    for path in (checksum_path(out, chunk), chunk_path(out, chunk)):
+        path.unlink(missing_ok=True)
 
 
 def manifest(spec: SweepSpec) -> dict:
@@ -52,9 +103,12 @@ def prepare_out(spec: SweepSpec, out, resume: bool) -> Path:
         if not resume:
             raise ValueError(f"the output folder {out} already holds this sweep; resume it to continue (finished chunks are kept)")
         return out
-    if resume and out.exists() and any(out.iterdir()):
+    if resume and out.exists() and any(p for p in out.iterdir() if not p.name.startswith(".lock-process-")):
         raise ValueError(f"cannot resume: {out} has no manifest.json, so it holds no sweep to resume")
-    io.save_json(mpath, manifest(spec))
+    try:
+        io.save_json(mpath, manifest(spec), exclusive=True)
+    except FileExistsError:  # another run created it between the check and now
+        return prepare_out(spec, out, resume)
     return out
 
 
@@ -72,7 +126,8 @@ def wait_for_manifest(spec, out, timeout=600.0):
 
 
 def missing_chunks(spec: SweepSpec, out) -> list[int]:
-    return [c for c in range(spec.n_chunks) if not chunk_path(out, c).exists()]
+    """Chunks without a finished file (their checksum is written last)."""
+    return [c for c in range(spec.n_chunks) if not checksum_path(out, c).exists()]
 
 
 def wait_for_chunks(spec, out, timeout: float, poll: float = 1.0) -> None:
@@ -99,8 +154,10 @@ def load_results(spec: SweepSpec, out) -> dict:
     missing = missing_chunks(spec, out)
     if missing:
         raise ValueError(f"{len(missing)} of {spec.n_chunks} chunks are missing in {out}/chunks (first: {missing[0]}); resume the sweep to finish them")
-    parts = []
-    for c in range(spec.n_chunks):
-        with np.load(chunk_path(out, c)) as z:
-            parts.append({k: z[k] for k in z.files})
-    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    bad = bad_chunks(spec, out, range(spec.n_chunks))
+    if bad:
+        listed = "; ".join(f"chunk {c}: {why}" for c, why in list(bad.items())[:5])
+        raise ValueError(f"{len(bad)} chunk file(s) in {out}/chunks cannot be used ({listed}); resume the sweep to recompute them")
+    parts = [io.load_npz(chunk_path(out, c), "chunk file") for c in range(spec.n_chunks)]
+    keys = [k for k in parts[0] if not k.startswith("meta_")]
+    return {k: np.concatenate([p[k] for p in parts]) for k in keys}

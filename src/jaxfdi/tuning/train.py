@@ -11,14 +11,14 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from jaxfdi._validation import check_nonnegative_int, check_positive, check_positive_int, check_range
+from jaxfdi._validation import check_nonnegative_int, check_positive, check_positive_int, check_range, check_seed
 from jaxfdi.batching import Progress
 from jaxfdi.core.arm import Arm
 from jaxfdi.core.faults import all_fault_matrices
 from jaxfdi.core.observer import spectral_radius
 from jaxfdi.seeds import stream_seed
 from jaxfdi.sim.devices import scenario_mesh, shard_scenarios
-from jaxfdi.sim.run import cast_floats, validate_inputs
+from jaxfdi.sim.run import MAX_STEPS, cast_floats, validate_inputs
 from jaxfdi.sim.scenarios import sample_scenarios
 from jaxfdi.sim.types import SimParams, default_params
 from jaxfdi.tuning.calibrate import calibrate_thresholds, fault_free_runs
@@ -120,8 +120,11 @@ class TuneConfig:
     def __post_init__(self):
         for k in ("iterations", "batch_size", "n_steps", "block"):
             check_positive_int(k, getattr(self, k))
-        for k in ("calibration_runs", "recalibrate_every", "recalibrate_runs", "seed"):
+        for k in ("calibration_runs", "recalibrate_every", "recalibrate_runs"):
             check_nonnegative_int(k, getattr(self, k))
+        check_seed("seed", self.seed)
+        if self.n_steps > MAX_STEPS:
+            raise ValueError(f"n_steps = {self.n_steps} is more than {MAX_STEPS} samples (the step counters are int32)")
         if self.budget is not None:
             check_positive("budget (s)", self.budget)
         for k in ("learning_rate", "temperature_start", "temperature_end", "stability_weight", "rho_max", "speed_ratio"):
