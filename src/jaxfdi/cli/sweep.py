@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
         )
 
         for c, why in t["chunks_recomputed"].items():
-            print(f"recomputed chunk {c}: the file on disk was {why}", flush=True)
+            print(f"recomputed chunk {c} (the file on disk: {why})", flush=True)
         io.save_json(Path(out) / "timing" / f"process_{pid}.json", dict(t, n_devices=n_local, backend=jax.default_backend()))
     if args.no_merge or pid != 0:
         if pid != 0:
