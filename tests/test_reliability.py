@@ -390,3 +390,22 @@ def test_the_supervisor_treats_a_fixed_joint_as_locked():
     assert np.all(np.asarray(m.isolation_correct))
     np.testing.assert_allclose(np.asarray(m.final_theta)[:, 1], 0.5, atol=1e-9)  # never moved
     assert np.all(np.asarray(m.excess_error) < 2e-3), m.excess_error
+
+
+def test_the_manifest_is_created_exclusively(tmp_path):
+    path = tmp_path / "m.json"
+    io.save_json(path, dict(a=1), exclusive=True)
+    with pytest.raises(FileExistsError):
+        io.save_json(path, dict(a=2), exclusive=True)  # a second run that lost the race
+    assert json.loads(path.read_text()) == dict(a=1) and sorted(p.name for p in tmp_path.iterdir()) == ["m.json"]
+
+
+def test_an_internal_error_shows_its_traceback_and_says_it_is_a_bug(monkeypatch, capsys):
+    from jaxfdi.cli import kinematics
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("planted bug")
+
+    monkeypatch.setattr(kinematics, "nearest_reachable", broken)
+    code, _, err = cli(capsys, "reach", "--target", "1", "1")
+    assert code == 1 and "Traceback" in err and "planted bug" in err and "a bug, not your input" in err, err
