@@ -24,9 +24,8 @@ import argparse
 import json
 import shutil
 import time
-from pathlib import Path
-
 import tomllib
+from pathlib import Path
 
 from jaxfdi import configure_cpu
 

@@ -21,6 +21,8 @@ from jaxfdi.sim.scenarios import sample_scenarios
 from jaxfdi.sim.types import default_params
 from jaxfdi.viz.demo import plot_cases, plot_delay_histograms, plot_tip_paths
 
+DEMO_FILES = ("summary.txt", "summary.json", "metrics.npz", "metrics_supervised.npz", "cases.png", "delay_histograms.png", "tip_paths.png")
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -42,6 +44,7 @@ def register(sub) -> None:
     p.add_argument("--params", type=Path, default=None, help="gains/thresholds file from `jaxfdi tune` (default: built-in defaults)")
     p.add_argument("--no-plots", action="store_true", help="skip the plots")
     p.add_argument("--no-supervisor", action="store_true", help="FDI only: skip the fault-tolerant supervisor run")
+    p.add_argument("--force", action="store_true", help="overwrite the results of an earlier demo in --out")
     p.set_defaults(func=run)
 
 
@@ -68,6 +71,9 @@ def run(args: argparse.Namespace) -> int:
     params = io.load_params(args.params) if args.params else default_params()
     scen = sample_scenarios(args.scenarios, seed=args.seed, mismatch=args.mismatch, encoder_noise=args.encoder_noise)
     out = io.writable_folder(args.out, "--out")  # before the simulation, not after it
+    earlier = sorted(p.name for p in out.iterdir() if p.name in DEMO_FILES)
+    if earlier and not args.force:
+        raise ValueError(f"--out {out} already holds demo results ({', '.join(earlier)}); pass --force to overwrite them, or pick another --out")
     say = Report()
     say(
         f"jaxfdi demo: {args.scenarios} scenarios x {args.steps} steps of {float(params.dt) * 1e3:g} ms on {len(jax.devices())} {jax.default_backend()} device(s)"

@@ -52,12 +52,31 @@ def register(subparsers) -> None:
 
 
 def _arm_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--lock", action="append", default=[], metavar="JOINT=ANGLE", help="block joint JOINT (1-based) at ANGLE; repeat for several joints")
+    p.add_argument(
+        "--lock",
+        action="append",
+        default=[],
+        metavar="JOINT=ANGLE",
+        help="block joint JOINT (1-based) at ANGLE, in rad (in degrees with --degrees); repeat for several joints",
+    )
     p.add_argument("--lengths", nargs="+", type=float, metavar="L", help="link lengths in m (default 1.0 0.8 0.6)")
     p.add_argument(
         "--limits", nargs="+", type=float, metavar="LO HI", help="joint limits: one LO HI pair for every joint, or one pair per joint (default 0 pi/2)"
     )
     p.add_argument("--degrees", action="store_true", help="angles typed and printed in degrees")
+
+
+def tidy(obj, digits: int = 12):
+    """JSON-ready ``obj`` with floats rounded to ``digits`` significant digits: 30.0, not
+    29.999999999999996 (far below any tolerance of the answers)."""
+    obj = io.jsonable(obj)
+    if isinstance(obj, float):
+        return float(f"{obj:.{digits}g}")
+    if isinstance(obj, dict):
+        return {k: tidy(v, digits) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [tidy(v, digits) for v in obj]
+    return obj
 
 
 def _setup(args):
@@ -96,6 +115,10 @@ def _setup(args):
             raise ValueError(f"--lock angle must be finite, got {angle!r}")
         if j in blocked:
             raise ValueError(f"--lock joint {j} given twice")
+        if not args.degrees and 1 <= j <= n and not lower[j - 1] - 1e-9 <= a <= upper[j - 1] + 1e-9 and lower[j - 1] <= math.radians(a) <= upper[j - 1]:
+            raise ValueError(
+                f"--lock {item}: {angle} rad is outside joint {j}'s limits, but {angle} degrees is inside: angles are in rad unless you pass --degrees"
+            )
         blocked[j] = a
     lock = Lock.from_joints(blocked, n_joints=n)
     return arm, lock, scale
@@ -126,7 +149,7 @@ def _reach(args) -> int:
         "blocked": {str(i + 1): float(lock.theta0[i] / scale) for i in range(arm.n_joints) if lock.mask[i]},
     }
     if args.json:
-        print(json.dumps(out))
+        print(json.dumps(tidy(out)))
         return 0
     blocked = ", ".join(f"J{k}={v:.6g} {unit}" for k, v in out["blocked"].items()) or "none"
     print(f"blocked joints: {blocked}")
@@ -168,7 +191,7 @@ def _zones(args) -> int:
     fig = plot_zone(arm, lock, grid=check_positive_int("--grid", args.grid))
     save_figure(fig, args.out, dpi=120)
     if args.json:
-        print(json.dumps({"arcs": rows, "angle_unit": "deg" if args.degrees else "rad", "out": str(args.out)}))
+        print(json.dumps(tidy({"arcs": rows, "angle_unit": "deg" if args.degrees else "rad", "out": str(args.out)})))
         return 0
     unit = "deg" if args.degrees else "rad"
     print(f"{len(rows)} border arcs (centre m, radius m, start/span {unit}, border fraction, joint states):")

@@ -8,7 +8,9 @@ Each command module exposes ``register(subparsers)``, which adds its parser and 
 from __future__ import annotations
 
 import argparse
+import difflib
 import os
+import re
 import sys
 import traceback
 
@@ -20,7 +22,7 @@ COMMAND_MODULES = (demo, kinematics, tune, sweep)
 
 
 def build_parser() -> argparse.ArgumentParser:
-
+    """The parser; ``parser.commands`` maps each command name to its sub-parser."""
     parser = argparse.ArgumentParser(
         prog="jaxfdi",
         description="Batch simulation of blocked-actuator fault detection, isolation and tolerance in a planar arm.",
@@ -29,7 +31,23 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     for module in COMMAND_MODULES:
         module.register(sub)
+    parser.commands = dict(sub.choices)
     return parser
+
+
+def parse(parser: argparse.ArgumentParser, argv) -> argparse.Namespace:
+    """``parse_args``, but an unknown option gets the nearest known one as a suggestion
+    (``--senarios``: did you mean ``--scenarios``?) and the command's own usage line."""
+    args, extras = parser.parse_known_args(argv)
+    if extras:
+        command = parser.commands[args.command]
+        known = sorted(set(re.findall(r"(?<![\w-])--[a-z][a-z0-9-]*", command.format_help())))
+        hints = []
+        for token in extras:
+            close = difflib.get_close_matches(token.split("=")[0], known, n=1, cutoff=0.6) if token.startswith("--") else []
+            hints.append(f"{token} (did you mean {close[0]}?)" if close else token)
+        command.error(f"unrecognized arguments: {' '.join(hints)}")
+    return args
 
 
 def enable_compilation_cache() -> None:
@@ -47,7 +65,7 @@ def enable_compilation_cache() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parse(parser, argv)
     enable_compilation_cache()
     try:
         return int(args.func(args) or 0)

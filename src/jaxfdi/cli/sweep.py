@@ -28,7 +28,7 @@ def register(sub) -> None:
             "scenario), cells.npz/.csv (one row per grid cell) and the [[plot]] figures. A killed sweep "
             "continues with --resume. On several hosts run the same command once per host with "
             "--coordinator/--num-processes/--process-id (or --distributed under SLURM/MPI): chunk i goes to "
-            "process i %% N; process 0 merges. See README.md, 'Parameter sweeps'."
+            "process i % N; process 0 merges. See README.md, 'Parameter sweeps'."
         ),
     )
     p.add_argument("file", type=Path, help="the sweep's TOML file (e.g. sweeps/delay_vs_onset.toml)")
@@ -95,8 +95,17 @@ def run(args: argparse.Namespace) -> int:
         if pid != 0:
             print(f"process {pid}: chunks done; process 0 merges")
         return 0
-    if nproc > 1 or args.merge_only:
-        sw.wait_for_chunks(spec, out, args.merge_timeout if nproc > 1 and not args.merge_only else 0.0)
+    if nproc > 1 and not args.merge_only:
+        missing = len(sw.missing_chunks(spec, out))
+        if missing:
+            print(
+                f"process 0: waiting up to {args.merge_timeout:g} s for the other {nproc - 1} process(es): {missing} of {spec.n_chunks} chunks to go",
+                flush=True,
+            )
+        with Bar("other processes' chunks", "chunk", enabled=not args.no_progress) as bar:
+            sw.wait_for_chunks(spec, out, args.merge_timeout, progress=bar)
+    elif args.merge_only:
+        sw.wait_for_chunks(spec, out, 0.0)
     t0 = time.perf_counter()
     m = sw.merge(spec, out, plot=None if args.no_plots else sweep_figures)
     print(f"merged {m['n_scenarios']} scenarios in {time.perf_counter() - t0:.1f} s: {', '.join(m['files'])} in {out}/")

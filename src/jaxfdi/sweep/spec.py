@@ -8,10 +8,10 @@ import dataclasses
 import hashlib
 import json
 import math
+import tomllib
 from pathlib import Path
 
 import numpy as np
-import tomllib
 
 from jaxfdi import io
 from jaxfdi._validation import check_memory, check_positive_int, check_range, check_seed

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxfdi import io
+from jaxfdi.batching import Progress
 from jaxfdi.sweep.chunks import chunk_rows
 from jaxfdi.sweep.spec import FORMAT, SweepSpec
 
@@ -130,10 +131,13 @@ def missing_chunks(spec: SweepSpec, out) -> list[int]:
     return [c for c in range(spec.n_chunks) if not checksum_path(out, c).exists()]
 
 
-def wait_for_chunks(spec, out, timeout: float, poll: float = 1.0) -> None:
+def wait_for_chunks(spec, out, timeout: float, poll: float = 1.0, progress: Progress | None = None) -> None:
+    """Waits until every chunk is finished (``progress(done, total, {})`` on each poll)."""
     t0 = time.time()
     while True:
         missing = missing_chunks(spec, out)
+        if progress is not None:
+            progress(spec.n_chunks - len(missing), spec.n_chunks, {})
         if not missing:
             return
         if time.time() - t0 > timeout:
