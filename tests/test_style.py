@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-TREES = ["src", "tests", "benchmarks", "experiments"]
+TREES = ["src", "tests", "benchmarks", "experiments", "docs"]
 
 
 def ruff(*args) -> subprocess.CompletedProcess:
