@@ -113,3 +113,22 @@ def test_gpu_installation_is_documented_with_an_extra():
     assert any(d.startswith("jax[cuda") for d in extras["cuda"])
     readme = (ROOT / "README.md").read_text()
     assert "pip install -e '.[cuda]'" in readme and "has not been run on a GPU" in readme
+
+
+def test_zones_figure_has_a_title_a_legend_and_the_lock(tmp_path, monkeypatch, capsys):
+    from jaxfdi.cli import kinematics
+
+    seen = {}
+    save = kinematics.save_figure
+
+    def spy(fig, path, **kw):
+        ax = fig.axes[0]
+        seen.update(title=ax.get_title(), legend=[t.get_text() for t in ax.get_legend().get_texts()])
+        return save(fig, path, **kw)
+
+    monkeypatch.setattr(kinematics, "save_figure", spy)
+    assert main(["zones", "--lock", "3=0", "--grid", "40", "--out", str(tmp_path / "z.png")]) == 0
+    assert "J3 blocked at 0 rad" in seen["title"]
+    assert seen["legend"] == ["zone 0: no joint blocked", "fault zone: J3 blocked at 0 rad"]
+    assert main(["zones", "--lock", "2=45", "--degrees", "--grid", "40", "--out", str(tmp_path / "z2.png")]) == 0
+    assert "J2 blocked at 45 deg" in seen["title"]

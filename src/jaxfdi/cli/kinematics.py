@@ -21,7 +21,7 @@ from jaxfdi.core.faults import Lock, validate_lock
 from jaxfdi.kinematics.reach import nearest_reachable
 from jaxfdi.kinematics.zones import STATUS_NAMES, border_arc_indices, border_samples
 from jaxfdi.sim.supervisor import CANT_REACH
-from jaxfdi.viz.figures import save_figure
+from jaxfdi.viz.figures import new_figure, save_figure
 from jaxfdi.viz.zones import plot_zone
 
 
@@ -164,6 +164,27 @@ def _reach(args) -> int:
     return 0
 
 
+def lock_text(lock, degrees: bool) -> str:
+    """``J3 blocked at 0 rad`` (joints numbered from 1), or ``no joint blocked``."""
+    mask, theta0 = np.asarray(lock.mask) > 0, np.asarray(lock.theta0)
+    unit, f = ("deg", math.degrees) if degrees else ("rad", float)
+    parts = [f"J{j + 1} blocked at {f(theta0[j]):.4g} {unit}" for j in np.flatnonzero(mask)]
+    return ", ".join(parts) or "no joint blocked"
+
+
+def zone_figure(arm, lock, grid: int, degrees: bool):
+    """The lock's fault zone (red) over zone 0 (grey, no joint blocked), titled and annotated."""
+    fig, ax = new_figure(figsize=(6.4, 6.4))
+    blocked = bool(np.any(np.asarray(lock.mask) > 0))
+    free = Lock.from_joints({}, n_joints=arm.n_joints)
+    plot_zone(arm, free, ax=ax, color="0.45", label="zone 0: no joint blocked", grid=grid)
+    if blocked:
+        plot_zone(arm, lock, ax=ax, color="tab:red", label=f"fault zone: {lock_text(lock, degrees)}", grid=grid)
+    ax.set_title(f"Reachable tip positions, {lock_text(lock, degrees)}\n(shaded: reachable; lines: border arcs; triangle: base)", fontsize=10)
+    ax.legend(loc="lower left", fontsize=8)
+    return fig
+
+
 def _zones(args) -> int:
 
     arm, lock, scale = _setup(args)
@@ -188,8 +209,7 @@ def _zones(args) -> int:
             }
         )
 
-    fig = plot_zone(arm, lock, grid=check_positive_int("--grid", args.grid))
-    save_figure(fig, args.out, dpi=120)
+    save_figure(zone_figure(arm, lock, check_positive_int("--grid", args.grid), args.degrees), args.out, dpi=120)
     if args.json:
         print(json.dumps(tidy({"arcs": rows, "angle_unit": "deg" if args.degrees else "rad", "out": str(args.out)})))
         return 0
