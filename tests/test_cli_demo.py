@@ -77,10 +77,13 @@ def test_demo_writes_tables_results_and_plots(tmp_path, capsys, monkeypatch):
     assert [ln for ln in report_txt.splitlines() if ln.strip()] == [ln for ln in text.splitlines() if ln.strip() and not ln.startswith("results and plots in")]
 
     # cases.png: joint angles in rad (set points inside the limits [0, pi/2]), axes with units
-    top, bottom = figures["cases.png"][0], figures["cases.png"][8]
+    # a grid of 8 cases, 4 per row group: angle panels (rows 0, 2) over x_c1 panels (rows 1, 3)
+    panels = figures["cases.png"]
+    assert len(panels) == 16
+    top, bottom = panels[0], panels[12]
     assert top[1].startswith("joint angle (rad)") and bottom[1].startswith("corrective control") and "(V)" in bottom[1]
     assert bottom[0] == "time (s)"
-    angles = np.concatenate([np.concatenate(ys) for _, _, ys in figures["cases.png"][:8]])
+    angles = np.concatenate([np.concatenate(ys) for _, _, ys in panels[0:4] + panels[8:12]])
     angles = angles[np.isfinite(angles) & (np.abs(angles) < 1e3)]
     assert angles.min() > -0.2 and angles.max() < np.pi / 2 + 0.2
 

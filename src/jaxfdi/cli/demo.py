@@ -160,7 +160,12 @@ def plots(args, scen, params, metrics, sup_metrics, out: Path) -> list[str]:
         titles = [f"K_D = diag({', '.join(f'{k:g}' for k in scen.fault[i])})  [{fault_label(scen.fault[i])}]" for i in picks]
         first = np.arange(len(picks))
         plot_cases(
-            take_rows(traj, first), take_rows(case_metrics, first), params.detector.threshold, titles, out / "cases.png", onsets=np.asarray(scen.onset)[picks]
+            take_rows(traj, first),
+            take_rows(case_metrics, first),
+            params.detector.threshold,
+            titles,
+            out / "cases.png",
+            onsets=np.where(np.any(np.asarray(scen.fault)[picks] > 0, axis=-1), np.asarray(scen.onset)[picks], np.nan),
         )
         written.append("cases.png")
         bar.update()

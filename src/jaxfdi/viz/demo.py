@@ -23,29 +23,41 @@ def plot_cases(traj, metrics, threshold, titles, path, onsets=None) -> Path:
     """
     t = np.asarray(traj.t)
     n_cases = len(titles)
-    fig, axes = new_figure(2, n_cases, figsize=(3.1 * n_cases, 5.6), sharex=True, squeeze=False)
+    cols = min(4, n_cases)  # a grid: each case is an angle panel over its x_c1 panel
+    groups = -(-n_cases // cols)
+    fig, axes = new_figure(2 * groups, cols, figsize=(3.4 * cols, 2.6 * 2 * groups), sharex=True, squeeze=False)
     alarm_time = np.asarray(metrics.alarm_time)
-    for c in range(n_cases):
-        top, bottom = axes[0, c], axes[1, c]
+    for c in range(groups * cols):
+        top, bottom = axes[2 * (c // cols), c % cols], axes[2 * (c // cols) + 1, c % cols]
+        if c >= n_cases:
+            top.axis("off")
+            bottom.axis("off")
+            continue
         for j in range(np.shape(traj.theta)[-1]):
             col = JOINT_COLOURS[j % len(JOINT_COLOURS)]
             top.plot(t, np.asarray(traj.setpoint)[c, :, j], color=col, lw=0.8, ls=":")
             top.plot(t, np.asarray(traj.theta)[c, :, j], color=col, lw=1.2, label=f"J{j + 1}")
             bottom.plot(t, np.asarray(traj.x_c1)[c, :, j], color=col, lw=1.0)
             if np.isfinite(alarm_time[c, j]):
-                bottom.axvline(alarm_time[c, j], color=col, lw=0.8, ls="--")
+                bottom.axvline(alarm_time[c, j], color=col, lw=0.9, ls="--")
         h = float(np.max(threshold))
         bottom.axhspan(-h, h, color="0.9", zorder=0)
-        if onsets is not None and np.isfinite(onsets[c]):
+        if onsets is not None and np.isfinite(onsets[c]):  # nan for a fault-free case: no line
             for ax in (top, bottom):
-                ax.axvline(onsets[c], color="0.4", lw=1.0)
-        top.set_title(titles[c], fontsize=10)
-        bottom.set_xlabel("time (s)")
-        if c == 0:
-            top.set_ylabel("joint angle (rad)\nsolid: real, dotted: set point")
-            bottom.set_ylabel("corrective control $x_{c1}$ (V)\nshaded: |x| < h (alarm level h + a e)")
-            top.legend(fontsize=8, loc="best")
-    fig.suptitle("One case per fault matrix: grey line = onset, dashed = alarm of that joint", fontsize=11)
+                ax.axvline(onsets[c], color="0.35", lw=1.0)
+        top.set_title(titles[c], fontsize=9)
+        if c // cols == groups - 1 or c + cols >= n_cases:
+            bottom.set_xlabel("time (s)")
+        if c % cols == 0:
+            top.set_ylabel("joint angle (rad)")
+            bottom.set_ylabel("corrective control $x_{c1}$ (V)")
+    axes[0, 0].legend(fontsize=8, loc="best")  # once: the joint colours are the same everywhere
+    fig.suptitle(
+        "One case per fault matrix. Angles: solid real, dotted set point. $x_{c1}$: shaded |x| < h (alarm level h + a e).\n"
+        "Grey line: fault onset (none when fault-free); dashed: alarm of the joint of that colour",
+        fontsize=10,
+    )
+    fig.tight_layout()
     return save_figure(fig, path)
 
 
@@ -93,7 +105,7 @@ def plot_tip_paths(arm, traj, targets, locks, titles, path) -> Path:
         pts, on = np.asarray(pts), np.asarray(on)
         for a in range(pts.shape[0]):
             seg = np.where(on[a][:, None], pts[a], np.nan)
-            ax.plot(seg[:, 0], seg[:, 1], color="0.55", lw=1.0)
+            ax.plot(seg[:, 0], seg[:, 1], color="0.55", lw=1.0, label="border of the fault zone" if a == 0 else None)
         ax.plot(tip[c, :, 0], tip[c, :, 1], color="tab:blue", lw=1.4, label="tip path")
         ax.plot(*tip[c, 0], "o", color="tab:blue", ms=5, label="start")
         ax.plot(*tip[c, -1], "s", color="tab:green", ms=6, label="end")
@@ -104,6 +116,6 @@ def plot_tip_paths(arm, traj, targets, locks, titles, path) -> Path:
         ax.set_ylabel("y (m)")
         if c == 0:
             ax.legend(fontsize=7, loc="lower left")
-    fig.suptitle("Supervised runs: tip path over the border of the fault zone (grey)", fontsize=11)
+    fig.suptitle("Supervised runs: the tip path and the border of the true fault zone (grey: the reachable set lies inside it)", fontsize=10)
     fig.tight_layout()
     return save_figure(fig, path)
