@@ -2,6 +2,8 @@
 
     python experiments/diagrams.py [--out docs/figures]
 
+- overview.png: the problem at a glance: a joint blocks during a move, the supervisor re-plans
+  the healthy joints inside the fault zone, or raises the alarm (two simulated runs).
 - arm.png: the default arm (l = 1.0, 0.8, 0.6 m, joints in [0, pi/2]) in one configuration,
   with the relative joint angles theta_1..theta_3, the link lengths, the base and the tip T.
 - fdi_structure.png: the FDI structure of the paper's fig. 2 as jaxfdi implements it: PI
@@ -340,12 +342,45 @@ def zones_figure(out: Path) -> Path:
     return save_figure(fig, out / "fault_zones.png")
 
 
+def overview_figure(out: Path) -> Path:
+    """The problem at a glance: joint 2 blocks during a move; the detector isolates it, and
+    the supervisor re-plans joints 1 and 3 inside the fault zone of the blocked arm (one
+    simulated run each: a target it reaches, and one it cannot, where it raises the alarm)."""
+    cases = [([0.2, 1.2, 0.2], [1.1, 0.3, 1.0]), ([0.2, 0.3, 0.2], [1.3, 1.3, 0.2])]
+    sc = jaxfdi.make_scenarios([c[0] for c in cases], [c[1] for c in cases], move_start=0.1, move_duration=1.0, fault=[0, 1, 0], onset=0.45, seed=[1, 2])
+    m, traj = jaxfdi.simulate(sc, n_steps=3000, record=True, supervisor=True)
+    fig, axes = new_figure(1, 2, figsize=(11.5, 5.4), squeeze=False)
+    for c, ax in enumerate(axes[0]):
+        theta0 = float(np.asarray(m.theta0_true)[c, 1])
+        lock = jaxfdi.Lock.from_joints({2: theta0})
+        extent = (-1.7, 2.55, -0.4, 2.55)
+        plot_zone(ARM, jaxfdi.Lock.free(), ax=ax, color="0.55", extent=extent, label="zone 0: every joint free", grid=160)
+        plot_zone(ARM, lock, ax=ax, color="tab:red", extent=extent, label=f"fault zone: J2 blocked at {theta0:.2f} rad", grid=160)
+        tip = np.asarray(traj.tip)[c]
+        onset = int(round(0.45 / float(jaxfdi.default_params().dt)))
+        ax.plot(tip[:onset, 0], tip[:onset, 1], color="tab:blue", lw=1.6, label="tip before the fault")
+        ax.plot(tip[onset:, 0], tip[onset:, 1], color="tab:green", lw=1.8, label="tip after it: re-planned")
+        target = np.asarray(jaxfdi.forward_kinematics(ARM, np.asarray(sc.theta_goal)[c]))
+        ax.plot(*target, "x", color="k", ms=10, mew=2.2, label="target")
+        draw_links(ax, np.asarray(jaxfdi.joint_positions(ARM, np.asarray(sc.theta_start)[c])), colour="0.3", lw=3.0, alpha=0.6)
+        draw_links(ax, np.asarray(jaxfdi.joint_positions(ARM, np.asarray(m.final_theta)[c])), colour="k", lw=3.5)
+        outcome = "alarm: can't reach, nearest point" if bool(np.asarray(m.alarm_unreachable)[c]) else "target reached with J1, J3"
+        ax.set_title(
+            f"isolated after {float(np.asarray(m.isolation_delay)[c]) * 1e3:.0f} ms; {outcome}\nfinal error {float(np.asarray(m.final_tip_error)[c]) * 1e3:.1f} mm",
+            fontsize=FONT - 1,
+        )
+        ax.legend(loc="lower left", fontsize=FONT - 3, framealpha=0.95)
+    fig.suptitle("Joint 2 blocks during a move: detect, isolate, re-plan inside the fault zone or raise the alarm", fontsize=FONT + 1)
+    fig.tight_layout()
+    return save_figure(fig, out / "overview.png")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "docs" / "figures"), help="output folder (default: docs/figures)")
     args = ap.parse_args()
     out = Path(args.out)
-    for path in (arm_figure(out), fdi_figure(out), fdi_figure(out, gripper=True), zones_figure(out)):
+    for path in (overview_figure(out), arm_figure(out), fdi_figure(out), fdi_figure(out, gripper=True), zones_figure(out)):
         print(f"wrote {path}")
 
 

@@ -1,4 +1,4 @@
-"""experiments/diagrams.py draws its four diagrams: run as a script, into a temporary folder."""
+"""experiments/diagrams.py draws its five diagrams: run as a script, into a temporary folder."""
 
 import os
 import subprocess
@@ -7,13 +7,13 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "experiments" / "diagrams.py"
-FIGURES = ("arm.png", "fdi_structure.png", "fdi_structure_gripper.png", "fault_zones.png")
+FIGURES = ("overview.png", "arm.png", "fdi_structure.png", "fdi_structure_gripper.png", "fault_zones.png")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
-def test_diagrams_script_writes_four_pngs(tmp_path):
+def test_diagrams_script_writes_five_pngs(tmp_path):
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    proc = subprocess.run([sys.executable, str(SCRIPT), "--out", str(tmp_path)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--out", str(tmp_path)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     for name in FIGURES:
         path = tmp_path / name
