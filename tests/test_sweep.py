@@ -345,3 +345,29 @@ def test_shipped_sweeps_parse():
     for f in files:
         spec = sw.load_sweep(f)
         assert spec.plots, f.name  # every shipped sweep has its plot
+
+
+def test_delay_standard_errors_and_the_plot_bands(small_run, monkeypatch):
+    from jaxfdi.viz import sweep as viz_sweep
+
+    spec, _, out, _ = small_run
+    res = sw.load_results(spec, out)
+    cells = sw.summarize_cells(spec, res)
+    for c in range(spec.n_cells):  # against numpy, cell by cell
+        sel = (res["cell"] == c) & res["detected"].astype(bool)
+        d = 1e3 * res["detection_delay"][sel].astype(np.float64)
+        expected = np.std(d, ddof=1) / np.sqrt(d.size) if d.size > 1 else np.nan
+        np.testing.assert_allclose(cells["delay_sem_ms"][c], expected, rtol=1e-9, atol=1e-12)
+        excited = (res["cell"] == c) & res["faulty"].astype(bool) & ~res["undetectable"].astype(bool) & ~res["marginal"].astype(bool)
+        assert cells["n_detectable"][c] == excited.sum()
+    bands = {}
+    save = viz_sweep.save_figure
+
+    def spy(fig, path, **kw):
+        bands[Path(path).name] = [len(ax.collections) for ax in fig.axes]
+        return save(fig, path, **kw)
+
+    monkeypatch.setattr(viz_sweep, "save_figure", spy)
+    viz_sweep.plot_sweep(spec, cells, out)
+    # two panels (delay, false-alarm rate), one band per fault group in each
+    assert bands["small.png"] == [2, 2], bands

@@ -41,7 +41,7 @@ def summarize_cells(spec: SweepSpec, res: dict) -> dict:
 
     Columns (besides the grid values of :func:`cell_table`): ``n``; ``faulty`` and
     ``undetectable`` and ``marginal`` counts (``Metrics``), ``marginal_detection_rate``;
-    ``detection_rate`` and ``isolation_accuracy`` over the detectable (excited) faulty scenarios; ``delay_mean_ms``, ``delay_p50_ms``, ``delay_p95_ms`` of
+    ``n_detectable``; ``detection_rate`` and ``isolation_accuracy`` over the detectable (excited) faulty scenarios; ``delay_mean_ms``, ``delay_sem_ms`` (its standard error), ``delay_p50_ms``, ``delay_p95_ms`` of
     the detected ones; ``isolation_delay_mean_ms``; ``false_alarm_rate`` and
     ``missed_rate`` over all scenarios of the cell; ``final_tip_error_mean_m``. ``nan``
     where a rate has no scenario to count.
@@ -59,6 +59,7 @@ def summarize_cells(spec: SweepSpec, res: dict) -> dict:
         n_detectable = cnt(detectable)
         delay = np.where(det, res["detection_delay"].astype(np.float64), 0.0) * 1e3
         n_det = cnt(det)
+        delay_mean = np.bincount(cell, weights=delay, minlength=n_cells) / n_det
         iso = res["isolation_correct"].astype(bool)
         table = cell_table(spec)
         table.update(
@@ -68,7 +69,10 @@ def summarize_cells(spec: SweepSpec, res: dict) -> dict:
             marginal=cnt(faulty & marg).astype(np.int64),
             marginal_detection_rate=cnt(det & marg) / cnt(faulty & marg),
             detection_rate=cnt(det & detectable) / n_detectable,
-            delay_mean_ms=np.bincount(cell, weights=delay, minlength=n_cells) / n_det,
+            n_detectable=n_detectable.astype(np.int64),
+            delay_mean_ms=delay_mean,
+            # standard error of the mean delay: deviations from each cell's mean (two passes, no cancellation)
+            delay_sem_ms=np.sqrt(np.bincount(cell, weights=np.where(det, delay - delay_mean[cell], 0.0) ** 2, minlength=n_cells) / (n_det - 1) / n_det),
             isolation_accuracy=cnt(iso & detectable) / n_detectable,
             isolation_delay_mean_ms=np.bincount(cell, weights=np.where(iso, res["isolation_delay"].astype(np.float64), 0.0) * 1e3, minlength=n_cells)
             / cnt(iso),

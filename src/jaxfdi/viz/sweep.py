@@ -55,6 +55,37 @@ def _mean_over(cells, keys_idx, col):
     return float(v.mean()) if v.size else float("nan")
 
 
+# rate column -> the column that counts its denominator (the runs it is a share of)
+RATE_DENOMINATORS = dict(detection_rate="n_detectable", isolation_accuracy="n_detectable", false_alarm_rate="n", missed_rate="n")
+
+
+def _band(cells, keys_idx, col, value):
+    """95 % band of a plotted point: mean delay +- 1.96 standard errors (the cells' errors
+    combined for their mean), or a Wilson interval for a rate over its pooled denominator;
+    None for columns without one (or an empty cell)."""
+    sel = np.ones(len(cells["cell"]), bool)
+    for prefix, i in keys_idx.items():
+        sel &= cells[f"{prefix}_index"] == i
+    if not np.isfinite(value):
+        return None
+    if col == "delay_mean_ms" and "delay_sem_ms" in cells:
+        sem = np.asarray(cells["delay_sem_ms"], np.float64)[sel]
+        sem = sem[np.isfinite(sem)]
+        if not sem.size:
+            return None
+        half = 1.96 * np.sqrt(np.sum(sem**2)) / sem.size
+        return value - half, value + half
+    if col in RATE_DENOMINATORS and RATE_DENOMINATORS[col] in cells:
+        n = float(np.sum(np.asarray(cells[RATE_DENOMINATORS[col]], np.float64)[sel]))
+        if n <= 0:
+            return None
+        z = 1.96
+        centre = (value + z * z / (2 * n)) / (1 + z * z / n)
+        half = z * np.sqrt(value * (1 - value) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+        return centre - half, centre + half
+    return None
+
+
 def plot_sweep(spec: SweepSpec, cells: dict, out) -> list:
     """The ``[[plot]]`` figures of a simulate sweep from its per-cell table; where a plot
     leaves grid axes unused, each point is the mean over them. Returns the PNG paths.
@@ -86,7 +117,8 @@ def plot_sweep(spec: SweepSpec, cells: dict, out) -> list:
                     ax.set_title(f"{p['facet']} = {_axis_info(spec, p['facet'])[2][fi]}", fontsize=10)
         if line and p["group"]:
             axes[0, 0].legend(title=p["group"], fontsize=8, title_fontsize=8, loc="best")
-        fig.suptitle(p["title"] or f"{spec.name}: {spec.n_scenarios} scenarios, {spec.samples} per cell", fontsize=11)
+        note = "; shaded: 95 % intervals (delays: +-1.96 standard errors; rates: Wilson)" if line else ""
+        fig.suptitle((p["title"] or f"{spec.name}: {spec.n_scenarios} scenarios, {spec.samples} per cell") + note, fontsize=11)
         paths.append(save_figure(fig, Path(out) / p["file"]))
     return paths
 
@@ -99,8 +131,13 @@ def _line_panel(ax, spec, cells, p, col, fixed, ylabel: bool, xlabel: bool) -> N
         gp, _, gl, _, _ = _axis_info(spec, p["group"])
         groups = [(gp, i, gl[i]) for i in range(len(gl))]
     for gp_, gi, glabel in groups:
-        ys = [_mean_over(cells, {xp: xi, **({gp_: gi} if gp_ else {}), **fixed}, col) for xi in range(len(xv))]
-        ax.plot(xv, ys, marker="o", ms=3, lw=1.2, label=glabel)
+        keys = [{xp: xi, **({gp_: gi} if gp_ else {}), **fixed} for xi in range(len(xv))]
+        ys = [_mean_over(cells, k, col) for k in keys]
+        (line,) = ax.plot(xv, ys, marker="o", ms=3, lw=1.2, label=glabel)
+        band = [_band(cells, k, col, y) for k, y in zip(keys, ys)]
+        if xnum and any(b is not None for b in band):
+            lo, hi = (np.array([np.nan if b is None else b[i] for b in band]) for i in (0, 1))
+            ax.fill_between(xv, lo, hi, color=line.get_color(), alpha=0.18, lw=0)
     if not xnum:
         ax.set_xticks(xv, xl, rotation=30)
     if p["logx"]:
