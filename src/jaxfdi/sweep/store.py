@@ -35,32 +35,33 @@ def write_chunk(spec: SweepSpec, out, chunk: int, cols: dict) -> None:
     io.save_text(checksum_path(out, chunk), io.sha256(path) + "\n")
 
 
-def chunk_problem(spec: SweepSpec, out, chunk: int) -> str | None:
-    """Why chunk ``chunk`` in ``out`` cannot be used (None: it is complete and this sweep's)."""
+def read_chunk(spec: SweepSpec, out, chunk: int) -> tuple[dict | None, str | None]:
+    """Chunk ``chunk`` of ``out``, verified: ``(columns, None)``, or ``(None, why it cannot be
+    used)``: missing, unfinished, damaged, another chunk's or another sweep's."""
     path, digest = chunk_path(out, chunk), checksum_path(out, chunk)
     if not path.exists():
-        return "missing"
+        return None, "missing"
     if not digest.exists():
-        return "unfinished (no checksum)"
+        return None, "unfinished (no checksum)"
     try:
         if digest.read_text().strip() != io.sha256(path):
-            return "checksum mismatch (damaged or replaced)"
+            return None, "checksum mismatch (damaged or replaced)"
         cols = io.load_npz(path, "chunk file")
     except (OSError, ValueError) as exc:
-        return f"unreadable ({exc})"
+        return None, f"unreadable ({exc})"
     if "meta_chunk" not in cols or int(cols["meta_chunk"]) != chunk:
-        return f"holds chunk {int(cols['meta_chunk']) if 'meta_chunk' in cols else '?'}, not {chunk}"
+        return None, f"holds chunk {int(cols['meta_chunk']) if 'meta_chunk' in cols else '?'}, not {chunk}"
     if str(cols.get("meta_config_hash")) != spec.config_hash:
-        return "belongs to another sweep (config hash differs)"
+        return None, "belongs to another sweep (config hash differs)"
     _, first, stop = chunk_rows(spec, chunk)
     if len(cols.get("index", ())) != stop - first:
-        return f"has {len(cols.get('index', ()))} rows, not {stop - first}"
-    return None
+        return None, f"has {len(cols.get('index', ()))} rows, not {stop - first}"
+    return cols, None
 
 
 def bad_chunks(spec: SweepSpec, out, chunks) -> dict:
     """``{chunk: problem}`` for the chunks of ``chunks`` that are not complete and valid."""
-    found = {c: chunk_problem(spec, out, c) for c in chunks}
+    found = {c: read_chunk(spec, out, c)[1] for c in chunks}
     return {c: why for c, why in found.items() if why is not None}
 
 
@@ -158,10 +159,11 @@ def load_results(spec: SweepSpec, out) -> dict:
     missing = missing_chunks(spec, out)
     if missing:
         raise ValueError(f"{len(missing)} of {spec.n_chunks} chunks are missing in {out}/chunks (first: {missing[0]}); resume the sweep to finish them")
-    bad = bad_chunks(spec, out, range(spec.n_chunks))
+    read = [read_chunk(spec, out, c) for c in range(spec.n_chunks)]  # each file read once
+    bad = {c: why for c, (_, why) in enumerate(read) if why is not None}
     if bad:
         listed = "; ".join(f"chunk {c}: {why}" for c, why in list(bad.items())[:5])
         raise ValueError(f"{len(bad)} chunk file(s) in {out}/chunks cannot be used ({listed}); resume the sweep to recompute them")
-    parts = [io.load_npz(chunk_path(out, c), "chunk file") for c in range(spec.n_chunks)]
+    parts = [cols for cols, _ in read]
     keys = [k for k in parts[0] if not k.startswith("meta_")]
     return {k: np.concatenate([p[k] for p in parts]) for k in keys}
