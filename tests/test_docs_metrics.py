@@ -45,9 +45,10 @@ def one_run(fault, onset_step: int, alarm_step, n_steps: int = 100) -> Metrics:
     params = jaxfdi.default_params()
     det = dataclasses.replace(detector_init(n_joints, n_steps, jnp.float64), alarm_step=jnp.asarray(alarm_step, jnp.int32))
     fault = jnp.asarray(fault, jnp.float64)
+    onset = jnp.asarray(onset_step, jnp.int32)
     fdi = summarize(
-        fault=fault,
-        onset_step=jnp.asarray(onset_step, jnp.int32),
+        faulty_joint=(fault > 0) & (onset < n_steps),
+        onset_step=jnp.full(n_joints, onset),
         settings=params.detector,
         det=det,
         signature=jnp.where(fault > 0, 1.0, -jnp.inf),

@@ -14,6 +14,7 @@ from reference_numpy import simulate_numpy
 import jaxfdi
 from jaxfdi.core.control import PIGains, minimum_jerk, pi_control, quintic_move
 from jaxfdi.core.sensors import normals, stream_key
+from jaxfdi.sim.loop import Features
 from jaxfdi.sim.run import compiled_runner
 from jaxfdi.sim.supervisor import Supervisor
 
@@ -336,7 +337,7 @@ def test_false_alarm_before_onset_is_counted():
 def test_changing_numbers_does_not_recompile():
     sc = jaxfdi.sample_scenarios(8, seed=0)
     jaxfdi.simulate(sc, n_steps=300)
-    fn = compiled_runner(tuple(jax.local_devices()), 300, False, False, True)
+    fn = compiled_runner(tuple(jax.local_devices()), 300, False, False, Features(noise=True))
     size = fn._cache_size()
     jaxfdi.simulate(jaxfdi.sample_scenarios(8, seed=9, mismatch=0.1), params=jaxfdi.default_params(k_r=35.0, threshold=0.4, hold=9), n_steps=300)
     assert fn._cache_size() == size >= 1  # other tests may have compiled other plants at this horizon
@@ -346,7 +347,7 @@ def test_streamed_memory_does_not_grow_with_horizon():
     sc = jaxfdi.sample_scenarios(64, seed=0)
     args = (jaxfdi.Arm(), PARAMS, dataclasses.replace(sc, seed=np.asarray(sc.seed, np.uint32)), Supervisor())
     devices = tuple(jax.local_devices())
-    temps = [compiled_runner(devices, n, False, False, True).lower(*args).compile().memory_analysis().temp_size_in_bytes for n in (100, 20000)]
+    temps = [compiled_runner(devices, n, False, False, Features(noise=True)).lower(*args).compile().memory_analysis().temp_size_in_bytes for n in (100, 20000)]
     assert temps[0] == temps[1]
 
 
@@ -482,19 +483,22 @@ def test_import_has_no_side_effects_and_configure_cpu_sets_the_flags():
 
 def test_program_without_noise_equals_the_noisy_program_at_zero_noise():
     # simulate compiles a program that draws no noise when the batch has none; it must give
-    # the numbers of the general program fed zero noise, bitwise (same ops on the same values)
+    # the numbers of the general program fed zero noise, bitwise (same ops on the same values).
+    # The program with every feature on (extended fault model, sensor faults, the sticking
+    # estimate) fed neutral settings is another program (XLA fuses it differently): equal to
+    # float64 rounding.
     sc = jaxfdi.sample_scenarios(16, seed=4, encoder_noise=0.0, gripper_noise=0.0)
     fast, traj = jaxfdi.simulate(sc, params=PARAMS, n_steps=1500, record=True, dtype=jnp.float64, supervisor=True)
     devices = tuple(jax.local_devices())
-    general = compiled_runner(devices, 1500, True, True, True)
     args = (jaxfdi.Arm(), PARAMS, dataclasses.replace(sc, seed=np.asarray(sc.seed, np.uint32)), Supervisor())
-    ref, signals = general(*jaxfdi.sim.cast_floats(args, jnp.float64))
-    ref = jaxfdi.with_optimal_error(ref, sc)
     assert np.any(np.isfinite(np.asarray(fast.alarm_time)))  # alarms fired: the comparison sees them
-    for name in ("alarm_time", "final_theta", "k_hat", "signature_peak", "noise_peak", "theta0_hat", "joint_motion", "final_tip_error"):
-        np.testing.assert_array_equal(np.asarray(getattr(fast, name)), np.asarray(getattr(ref, name)), err_msg=name)
-    for name in ("measured", "x_c1", "gripper"):
-        np.testing.assert_array_equal(np.asarray(getattr(traj, name)), np.asarray(signals[name]), err_msg=name)
+    for features, rtol in ((Features(noise=True), 0.0), (Features(noise=True, timing=True, sensors=True, partial=True), 1e-13)):
+        ref, signals = compiled_runner(devices, 1500, True, True, features)(*jaxfdi.sim.cast_floats(args, jnp.float64))
+        ref = jaxfdi.with_optimal_error(ref, sc)
+        for name in ("alarm_time", "final_theta", "k_hat", "signature_peak", "noise_peak", "theta0_hat", "joint_motion", "final_tip_error", "diagnosis"):
+            np.testing.assert_allclose(np.asarray(getattr(fast, name)), np.asarray(getattr(ref, name)), rtol=rtol, atol=100 * rtol, err_msg=name)
+        for name in ("measured", "x_c1", "gripper"):
+            np.testing.assert_allclose(np.asarray(getattr(traj, name)), np.asarray(signals[name]), rtol=rtol, atol=100 * rtol, err_msg=name)
 
 
 def test_simulate_uses_every_core_without_being_asked():

@@ -127,13 +127,27 @@ class FdiOutcome:
       theta0_true: (B, J) true blocking positions (nan on healthy joints).
       theta0_hat: (B, J) measured angle at each joint's alarm, mean over the ``m`` confirming
         samples (nan where no alarm).
-      k_hat: (B, J) least-squares ``-x_c1 / u`` over driven samples after onset.
+      k_hat: (B, J) least-squares ``-x_c1 / u`` over driven samples after onset: eq. 9's
+        estimate of ``k``, unbiased for the *mix* reading of a partial fault (eq. 10).
+      k_hat_sticking: (B, J) ``k`` of the *sticking* reading (the joint moves ``1 - k`` of
+        each step), identified from the encoder increments and commands over the same samples
+        (``sticking_estimate``); nan unless the batch has partial faults and the FDI model is
+        the 2-state servo.
       peak_healthy_stat: (B, J) largest ``s`` while the joint was healthy (margin to ``h``).
       signature_peak: (B, J) the fault's signature: the largest statistic of a noise-free
         twin of the observer (same commands, true joint angles) on the faulty joint after
         onset, V (-inf on healthy joints).
       noise_peak: (B, J) the largest noise part ``|x_c1 - x_c1 of the twin|`` on the faulty
         joint after onset, V (0 on healthy joints).
+      diagnosis: (B,) int, the class the diagnosis logic concluded (``jaxfdi.core.diagnosis``).
+      diagnosis_time: (B,) when it was concluded, s (inf: no fault seen).
+      true_class: (B,) int, the class of the true faults.
+      diagnosis_correct: (B,) ``diagnosis == true_class``.
+      gripper_peak: (B,) largest ``|r_g|`` of the run, m (nan when the gripper is not used).
+
+    A joint is faulty from its actuator fault's start or its encoder fault's onset, whichever
+    comes first; the fields above use that start. A gripper-sensor fault moves no ``x_c1``:
+    only the diagnosis sees it.
     """
 
     faulty: jax.Array
@@ -152,14 +166,40 @@ class FdiOutcome:
     theta0_true: jax.Array
     theta0_hat: jax.Array
     k_hat: jax.Array
+    k_hat_sticking: jax.Array
     peak_healthy_stat: jax.Array
     signature_peak: jax.Array
     noise_peak: jax.Array
+    diagnosis: jax.Array
+    diagnosis_time: jax.Array
+    true_class: jax.Array
+    diagnosis_correct: jax.Array
+    gripper_peak: jax.Array
+
+
+def sticking_estimate(sums, dtype):
+    """``k`` (J,) of the sticking reading from its streamed least-squares sums (nan where
+    there are none).
+
+    A sticking joint of the 2-state servo ``(theta, omega)`` moves ``d_n = c (a01 omega_n +
+    b0 u_n)`` with ``omega_{n+1} = c (a11 omega_n + b1 u_n)``, ``c = 1 - k``. Eliminating the
+    unmeasured velocity gives, exactly, ``d_n = c (b0 u_n + a11 d_{n-1}) + c^2 (a01 b1 - a11
+    b0) u_{n-1}``: linear least squares in ``(c, c^2)`` over the driven samples after onset,
+    with the nominal model's coefficients. Encoder noise in ``d_{n-1}`` biases it towards
+    ``k = 1`` (errors in variables); noise-free it is exact up to the plant mismatch.
+    """
+    if sums is None:
+        return None
+    _, _, s11, s12, s22, r1, r2 = sums
+    det = s11 * s22 - s12 * s12
+    ok = det > 1e-12 * s11 * s22
+    c = (s22 * r1 - s12 * r2) / jnp.where(ok, det, 1.0)
+    return jnp.where(ok, 1.0 - c, jnp.nan).astype(dtype)
 
 
 def summarize(
     *,
-    fault,
+    faulty_joint,
     onset_step,
     settings: DetectorSettings,
     det: DetectorState,
@@ -171,16 +211,28 @@ def summarize(
     peak_healthy,
     dt,
     n_steps: int,
+    first_fault_step=None,
+    sticking=None,
+    diagnosis=None,
+    diagnosis_step=None,
+    truth=None,
+    gripper_peak=None,
 ) -> FdiOutcome:
-    """Turns one scenario's streamed detector accumulators into its ``FdiOutcome`` (unbatched)."""
+    """Turns one scenario's streamed detector accumulators into its ``FdiOutcome`` (unbatched).
+
+    ``faulty_joint (J,)`` the joints faulty within the horizon, ``onset_step (J,)`` the sample
+    each one's fault starts (any value on healthy joints), ``first_fault_step`` () the first of
+    those (default: their minimum); the diagnosis fields default to none (code 0)."""
     dtype = det.theta0_hat.dtype
-    onset_time = onset_step.astype(dtype) * dt
-    faulty_joint = (fault > 0) & (onset_step < n_steps)
+    n_joints = onset_step.shape[-1]
+    if first_fault_step is None:
+        first_fault_step = jnp.min(jnp.where(faulty_joint, onset_step, n_steps))
+    onset_time = first_fault_step.astype(dtype) * dt
     faulty = jnp.any(faulty_joint)
     alarm = det.alarm_step < n_steps
     inf = jnp.asarray(jnp.inf, dtype)
     alarm_time = jnp.where(alarm, det.alarm_step.astype(dtype) * dt, inf)
-    after = alarm & (det.alarm_step >= onset_step)
+    after = alarm & (det.alarm_step >= first_fault_step)
     detection_time = jnp.min(jnp.where(after, alarm_time, inf))
     detected = faulty & jnp.any(after)
     excited = excitation(settings, signature) & faulty_joint
@@ -193,6 +245,10 @@ def summarize(
     last_isolated = jnp.max(jnp.where(alarm & faulty_joint, alarm_time, -inf))
     false_joint = alarm & ((~faulty_joint) | (det.alarm_step < onset_step))
     nan = jnp.asarray(jnp.nan, dtype)
+    zero = jnp.zeros((), jnp.int32)
+    diagnosis = zero if diagnosis is None else diagnosis
+    truth = zero if truth is None else truth
+    diagnosis_step = jnp.asarray(n_steps, jnp.int32) if diagnosis_step is None else diagnosis_step
     return FdiOutcome(
         faulty=faulty,
         excited=excited,
@@ -210,7 +266,13 @@ def summarize(
         theta0_true=jnp.where(faulty_joint, theta_block, nan),
         theta0_hat=det.theta0_hat,
         k_hat=jnp.where(khat_den > 0, khat_num / jnp.where(khat_den > 0, khat_den, 1), nan),
+        k_hat_sticking=jnp.full(n_joints, nan) if sticking is None else sticking_estimate(sticking, dtype),
         peak_healthy_stat=peak_healthy,
         signature_peak=signature,
         noise_peak=noise_peak,
+        diagnosis=diagnosis,
+        diagnosis_time=jnp.where(diagnosis_step < n_steps, diagnosis_step.astype(dtype) * dt, inf),
+        true_class=truth,
+        diagnosis_correct=diagnosis == truth,
+        gripper_peak=nan if gripper_peak is None else jnp.asarray(gripper_peak, dtype),
     )

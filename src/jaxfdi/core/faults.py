@@ -124,3 +124,20 @@ def blocked_command(theta: jax.Array, lock: Lock) -> jax.Array:
     shape = jnp.broadcast_shapes(theta.shape, k.shape, theta0.shape)  # a lock (J,) holds for every command row
     theta, k, theta0 = (jnp.broadcast_to(x, shape) for x in (theta, k, theta0))
     return (1 - k) * theta + k * theta0
+
+
+PARTIAL_MODELS = ("sticking", "mix")
+
+
+def fault_level(k, t, start, clear, ramp):
+    """The fault level ``k`` active at time ``t`` (s) on each joint, (J,).
+
+    A joint's fault starts at ``start`` (J,) s, clears at ``clear`` (J,) s (``inf``: never;
+    a jam that comes and goes) and, incipient, ramps linearly from 0 to ``k`` over ``ramp``
+    (J,) s (0: abrupt).
+    """
+    on = (t >= start) & (t < clear)
+    # ramp 0 gives a full level from the start sample (no division by zero under where)
+    frac = jnp.where(ramp > 0, jnp.clip((t - start) / jnp.where(ramp > 0, ramp, 1.0), 0.0, 1.0), 1.0)
+    return jnp.where(on, k * frac, 0.0)
+

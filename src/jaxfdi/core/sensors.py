@@ -1,4 +1,5 @@
-"""Sensors (section 5): joint encoders and the gripper position, with Gaussian noise.
+"""Sensors (section 5): joint encoders and the gripper position, with Gaussian noise and
+sensor faults (bias, stuck reading, drift; a gripper bias).
 
 Noise is drawn inside the scan from a counter-based generator: a uint32 hash of
 ``(seed, sample, channel)`` turned into normals by Box-Muller. It needs no state in the
@@ -8,6 +9,9 @@ costs a few integer operations per number (``jax.random`` would dominate the ste
 
 from __future__ import annotations
 
+import dataclasses
+
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -76,3 +80,54 @@ def normals(key, sample, first_channel: int, count: int, dtype=jnp.float32):
     u2 = _uniform(key, sample, ch + np.uint32(1), dtype)
     c, _ = _cos_sin_turn(u2)
     return jnp.sqrt(-2.0 * jnp.log(u1)) * c
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class SensorFaults:
+    """Faults of the sensors of one scenario (a batch: every field with a leading axis ``B``).
+
+    Encoder channel ``i`` reads, from its onset on, ``theta_i + bias_i + drift_i (t - onset_i)``,
+    or, where ``stuck_i``, the true angle at its onset forever.
+
+    Attributes:
+      onset: (J,) encoder fault onset in s (``inf``: healthy encoder).
+      bias: (J,) step offset in rad.
+      drift: (J,) drift rate in rad/s (a ramp from the onset).
+      stuck: (J,) bool, the reading freezes at its onset.
+      gripper_onset: () onset of the gripper-sensor fault in s (``inf``: healthy).
+      gripper_bias: (2,) offset of the measured gripper position (x, y) in m.
+    """
+
+    onset: jax.Array
+    bias: jax.Array
+    drift: jax.Array
+    stuck: jax.Array
+    gripper_onset: jax.Array
+    gripper_bias: jax.Array
+
+    @classmethod
+    def healthy(cls, n_joints: int = 3, batch: tuple = ()) -> SensorFaults:
+        """No sensor fault (numpy arrays with leading axes ``batch``)."""
+        j = batch + (n_joints,)
+        return cls(
+            onset=np.full(j, np.inf),
+            bias=np.zeros(j),
+            drift=np.zeros(j),
+            stuck=np.zeros(j, bool),
+            gripper_onset=np.full(batch, np.inf),
+            gripper_bias=np.zeros(batch + (2,)),
+        )
+
+
+def encoder_reading(faults: SensorFaults, t, theta, held):
+    """Encoder readings (J,) at time ``t`` for true angles ``theta (J,)`` without noise;
+    ``held (J,)`` is the true angle at each encoder's onset (what a stuck encoder shows)."""
+    on = t >= faults.onset
+    faulty = theta + faults.bias + faults.drift * jnp.where(on, t - faults.onset, 0.0)  # no inf * 0
+    return jnp.where(on, jnp.where(faults.stuck, held, faulty), theta)
+
+
+def gripper_offset(faults: SensorFaults, t):
+    """Offset (2,) in m of the gripper sensor at time ``t``."""
+    return jnp.where(t >= faults.gripper_onset, faults.gripper_bias, 0.0)

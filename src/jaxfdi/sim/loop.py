@@ -1,26 +1,48 @@
 """One scenario's pure step and the scan over time, batched with ``vmap`` at the edge.
 
 Order of one sample ``n``: measure ``y_n``; set point ``v_n``; controller ``u_n``; observer
-``x_c1,n``; plant and model step to ``n + 1``; detection on ``x_c1,n``. Metrics are streamed in
-the carry (memory independent of the horizon); ``record=True`` also returns the signals.
+``x_c1,n``; plant and model step to ``n + 1``; detection on ``x_c1,n`` (and on the gripper
+residual when the FDI structure uses ``X_g``). Metrics are streamed in the carry (memory
+independent of the horizon); ``record=True`` also returns the signals. ``Features`` are static
+switches set from the batch: what a batch does not use is not computed.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from jaxfdi.core.arm import Arm, forward_kinematics
+from jaxfdi.core.arm import Arm, forward_kinematics, jacobian
 from jaxfdi.core.control import pi_control
-from jaxfdi.core.detection import DetectorState, detector_init, detector_update, summarize
+from jaxfdi.core.detection import DetectorState, detector_init, detector_update, sticking_estimate, summarize
+from jaxfdi.core.diagnosis import GripperState, diagnose, gripper_init, gripper_update, measured_joints, true_class, uses_gripper
+from jaxfdi.core.faults import fault_level
 from jaxfdi.core.observer import observer_output, observer_update
-from jaxfdi.core.sensors import GRIPPER_CHANNELS, normals, stream_key
+from jaxfdi.core.plant import JointModel
+from jaxfdi.core.sensors import GRIPPER_CHANNELS, encoder_reading, gripper_offset, normals, stream_key
 from jaxfdi.sim.plants import advance_model, advance_plant, initial_state, step_consts
 from jaxfdi.sim.supervisor import Plan, Supervisor, initial_plan, outcome, setpoint, supervise
 from jaxfdi.sim.types import Metrics, Scenario, SimParams
+
+
+class Features(NamedTuple):
+    """Static switches of the step, set from the batch by ``simulate``; each off costs nothing.
+
+    noise: encoder noise is drawn and the noise-free twin of the observer runs.
+    timing: the fault model beyond a common abrupt onset: per-joint starts, clearing, incipient
+      ramps and eq. 10's mix reading of partial faults.
+    sensors: sensor faults.
+    partial: partial faults (0 < k < 1): the sticking estimate ``k_hat_sticking`` is streamed.
+    """
+
+    noise: bool = True
+    timing: bool = False
+    sensors: bool = False
+    partial: bool = False
 
 
 @jax.tree_util.register_dataclass
@@ -33,8 +55,8 @@ class SimState:
     xm: tuple  # n model state components, each (J,)
     q: jax.Array  # (J,) observer residual integral
     det: DetectorState
-    onset_step: jax.Array  # () first sample with t_n >= t_f, n_steps if none yet
-    theta_block: jax.Array  # (J,) true angle at onset
+    onset_step: jax.Array  # (J,) first sample with t_n >= the joint's fault start, n_steps if none yet
+    theta_block: jax.Array  # (J,) true angle at onset (the blocking position theta_0)
     # noise-free twin of the observer (same commands, true angles): its statistic on a
     # faulty joint after onset is the fault's signature, which defines excitation
     xm_clean: tuple
@@ -50,36 +72,46 @@ class SimState:
     v: jax.Array  # (J,) set point of this sample
     plan: Plan  # the move being followed (changed by the supervisor)
     motion: jax.Array  # (J,) joint travel so far, rad
+    # the fields below are None when their Features switch (or the outputs) leave them out
+    theta_r: jax.Array | None = None  # (J,) joint output (timing: differs from x[0] under the mix reading)
+    held: jax.Array | None = None  # (J,) true angle at each encoder fault's onset (sensors)
+    sensor_step: jax.Array | None = None  # (J,) first sample of each encoder fault (sensors)
+    gripper: GripperState | None = None  # the gripper residual (X_g in the outputs)
+    sticking: tuple | None = None  # (partial) previous increment and command, and the sums of sticking_estimate
 
 
-def sample_inputs(params: SimParams, scenario: Scenario, key, theta, n, plan: Plan, noise: bool = True):
+def sample_inputs(params: SimParams, scenario: Scenario, key, theta, n, plan: Plan, noise: bool = True, held=None):
     """Encoder reading ``y_n`` and set point ``v_n`` of sample ``n`` for true angles ``theta (J,)``
     and the move ``plan`` being followed. ``noise`` (static) False: no noise is drawn (the
-    batch has none), ``y_n = theta``, the same numbers as zero noise."""
+    batch has none), ``y_n = theta``, the same numbers as zero noise. ``held (J,)`` (sensor
+    faults on): the angles stuck encoders show; the reading then carries the sensor faults."""
     dtype = theta.dtype
-    y = theta + scenario.encoder_noise * normals(key, n, 0, theta.shape[0], dtype) if noise else theta
     t = jnp.asarray(n).astype(dtype) * params.dt
+    clean = theta if held is None else encoder_reading(scenario.sensor, t, theta, held)
+    y = clean + scenario.encoder_noise * normals(key, n, 0, theta.shape[0], dtype) if noise else clean
     v = setpoint(plan, t)
     return y, v
 
 
-def init_state(params: SimParams, scenario: Scenario, key, n_steps: int, noise: bool = True) -> SimState:
-    """Plant and model at rest at the start configuration (unbatched scenario); ``noise`` as
-    in ``step``."""
+def init_state(params: SimParams, scenario: Scenario, key, n_steps: int, features: Features = Features()) -> SimState:
+    """Plant and model at rest at the start configuration (unbatched scenario); ``features``
+    as in ``step``."""
     theta = scenario.theta_start
     n_joints = theta.shape[-1]
     zeros = jnp.zeros(n_joints, theta.dtype)
     x = initial_state(scenario.plant, theta)
     xm = initial_state(params.observer.model, theta)
     plan = initial_plan(scenario)
-    y, v = sample_inputs(params, scenario, key, theta, 0, plan, noise)
+    never = jnp.full(n_joints, n_steps, jnp.int32)
+    held = theta if features.sensors else None
+    y, v = sample_inputs(params, scenario, key, theta, 0, plan, features.noise, held)
     return SimState(
         x=x,
         z=zeros,
         xm=xm,
         q=zeros,
         det=detector_init(n_joints, n_steps, theta.dtype),
-        onset_step=jnp.asarray(n_steps, jnp.int32),
+        onset_step=never,
         theta_block=jnp.full(n_joints, jnp.nan, theta.dtype),
         xm_clean=xm,
         q_clean=zeros,
@@ -92,46 +124,84 @@ def init_state(params: SimParams, scenario: Scenario, key, n_steps: int, noise: 
         v=v,
         plan=plan,
         motion=zeros,
+        theta_r=theta if features.timing else None,
+        held=held,
+        sensor_step=jnp.where(scenario.sensor.onset <= 0, 0, never) if features.sensors else None,
+        gripper=gripper_init(n_joints, n_steps, theta.dtype) if uses_gripper(params.diagnosis) else None,
+        sticking=(zeros,) * 7 if features.partial else None,
     )
 
 
-def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_steps: int, noise: bool = True):
+def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_steps: int, features: Features = Features(), arm: Arm | None = None):
     """One sample of one scenario: returns ``(next_state, signals)`` (signals as a dict).
 
-    ``consts = rollout_consts(params, scenario)``, computed once per rollout outside the scan. ``noise`` (static) False skips what zero encoder noise
-    makes redundant, with the same results: the draws, and the noise-free twin of the
-    observer (it equals the observer).
+    ``consts = rollout_consts(params, scenario)``, computed once per rollout outside the scan.
+    ``features`` (static) turn off what the batch does not use, with the same results: with
+    ``noise`` off no draws and no noise-free twin of the observer (it equals the observer).
+    ``arm`` is needed when the FDI structure uses the gripper (``params.diagnosis.outputs``).
     """
-    key, plant_coeffs, model_coeffs = consts
+    key, plant_coeffs, model_coeffs, start = consts
     dt = params.dt
-    theta = state.x[0]
+    theta = state.x[0] if state.theta_r is None else state.theta_r
+    n_joints = theta.shape[0]
     t = n.astype(theta.dtype) * dt
     y, v = state.y, state.v
     u, z = pi_control(params.controller, v - y, state.z, dt)
-    x_c1 = observer_output(params.observer, y, state.xm, state.q)
+    # the FDI structure's angles: the encoders it uses, the model's angle on the others
+    measured = measured_joints(params.diagnosis, n_joints)
+    fdi_angles = (lambda y_, xm_: y_) if all(measured) else (lambda y_, xm_: jnp.where(jnp.asarray(measured), y_, xm_[0]))
+    y_fdi = fdi_angles(y, state.xm)
+    x_c1 = observer_output(params.observer, y_fdi, state.xm, state.q)
 
-    active = t >= scenario.onset
-    k_active = jnp.where(active, scenario.fault, 0.0)
-    x = advance_plant(scenario.plant, plant_coeffs, state.x, u, k_active, dt)
-    model = functools.partial(advance_model, params.observer.model, dt=dt)
-    xm, q = observer_update(model_coeffs, y, state.xm, state.q, u, x_c1, dt, model)
-    det = detector_update(params.detector, state.det, x_c1, u, y, n, n_steps)
-
-    first = active & (state.onset_step == n_steps)
+    if features.timing:
+        scheduled = t >= start
+        k_active = fault_level(scenario.fault, t, start, scenario.clear, scenario.ramp)
+    else:
+        scheduled = t >= scenario.onset
+        k_active = jnp.where(scheduled, scenario.fault, 0.0)
+    first = scheduled & (state.onset_step == n_steps)
     theta_block = jnp.where(first, theta, state.theta_block)
+    # eq. 10's mix reading: the actuator runs free, the joint shows (1 - k) theta + k theta_0
+    mixing = (scenario.mix & (k_active > 0)) if features.timing else None
+    x = advance_plant(scenario.plant, plant_coeffs, state.x, u, k_active if mixing is None else jnp.where(mixing, 0.0, k_active), dt)
+    theta_next = x[0] if mixing is None else jnp.where(mixing, (1 - k_active) * x[0] + k_active * theta_block, x[0])
+    model = functools.partial(advance_model, params.observer.model, dt=dt)
+    xm, q = observer_update(model_coeffs, y_fdi, state.xm, state.q, u, x_c1, dt, model)
+    det = detector_update(params.detector, state.det, x_c1, u, y_fdi, n, n_steps)
+
+    faulty_now = k_active > 0
+    held, sensor_step = state.held, state.sensor_step
+    t_next = (n + 1).astype(theta.dtype) * dt
+    if features.sensors:
+        sf = scenario.sensor
+        faulty_now = faulty_now | (sensor_fault_active(sf) & (t >= sf.onset))
+        start_next = (t_next >= sf.onset) & (sensor_step == n_steps)
+        held = jnp.where(start_next, theta_next, held)
+        sensor_step = jnp.where(start_next, n + 1, sensor_step)
     # the fault's signature as the FDI structure sees it: the statistic of a noise-free twin
-    # of the observer on a faulty joint after onset
-    if noise:
-        x_c1_clean = observer_output(params.observer, theta, state.xm_clean, state.q_clean)
-        xm_clean, q_clean = observer_update(model_coeffs, theta, state.xm_clean, state.q_clean, u, x_c1_clean, dt, model)
-        noise_peak = jnp.maximum(state.noise_peak, jnp.where(k_active > 0, jnp.abs(x_c1 - x_c1_clean), 0.0))
+    # of the observer (the noise-free readings, the same commands) on a faulty joint
+    if features.noise:
+        clean = theta if state.held is None else encoder_reading(scenario.sensor, t, theta, state.held)
+        clean = fdi_angles(clean, state.xm_clean)
+        x_c1_clean = observer_output(params.observer, clean, state.xm_clean, state.q_clean)
+        xm_clean, q_clean = observer_update(model_coeffs, clean, state.xm_clean, state.q_clean, u, x_c1_clean, dt, model)
+        noise_peak = jnp.maximum(state.noise_peak, jnp.where(faulty_now, jnp.abs(x_c1 - x_c1_clean), 0.0))
     else:
         x_c1_clean, xm_clean, q_clean, noise_peak = x_c1, xm, q, state.noise_peak
     clean_stat = jnp.abs(x_c1_clean) - params.detector.effort_gain * det.effort
-    signature = jnp.maximum(state.signature, jnp.where(k_active > 0, clean_stat, -jnp.inf))
-    driven = active & (jnp.abs(u) >= params.detector.drive_level)
-    healthy = (~active) | (scenario.fault == 0)
-    y_next, v_next = sample_inputs(params, scenario, key, x[0], n + 1, state.plan, noise)
+    signature = jnp.maximum(state.signature, jnp.where(faulty_now, clean_stat, -jnp.inf))
+    driven = scheduled & (jnp.abs(u) >= params.detector.drive_level)
+    healthy = ~faulty_now if features.timing or features.sensors else (~scheduled) | (scenario.fault == 0)
+    y_next, v_next = sample_inputs(params, scenario, key, theta_next, n + 1, state.plan, features.noise, held)
+    gripper = state.gripper
+    if gripper is not None:
+        residual = gripper_measurement(arm, scenario, key, theta, t, n, features) - forward_kinematics(arm, y_fdi)
+        gripper = gripper_update(params.diagnosis, params.detector.hold, gripper, residual, jacobian(arm, y_fdi), n, n_steps)
+    sticking = state.sticking
+    if sticking is not None:
+        increment = fdi_angles(y_next, xm) - y_fdi
+        use = driven & (n > state.onset_step)
+        sticking = sticking_update(model_coeffs, sticking, increment, u, use)
     next_state = SimState(
         x=x,
         z=z,
@@ -150,20 +220,56 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
         y=y_next,
         v=v_next,
         plan=state.plan,
-        motion=state.motion + jnp.abs(x[0] - theta),
+        motion=state.motion + jnp.abs(theta_next - theta),
+        theta_r=None if state.theta_r is None else theta_next,
+        held=held,
+        sensor_step=sensor_step,
+        gripper=gripper,
+        sticking=sticking,
     )
     signals = dict(setpoint=v, theta=theta, measured=y, theta_model=state.xm[0], u=u, x_c1=x_c1, stat=det.stat, alarm=det.alarm_step <= n)
     return next_state, signals
 
 
+def sensor_fault_active(sf) -> jax.Array:
+    """(J,) encoders whose fault does something (a bias, a drift or a stuck reading)."""
+    return (sf.bias != 0) | (sf.drift != 0) | sf.stuck
+
+
+def gripper_measurement(arm: Arm, scenario: Scenario, key, theta, t, n, features: Features):
+    """The gripper sensor ``X_g (2,)`` m at sample ``n``: the true tip for joint outputs
+    ``theta (J,)``, its noise (the same draws recorded and streamed) and, with sensor faults
+    on, its bias."""
+    tip = forward_kinematics(arm, theta)
+    if features.noise:
+        tip = tip + scenario.gripper_noise * normals(key, n, GRIPPER_CHANNELS, 2, theta.dtype)
+    if features.sensors:
+        tip = tip + gripper_offset(scenario.sensor, t)
+    return tip
+
+
+def sticking_update(model_coeffs, sums: tuple, increment, u, use):
+    """One sample of the sticking estimate (see ``jaxfdi.core.detection.sticking_estimate``):
+    ``sums = (previous increment, previous command, s11, s12, s22, r1, r2)``, each (J,)."""
+    if not isinstance(model_coeffs, tuple) or len(model_coeffs[1]) != 2:  # only for the 2-state servo model
+        return sums
+    (a, b) = model_coeffs
+    d_prev, u_prev, s11, s12, s22, r1, r2 = sums
+    phi1 = b[0] * u + a[1][1] * d_prev
+    phi2 = (a[0][1] * b[1] - a[1][1] * b[0]) * u_prev
+    w = jnp.where(use, 1.0, 0.0).astype(u.dtype)
+    return (increment, u, s11 + w * phi1 * phi1, s12 + w * phi1 * phi2, s22 + w * phi2 * phi2, r1 + w * increment * phi1, r2 + w * increment * phi2)
+
+
 def rollout_consts(params: SimParams, scenario: Scenario):
-    """``(noise key, plant constants, model constants)`` of one scenario (``step_consts``)."""
-    return stream_key(scenario.seed), step_consts(scenario.plant), step_consts(params.observer.model)
+    """``(noise key, plant constants, model constants, fault start (J,) s)`` of one scenario
+    (``step_consts``; the start is ``onset + stagger``)."""
+    return stream_key(scenario.seed), step_consts(scenario.plant), step_consts(params.observer.model), scenario.onset + scenario.stagger
 
 
-def rollout(arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, record: bool, supervisor: Supervisor | None = None, noise: bool = True):
-    """Runs a local batch of ``b`` scenarios (leading axis) for ``n_steps`` samples (``noise``
-    static: False when no scenario has sensor noise, see ``step``).
+def rollout(arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, record: bool, supervisor: Supervisor | None = None, features: Features = Features()):
+    """Runs a local batch of ``b`` scenarios (leading axis) for ``n_steps`` samples (``features``
+    static, see ``step``).
 
     The time loop is outside the ``vmap`` of the per-scenario ``step``, so the supervisor
     can act at batch level on its own ticks. Returns ``Metrics`` (b, ...) and, if ``record``,
@@ -172,8 +278,10 @@ def rollout(arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, reco
     consts = jax.vmap(rollout_consts, in_axes=(None, 0))(params, scenarios)
     keys = consts[0]
     targets = jax.vmap(forward_kinematics, in_axes=(None, 0))(arm, scenarios.theta_goal)
-    batched_step = jax.vmap(functools.partial(step, noise=noise), in_axes=(None, 0, 0, 0, None, None))
-    state0 = jax.vmap(functools.partial(init_state, noise=noise), in_axes=(None, 0, 0, None))(params, scenarios, keys, n_steps)
+    batched_step = jax.vmap(functools.partial(step, features=features, arm=arm), in_axes=(None, 0, 0, 0, None, None))
+    state0 = jax.vmap(functools.partial(init_state, features=features), in_axes=(None, 0, 0, None))(params, scenarios, keys, n_steps)
+    n_joints = arm.n_joints
+    measured = jnp.asarray(measured_joints(params.diagnosis, n_joints))
 
     def tick(state, n):
         """Supervisor after sample n: re-plan, restart the move at sample n + 1."""
@@ -193,10 +301,10 @@ def rollout(arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, reco
         if not record:
             return (state, n + 1), None
         signals["tip"] = jax.vmap(forward_kinematics, in_axes=(None, 0))(arm, signals["theta"])
-        signals["gripper"] = signals["tip"]
-        if noise:
-            grip_noise = jax.vmap(normals, in_axes=(0, None, None, None, None))(keys, n, GRIPPER_CHANNELS, 2, signals["theta"].dtype)
-            signals["gripper"] = signals["tip"] + scenarios.gripper_noise[:, None] * grip_noise
+        t = n.astype(signals["theta"].dtype) * params.dt
+        signals["gripper"] = jax.vmap(gripper_measurement, in_axes=(None, 0, 0, 0, None, None, None))(arm, scenarios, keys, signals["theta"], t, n, features)
+        fdi = jnp.where(measured, signals["measured"], signals["theta_model"])
+        signals["gripper_residual"] = signals["gripper"] - jax.vmap(forward_kinematics, in_axes=(None, 0))(arm, fdi)
         return (state, n + 1), signals
 
     (final, _), signals = jax.lax.scan(body, (state0, jnp.asarray(0, jnp.int32)), None, length=n_steps)
@@ -209,18 +317,37 @@ def rollout(arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, reco
 def finish(arm: Arm, params: SimParams, scenario: Scenario, final: SimState, target, n_steps: int) -> Metrics:
     """Metrics of one scenario from its final carry (the optimal error is filled in later by
     ``with_optimal_error``: it needs the exact kinematics, which take long to compile)."""
-    final_theta = final.x[0]
+    final_theta = final.x[0] if final.theta_r is None else final.theta_r
+    dtype = final_theta.dtype
+    never = jnp.asarray(n_steps, jnp.int32)
+    # a joint is faulty from its actuator's start (k > 0) or its encoder fault's onset, whichever first
+    start = jnp.where(scenario.fault > 0, final.onset_step, never)
+    encoder = jnp.zeros_like(scenario.fault, bool)
+    if final.sensor_step is not None:
+        encoder = sensor_fault_active(scenario.sensor) & (final.sensor_step < n_steps)
+        start = jnp.minimum(start, jnp.where(encoder, final.sensor_step, never))
+    code, done = diagnose(params.diagnosis, final.det.alarm_step, final.gripper, n_steps)
+    horizon = jnp.asarray(n_steps, dtype) * params.dt
+    grip = jnp.any(scenario.sensor.gripper_bias != 0) & (scenario.sensor.gripper_onset < horizon)
+    truth = true_class((scenario.fault > 0) & (final.onset_step < n_steps), encoder, grip)
+    first_start = jnp.min(jnp.where(start < n_steps, start, never))
     fdi = summarize(
         settings=params.detector,
-        fault=scenario.fault,
-        onset_step=final.onset_step,
+        faulty_joint=start < n_steps,
+        onset_step=start,
         det=final.det,
         signature=final.signature,
         noise_peak=final.noise_peak,
         theta_block=final.theta_block,
         khat_num=final.khat_num,
         khat_den=final.khat_den,
+        sticking=final.sticking,
         peak_healthy=final.peak_healthy,
+        diagnosis=code,
+        diagnosis_step=done,
+        truth=truth,
+        gripper_peak=jnp.asarray(jnp.nan, dtype) if final.gripper is None else final.gripper.peak,
+        first_fault_step=first_start,
         dt=params.dt,
         n_steps=n_steps,
     )
@@ -229,8 +356,8 @@ def finish(arm: Arm, params: SimParams, scenario: Scenario, final: SimState, tar
         final_theta=final_theta,
         final_tip=forward_kinematics(arm, final_theta),
         goal_tip=target,
-        optimal_error=jnp.asarray(jnp.nan, final_theta.dtype),
-        onset_time=final.onset_step.astype(final_theta.dtype) * params.dt,
+        optimal_error=jnp.asarray(jnp.nan, dtype),
+        onset_time=jnp.min(final.onset_step).astype(dtype) * params.dt,
         motion=final.motion,
     )
     return Metrics.combine(fdi, supervision)

@@ -20,10 +20,12 @@ from jaxfdi.core.faults import Lock
 from jaxfdi.dynamics import check_rigid
 from jaxfdi.kinematics.reach import nearest_reachable
 from jaxfdi.sim.devices import SCENARIO_AXIS, scenario_mesh, shard_scenarios, use_all_cores
-from jaxfdi.sim.loop import rollout
+from jaxfdi.sim.loop import Features, rollout
 from jaxfdi.sim.plants import plant_kind, state_order
 from jaxfdi.sim.supervisor import Supervisor
-from jaxfdi.sim.types import Metrics, Scenario, SimParams, Trajectory, check_params, default_params
+from jaxfdi.core.diagnosis import uses_gripper
+from jaxfdi.core.plant import JointModel
+from jaxfdi.sim.types import Metrics, Scenario, SimParams, Trajectory, check_faults, check_params, default_params
 
 
 @jax.jit
@@ -57,25 +59,25 @@ def with_optimal_error(metrics: Metrics, scenarios: Scenario, arm: Arm | None = 
 
 
 @functools.cache
-def compiled_runner(devices: tuple, n_steps: int, record: bool, supervised: bool, noise: bool = True):
+def compiled_runner(devices: tuple, n_steps: int, record: bool, supervised: bool, features: Features = Features()):
     """The jitted batch run for a device set; the scenario axis is split with ``shard_map``
-    so each device steps its own scenarios with no communication inside the loop. ``noise``
-    False compiles the program without sensor noise (``jaxfdi.sim.loop.step``)."""
+    so each device steps its own scenarios with no communication inside the loop.
+    ``features`` (``jaxfdi.sim.loop.Features``) compile only what the batch uses."""
     mesh = scenario_mesh(list(devices))
     spec = jax.sharding.PartitionSpec(SCENARIO_AXIS)
     rep = jax.sharding.PartitionSpec()
 
     def local(arm, params, scenarios, supervisor):
-        return rollout(arm, params, scenarios, n_steps, record, supervisor if supervised else None, noise)
+        return rollout(arm, params, scenarios, n_steps, record, supervisor if supervised else None, features)
 
     # check_vma=False: the carry starts from replicated zeros and becomes per-device data
     return jax.jit(jax.shard_map(local, mesh=mesh, in_specs=(rep, rep, spec, rep), out_specs=spec, check_vma=False))
 
 
-def _simulate_batch(arm, params, scenarios, n_steps: int, record: bool, supervisor: Supervisor | None = None, devices=None, noise: bool = True):
+def _simulate_batch(arm, params, scenarios, n_steps: int, record: bool, supervisor: Supervisor | None = None, devices=None, features: Features = Features()):
     """Runs a (B, ...) batch whose size is a multiple of the number of ``devices``."""
     devices = tuple(jax.local_devices() if devices is None else devices)
-    fn = compiled_runner(devices, n_steps, record, supervisor is not None, noise)
+    fn = compiled_runner(devices, n_steps, record, supervisor is not None, features)
     return fn(arm, params, scenarios, Supervisor() if supervisor is None else supervisor)
 
 
@@ -118,6 +120,7 @@ def validate_inputs(arm: Arm, params: SimParams, scenarios: Scenario, n_steps) -
         if scenarios.plant.n_joints != n_joints:
             raise ValueError(f"scenario.plant (a RigidArm) has {scenarios.plant.n_joints} joints; the arm has {n_joints}")
     check_seed("scenario.seed", scenarios.seed)
+    check_faults(scenarios, batch, n_joints)
     onset = numeric_array("scenario.onset", scenarios.onset).astype(np.float64)
     if onset.shape != batch:
         raise ValueError(f"scenario.onset has shape {onset.shape}; expected {batch} to match theta_start {start.shape}")
@@ -166,6 +169,22 @@ def memory_needed(batch: int, n_steps: int, n_joints: int, record: bool, itemsiz
     return state + signals
 
 
+def batch_features(params: SimParams, scenarios: Scenario, record: bool) -> Features:
+    """What a concrete batch uses (``jaxfdi.sim.loop.Features``): a batch without sensor noise
+    runs a program that draws none, one without the extended fault model or sensor faults a
+    program without them (the same numbers, faster)."""
+    a = lambda x: np.asarray(x)  # noqa: E731
+    gripper_noise = np.any(a(scenarios.gripper_noise) != 0) and (record or uses_gripper(params.diagnosis))
+    sf = scenarios.sensor
+    fault = a(scenarios.fault)
+    return Features(
+        noise=bool(np.any(a(scenarios.encoder_noise) != 0) or gripper_noise),
+        timing=bool(np.any(a(scenarios.stagger) != 0) or np.any(np.isfinite(a(scenarios.clear))) or np.any(a(scenarios.ramp) != 0) or np.any(a(scenarios.mix) & np.any((fault > 0) & (fault < 1), -1))),
+        sensors=bool(np.any(np.isfinite(a(sf.onset)) & ((a(sf.bias) != 0) | (a(sf.drift) != 0) | a(sf.stuck))) or np.any(np.isfinite(a(sf.gripper_onset)) & np.any(a(sf.gripper_bias) != 0, -1))),
+        partial=bool(np.any((fault > 0) & (fault < 1)) and isinstance(params.observer.model, JointModel) and np.shape(params.observer.model.b)[-1] == 2),
+    )
+
+
 def run_batch(arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, record: bool, dtype, devices=None, supervisor: Supervisor | None = None):
     """Runs a validated (B, ...) batch, sharded over ``devices`` (default: all local ones).
 
@@ -175,13 +194,12 @@ def run_batch(arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, re
     differently).
     """
     devices = jax.local_devices() if devices is None else devices
-    # a batch without sensor noise runs a program that draws none (same numbers, faster)
-    noise = bool(np.any(np.asarray(scenarios.encoder_noise) != 0) or (record and np.any(np.asarray(scenarios.gripper_noise) != 0)))
+    features = batch_features(params, scenarios, record)
     scen = dataclasses.replace(scenarios, seed=np.asarray(scenarios.seed).astype(np.uint32))
     scen, size = pad_batch(scen, len(devices))
     scen = shard_scenarios(cast_floats(scen, dtype), scenario_mesh(devices))
     sup = None if supervisor is None else cast_floats(supervisor, dtype)
-    metrics, signals = _simulate_batch(cast_floats(arm, dtype), cast_floats(params, dtype), scen, n_steps, record, sup, tuple(devices), noise)
+    metrics, signals = _simulate_batch(cast_floats(arm, dtype), cast_floats(params, dtype), scen, n_steps, record, sup, tuple(devices), features)
     trim = lambda x: x[:size]  # noqa: E731
     return jax.tree_util.tree_map(trim, metrics), (jax.tree_util.tree_map(trim, signals) if record else None)
 

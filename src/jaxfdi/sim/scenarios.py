@@ -6,12 +6,13 @@ import numpy as np
 
 from jaxfdi._validation import as_float_array, check_positive, check_positive_int, check_range, check_seed, check_within_limits, numeric_array
 from jaxfdi.core.arm import Arm
-from jaxfdi.core.faults import Lock, all_fault_matrices
+from jaxfdi.core.faults import PARTIAL_MODELS, Lock, all_fault_matrices
 from jaxfdi.core.plant import DEFAULT_DT, DEFAULT_GAIN, DEFAULT_TAU, JointModel, servo_zoh
 from jaxfdi.dynamics import FIELDS as RIGID_FIELDS
 from jaxfdi.dynamics import RigidArm, check_rigid, rigid_arm, with_payload
 from jaxfdi.kinematics.reach import nearest_reachable
-from jaxfdi.sim.types import Scenario
+from jaxfdi.core.sensors import SensorFaults
+from jaxfdi.sim.types import Scenario, check_faults
 
 
 def joints_for_tip(tip, *, arm: Arm | None = None, current=None) -> np.ndarray:
@@ -56,6 +57,16 @@ def make_scenarios(
     gripper_noise=0.0,
     seed=0,
     dt: float = DEFAULT_DT,
+    stagger=0.0,
+    clear=np.inf,
+    ramp=0.0,
+    partial: str = "sticking",
+    encoder_bias=0.0,
+    encoder_drift=0.0,
+    encoder_stuck=False,
+    encoder_onset=np.inf,
+    gripper_bias=(0.0, 0.0),
+    gripper_onset=np.inf,
 ) -> Scenario:
     """A scenario batch from hand-set fields, broadcast against each other.
 
@@ -70,6 +81,12 @@ def make_scenarios(
         ``RigidArm`` (the coupled arm; leaves (..., J), gravity (...)).
       encoder_noise (rad), gripper_noise (m): (...) sensor noise standard deviations.
       seed: (...) integer noise seeds.
+      stagger, clear, ramp: (..., J) s, each joint's actuator fault starts ``stagger`` after
+        ``onset``, clears at ``clear`` (inf: never) and ramps up over ``ramp`` (0: abrupt).
+      partial: (...) the reading of partial faults, ``"sticking"`` or ``"mix"`` (eq. 10), or bools
+        (True: mix).
+      encoder_bias (rad), encoder_drift (rad/s), encoder_stuck (bool), encoder_onset (s):
+        (..., J) encoder faults; gripper_bias (..., 2) m from gripper_onset (...) s.
     Returns:
       ``Scenario`` with leading axes the broadcast batch shape (numpy float64 arrays).
     """
@@ -94,12 +111,36 @@ def make_scenarios(
     ]
     onset = numeric_array("onset", onset).astype(np.float64)  # inf allowed: never
     seed = check_seed("seed", seed)
+    if isinstance(partial, str):
+        if partial not in PARTIAL_MODELS:
+            raise ValueError(f"partial must be one of {', '.join(PARTIAL_MODELS)}, got {partial!r}")
+        mix = np.asarray(partial == "mix")
+    else:
+        mix = numeric_array("partial", partial)
+        if mix.dtype != np.bool_:
+            raise ValueError(f"partial must be 'sticking', 'mix' or booleans (True: mix), got {partial!r}")
+    extra_joint = dict(
+        stagger=as_float_array("stagger", stagger),
+        clear=numeric_array("clear", clear).astype(np.float64),
+        ramp=as_float_array("ramp", ramp),
+        encoder_bias=as_float_array("encoder_bias", encoder_bias),
+        encoder_drift=as_float_array("encoder_drift", encoder_drift),
+        encoder_stuck=numeric_array("encoder_stuck", encoder_stuck).astype(bool),
+        encoder_onset=numeric_array("encoder_onset", encoder_onset).astype(np.float64),
+    )
+    grip_bias = as_float_array("gripper_bias", gripper_bias)
+    if grip_bias.ndim < 1 or grip_bias.shape[-1] != 2:
+        raise ValueError(f"gripper_bias must have shape (..., 2) (x, y in m), got {grip_bias.shape}")
+    grip_onset = numeric_array("gripper_onset", gripper_onset).astype(np.float64)
     if plant is None:
         plant = servo_zoh(np.broadcast_to(tau, np.broadcast_shapes(np.shape(tau), (n_joints,))), gain, dt)
     rigid = isinstance(plant, RigidArm)
     plant_batch = np.shape(plant.lengths)[:-1] if rigid else np.shape(plant.b)[:-2]
     try:
-        batch = np.broadcast_shapes(*(a.shape[:-1] for a in per_joint), *(s.shape for s in scalars), onset.shape, seed.shape, plant_batch)
+        joint_batches = [np.shape(a)[:-1] if np.ndim(a) else () for a in extra_joint.values()]
+        batch = np.broadcast_shapes(
+            *(a.shape[:-1] for a in per_joint), *(s.shape for s in scalars), onset.shape, seed.shape, plant_batch, mix.shape, grip_onset.shape, grip_bias.shape[:-1], *joint_batches
+        )
     except ValueError as exc:
         raise ValueError(f"scenario fields have shapes that do not broadcast to one batch: {exc}") from exc
     for name, arr in zip(("theta_start", "theta_goal", "fault"), per_joint):
@@ -113,7 +154,7 @@ def make_scenarios(
     else:
         order = np.shape(plant.b)[-1]
         plant = JointModel(a=np.broadcast_to(plant.a, batch + j + (order, order)).copy(), b=np.broadcast_to(plant.b, batch + j + (order,)).copy())
-    return Scenario(
+    scen = Scenario(
         theta_start=np.broadcast_to(start, batch + j).copy(),
         theta_goal=np.broadcast_to(goal, batch + j).copy(),
         move_start=np.broadcast_to(scalars[0], batch).copy(),
@@ -124,7 +165,21 @@ def make_scenarios(
         encoder_noise=np.broadcast_to(scalars[2], batch).copy(),
         gripper_noise=np.broadcast_to(scalars[3], batch).copy(),
         seed=np.broadcast_to(seed, batch).astype(np.uint32),
+        stagger=np.broadcast_to(extra_joint["stagger"], batch + j).copy(),
+        clear=np.broadcast_to(extra_joint["clear"], batch + j).copy(),
+        ramp=np.broadcast_to(extra_joint["ramp"], batch + j).copy(),
+        mix=np.broadcast_to(mix, batch).copy(),
+        sensor=SensorFaults(
+            onset=np.broadcast_to(extra_joint["encoder_onset"], batch + j).copy(),
+            bias=np.broadcast_to(extra_joint["encoder_bias"], batch + j).copy(),
+            drift=np.broadcast_to(extra_joint["encoder_drift"], batch + j).copy(),
+            stuck=np.broadcast_to(extra_joint["encoder_stuck"], batch + j).copy(),
+            gripper_onset=np.broadcast_to(grip_onset, batch).copy(),
+            gripper_bias=np.broadcast_to(grip_bias, batch + (2,)).copy(),
+        ),
     )
+    check_faults(scen, batch, n_joints)
+    return scen
 
 
 # the RigidArm fields that differ per scenario by the plant mismatch of sample_scenarios

@@ -13,8 +13,10 @@ import numpy as np
 from jaxfdi._validation import as_float_array, check_positive, check_positive_int, check_range, numeric_array
 from jaxfdi.core.control import PIGains
 from jaxfdi.core.detection import DetectorSettings, FdiOutcome
+from jaxfdi.core.diagnosis import DiagnosisSettings, output_names
 from jaxfdi.core.observer import ObserverGains
 from jaxfdi.core.plant import DEFAULT_DT, DEFAULT_GAIN, DEFAULT_TAU, JointModel, servo_zoh
+from jaxfdi.core.sensors import SensorFaults
 from jaxfdi.dynamics import RigidArm, check_rigid, rigid_arm
 from jaxfdi.sim.supervisor import SupervisorOutcome
 
@@ -29,12 +31,15 @@ class SimParams:
       controller: the real PI controller of eq. 2.
       observer: the FDI structure of fig. 2 (gains ``K_R``, ``K_I`` and the nominal model).
       detector: alarm thresholds.
+      diagnosis: the outputs the FDI structure uses (fig. 2: the encoders; fig. 6: with the
+        gripper position) and the diagnosis logic.
     """
 
     dt: jax.Array
     controller: PIGains
     observer: ObserverGains
     detector: DetectorSettings
+    diagnosis: DiagnosisSettings = dataclasses.field(default_factory=DiagnosisSettings)
 
 
 def default_params(
@@ -54,6 +59,11 @@ def default_params(
     effort_pole: float = 0.98,
     drive_level: float = 1.0,
     model: str | RigidArm = "servo",
+    outputs=None,
+    gripper_threshold: float = 4e-3,
+    window: int = 60,
+    wait: int = 60,
+    fit_ratio: float = 2.0,
 ) -> SimParams:
     """The default parameters; every argument can be overridden.
 
@@ -68,7 +78,13 @@ def default_params(
 
     ``model`` is the observer's nominal model: ``"servo"`` (the paper's decoupled servos from
     ``tau``, ``gain``), ``"rigid"`` (the nominal coupled arm, ``jaxfdi.dynamics.rigid_arm()``)
-    or a ``RigidArm``."""
+    or a ``RigidArm``.
+
+    ``outputs`` are the measured outputs the FDI structure uses: ``None`` (every encoder, fig.
+    2) or names among ``theta1 ... thetaJ`` and ``gripper`` (fig. 6); the gripper residual's
+    ``gripper_threshold`` (m; 4 mm covers the default sensor noise, 1 mm gripper and 0.2 mrad
+    encoders, with ``hold``), the diagnosis ``window`` and ``wait`` (samples) and ``fit_ratio``
+    are described in ``jaxfdi.core.diagnosis``."""
     dt = check_positive("dt (sample time)", dt)
     per_joint = dict(tau=tau, gain=gain, kp=kp, ki=ki, u_max=u_max, k_r=k_r, k_i=k_i, threshold=threshold, effort_gain=effort_gain)
     sizes = {k: np.size(v) for k, v in per_joint.items() if np.ndim(v) > 0}
@@ -90,9 +106,40 @@ def default_params(
             effort_pole=np.float64(as_float_array("effort_pole", effort_pole, ())),
             drive_level=np.float64(as_float_array("drive_level", drive_level, ())),
         ),
+        diagnosis=DiagnosisSettings(
+            gripper_threshold=np.float64(as_float_array("gripper_threshold", gripper_threshold, ())),
+            window=np.int32(check_positive_int("window (samples)", window)),
+            wait=np.int32(check_count("wait (samples)", wait)),
+            fit_ratio=np.float64(as_float_array("fit_ratio", fit_ratio, ())),
+            outputs=check_outputs("outputs", outputs, n),
+        ),
     )
     check_params(params)
     return params
+
+
+def check_count(name: str, value) -> int:
+    """An integer >= 0."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
+    return int(value)
+
+
+def check_outputs(name: str, outputs, n_joints: int):
+    """The outputs setting: ``None`` or a non-empty set of names of ``output_names(J)``, as a
+    tuple in that order (so equal sets compile once)."""
+    if outputs is None:
+        return None
+    names = output_names(n_joints)
+    if isinstance(outputs, str):
+        outputs = [o.strip() for o in outputs.split(",") if o.strip()]
+    given = list(outputs)
+    unknown = [o for o in given if o not in names]
+    if unknown:
+        raise ValueError(f"{name}: unknown output {unknown[0]!r}; known: {', '.join(names)}")
+    if not given:
+        raise ValueError(f"{name} must name at least one of {', '.join(names)}")
+    return tuple(o for o in names if o in given)
 
 
 def nominal_model(model, tau, gain, dt):
@@ -118,7 +165,12 @@ PARAM_RANGES = dict(
     effort_gain=(0.0, False, 1.0, "V per V of command"),
     effort_pole=(0.0, False, 1.0, ""),
     drive_level=(0.0, True, None, "V"),
+    gripper_threshold=(0.0, True, None, "m"),
+    fit_ratio=(1.0, True, None, ""),
 )
+
+# integer settings: name -> smallest value
+PARAM_COUNTS = dict(hold=1, window=2, wait=0)
 
 
 def check_params(params: SimParams) -> None:
@@ -132,9 +184,12 @@ def check_params(params: SimParams) -> None:
         if name in ("kp", "ki", "u_max", "k_r", "k_i", "threshold", "effort_gain") and value.shape != n:
             raise ValueError(f"params.{PARAM_GROUPS[name]}.{name} must have shape {n} (one per joint), got {value.shape}")
         check_range(f"params.{PARAM_GROUPS[name]}.{name}", value, lo, hi, lo_open=lo_open, hi_open=hi is not None, unit=unit)
-    hold = numeric_array("params.detector.hold", params.detector.hold)
-    if hold.shape != () or hold.dtype.kind not in "iu" or int(hold) < 1:
-        raise ValueError(f"params.detector.hold must be an integer >= 1 (consecutive samples), got {params.detector.hold!r}")
+    for name, least in PARAM_COUNTS.items():
+        where = f"params.{PARAM_GROUPS[name]}.{name}"
+        value = numeric_array(where, getattr(getattr(params, PARAM_GROUPS[name]), name))
+        if value.shape != () or value.dtype.kind not in "iu" or int(value) < least:
+            raise ValueError(f"{where} must be an integer >= {least} (samples), got {value!r}")
+    check_outputs("params.diagnosis.outputs", params.diagnosis.outputs, n[0])
     model = params.observer.model
     if isinstance(model, RigidArm):
         try:
@@ -161,6 +216,10 @@ PARAM_GROUPS = dict(
     effort_gain="detector",
     effort_pole="detector",
     drive_level="detector",
+    gripper_threshold="diagnosis",
+    window="diagnosis",
+    wait="diagnosis",
+    fit_ratio="diagnosis",
 )
 
 
@@ -174,7 +233,7 @@ def with_values(params: SimParams, **values) -> SimParams:
     for name, v in values.items():
         group = getattr(params, PARAM_GROUPS[name])
         old = np.shape(getattr(group, name))
-        new = np.int32(v) if name == "hold" else np.broadcast_to(as_float_array(name, v), old).copy()
+        new = np.int32(v) if name in PARAM_COUNTS else np.broadcast_to(as_float_array(name, v), old).copy()
         groups.setdefault(PARAM_GROUPS[name], {})[name] = new
     out = dataclasses.replace(params, **{g: dataclasses.replace(getattr(params, g), **kv) for g, kv in groups.items()})
     check_params(out)
@@ -193,6 +252,13 @@ class Scenario:
       move_duration: () its duration in s (> 0).
       fault: (J,) diagonal ``k`` of the fault matrix ``K_D``, each in [0, 1].
       onset: () fault onset ``t_f`` in s (``inf``: never).
+      stagger: (J,) s after ``onset`` at which each joint's actuator fault starts (0: all at once).
+      clear: (J,) s at which each joint's fault clears (``inf``: never; a jam that comes and goes).
+      ramp: (J,) s over which an incipient fault's ``k`` grows from 0 to its value (0: abrupt).
+      mix: () bool, the reading of a partial fault (0 < k < 1): False the *sticking* model
+        (the joint moves ``1 - k`` of each step), True eq. 10's *mix* (the actuator runs, the
+        joint shows ``(1 - k) theta + k theta_0``). A full block is the same in both.
+      sensor: the sensor faults (``SensorFaults``: encoder bias, stuck, drift; gripper bias).
       plant: the real joints: a ``JointModel`` (decoupled servos, discretised at
         ``SimParams.dt``) or a ``RigidArm`` (the coupled arm, leaves (J,) and gravity ());
         differs from the FDI model by the plant mismatch.
@@ -211,6 +277,11 @@ class Scenario:
     encoder_noise: jax.Array
     gripper_noise: jax.Array
     seed: jax.Array
+    stagger: jax.Array
+    clear: jax.Array
+    ramp: jax.Array
+    mix: jax.Array
+    sensor: SensorFaults
 
     @property
     def batch_shape(self) -> tuple:
@@ -233,7 +304,9 @@ class Trajectory:
       stat: (B, N, J) detection statistic ``s`` in V.
       alarm: (B, N, J) joint in alarm.
       tip: (B, N, 2) true tip position in m.
-      gripper: (B, N, 2) measured gripper position in m.
+      gripper: (B, N, 2) measured gripper position ``X_g`` in m (noise and sensor faults included).
+      gripper_residual: (B, N, 2) kinematic parity ``r_g = X_g - T(y)`` in m, with the FDI
+        structure's angles (the model's on joints whose encoder it does not use).
     """
 
     t: jax.Array
@@ -247,6 +320,7 @@ class Trajectory:
     alarm: jax.Array
     tip: jax.Array
     gripper: jax.Array
+    gripper_residual: jax.Array
 
 
 @jax.tree_util.register_dataclass
@@ -274,9 +348,15 @@ class Metrics:
     theta0_true: jax.Array
     theta0_hat: jax.Array
     k_hat: jax.Array
+    k_hat_sticking: jax.Array
     peak_healthy_stat: jax.Array
     signature_peak: jax.Array
     noise_peak: jax.Array
+    diagnosis: jax.Array
+    diagnosis_time: jax.Array
+    true_class: jax.Array
+    diagnosis_correct: jax.Array
+    gripper_peak: jax.Array
     final_theta: jax.Array
     final_tip: jax.Array
     final_tip_error: jax.Array
@@ -300,3 +380,37 @@ class Metrics:
     @property
     def supervision(self) -> SupervisorOutcome:
         return SupervisorOutcome(**{f.name: getattr(self, f.name) for f in dataclasses.fields(SupervisorOutcome)})
+
+
+def check_faults(scenario: Scenario, batch: tuple, n_joints: int) -> None:
+    """The fault model of a concrete scenario batch: shapes and ranges (``ValueError`` naming
+    the field): ``stagger >= 0``, a finite ``clear`` after the joint's start, ``ramp >= 0``,
+    ``mix`` bool, and sensor faults that are finite numbers with onsets >= 0."""
+    j = batch + (n_joints,)
+    sf = scenario.sensor
+    if not isinstance(sf, SensorFaults):
+        raise ValueError(f"scenario.sensor must be a SensorFaults, got {type(sf).__name__}")
+    fields = dict(stagger=(scenario.stagger, j), clear=(scenario.clear, j), ramp=(scenario.ramp, j), mix=(scenario.mix, batch))
+    fields |= {f"sensor.{k}": (getattr(sf, k), shape) for k, shape in (("onset", j), ("bias", j), ("drift", j), ("stuck", j), ("gripper_onset", batch), ("gripper_bias", batch + (2,)))}
+    for name, (value, shape) in fields.items():
+        if np.shape(value) != shape:
+            raise ValueError(f"scenario.{name} has shape {np.shape(value)}; expected {shape}")
+    for name in ("mix", "sensor.stuck"):
+        if numeric_array(f"scenario.{name}", fields[name][0]).dtype != np.bool_:
+            raise ValueError(f"scenario.{name} must be booleans")
+    check_range("scenario.stagger", as_float_array("scenario.stagger", scenario.stagger), 0.0, None, unit="s")
+    check_range("scenario.ramp", as_float_array("scenario.ramp", scenario.ramp), 0.0, None, unit="s")
+    for name in ("sensor.bias", "sensor.drift", "sensor.gripper_bias"):
+        as_float_array(f"scenario.{name}", fields[name][0])  # finite numbers (no NaN)
+    for name in ("sensor.onset", "sensor.gripper_onset"):
+        onset = numeric_array(f"scenario.{name}", fields[name][0]).astype(np.float64)
+        if np.any(np.isnan(onset)) or np.any(onset < 0):
+            raise ValueError(f"scenario.{name} must be >= 0 s (inf for a healthy sensor), not NaN")
+    clear = numeric_array("scenario.clear", scenario.clear).astype(np.float64)
+    start = np.asarray(scenario.onset, np.float64)[..., None] + np.asarray(scenario.stagger, np.float64)
+    bad = np.isnan(clear) | (np.isfinite(clear) & ~(clear > start))
+    if np.any(bad):
+        i = np.argwhere(bad)[0]
+        raise ValueError(
+            f"scenario.clear must come after the fault's start (onset + stagger) or be inf (never clears): joint {i[-1] + 1} clears at {clear[tuple(i)]} s but starts at {start[tuple(i)]} s"
+        )

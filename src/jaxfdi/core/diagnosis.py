@@ -1,0 +1,214 @@
+"""The gripper position in the FDI structure (section 5, fig. 6) and the diagnosis logic.
+
+Beside the per-joint ``x_c1`` of fig. 2, the kinematic parity ``r_g = X_g - T(y)`` checks that
+the gripper sensor and the encoders agree (``T`` the forward kinematics; on a joint whose
+encoder the FDI structure does not use, the model's angle stands in for ``y``). An actuator
+fault moves the real joint, which encoders and gripper both see, so it leaves ``r_g`` at zero;
+an encoder fault on joint ``i`` moves ``r_g`` along the Jacobian column ``J_i``; a gripper bias
+moves it by a constant. Which residuals fire, and how ``r_g`` evolves over a short window after
+its alarm, give one **diagnosis** per scenario:
+
+* ``x_c1,i`` alone, and ``r_g`` silent for ``wait`` samples after it: actuator ``i``;
+* ``x_c1,i`` and ``r_g`` within ``wait`` samples: encoder ``i``;
+* ``r_g`` first: two-parameter least-squares fits of ``r_g`` over ``window`` samples to each
+  hypothesis, encoder ``j`` (``r_g = J_j (d_0 + d_1 tau)``: a bias or a drift) and gripper
+  bias (``r_g = b``); the best fit wins if its residual sum of squares is ``fit_ratio`` times
+  smaller than the runner-up's;
+* ``x_c1`` on several joints before the decision: ``multiple``;
+* anything the chosen outputs cannot tell apart: ``ambiguous`` (never a confident guess). With
+  the encoders alone, an actuator and an encoder fault on the same joint both move only
+  ``x_c1,i``: ambiguous. With ``X_g`` every single actuator and encoder fault is isolable.
+
+The residual's alarm and the fit sums stream in the carry; the decision is taken from them at
+the end of the run (``diagnose``), with its time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+GRIPPER = "gripper"
+
+
+def output_names(n_joints: int) -> tuple:
+    """The measurable outputs: ``theta1`` ... ``thetaJ`` (encoders, ``theta_ir``) and ``gripper`` (``X_g``)."""
+    return tuple(f"theta{i + 1}" for i in range(n_joints)) + (GRIPPER,)
+
+
+def class_names(n_joints: int) -> tuple:
+    """Diagnosis classes by code: ``none``, actuators ``A1..AJ``, encoders ``E1..EJ``, the
+    gripper sensor ``G``, ``multiple`` (several joints) and ``ambiguous``."""
+    return ("none",) + tuple(f"A{i + 1}" for i in range(n_joints)) + tuple(f"E{i + 1}" for i in range(n_joints)) + ("G", "multiple", "ambiguous")
+
+
+def code_of(name: str, n_joints: int) -> int:
+    """The code of a class name (``class_names``)."""
+    return class_names(n_joints).index(name)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class DiagnosisSettings:
+    """Which outputs the FDI structure uses, the gripper residual's alarm and the decision logic.
+
+    Attributes:
+      outputs: static tuple of output names (``output_names``), or ``None`` for every encoder
+        and no gripper (fig. 2). Changing it compiles a new program.
+      gripper_threshold: () alarm level on ``|r_g|`` in m (``hold`` consecutive samples, the
+        detector's).
+      window: () int, samples of ``r_g`` after its alarm fitted to the hypotheses (>= 2).
+      wait: () int, samples after an ``x_c1`` alarm during which an ``r_g`` alarm makes it an
+        encoder fault (>= 0).
+      fit_ratio: () > 1, how much better the best hypothesis must fit than the runner-up.
+    """
+
+    gripper_threshold: jax.Array = dataclasses.field(default_factory=lambda: np.float64(4e-3))
+    window: jax.Array = dataclasses.field(default_factory=lambda: np.int32(60))
+    wait: jax.Array = dataclasses.field(default_factory=lambda: np.int32(60))
+    fit_ratio: jax.Array = dataclasses.field(default_factory=lambda: np.float64(2.0))
+    outputs: tuple | None = dataclasses.field(default=None, metadata=dict(static=True))
+
+
+def measured_joints(settings: DiagnosisSettings, n_joints: int) -> tuple:
+    """Static (J,) tuple of bools: the encoders the FDI structure uses."""
+    if settings.outputs is None:
+        return (True,) * n_joints
+    return tuple(name in settings.outputs for name in output_names(n_joints)[:-1])
+
+
+def uses_gripper(settings: DiagnosisSettings) -> bool:
+    return settings.outputs is not None and GRIPPER in settings.outputs
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class GripperState:
+    """Streaming state of the gripper residual of one scenario.
+
+    ``count`` consecutive samples with ``|r_g| > h_g``, ``alarm_step`` the first alarm
+    (``n_steps`` if none), ``peak`` the largest ``|r_g|`` of the run (for calibration); over the
+    ``window`` samples from the alarm on: ``r_sum (2,)``, ``rr`` (sum of ``|r_g|^2``) and, per
+    joint (J,), the normal equations of the fit ``r_g = J_j (d_0 + d_1 tau)``: ``a00, a01, a11``
+    (sums of ``|J_j|^2 (1, tau, tau^2)``) and ``b0, b1`` (sums of ``J_j . r_g (1, tau)``).
+    """
+
+    count: jax.Array
+    alarm_step: jax.Array
+    peak: jax.Array
+    r_sum: jax.Array
+    rr: jax.Array
+    a00: jax.Array
+    a01: jax.Array
+    a11: jax.Array
+    b0: jax.Array
+    b1: jax.Array
+
+
+def gripper_init(n_joints: int, n_steps: int, dtype) -> GripperState:
+    zeros = jnp.zeros(n_joints, dtype)
+    zero = jnp.zeros((), dtype)
+    return GripperState(
+        count=jnp.zeros((), jnp.int32),
+        alarm_step=jnp.asarray(n_steps, jnp.int32),
+        peak=zero,
+        r_sum=jnp.zeros(2, dtype),
+        rr=zero,
+        a00=zeros,
+        a01=zeros,
+        a11=zeros,
+        b0=zeros,
+        b1=zeros,
+    )
+
+
+def gripper_update(settings: DiagnosisSettings, hold, state: GripperState, r, jac, n, n_steps: int) -> GripperState:
+    """One sample of the gripper residual ``r (2,)`` m with the tip Jacobian ``jac (2, J)`` m/rad
+    at the FDI structure's angles, sample ``n``."""
+    size = jnp.sqrt(r[0] * r[0] + r[1] * r[1])
+    count = jnp.where(size > settings.gripper_threshold, state.count + 1, 0)
+    alarm_step = jnp.where((count >= hold) & (state.alarm_step == n_steps), n, state.alarm_step)
+    tau = (n - alarm_step).astype(r.dtype)
+    inside = (n >= alarm_step) & (tau < settings.window)
+    w = jnp.where(inside, 1.0, 0.0).astype(r.dtype)
+    norm2 = jac[0] * jac[0] + jac[1] * jac[1]
+    dot = jac[0] * r[0] + jac[1] * r[1]
+    return GripperState(
+        count=count,
+        alarm_step=alarm_step,
+        peak=jnp.maximum(state.peak, size),
+        r_sum=state.r_sum + w * r,
+        rr=state.rr + w * (r[0] * r[0] + r[1] * r[1]),
+        a00=state.a00 + w * norm2,
+        a01=state.a01 + w * norm2 * tau,
+        a11=state.a11 + w * norm2 * tau * tau,
+        b0=state.b0 + w * dot,
+        b1=state.b1 + w * dot * tau,
+    )
+
+
+def fit_residuals(settings: DiagnosisSettings, state: GripperState):
+    """Residual sums of squares over the window: ``(per joint (J,), gripper bias ())``."""
+    det = state.a00 * state.a11 - state.a01 * state.a01
+    safe = jnp.where(det > 0, det, 1.0)
+    explained = (state.a11 * state.b0 * state.b0 - 2 * state.a01 * state.b0 * state.b1 + state.a00 * state.b1 * state.b1) / safe
+    joint = jnp.where(det > 0, state.rr - explained, state.rr)
+    count = settings.window.astype(state.rr.dtype)
+    gripper = state.rr - (state.r_sum[0] * state.r_sum[0] + state.r_sum[1] * state.r_sum[1]) / count
+    return joint, gripper
+
+
+def diagnose(settings: DiagnosisSettings, alarm_step, gripper: GripperState | None, n_steps: int):
+    """The diagnosis code (``class_names``) and the sample it is taken at (``n_steps``: never)
+    of one scenario, from its ``x_c1`` alarm steps ``alarm_step (J,)`` and its gripper state
+    (``None`` when the gripper is not used)."""
+    n_joints = alarm_step.shape[-1]
+    measured = jnp.asarray(measured_joints(settings, n_joints))
+    never = jnp.asarray(n_steps, jnp.int32)
+    amb, multi = code_of("ambiguous", n_joints), code_of("multiple", n_joints)
+    first = jnp.argmin(alarm_step)
+    ta = alarm_step[first]
+    if gripper is None:
+        g = never
+        x_done = ta
+    else:
+        g = gripper.alarm_step
+        with_g = g <= ta + settings.wait
+        x_done = jnp.where(with_g, jnp.maximum(ta, g), ta + settings.wait)
+    x_done = jnp.where(ta < n_steps, x_done, never)
+    fit_done = jnp.where(g < n_steps, g + settings.window - 1, never)  # past the horizon: undecided
+    # the x_c1 branch: which joints alarmed by its decision
+    several = jnp.sum(alarm_step <= x_done) >= 2
+    if gripper is None:
+        x_code = jnp.where(several, multi, amb)
+    else:
+        x_code = jnp.where(several, multi, jnp.where(with_g, 1 + n_joints + first, 1 + first))
+    # the r_g branch: the best-fitting hypothesis, if clearly better than the runner-up
+    if gripper is None:
+        fit_code = jnp.asarray(amb)
+    else:
+        joint_ss, grip_ss = fit_residuals(settings, gripper)
+        ss = jnp.concatenate([joint_ss, grip_ss[None]])
+        order = jnp.argsort(ss)
+        best, second = ss[order[0]], ss[order[1]]
+        clear = second > settings.fit_ratio * best
+        # a joint whose encoder is not used: its actuator and its encoder look alike
+        hyp = jnp.where(order[0] == n_joints, code_of("G", n_joints), jnp.where(measured[jnp.minimum(order[0], n_joints - 1)], 1 + n_joints + order[0], amb))
+        fit_code = jnp.where(clear, hyp, amb)
+    use_fit = fit_done < x_done
+    done = jnp.minimum(x_done, fit_done)
+    code = jnp.where(done < n_steps, jnp.where(use_fit, fit_code, x_code), jnp.where((ta < n_steps) | (g < n_steps), amb, 0))
+    return code.astype(jnp.int32), done
+
+
+def true_class(actuator, encoder, gripper):
+    """The class code (``class_names``) of one scenario's true faults: the single faulty
+    component, ``none`` or ``multiple``, from the faulty actuators and encoders (J,) and the
+    faulty gripper sensor () within the horizon (bools)."""
+    n_joints = actuator.shape[-1]
+    count = jnp.sum(actuator) + jnp.sum(encoder) + gripper.astype(jnp.int32)
+    single = jnp.where(jnp.any(actuator), 1 + jnp.argmax(actuator), jnp.where(jnp.any(encoder), 1 + n_joints + jnp.argmax(encoder), 2 * n_joints + 1))
+    return jnp.where(count == 0, 0, jnp.where(count == 1, single, code_of("multiple", n_joints))).astype(jnp.int32)
