@@ -29,6 +29,7 @@ LAYERS = {
     "sim": 4,
     "io": 5,
     "report": 5,
+    "sensitivity": 5,
     "tuning": 6,
     "sweep": 6,
     "__init__": 7,  # the public namespace: everything but viz and cli
