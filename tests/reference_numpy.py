@@ -60,7 +60,14 @@ def simulate_numpy(
     seed (B,). Returns dict of trajectories (B, N, J) (when ``record``) and the streamed
     per-scenario quantities of DESIGN.md (alarm steps, blocking positions true and estimated,
     excitation, k_hat, peak healthy statistic, joint travel, final angles). The statistic is
-    ``|x_c1| - a e`` with ``e`` the low-passed ``|u|`` (adaptive threshold ``h + a e``)."""
+    ``|x_c1| - a e`` with ``e`` the low-passed ``|u|`` (adaptive threshold ``h + a e``).
+
+    Optional keys of ``s`` add the fuller fault model of section 5: ``stagger``, ``clear``,
+    ``ramp`` (B,J) (a joint's fault is on from ``onset + stagger`` until ``clear``, its level
+    ``k min(1, (t - start) / ramp)``), ``mix`` (B,) (eq. 10: the actuator runs free and the
+    joint shows ``(1 - k) theta + k theta_0``), and the encoder faults ``enc_onset``,
+    ``enc_bias``, ``enc_drift``, ``enc_stuck`` (B,J) (from its onset the reading is
+    ``theta + bias + drift (t - onset)``, or frozen at the true angle of the onset sample)."""
     f = lambda x: np.asarray(x, dtype)  # noqa: E731
     th0, goal = f(s["theta_start"]), f(s["theta_goal"])
     B, J = th0.shape
@@ -69,6 +76,30 @@ def simulate_numpy(
     onset, k, enc = f(s["onset"]), f(s["fault"]), f(s["encoder_noise"])
     t0, T = f(s["move_start"]), f(s["move_duration"])
     keys = hash32(np.asarray(s["seed"], np.uint32) ^ GOLDEN)
+    zero = np.zeros((B, J))
+    start = onset[:, None] + f(s.get("stagger", zero))
+    clear = f(s.get("clear", np.full((B, J), np.inf)))
+    ramp = f(s.get("ramp", zero))
+    mix = np.asarray(s.get("mix", np.zeros(B, bool)))[:, None]
+    e_on = f(s.get("enc_onset", np.full((B, J), np.inf)))
+    e_bias, e_drift = f(s.get("enc_bias", zero)), f(s.get("enc_drift", zero))
+    e_stuck = np.asarray(s.get("enc_stuck", np.zeros((B, J), bool)))
+    held = th0.copy()
+    held_set = np.zeros((B, J), bool)
+    enc_faulty = (e_bias != 0) | (e_drift != 0) | e_stuck
+    # without the optional keys the loop is the lean one (the benchmark's numpy peer)
+    extended = any(key in s for key in ("stagger", "clear", "ramp", "mix", "enc_onset"))
+
+    def reading(t, th_r):
+        nonlocal held
+        first = (t >= e_on) & ~held_set
+        held = np.where(first, th_r, held)
+        held_set[...] |= first
+        with np.errstate(invalid="ignore"):
+            value = np.where(e_stuck, held, th_r + e_bias + e_drift * (t - e_on))
+        return np.where(t >= e_on, value, th_r)
+
+    th_r = th0.copy()  # the joint output (differs from the actuator angle th under the mix reading)
     th, om = th0.copy(), np.zeros_like(th0)
     thm, omm = th0.copy(), np.zeros_like(th0)
     z, q = np.zeros_like(th0), np.zeros_like(th0)
@@ -77,7 +108,7 @@ def simulate_numpy(
     y_sum = np.zeros_like(th0)
     theta0_hat = np.full_like(th0, np.nan)
     theta_block = np.full_like(th0, np.nan)
-    onset_step = np.full(B, n_steps)
+    onset_step = np.full((B, J), n_steps)
     signature = np.full_like(th0, -np.inf)
     noise_peak = np.zeros_like(th0)
     thc, omc, qc = th0.copy(), np.zeros_like(th0), np.zeros_like(th0)  # noise-free observer twin
@@ -87,7 +118,8 @@ def simulate_numpy(
     rec = {name: [] for name in ("setpoint", "theta", "measured", "theta_model", "u", "x_c1")}
     for n in range(n_steps):
         t = dtype(n) * dt
-        y = th + enc[:, None] * gaussian(keys, n, 0, J, dtype)
+        clean = reading(t, th_r) if extended else th_r
+        y = clean + enc[:, None] * gaussian(keys, n, 0, J, dtype)
         tau = np.clip((t - t0) / T, 0, 1)[:, None]
         v = th0 + (goal - th0) * (10 * tau**3 - 15 * tau**4 + 6 * tau**5)
         e = v - y
@@ -98,50 +130,58 @@ def simulate_numpy(
         xc1 = kr * (y - thm) + kint * q
         q = q + dt * (y - thm)
         if record:
-            for name, val in zip(rec, (v, th, y, thm, u, xc1)):
+            for name, val in zip(rec, (v, th_r, y, thm, u, xc1)):
                 rec[name].append(val.copy())
-        active = t >= onset
+        active = t >= start
         first = active & (onset_step == n_steps)
         onset_step = np.where(first, n, onset_step)
-        theta_block = np.where(first[:, None], th, theta_block)
-        driven = active[:, None] & (np.abs(u) >= drive_level)
+        theta_block = np.where(first, th_r, theta_block)
+        driven = active & (np.abs(u) >= drive_level)
         num += np.where(driven, -xc1 * u, 0)
         den += np.where(driven, u * u, 0)
-        th_prev = th
-        kk = np.where(active[:, None], k, 0)
+        th_prev = th_r
+        if extended:
+            with np.errstate(invalid="ignore", divide="ignore"):
+                level = np.where(ramp > 0, np.clip((t - start) / ramp, 0, 1), 1.0)
+            kk = np.where(active & (t < clear), k * level, 0)
+            kp_ = np.where(mix, 0.0, kk)  # the mix reading leaves the actuator free
+        else:
+            kk = kp_ = np.where(active, k, 0)
         th_free = pa[..., 0, 0] * th + pa[..., 0, 1] * om + pb[..., 0] * u
         om_free = pa[..., 1, 0] * th + pa[..., 1, 1] * om + pb[..., 1] * u
-        th, om = (1 - kk) * th_free + kk * th, (1 - kk) * om_free
+        th, om = (1 - kp_) * th_free + kp_ * th, (1 - kp_) * om_free
+        th_r = np.where(mix & (kk > 0), (1 - kk) * th + kk * theta_block, th) if extended else th
         um = u + xc1
         thm, omm = (
             ma[:, 0, 0] * thm + ma[:, 0, 1] * omm + mb[:, 0] * um,
             ma[:, 1, 0] * thm + ma[:, 1, 1] * omm + mb[:, 1] * um,
         )
-        motion += np.abs(th - th_prev)
+        motion += np.abs(th_r - th_prev)
         effort = lam * effort + (1 - lam) * np.abs(u)
         stat = np.abs(xc1) - a * effort
         # the fault signature: the statistic of a noise-free twin (true angles, same commands)
-        xc1c = kr * (th_prev - thc) + kint * qc
-        qc = qc + dt * (th_prev - thc)
+        xc1c = kr * (clean - thc) + kint * qc
+        qc = qc + dt * (clean - thc)
         umc = u + xc1c
         thc, omc = ma[:, 0, 0] * thc + ma[:, 0, 1] * omc + mb[:, 0] * umc, ma[:, 1, 0] * thc + ma[:, 1, 1] * omc + mb[:, 1] * umc
-        signature = np.maximum(signature, np.where(kk > 0, np.abs(xc1c) - a * effort, -np.inf))
-        noise_peak = np.maximum(noise_peak, np.where(kk > 0, np.abs(xc1 - xc1c), 0))
+        faulty_now = ((kk > 0) | (enc_faulty & (t >= e_on))) if extended else kk > 0
+        signature = np.maximum(signature, np.where(faulty_now, np.abs(xc1c) - a * effort, -np.inf))
+        noise_peak = np.maximum(noise_peak, np.where(faulty_now, np.abs(xc1 - xc1c), 0))
         over = stat > h
         count = np.where(over, count + 1, 0)
         y_sum = np.where(over, y_sum + y, 0)
         newly = (count >= hold) & (alarm_step == n_steps)
         theta0_hat = np.where(newly, y_sum / np.maximum(count, 1), theta0_hat)
         alarm_step = np.where(newly, n, alarm_step)
-        healthy = ~active[:, None] | (k == 0)
+        healthy = ~faulty_now
         peak = np.maximum(peak, np.where(healthy, stat, 0))
     out = {name: np.stack(vals, axis=1) for name, vals in rec.items()} if record else {}
-    faulty = (k > 0) & (onset_step < n_steps)[:, None]
+    faulty = ((k > 0) & (onset_step < n_steps)) | (enc_faulty & (e_on < dtype(n_steps) * dt))
     out.update(
         excited=(signature > h) & faulty,
         undetectable=faulty.any(1) & np.all(~faulty | (signature + noise_peak < h), 1),
         alarm_step=alarm_step,
-        final_theta=th,
+        final_theta=th_r,
         theta0_hat=theta0_hat,
         theta_block=theta_block,
         onset_step=onset_step,

@@ -53,7 +53,7 @@ def test_matches_numpy_reference_with_noise():
     args = (p["dt"], p["kp"], p["ki"], p["u_max"], p["k_r"], p["k_i"], p["model_a"], p["model_b"], p["threshold"], p["hold"], N_STEPS)
     ref = simulate_numpy(s, None, *args, record=False, effort_gain=p["effort_gain"], effort_pole=p["effort_pole"], drive_level=p["drive_level"])
     np.testing.assert_allclose(r["final_theta"], ref["final_theta"], rtol=0, atol=1e-9)
-    assert np.array_equal(r["alarm_step"], ref["alarm_step"]) and np.array_equal(r["onset_step"], ref["onset_step"])
+    assert np.array_equal(r["alarm_step"], ref["alarm_step"]) and np.array_equal(r["onset_step"], ref["onset_step"][:, 0])
     assert (r["alarm_step"] < N_STEPS).sum() >= 20
     for name in STREAMED:
         close_with_nans(r[name], ref[name], 1e-9)

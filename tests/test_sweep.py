@@ -141,6 +141,26 @@ BAD = [
     ("[supervisor]\nspeeed = 1\n", "unknown key 'supervisor.speeed'"),
     ("[sweep]\nkind = 'zone_area'\n[zone_area]\njoints = [4]\n", "zone_area.joints must be a list of joint numbers in [1, 3]"),
     ("[sweep]\nkind = 'reach_map'\n[reach_map]\nangle = 3.0\n", "reach_map.angle = 3 is outside its allowed range [0, 1.5708]"),
+    # the fault model of section 5
+    ("[scenario]\nstagger = [0, -0.1, 0]\n", "scenario.stagger = -0.1 is outside its allowed range [0, inf) s"),
+    ("[scenario]\nclear_after = 0\n", "scenario.clear_after = 0 is outside its allowed range (0, inf] s"),
+    ("[scenario]\nramp = nan\n", "scenario.ramp = nan is outside its allowed range [0, inf) s"),
+    ("[scenario]\nencoder_bias = [0, nan, 0]\n", "scenario.encoder_bias = nan is outside its allowed range"),
+    ("[scenario]\nclear_after = {low = 0.1, high = inf}\n", "scenario.clear_after: a random range needs finite low and high"),
+    ("[scenario]\nmix = 0.5\n", "scenario.mix must be 0 or 1"),
+    ("[scenario]\nmix = {low = 0, high = 1}\n", "scenario.mix is a 0/1 switch"),
+    ("[scenario]\nencoder_stuck = [0, 2, 0]\n", "scenario.encoder_stuck = 2 is outside its allowed range [0, 1]"),
+    ("[scenario]\nencoder_bias = 0.01\nsensor_onset = 0.2\nsensor_onset_fraction = 0.5\n", "give only one of sensor_onset, sensor_onset_fraction"),
+    ("[scenario]\nsensor_onset = 0.2\n", "scenario.sensor_onset times the sensor faults"),
+    ("[scenario]\ngripper_bias_y = 0.01\nsensor_onset = -1\n", "scenario.sensor_onset = -1 is outside its allowed range [0, inf] s"),
+    ("[params]\nwindow = 1\n", "params.window = 1 is outside its allowed range [2, inf) samples"),
+    ("[params]\nwait = [0, 2.5]\n", "params.wait must be an integer"),
+    ("[params]\nfit_ratio = 1\n", "params.fit_ratio = 1 is outside its allowed range (1, inf)"),
+    ("[params]\ngripper_threshold = nan\n", "params.gripper_threshold = nan is outside its allowed range (0, inf) m"),
+    ("[sweep]\noutputs = ['theta1', 'camera']\n", "sweep.outputs: unknown output 'camera'"),
+    ("[sweep]\noutputs = 'theta1, gripper, x'\n", "sweep.outputs: unknown output 'x'"),
+    ("[sweep]\noutputs = []\n", "sweep.outputs must name at least one of"),
+    ("[sweep]\noutputs = 3\n", "sweep.outputs must be a list of output names"),
 ]
 
 
@@ -371,3 +391,189 @@ def test_delay_standard_errors_and_the_plot_bands(small_run, monkeypatch):
     viz_sweep.plot_sweep(spec, cells, out)
     # two panels (delay, false-alarm rate), one band per fault group in each
     assert bands["small.png"] == [2, 2], bands
+
+
+# --- the fault model of section 5 in sweeps -------------------------------------------
+
+# J2 jammed or no actuator fault x the two readings of a partial fault; J2 starts 20 ms late
+# and clears 0.15 s after its start, random incipient ramps; encoder 3 biased from the middle
+# of the move; the gripper among the outputs: 4 cells x 3 samples in chunks of 8 and 4
+FAULT_MODEL = """
+[sweep]
+seed = 11
+samples = 3
+steps = 400
+chunk_size = 8
+outputs = ["theta1", "theta2", "theta3", "gripper"]
+
+[scenario]
+fault = [[0, 0.6, 0], [0, 0, 0]]
+mix = [0, 1]
+duration = 0.3
+move_start = 0.02
+onset = 0.1
+stagger = [0, 0.02, 0]
+clear_after = [inf, 0.15, inf]
+ramp = {low = 0.0, high = 0.02}
+encoder_bias = [0, 0, 0.01]
+sensor_onset_fraction = 0.5
+
+[params]
+window = 40
+wait = 30
+fit_ratio = 1.5
+gripper_threshold = 5e-3
+"""
+
+
+@pytest.fixture(scope="module")
+def fault_model_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fault_model")
+    spec = sw.load_sweep(write(d, FAULT_MODEL))
+    sw.run_sweep(spec, d / "out")
+    sw.merge(spec, d / "out")
+    return spec, d / "out"
+
+
+def test_fault_model_factors_map_onto_make_scenarios(fault_model_run):
+    spec, _ = fault_model_run
+    assert (spec.n_cells, spec.n_chunks, spec.fdi_outputs) == (4, 2, ("theta1", "theta2", "theta3", "gripper"))
+    scen, params, cols = sw.chunk_scenarios(spec, 0)
+    d = params.diagnosis
+    assert d.outputs == spec.fdi_outputs and (int(d.window), int(d.wait), float(d.fit_ratio), float(d.gripper_threshold)) == (40, 30, 1.5, 5e-3)
+    np.testing.assert_array_equal(scen.stagger, np.broadcast_to([0, 0.02, 0], scen.stagger.shape))
+    np.testing.assert_array_equal(scen.clear, np.broadcast_to([np.inf, 0.1 + 0.02 + 0.15, np.inf], scen.clear.shape))  # after the joint's start
+    np.testing.assert_array_equal(cols["clear_time_2"], scen.clear[:, 1])
+    assert np.all((scen.ramp >= 0) & (scen.ramp <= 0.02)) and len(np.unique(scen.ramp)) == scen.ramp.size  # drawn per scenario and joint
+    np.testing.assert_array_equal(scen.mix, cols["mix"] == 1)
+    np.testing.assert_array_equal(scen.mix, cols["cell"] % 2 == 1)  # mix is the second grid axis
+    np.testing.assert_array_equal(scen.sensor.bias, np.broadcast_to([0, 0, 0.01], scen.sensor.bias.shape))
+    np.testing.assert_allclose(scen.sensor.onset, np.broadcast_to(0.02 + 0.3 * 0.5, scen.sensor.onset.shape), rtol=1e-15)
+    np.testing.assert_array_equal(cols["sensor_onset_time"], scen.sensor.onset[:, 0])
+    np.testing.assert_array_equal(scen.sensor.gripper_onset, np.inf)  # no gripper fault asked for
+    assert not np.any(scen.sensor.stuck) and np.all(scen.sensor.drift == 0)
+
+
+def test_fault_model_sweep_equals_direct_simulation(fault_model_run):
+    spec, out = fault_model_run
+    res = load(out)
+    assert len(res["index"]) == 12
+    for c in range(spec.n_chunks):  # chunk 1 is padded from 4 to 8 rows
+        _, first, stop = sw.chunk_rows(spec, c)
+        scen, params, _ = sw.chunk_scenarios(spec, c)
+        m = jaxfdi.simulate(scen, params=params, n_steps=spec.steps)
+        direct = {k: np.asarray(v) for k, v in sw.metrics_columns(m).items()}
+        assert {"diagnosis", "diagnosis_time", "true_class", "diagnosis_correct", "gripper_peak", "k_hat_sticking_2"} <= set(direct)
+        assert_columns_close({k: res[k][first:stop] for k in direct}, direct)
+    names = jaxfdi.core.diagnosis.class_names(3)
+    # J2 (partial, cleared) with a biased encoder 3 is a multiple fault; encoder 3 alone is E3
+    np.testing.assert_array_equal(res["true_class"], np.where(res["cell"] < 2, names.index("multiple"), names.index("E3")))
+    assert np.all(np.isfinite(res["gripper_peak"]))  # the gripper is used
+    cells = np.load(out / "cells.npz")
+    for c in range(spec.n_cells):  # the summaries against numpy, cell by cell
+        sel = res["cell"] == c
+        fault = sel & (res["true_class"] != 0)
+        right = fault & res["diagnosis_correct"].astype(bool)
+        np.testing.assert_allclose(cells["diagnosis_accuracy"][c], right.sum() / fault.sum())
+        np.testing.assert_allclose(cells["ambiguous_rate"][c], (res["diagnosis"][sel] == names.index("ambiguous")).mean())
+        expected = 1e3 * res["diagnosis_time"][right].astype(np.float64).mean() if right.any() else np.nan
+        np.testing.assert_allclose(cells["diagnosis_time_mean_ms"][c], expected, rtol=1e-12)
+    assert set(sw.SUMMARY_COLUMNS) <= set(cells.files)
+
+
+def test_diagnosis_summaries_by_hand(fault_model_run):
+    spec, out = fault_model_run
+    res = dict(sw.load_results(spec, out))
+    np.testing.assert_array_equal(res["cell"], np.arange(12) % 4)  # row i: cell i % 4, sample i // 4
+    A2, E3, MULT, AMB = 2, 6, 8, 9
+    res["true_class"] = np.array([A2, 0, MULT, E3] * 3)
+    res["diagnosis"] = np.array([A2, 0, E3, E3, AMB, 0, E3, E3, A2, AMB, E3, 0])
+    res["diagnosis_correct"] = res["diagnosis"] == res["true_class"]
+    res["diagnosis_time"] = np.array([0.15, np.inf, 0.2, 0.1, 0.3, np.inf, 0.2, 0.3, 0.25, 0.3, 0.2, np.inf], np.float32)
+    cells = sw.summarize_cells(spec, res)
+    # cell 0: A2 right twice (150, 250 ms), once ambiguous; cell 1: fault-free, one ambiguous;
+    # cell 2: multiple taken for E3 every time; cell 3: E3 right twice (100, 300 ms), once missed
+    np.testing.assert_allclose(cells["diagnosis_accuracy"], [2 / 3, np.nan, 0.0, 2 / 3])
+    np.testing.assert_allclose(cells["ambiguous_rate"], [1 / 3, 1 / 3, 0.0, 0.0])
+    np.testing.assert_allclose(cells["diagnosis_time_mean_ms"], [200.0, np.nan, np.nan, 200.0], rtol=1e-6)
+
+
+def test_sensor_faults_stuck_gripper_and_outputs_over_a_params_file(tmp_path):
+    text = """
+[sweep]
+samples = 2
+outputs = "gripper, theta2"
+params_file = "p.json"
+[scenario]
+fault = [0, 0, 0]
+onset = 0.4
+encoder_stuck = [[1, 0, 0], [0, 0, 1]]
+encoder_drift = [0, 0.1, 0]
+gripper_bias_x = [0.0, 0.003]
+gripper_bias_y = -0.002
+[params]
+wait = [0, 10]
+"""
+    io.save_params(tmp_path / "p.json", jaxfdi.default_params())
+    spec = sw.load_sweep(write(tmp_path, text))
+    scen, params, cols = sw.chunk_scenarios(spec, spec.chunks_per_param_cell)  # the second params cell
+    assert params.diagnosis.outputs == ("theta2", "gripper") and int(params.diagnosis.wait) == 10
+    assert sw.cell_params(spec, 0).diagnosis.outputs == ("theta2", "gripper") and int(sw.cell_params(spec, 0).diagnosis.wait) == 0
+    np.testing.assert_array_equal(scen.sensor.stuck, np.array([[1, 0, 0], [0, 0, 1]], bool)[cols["cell"] % 4 // 2])
+    np.testing.assert_array_equal(scen.sensor.drift[:, 1], 0.1)
+    np.testing.assert_array_equal(scen.sensor.onset, 0.4)  # by default the sensor faults start at the actuator onset
+    np.testing.assert_array_equal(scen.sensor.gripper_onset, 0.4)
+    np.testing.assert_array_equal(scen.sensor.gripper_bias, np.stack([np.array([0.0, 0.003])[cols["cell"] % 2], np.full(len(cols["cell"]), -0.002)], -1))
+    # an explicit sensor onset; inf: the sensors stay healthy
+    spec = sw.load_sweep(write(tmp_path, text.replace("onset = 0.4", "onset = 0.4\nsensor_onset = [0.25, inf]"), "b.toml"))
+    scen, _, cols = sw.chunk_scenarios(spec, 0)
+    np.testing.assert_array_equal(scen.sensor.onset[:, 0], cols["sensor_onset"])
+    np.testing.assert_array_equal(scen.onset, 0.4)
+
+
+def scenario_digest(leaves, cols) -> str:
+    """sha256 of a chunk's scenario leaves and input columns, rounded to 1e-9 (so a last-bit
+    difference of ``exp`` between machines cannot change it)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for x in list(leaves) + [cols[k] for k in sorted(cols)]:
+        h.update(np.round(np.asarray(x, np.float64), 9).tobytes())
+    h.update(",".join(sorted(cols)).encode())
+    return h.hexdigest()[:16]
+
+
+# the coupled plant, random payloads and a gravity grid, tip targets (exact IK)
+RIGID_SMALL = """
+[sweep]
+seed = 4
+samples = 5
+steps = 300
+chunk_size = 8
+plant = "rigid"
+[scenario]
+fault = [[1, 0, 0], [0, 0.5, 1]]
+payload = {low = 0.0, high = 2.0}
+gravity = [0.0, 9.81]
+target_x = {low = 0.8, high = 1.6}
+target_y = 0.9
+onset_fraction = {low = 0.2, high = 0.6}
+"""
+
+# SMALL_ODD's and RIGID_SMALL's chunks, computed with the sweep code from before the section-5
+# factors entered it (the shipped sweeps were checked the same way, every leaf and column equal)
+BASELINE_DIGESTS = dict(
+    SMALL_ODD=["b06887713b2f5651", "c148e13c226d73b4", "3640ae8fbdc5a34a"],
+    RIGID_SMALL=["b6ada8502c4ffed1", "779e41c0d185cde7", "0c26be42711ad5bb"],
+)
+
+
+@pytest.mark.parametrize("name", sorted(BASELINE_DIGESTS))
+def test_sweeps_without_the_new_factors_draw_the_scenarios_they_always_drew(tmp_path, name):
+    # the new factors take no random number and change no field unless a sweep uses them
+    spec = sw.load_sweep(write(tmp_path, globals()[name]))
+    digests = []
+    for c in range(spec.n_chunks):
+        scen, _, cols = sw.chunk_scenarios(spec, c)
+        digests.append(scenario_digest(jax.tree_util.tree_leaves(scen), cols))
+    assert digests == BASELINE_DIGESTS[name]

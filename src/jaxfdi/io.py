@@ -19,10 +19,11 @@ import numpy as np
 from jaxfdi._validation import numeric_array
 from jaxfdi.core.control import PIGains
 from jaxfdi.core.detection import DetectorSettings
+from jaxfdi.core.diagnosis import DiagnosisSettings
 from jaxfdi.core.observer import ObserverGains
 from jaxfdi.core.plant import JointModel
 from jaxfdi.dynamics import RigidArm
-from jaxfdi.sim.types import SimParams, check_params
+from jaxfdi.sim.types import SimParams, check_outputs, check_params
 
 
 def _umask() -> int:
@@ -242,7 +243,8 @@ def load_params(path):
             raise ValueError(f"params file {path}: '{where}' needs fields {sorted(names)}, got {sorted(d)}")
         return d
 
-    p = build(SimParams, data["params"], "params")
+    # files written before the diagnosis settings existed: the defaults (encoders only)
+    p = build(SimParams, {"diagnosis": params_to_dict(DiagnosisSettings())} | data["params"], "params")
     c = build(PIGains, p["controller"], "controller")
     o = build(ObserverGains, p["observer"], "observer")
     rigid = isinstance(o["model"], dict) and "lengths" in o["model"]  # the nominal coupled arm
@@ -257,11 +259,29 @@ def load_params(path):
             controller=PIGains(**{k: num(v, f"controller.{k}") for k, v in c.items()}),
             observer=ObserverGains(k_r=num(o["k_r"], "observer.k_r"), k_i=num(o["k_i"], "observer.k_i"), model=model_from(m, rigid, num)),
             detector=DetectorSettings(**{k: np.int32(v) if k == "hold" else num(v, f"detector.{k}") for k, v in d.items()}),
+            diagnosis=diagnosis_from(build(DiagnosisSettings, p["diagnosis"], "diagnosis"), num, len(np.atleast_1d(o["k_r"]))),
         )
         check_params(params)
     except ValueError as exc:
         raise ValueError(f"params file {path}: {exc}") from exc
     return params
+
+
+def diagnosis_from(d: dict, num, n_joints: int) -> DiagnosisSettings:
+    """The diagnosis settings from their params-file table."""
+    for k in ("window", "wait"):
+        if isinstance(d[k], bool) or not isinstance(d[k], int):
+            raise ValueError(f"diagnosis.{k} must be an integer (samples), got {d[k]!r}")
+    outputs = d["outputs"]
+    if outputs is not None and not (isinstance(outputs, list) and all(isinstance(o, str) for o in outputs)):
+        raise ValueError(f"diagnosis.outputs must be null or a list of output names, got {outputs!r}")
+    return DiagnosisSettings(
+        gripper_threshold=num(d["gripper_threshold"], "diagnosis.gripper_threshold"),
+        window=np.int32(d["window"]),
+        wait=np.int32(d["wait"]),
+        fit_ratio=num(d["fit_ratio"], "diagnosis.fit_ratio"),
+        outputs=check_outputs("diagnosis.outputs", outputs, n_joints),
+    )
 
 
 def model_from(m: dict, rigid: bool, num):

@@ -16,9 +16,9 @@ import traceback
 
 import jax
 
-from jaxfdi.cli import demo, kinematics, sweep, tune
+from jaxfdi.cli import demo, kinematics, sensitivity, sweep, tune
 
-COMMAND_MODULES = (demo, kinematics, tune, sweep)
+COMMAND_MODULES = (demo, kinematics, tune, sweep, sensitivity)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -14,7 +14,7 @@ its alarm, give one **diagnosis** per scenario:
   hypothesis, encoder ``j`` (``r_g = J_j (d_0 + d_1 tau)``: a bias or a drift) and gripper
   bias (``r_g = b``); the best fit wins if its residual sum of squares is ``fit_ratio`` times
   smaller than the runner-up's;
-* ``x_c1`` on several joints before the decision: ``multiple``;
+* ``x_c1`` on several joints, before the decision or later in the run: ``multiple``;
 * anything the chosen outputs cannot tell apart: ``ambiguous`` (never a confident guess). With
   the encoders alone, an actuator and an encoder fault on the same joint both move only
   ``x_c1,i``: ambiguous. With ``X_g`` every single actuator and encoder fault is isolable.
@@ -68,7 +68,7 @@ class DiagnosisSettings:
 
     gripper_threshold: jax.Array = dataclasses.field(default_factory=lambda: np.float64(4e-3))
     window: jax.Array = dataclasses.field(default_factory=lambda: np.int32(60))
-    wait: jax.Array = dataclasses.field(default_factory=lambda: np.int32(60))
+    wait: jax.Array = dataclasses.field(default_factory=lambda: np.int32(150))
     fit_ratio: jax.Array = dataclasses.field(default_factory=lambda: np.float64(2.0))
     outputs: tuple | None = dataclasses.field(default=None, metadata=dict(static=True))
 
@@ -180,8 +180,10 @@ def diagnose(settings: DiagnosisSettings, alarm_step, gripper: GripperState | No
         x_done = jnp.where(with_g, jnp.maximum(ta, g), ta + settings.wait)
     x_done = jnp.where(ta < n_steps, x_done, never)
     fit_done = jnp.where(g < n_steps, g + settings.window - 1, never)  # past the horizon: undecided
-    # the x_c1 branch: which joints alarmed by its decision
-    several = jnp.sum(alarm_step <= x_done) >= 2
+    # the x_c1 branch: a second joint's alarm before its decision makes it multiple, at once
+    second = jnp.sort(alarm_step)[1] if n_joints > 1 else never
+    several = second <= x_done
+    x_done = jnp.where(several, second, x_done)
     if gripper is None:
         x_code = jnp.where(several, multi, amb)
     else:
@@ -193,15 +195,17 @@ def diagnose(settings: DiagnosisSettings, alarm_step, gripper: GripperState | No
         joint_ss, grip_ss = fit_residuals(settings, gripper)
         ss = jnp.concatenate([joint_ss, grip_ss[None]])
         order = jnp.argsort(ss)
-        best, second = ss[order[0]], ss[order[1]]
-        clear = second > settings.fit_ratio * best
+        best, runner_up = ss[order[0]], ss[order[1]]
+        clear = runner_up > settings.fit_ratio * best
         # a joint whose encoder is not used: its actuator and its encoder look alike
         hyp = jnp.where(order[0] == n_joints, code_of("G", n_joints), jnp.where(measured[jnp.minimum(order[0], n_joints - 1)], 1 + n_joints + order[0], amb))
         fit_code = jnp.where(clear, hyp, amb)
     use_fit = fit_done < x_done
     done = jnp.minimum(x_done, fit_done)
     code = jnp.where(done < n_steps, jnp.where(use_fit, fit_code, x_code), jnp.where((ta < n_steps) | (g < n_steps), amb, 0))
-    return code.astype(jnp.int32), done
+    # x_c1 alarms on a second joint later in the run revise the diagnosis to multiple
+    later = (second < n_steps) & (second > done)
+    return jnp.where(later, multi, code).astype(jnp.int32), jnp.where(later, second, done)
 
 
 def true_class(actuator, encoder, gripper):

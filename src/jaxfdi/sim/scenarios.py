@@ -232,6 +232,17 @@ def sample_scenarios(
     plant: str = "servo",
     rigid: RigidArm | None = None,
     payload: float = 0.0,
+    sensor_faults: bool = False,
+    encoder_kinds=("bias", "stuck", "drift"),
+    encoder_bias_range=(0.02, 0.08),
+    encoder_drift_range=(0.05, 0.2),
+    gripper_bias_range=(0.01, 0.03),
+    partial: str = "sticking",
+    stagger_range=(0.0, 0.0),
+    clear_fraction: float = 0.0,
+    clear_after_range=(0.2, 0.6),
+    incipient_fraction: float = 0.0,
+    ramp_range=(0.1, 0.5),
 ) -> Scenario:
     """A random batch of ``n`` scenarios that cycles through the fault matrices.
 
@@ -246,6 +257,16 @@ def sample_scenarios(
     the coupled arm ``rigid`` (default ``jaxfdi.dynamics.rigid_arm()``) carrying ``payload`` kg
     at the tip; its masses, inertias, friction and motor constants (``RIGID_MISMATCH``) differ
     per scenario and joint by the same relative ``mismatch``.
+
+    The fuller fault model of section 5 (all off by default; the draws above stay the same):
+    ``sensor_faults`` adds to the cycle one case per encoder (a kind of ``encoder_kinds``
+    drawn per case: a bias of ``U(encoder_bias_range)`` rad, a stuck reading, or a drift of
+    ``U(encoder_drift_range)`` rad/s, random sign) and one gripper-bias case (``U(gripper_bias_range)``
+    m in a random direction), each with the onset rule above and no actuator fault;
+    ``partial`` the reading of partial faults (``"sticking"``, ``"mix"`` or ``"both"``, drawn
+    per scenario); each joint's actuator fault starts ``U(stagger_range)`` s after the onset;
+    a fraction ``clear_fraction`` of the faulty joints clears ``U(clear_after_range)`` s after
+    its start; a fraction ``incipient_fraction`` ramps up over ``U(ramp_range)`` s.
     """
     n = check_positive_int("n (number of scenarios)", n)
     arm = Arm() if arm is None else arm
@@ -260,11 +281,27 @@ def sample_scenarios(
     check_range("onset_range", np.asarray([lo_o, hi_o]), 0.0, 1.0)
     if lo_o > hi_o:
         raise ValueError(f"onset_range must be (low, high) with low <= high, got {onset_range}")
+    ranges = dict(encoder_bias_range=encoder_bias_range, encoder_drift_range=encoder_drift_range, gripper_bias_range=gripper_bias_range)
+    ranges |= dict(stagger_range=stagger_range, clear_after_range=clear_after_range, ramp_range=ramp_range)
+    for name, (lo, hi) in ranges.items():
+        check_range(name, np.asarray([lo, hi], np.float64), 0.0, None, lo_open=name == "clear_after_range", unit="")
+        if lo > hi:
+            raise ValueError(f"{name} must be (low, high) with low <= high, got {ranges[name]}")
+    for name, frac in (("clear_fraction", clear_fraction), ("incipient_fraction", incipient_fraction)):
+        check_range(name, frac, 0.0, 1.0)
+    if partial not in ("sticking", "mix", "both"):
+        raise ValueError(f"partial must be 'sticking', 'mix' or 'both', got {partial!r}")
+    unknown = [k for k in encoder_kinds if k not in ENCODER_KINDS]
+    if unknown or not len(encoder_kinds):
+        raise ValueError(f"encoder_kinds must name some of {', '.join(ENCODER_KINDS)}, got {list(encoder_kinds)!r}")
     n_joints = arm.n_joints
     faults = all_fault_matrices(n_joints) if faults is None else as_float_array("faults", faults)
     if faults.ndim != 2 or faults.shape[1] != n_joints:
         raise ValueError(f"faults must have shape (F, {n_joints}), got {faults.shape}")
     check_range("faults", faults, 0.0, 1.0)
+    n_cases = len(faults) + (n_joints + 1 if sensor_faults else 0)  # the sensor cases follow the fault rows
+    case = np.arange(n) % n_cases
+    actuator = np.concatenate([faults, np.zeros((n_cases - len(faults), n_joints))])[case]
 
     rng = np.random.default_rng(int(check_seed("seed", seed)))
     lower, upper = np.asarray(arm.lower), np.asarray(arm.upper)
@@ -284,16 +321,66 @@ def sample_scenarios(
     else:
         check_range("payload", payload, 0.0, 0.0, unit="kg (only the rigid plant carries one)")
         kind = dict(tau=np.asarray(tau) * rel(), gain=np.asarray(gain) * rel())
+    seeds = rng.integers(0, 2**32, n, dtype=np.uint64).astype(np.uint32)
+    # the fuller fault model draws after everything above, and only what is asked for
+    extra = {}
+    if sensor_faults:
+        extra |= sensor_cases(rng, case - len(faults), n_joints, onset, encoder_kinds, encoder_bias_range, encoder_drift_range, gripper_bias_range)
+    if partial != "sticking":
+        extra["partial"] = np.full(n, True) if partial == "mix" else rng.random(n) < 0.5
+    if stagger_range[1] > 0:
+        extra["stagger"] = rng.uniform(*stagger_range, (n, n_joints))
+    if clear_fraction > 0:
+        clears = rng.random((n, n_joints)) < clear_fraction
+        start_time = onset[:, None] + extra.get("stagger", 0.0)
+        extra["clear"] = np.where(clears & (actuator > 0), start_time + rng.uniform(*clear_after_range, (n, n_joints)), np.inf)
+    if incipient_fraction > 0:
+        ramps = rng.random((n, n_joints)) < incipient_fraction
+        extra["ramp"] = np.where(ramps, rng.uniform(*ramp_range, (n, n_joints)), 0.0)
     return make_scenarios(
         start,
         goal,
         move_start=move_start,
         move_duration=duration,
-        fault=faults[np.arange(n) % len(faults)],
+        fault=actuator,
         onset=onset,
         **kind,
         encoder_noise=encoder_noise,
         gripper_noise=gripper_noise,
-        seed=rng.integers(0, 2**32, n, dtype=np.uint64).astype(np.uint32),
+        seed=seeds,
         dt=dt,
+        **extra,
+    )
+
+
+ENCODER_KINDS = ("bias", "stuck", "drift")
+
+
+def sensor_cases(rng, which, n_joints: int, onset, kinds, bias_range, drift_range, gripper_range) -> dict:
+    """The sensor faults of ``sample_scenarios(sensor_faults=True)``: row ``r`` with ``which[r]``
+    in ``0..J-1`` gets a fault on that encoder (a kind of ``kinds``), ``J`` a gripper bias,
+    anything else none; each starts at the row's ``onset``."""
+    n = len(which)
+    rows = np.arange(n)
+    enc = (which >= 0) & (which < n_joints)
+    joint = np.clip(which, 0, n_joints - 1)
+    kind = np.asarray(kinds)[rng.integers(0, len(kinds), n)]
+    sign = np.where(rng.random(n) < 0.5, -1.0, 1.0)
+    bias = np.zeros((n, n_joints))
+    drift = np.zeros((n, n_joints))
+    stuck = np.zeros((n, n_joints), bool)
+    bias[rows, joint] = np.where(enc & (kind == "bias"), sign * rng.uniform(*bias_range, n), 0.0)
+    drift[rows, joint] = np.where(enc & (kind == "drift"), sign * rng.uniform(*drift_range, n), 0.0)
+    stuck[rows, joint] = enc & (kind == "stuck")
+    grip = which == n_joints
+    angle = rng.uniform(0.0, 2 * np.pi, n)
+    size = np.where(grip, rng.uniform(*gripper_range, n), 0.0)
+    enc_onset = np.where(enc[:, None] & (np.arange(n_joints) == joint[:, None]), onset[:, None], np.inf)
+    return dict(
+        encoder_bias=bias,
+        encoder_drift=drift,
+        encoder_stuck=stuck,
+        encoder_onset=enc_onset,
+        gripper_bias=size[:, None] * np.stack([np.cos(angle), np.sin(angle)], -1),
+        gripper_onset=np.where(grip, onset, np.inf),
     )

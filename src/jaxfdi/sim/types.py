@@ -62,7 +62,7 @@ def default_params(
     outputs=None,
     gripper_threshold: float = 4e-3,
     window: int = 60,
-    wait: int = 60,
+    wait: int = 150,
     fit_ratio: float = 2.0,
 ) -> SimParams:
     """The default parameters; every argument can be overridden.

@@ -104,6 +104,7 @@ def chunk_scenarios(spec: SweepSpec, chunk: int):
         gain = np.asarray(DEFAULT_GAIN) * (1.0 + m * rng.uniform(-1.0, 1.0, (n, J)))
         plant = dict(tau=tau, gain=gain)
     seeds = rng.integers(0, 2**32, n, dtype=np.uint64).astype(np.uint32)
+    faults, fault_cols = fault_model(vals, onset, move_start, duration, J)
     scen = make_scenarios(
         start,
         goal,
@@ -116,6 +117,7 @@ def chunk_scenarios(spec: SweepSpec, chunk: int):
         gripper_noise=vals["gripper_noise"],
         seed=seeds,
         dt=spec.dt,
+        **faults,
     )
     cols = dict(index=p * spec.per_param_cell + s, cell=p * C + scen_cell, param_cell=np.full(n, p, np.int64), sample=sample)
     for key, v in vals.items():
@@ -128,11 +130,53 @@ def chunk_scenarios(spec: SweepSpec, chunk: int):
             v = np.broadcast_to(pf.values[i], (n, len(pf.values[i])))
             put_column(cols, f"params_{pf.name}", v if pf.per_joint else v[:, 0])
     cols["onset_time"] = scen.onset
+    for key, v in fault_cols.items():
+        put_column(cols, key, v)
     if "target_x" in vals:
         cols["target_reachable"] = target_reachable
     put_column(cols, "theta_start", scen.theta_start)
     put_column(cols, "theta_goal", scen.theta_goal)
     return scen, cell_params(spec, p), cols
+
+
+def fault_model(vals: dict, onset, move_start, duration, n_joints: int) -> tuple[dict, dict]:
+    """The ``make_scenarios`` arguments of the section-5 factors that the sweep sets (only
+    those: a sweep without them builds the scenarios it always built) and their realised
+    times as columns: ``clear_time`` (per joint, s) and ``sensor_onset_time`` (s).
+
+    ``clear_after`` counts from each joint's start (``onset + stagger``); the sensor faults
+    start at ``sensor_onset``, at ``move_start + duration * sensor_onset_fraction``, or by
+    default at the actuator onset. Uses no random numbers (the draws are in ``vals``).
+    """
+    n = len(onset)
+    args, cols = {}, {}
+    for key in ("stagger", "ramp", "encoder_bias", "encoder_drift"):
+        if key in vals:
+            args[key] = vals[key]
+    if "clear_after" in vals:
+        args["clear"] = onset[:, None] + vals.get("stagger", 0.0) + vals["clear_after"]
+        cols["clear_time"] = args["clear"]
+    if "mix" in vals:
+        args["partial"] = np.asarray(vals["mix"]) > 0.5
+    if "encoder_stuck" in vals:
+        args["encoder_stuck"] = np.asarray(vals["encoder_stuck"]) > 0.5
+    encoder = any(k in vals for k in ("encoder_bias", "encoder_drift", "encoder_stuck"))
+    gripper = "gripper_bias_x" in vals or "gripper_bias_y" in vals
+    if encoder or gripper:
+        if "sensor_onset" in vals:
+            sensor_onset = np.asarray(vals["sensor_onset"], np.float64)
+        elif "sensor_onset_fraction" in vals:
+            sensor_onset = move_start + duration * vals["sensor_onset_fraction"]
+        else:
+            sensor_onset = np.asarray(onset, np.float64)
+        sensor_onset = np.broadcast_to(sensor_onset, (n,))
+        if encoder:
+            args["encoder_onset"] = np.broadcast_to(sensor_onset[:, None], (n, n_joints))
+        if gripper:
+            args["gripper_bias"] = np.stack([np.broadcast_to(vals.get(f"gripper_bias_{c}", 0.0), (n,)) for c in "xy"], -1)
+            args["gripper_onset"] = sensor_onset
+        cols["sensor_onset_time"] = sensor_onset.copy()
+    return args, cols
 
 
 def put_column(cols, name, v):

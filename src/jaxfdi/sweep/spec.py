@@ -20,7 +20,7 @@ from jaxfdi.core.faults import all_fault_matrices, fault_label
 from jaxfdi.core.plant import DEFAULT_DT
 from jaxfdi.sim.plants import PLANTS
 from jaxfdi.sim.run import MAX_STEPS, memory_needed
-from jaxfdi.sim.types import default_params, with_values
+from jaxfdi.sim.types import check_outputs, default_params, with_values
 
 FORMAT = "jaxfdi-sweep-1"
 
@@ -46,7 +46,27 @@ SCENARIO_FACTORS = {
     "min_move": (False, 0.0, INF, False, True, "rad", "least motion of every joint for random goals"),
     "payload": (False, 0.0, INF, False, True, "kg", "point mass at the tip (sweep.plant = 'rigid')"),
     "gravity": (False, 0.0, INF, False, True, "m/s^2", "gravity along -y (sweep.plant = 'rigid'; 0: a horizontal table)"),
+    # the fault model of section 5 (last: their draws come after those of the factors above)
+    "stagger": (True, 0.0, INF, False, True, "s", "each joint's actuator fault starts this long after the onset"),
+    "clear_after": (True, 0.0, INF, True, False, "s", "each joint's fault clears this long after its start (inf: never)"),
+    "ramp": (True, 0.0, INF, False, True, "s", "incipient fault: k grows from 0 over this time (0: abrupt)"),
+    "mix": (False, 0.0, 1.0, False, False, "", "reading of partial faults: 0 sticking, 1 mix (eq. 10)"),
+    "encoder_bias": (True, -INF, INF, True, True, "rad", "encoder bias from the sensor onset"),
+    "encoder_drift": (True, -INF, INF, True, True, "rad/s", "encoder drift rate from the sensor onset"),
+    "encoder_stuck": (True, 0.0, 1.0, False, False, "", "1: the encoder reading freezes at the sensor onset"),
+    "sensor_onset": (False, 0.0, INF, False, False, "s", "onset of the sensor faults (inf: never; default: the actuator onset)"),
+    "sensor_onset_fraction": (False, 0.0, 1.0, False, False, "", "sensor onset as a fraction of the move, from move_start"),
+    "gripper_bias_x": (False, -INF, INF, True, True, "m", "gripper sensor bias x from the sensor onset"),
+    "gripper_bias_y": (False, -INF, INF, True, True, "m", "gripper sensor bias y from the sensor onset"),
 }
+
+
+# 0/1 switches: fixed or a grid, never a uniform draw
+BINARY_FACTORS = {"mix", "encoder_stuck"}
+
+
+# the sensor-fault factors (sensor_onset and sensor_onset_fraction time them)
+SENSOR_FACTORS = ("encoder_bias", "encoder_drift", "encoder_stuck", "gripper_bias_x", "gripper_bias_y")
 
 
 # factors that only the rigid plant has (their defaults: no payload, the vertical plane)
@@ -80,10 +100,18 @@ PARAM_FACTORS = {
     "effort_gain": (True, 0.0, 1.0, False, True, "", "adaptive threshold gain a (V per V of command)"),
     "effort_pole": (False, 0.0, 1.0, False, True, "", "pole of the command low-pass of the adaptive threshold"),
     "drive_level": (False, 0.0, INF, True, True, "V", "drive level for k_hat"),
+    "gripper_threshold": (False, 0.0, INF, True, True, "m", "alarm level of the gripper residual |r_g|"),
+    "window": (False, 2, INF, False, True, "samples", "diagnosis fit window after an r_g alarm (integer)"),
+    "wait": (False, 0, INF, False, True, "samples", "diagnosis wait after an x_c1 alarm (integer)"),
+    "fit_ratio": (False, 1.0, INF, True, True, "", "how much better the best diagnosis hypothesis must fit than the runner-up"),
 }
 
 
-SWEEP_KEYS = {"name", "kind", "seed", "samples", "steps", "chunk_size", "dtype", "dt", "params_file", "description", "plant", "model"}
+# integer params (samples)
+INTEGER_PARAMS = ("hold", "window", "wait")
+
+
+SWEEP_KEYS = {"name", "kind", "seed", "samples", "steps", "chunk_size", "dtype", "dt", "params_file", "description", "plant", "model", "outputs"}
 
 
 OUTPUT_KEYS = {"scenario_csv", "plots"}
@@ -131,6 +159,9 @@ SUMMARY_COLUMNS = (
     "recovered_rate",
     "optimal_error_mean_m",
     "excess_error_mean_m",
+    "diagnosis_accuracy",
+    "ambiguous_rate",
+    "diagnosis_time_mean_ms",
 )
 
 
@@ -195,6 +226,7 @@ class SweepSpec:
     supervisor: dict | None  # Supervisor fields, or None: plain FDI without re-planning
     config_hash: str
     config: dict
+    fdi_outputs: tuple | None = None  # sweep.outputs: the outputs the FDI structure uses (None: every encoder)
 
     @property
     def scenario_axes(self) -> list:
@@ -307,8 +339,12 @@ def _parse_factor(section, name, raw, bounds, n_joints, arm) -> Factor:
             for k in ("low", "high"):
                 if k not in raw:
                     raise ValueError(f"{key} random range needs 'low' and 'high'; '{key}.{k}' is missing")
+            if name in BINARY_FACTORS:
+                raise ValueError(f"{key} is a 0/1 switch: give 0, 1 or a grid of them ([0, 1]), not a random range")
             low = _numbers(f"{key}.low", raw["low"], d)
             high = _numbers(f"{key}.high", raw["high"], d)
+            if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
+                raise ValueError(f"{key}: a random range needs finite low and high, got {raw['low']!r}, {raw['high']!r}")
             if np.any(low > high):
                 raise ValueError(f"{key}: impossible range, low {raw['low']!r} > high {raw['high']!r}")
             _check_factor_values(key, name, np.stack([low, high]), bounds, arm)
@@ -328,9 +364,11 @@ def _parse_factor(section, name, raw, bounds, n_joints, arm) -> Factor:
         kind = "fixed"
     if kind == "grid" and name in FIXED_ONLY:
         raise ValueError(f"{key} can only be fixed (a number), not a grid")
-    if name == "hold" and np.any(values != np.round(values)):
+    if section == "params" and name in INTEGER_PARAMS and np.any(values != np.round(values)):
         raise ValueError(f"{key} must be an integer number of samples, got {values.ravel().tolist()}")
     _check_factor_values(key, name, values, bounds, arm)
+    if name in BINARY_FACTORS and np.any((values != 0) & (values != 1)):
+        raise ValueError(f"{key} must be 0 or 1, got {values.ravel().tolist()}")
     if kind == "fixed":
         return Factor(section, name, "fixed", per_joint, values=values[0])
     return Factor(section, name, "grid", per_joint, values=values)
@@ -381,6 +419,7 @@ def load_sweep(source, *, base_dir=None) -> SweepSpec:
     arm_cfg = config.get("arm", {})
     _check_keys("arm", arm_cfg, ARM_KEYS)
     arm = Arm(**{k: np.asarray(v, np.float64) for k, v in arm_cfg.items()}) if arm_cfg else Arm()
+    fdi_outputs = _parse_outputs(head.pop("outputs"), kind, arm.n_joints)
     outputs = config.get("outputs", {})
     _check_keys("outputs", outputs, OUTPUT_KEYS)
     for k in OUTPUT_KEYS:
@@ -408,6 +447,7 @@ def load_sweep(source, *, base_dir=None) -> SweepSpec:
         supervisor=_parse_supervisor(config["supervisor"]) if "supervisor" in config else None,
         config_hash=config_hash(config, params_text),
         config=config,
+        fdi_outputs=fdi_outputs,
     )
     if kind == "simulate":
         cell_params(spec)  # gains out of range are caught here, before anything runs
@@ -462,7 +502,19 @@ def _parse_sweep_table(sweep: dict, where: str, base_dir) -> dict:
         dt=float(dt),
         params_file=params_file,
         params_text=params_text,
+        outputs=sweep.get("outputs"),
     )
+
+
+def _parse_outputs(outputs, kind: str, n_joints: int):
+    """``sweep.outputs``: a list of output names or a comma-separated string (None: every encoder)."""
+    if outputs is None:
+        return None
+    if kind != "simulate":
+        raise ValueError(f"sweep.outputs is for sweep.kind = 'simulate'; a '{kind}' sweep is purely kinematic")
+    if not isinstance(outputs, str) and not (isinstance(outputs, list) and all(isinstance(o, str) for o in outputs)):
+        raise ValueError(f"sweep.outputs must be a list of output names (or a comma-separated string), got {outputs!r}")
+    return check_outputs("sweep.outputs", outputs, n_joints)
 
 
 def _checked_steps(steps) -> int:
@@ -522,7 +574,7 @@ def _parse_supervisor(sup) -> dict:
 
 
 def _check_conflicts(cfg):
-    groups = [("onset", "onset_fraction", "blocking_angle"), ("theta_goal", "target_x")]
+    groups = [("onset", "onset_fraction", "blocking_angle"), ("theta_goal", "target_x"), ("sensor_onset", "sensor_onset_fraction")]
     for group in groups:
         given = [k for k in group if k in cfg]
         if len(given) > 1:
@@ -533,6 +585,9 @@ def _check_conflicts(cfg):
         raise ValueError("scenario.theta_goal and scenario.target_y both set the goal; give only one")
     if "blocking_angle" in cfg and "theta_start" in cfg:
         raise ValueError("scenario.blocking_angle sets the start angle of the faulty joints; it cannot be combined with scenario.theta_start")
+    for k in ("sensor_onset", "sensor_onset_fraction"):
+        if k in cfg and not any(s in cfg for s in SENSOR_FACTORS):
+            raise ValueError(f"scenario.{k} times the sensor faults; give one of {', '.join('scenario.' + s for s in SENSOR_FACTORS)} too")
 
 
 def _check_blocking(factors, arm):
@@ -627,12 +682,16 @@ def cell_params(spec: SweepSpec, param_cell: int = 0):
             continue
         v = f.values if f.kind == "fixed" else f.values[idx[spec.param_axes.index(f)]]
         chosen[f.name] = v if f.per_joint else v[0]
+    for k in INTEGER_PARAMS:
+        if k in chosen:
+            chosen[k] = int(chosen[k])
     if spec.params_file:
-        return with_values(io.load_params(spec.params_file), **chosen)
-    if "hold" in chosen:
-        chosen["hold"] = int(chosen["hold"])
+        params = with_values(io.load_params(spec.params_file), **chosen)
+        if spec.fdi_outputs is not None:  # sweep.outputs over the file's
+            params = dataclasses.replace(params, diagnosis=dataclasses.replace(params.diagnosis, outputs=spec.fdi_outputs))
+        return params
     try:
-        return default_params(spec.dt, model=spec.model, **chosen)
+        return default_params(spec.dt, model=spec.model, outputs=spec.fdi_outputs, **chosen)
     except ValueError as exc:
         raise ValueError(f"params: {exc}") from exc
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxfdi import io
+from jaxfdi.core.diagnosis import code_of
 from jaxfdi.sweep.chunks import put_column
 from jaxfdi.sweep.spec import RECOVER_TOL, SweepSpec
 from jaxfdi.sweep.store import load_results
@@ -43,8 +44,10 @@ def summarize_cells(spec: SweepSpec, res: dict) -> dict:
     ``undetectable`` and ``marginal`` counts (``Metrics``), ``marginal_detection_rate``;
     ``n_detectable``; ``detection_rate`` and ``isolation_accuracy`` over the detectable (excited) faulty scenarios; ``delay_mean_ms``, ``delay_sem_ms`` (its standard error), ``delay_p50_ms``, ``delay_p95_ms`` of
     the detected ones; ``isolation_delay_mean_ms``; ``false_alarm_rate`` and
-    ``missed_rate`` over all scenarios of the cell; ``final_tip_error_mean_m``. ``nan``
-    where a rate has no scenario to count.
+    ``missed_rate`` over all scenarios of the cell; ``final_tip_error_mean_m``;
+    ``diagnosis_accuracy`` over the runs with a true fault (``true_class`` not ``none``),
+    ``ambiguous_rate`` over all runs, ``diagnosis_time_mean_ms`` over the correctly
+    diagnosed runs with a true fault. ``nan`` where a rate has no scenario to count.
     """
     n_cells = spec.n_cells
     cell = res["cell"]
@@ -93,6 +96,15 @@ def summarize_cells(spec: SweepSpec, res: dict) -> dict:
                 recovered_rate=cnt(recovered) / cnt(faulty),
                 optimal_error_mean_m=np.bincount(cell, weights=np.where(has, opt, 0.0), minlength=n_cells) / cnt(has),
                 excess_error_mean_m=np.bincount(cell, weights=np.where(has, res["excess_error"], 0.0), minlength=n_cells) / cnt(has),
+            )
+        if "diagnosis" in res:
+            has_fault = res["true_class"] != 0
+            right = res["diagnosis_correct"].astype(bool) & has_fault
+            table.update(
+                diagnosis_accuracy=cnt(right) / cnt(has_fault),
+                ambiguous_rate=cnt(res["diagnosis"] == code_of("ambiguous", spec.arm.n_joints)) / n,
+                diagnosis_time_mean_ms=np.bincount(cell, weights=np.where(right, res["diagnosis_time"].astype(np.float64), 0.0) * 1e3, minlength=n_cells)
+                / cnt(right),
             )
     # percentiles: sort once by (cell, delay)
     order = np.lexsort((delay, cell))
