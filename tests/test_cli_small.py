@@ -85,7 +85,7 @@ def test_merge_wait_says_what_it_waits_for(tmp_path, capsys):
 
 
 def test_git_ignores_the_default_outputs():
-    listed = ["jaxfdi_demo/x", "sweep_results/x", "jaxfdi_tuned.json", "zones.png"]
+    listed = ["jaxfdi_demo/x", "sweep_results/x", "jaxfdi_tuned.json", "zones.png", "jaxfdi_sensitivity/x"]
     proc = subprocess.run(["git", "check-ignore", *listed], cwd=ROOT, capture_output=True, text=True)
     if proc.returncode == 128:
         pytest.skip("not a git checkout")

@@ -44,7 +44,9 @@ def reference(sc, params, n_steps):
     )
     p = params
     args = (p.dt, p.controller.kp, p.controller.ki, p.controller.u_max, p.observer.k_r, p.observer.k_i, p.observer.model.a, p.observer.model.b)
-    return simulate_numpy(s, ARM.lengths, *args, p.detector.threshold, int(p.detector.hold), n_steps, effort_gain=p.detector.effort_gain, effort_pole=p.detector.effort_pole)
+    return simulate_numpy(
+        s, ARM.lengths, *args, p.detector.threshold, int(p.detector.hold), n_steps, effort_gain=p.detector.effort_gain, effort_pole=p.detector.effort_pole
+    )
 
 
 def fault_kinds_batch():
@@ -75,7 +77,7 @@ def kinds():
 
 
 def test_each_fault_kind_equals_the_numpy_reference(kinds):
-    for i, (sc, m, tr, ref) in enumerate(kinds):
+    for i, (_, m, tr, ref) in enumerate(kinds):
         for name in ("theta", "measured", "x_c1"):
             np.testing.assert_allclose(np.asarray(getattr(tr, name)), ref[name], rtol=0, atol=1e-9, err_msg=f"row {i} {name}")
         alarm = np.where(np.isfinite(m.alarm_time), np.round(np.asarray(m.alarm_time) / 1e-3), 1500)
@@ -175,7 +177,15 @@ def test_diagnose_decision_rules():
     assert run(never, g=200, **sums) == ("G", 219)
     # an encoder-3 drift: r_g = J_3 d tau
     r = jac[:, 2][None, :] * 1e-4 * tau[:, None]
-    sums = dict(r_sum=r.sum(0), rr=np.sum(r**2), a00=20 * norm2, a01=norm2 * tau.sum(), a11=norm2 * (tau**2).sum(), b0=(r @ jac).sum(0), b1=((r @ jac) * tau[:, None]).sum(0))
+    sums = dict(
+        r_sum=r.sum(0),
+        rr=np.sum(r**2),
+        a00=20 * norm2,
+        a01=norm2 * tau.sum(),
+        a11=norm2 * (tau**2).sum(),
+        b0=(r @ jac).sum(0),
+        b1=((r @ jac) * tau[:, None]).sum(0),
+    )
     assert run(never, g=200, **sums) == ("E3", 219)
     # without the gripper a single x_c1 alarm is ambiguous at once
     enc_only = jaxfdi.default_params().diagnosis
@@ -211,7 +221,12 @@ def test_bad_fault_settings_are_refused(kwargs, match):
 
 @pytest.mark.parametrize(
     "kwargs, match",
-    [(dict(outputs=("theta1", "camera")), "unknown output 'camera'"), (dict(outputs=()), "at least one"), (dict(window=1), "window"), (dict(fit_ratio=1.0), "fit_ratio")],
+    [
+        (dict(outputs=("theta1", "camera")), "unknown output 'camera'"),
+        (dict(outputs=()), "at least one"),
+        (dict(window=1), "window"),
+        (dict(fit_margin=0.0), "fit_margin"),
+    ],
 )
 def test_bad_diagnosis_settings_are_refused(kwargs, match):
     with pytest.raises(ValueError, match=match):

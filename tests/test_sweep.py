@@ -155,7 +155,7 @@ BAD = [
     ("[scenario]\ngripper_bias_y = 0.01\nsensor_onset = -1\n", "scenario.sensor_onset = -1 is outside its allowed range [0, inf] s"),
     ("[params]\nwindow = 1\n", "params.window = 1 is outside its allowed range [2, inf) samples"),
     ("[params]\nwait = [0, 2.5]\n", "params.wait must be an integer"),
-    ("[params]\nfit_ratio = 1\n", "params.fit_ratio = 1 is outside its allowed range (1, inf)"),
+    ("[params]\nfit_margin = 0\n", "params.fit_margin = 0 is outside its allowed range (0, inf)"),
     ("[params]\ngripper_threshold = nan\n", "params.gripper_threshold = nan is outside its allowed range (0, inf) m"),
     ("[sweep]\noutputs = ['theta1', 'camera']\n", "sweep.outputs: unknown output 'camera'"),
     ("[sweep]\noutputs = 'theta1, gripper, x'\n", "sweep.outputs: unknown output 'x'"),
@@ -421,7 +421,7 @@ sensor_onset_fraction = 0.5
 [params]
 window = 40
 wait = 30
-fit_ratio = 1.5
+fit_margin = 10.0
 gripper_threshold = 5e-3
 """
 
@@ -440,7 +440,7 @@ def test_fault_model_factors_map_onto_make_scenarios(fault_model_run):
     assert (spec.n_cells, spec.n_chunks, spec.fdi_outputs) == (4, 2, ("theta1", "theta2", "theta3", "gripper"))
     scen, params, cols = sw.chunk_scenarios(spec, 0)
     d = params.diagnosis
-    assert d.outputs == spec.fdi_outputs and (int(d.window), int(d.wait), float(d.fit_ratio), float(d.gripper_threshold)) == (40, 30, 1.5, 5e-3)
+    assert d.outputs == spec.fdi_outputs and (int(d.window), int(d.wait), float(d.fit_margin), float(d.gripper_threshold)) == (40, 30, 10.0, 5e-3)
     np.testing.assert_array_equal(scen.stagger, np.broadcast_to([0, 0.02, 0], scen.stagger.shape))
     np.testing.assert_array_equal(scen.clear, np.broadcast_to([np.inf, 0.1 + 0.02 + 0.15, np.inf], scen.clear.shape))  # after the joint's start
     np.testing.assert_array_equal(cols["clear_time_2"], scen.clear[:, 1])

@@ -46,6 +46,18 @@ from jaxfdi.kinematics import (
     zone_arcs,
     zone_areas,
 )
+from jaxfdi.sensitivity import (
+    Sensitivity,
+    ambiguous_pairs,
+    fault_names,
+    inverse_sensitivity,
+    isolability,
+    isolability_index,
+    output_sensitivities,
+    select_outputs,
+    sensitivity_matrix,
+    signature_matrix,
+)
 from jaxfdi.sim import (
     CANT_REACH,
     Metrics,

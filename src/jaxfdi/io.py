@@ -279,7 +279,7 @@ def diagnosis_from(d: dict, num, n_joints: int) -> DiagnosisSettings:
         gripper_threshold=num(d["gripper_threshold"], "diagnosis.gripper_threshold"),
         window=np.int32(d["window"]),
         wait=np.int32(d["wait"]),
-        fit_ratio=num(d["fit_ratio"], "diagnosis.fit_ratio"),
+        fit_margin=num(d["fit_margin"], "diagnosis.fit_margin"),
         outputs=check_outputs("diagnosis.outputs", outputs, n_joints),
     )
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from jaxfdi.core.diagnosis import class_names
 from jaxfdi.core.faults import fault_code, fault_label
 
 
@@ -185,3 +186,29 @@ OUTCOME_COLUMNS = (
     ("motion_mean_rad", "motion rad", "{:.2f}"),
     ("plain_error_p50_mm", "no-supervisor error p50 mm", "{:.0f}"),
 )
+
+
+def confusion_matrix(metrics, n_joints: int) -> tuple[tuple, np.ndarray]:
+    """Counts of true class (rows) against diagnosis (columns) over ``class_names(J)``:
+    ``(names, counts (C, C) int)``."""
+    names = class_names(n_joints)
+    truth = np.asarray(metrics.true_class).reshape(-1)
+    diag = np.asarray(metrics.diagnosis).reshape(-1)
+    counts = np.zeros((len(names), len(names)), np.int64)
+    np.add.at(counts, (truth, diag), 1)
+    return names, counts
+
+
+def format_confusion(metrics, n_joints: int, drop_empty: bool = True) -> str:
+    """The confusion matrix as text: one row per true class present (columns: the diagnosis),
+    with the row's accuracy; classes that never occur as truth or diagnosis are left out."""
+    names, counts = confusion_matrix(metrics, n_joints)
+    keep = np.flatnonzero(counts.sum(0) + counts.sum(1)) if drop_empty else np.arange(len(names))
+    rows = [i for i in keep if counts[i].sum()]
+    width = max(6, *(len(names[i]) for i in keep))
+    head = "true \\ diagnosed".ljust(17) + "".join(names[j].rjust(width + 1) for j in keep) + "   correct"
+    lines = [head, "-" * len(head)]
+    for i in rows:
+        n = counts[i].sum()
+        lines.append(names[i].ljust(17) + "".join(str(counts[i, j]).rjust(width + 1) for j in keep) + f"{counts[i, i] / n:10.1%}")
+    return "\n".join(lines)

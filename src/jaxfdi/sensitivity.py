@@ -179,6 +179,7 @@ def nominal_scenario(
 
 
 def check_onset(onset) -> float:
+    """A finite onset >= 0 s (``ValueError`` naming ``onset``)."""
     value = as_float_array("onset", onset, ())
     check_range("onset", value, 0.0, None, unit="s")
     return float(value)
@@ -298,6 +299,7 @@ def prepare(scenario, arm, params, n_steps, onset, dtype):
 
 
 def with_outputs(params: SimParams, outputs: tuple) -> SimParams:
+    """``params`` whose FDI structure uses the outputs ``outputs`` (``DiagnosisSettings.outputs``)."""
     return dataclasses.replace(params, diagnosis=dataclasses.replace(params.diagnosis, outputs=outputs))
 
 
@@ -414,7 +416,15 @@ def rms_matrix(sens: Sensitivity, window=None) -> np.ndarray:
     return np.sqrt(np.mean(s * s, axis=(0, 1)))
 
 
+def output_rms(sens: Sensitivity, window=None) -> np.ndarray:
+    """(n_out, n_faults): the RMS over the window (and the scenarios) of each measured output's
+    sensitivity to each fault (rad or m per unit of the fault parameter)."""
+    out = np.asarray(sens.outputs).reshape((-1,) + np.shape(sens.outputs)[-3:])[:, window_mask(sens.t, window)]
+    return np.sqrt(np.mean(out * out, axis=(0, 1)))
+
+
 def check_tol(tol) -> float:
+    """A threshold in (0, 1) (``ValueError`` naming ``tol``)."""
     value = as_float_array("tol", tol, ())
     check_range("tol", value, 0.0, 1.0, lo_open=True, hi_open=True)
     return float(value)
@@ -593,7 +603,11 @@ def select_outputs(
     good = [c for c in cands if c.isolates]
     if not good:
         always = sorted(set.intersection(*(set(c.undetectable) for c in cands)), key=faults.index)
-        why = f"{', '.join(always)} leave no trace in any output along this run" if always else "some pair has the same signature in every output set"
+        why = (
+            f"{', '.join(always)} {'leaves' if len(always) == 1 else 'leave'} no trace in any output along this run"
+            if always
+            else "some pair has the same signature in every output set"
+        )
         best = min(cands, key=lambda c: (len(c.ambiguous) + len(c.undetectable), len(c.outputs)))
         raise ValueError(
             f"faults: no set of measured outputs isolates {', '.join(faults)}: {why} "

@@ -128,6 +128,8 @@ def run(args) -> int:
         "steps": args.steps,
         "onset": args.onset,
         "tol": tol,
+        "measured": list(sens.output_names),
+        "output_rms": sens_mod.output_rms(sens).tolist(),
         "rms": sens_mod.rms_matrix(sens).tolist(),
         "normalised": norm.tolist(),
         "signature": sig.astype(int).tolist(),

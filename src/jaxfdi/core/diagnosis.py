@@ -10,10 +10,12 @@ its alarm, give one **diagnosis** per scenario:
 
 * ``x_c1,i`` alone, and ``r_g`` silent for ``wait`` samples after it: actuator ``i``;
 * ``x_c1,i`` and ``r_g`` within ``wait`` samples: encoder ``i``;
-* ``r_g`` first: two-parameter least-squares fits of ``r_g`` over ``window`` samples to each
-  hypothesis, encoder ``j`` (``r_g = J_j (d_0 + d_1 tau)``: a bias or a drift) and gripper
-  bias (``r_g = b``); the best fit wins if its residual sum of squares is ``fit_ratio`` times
-  smaller than the runner-up's;
+* ``r_g`` first (an encoder bias or stuck reading would have moved ``x_c1`` at once, so an
+  encoder here is a slow drift): two-parameter least-squares fits of ``r_g`` over ``window``
+  samples to each hypothesis, encoder ``j`` (``r_g = J_j (d_0 + d_1 tau)``, which must grow:
+  ``d_1 W / d_0 >= MIN_GROWTH``) and gripper bias (``r_g = b``); the best fit wins if its
+  residual sum of squares is below the runner-up's by ``fit_margin`` times its own residual
+  variance;
 * ``x_c1`` on several joints, before the decision or later in the run: ``multiple``;
 * anything the chosen outputs cannot tell apart: ``ambiguous`` (never a confident guess). With
   the encoders alone, an actuator and an encoder fault on the same joint both move only
@@ -63,13 +65,15 @@ class DiagnosisSettings:
       window: () int, samples of ``r_g`` after its alarm fitted to the hypotheses (>= 2).
       wait: () int, samples after an ``x_c1`` alarm during which an ``r_g`` alarm makes it an
         encoder fault (>= 0).
-      fit_ratio: () > 1, how much better the best hypothesis must fit than the runner-up.
+      fit_margin: () > 0, how much better the best hypothesis must fit than the runner-up: the
+        difference of their residual sums of squares over the window, in units of the best fit's
+        residual variance per number (a likelihood-ratio margin; 25 is about 5 sigma).
     """
 
     gripper_threshold: jax.Array = dataclasses.field(default_factory=lambda: np.float64(4e-3))
-    window: jax.Array = dataclasses.field(default_factory=lambda: np.int32(60))
+    window: jax.Array = dataclasses.field(default_factory=lambda: np.int32(100))
     wait: jax.Array = dataclasses.field(default_factory=lambda: np.int32(150))
-    fit_ratio: jax.Array = dataclasses.field(default_factory=lambda: np.float64(2.0))
+    fit_margin: jax.Array = dataclasses.field(default_factory=lambda: np.float64(25.0))
     outputs: tuple | None = dataclasses.field(default=None, metadata=dict(static=True))
 
 
@@ -151,14 +155,29 @@ def gripper_update(settings: DiagnosisSettings, hold, state: GripperState, r, ja
 
 
 def fit_residuals(settings: DiagnosisSettings, state: GripperState):
-    """Residual sums of squares over the window: ``(per joint (J,), gripper bias ())``."""
+    """The window's least-squares fits: ``(per joint residual sums of squares (J,), whether each
+    joint's fit grows (J,), the gripper bias fit's residual sum of squares ())``.
+
+    The growth of joint ``j``'s fit ``r_g = J_j (d_0 + d_1 tau)`` is ``d_1 W / d_0`` (``W`` the
+    window): a drifting encoder's ``r_g`` has grown from zero just before the alarm, so it keeps
+    growing at a comparable rate (``d_1 W / d_0`` of order ``W / tau_0`` with ``tau_0`` the
+    samples since the drift started); a constant offset that happens to lie along ``J_j`` has
+    ``d_1`` of zero."""
     det = state.a00 * state.a11 - state.a01 * state.a01
-    safe = jnp.where(det > 0, det, 1.0)
-    explained = (state.a11 * state.b0 * state.b0 - 2 * state.a01 * state.b0 * state.b1 + state.a00 * state.b1 * state.b1) / safe
-    joint = jnp.where(det > 0, state.rr - explained, state.rr)
+    ok = det > 0
+    safe = jnp.where(ok, det, 1.0)
+    d0 = (state.a11 * state.b0 - state.a01 * state.b1) / safe
+    d1 = (state.a00 * state.b1 - state.a01 * state.b0) / safe
+    joint = jnp.where(ok, state.rr - (d0 * state.b0 + d1 * state.b1), state.rr)
     count = settings.window.astype(state.rr.dtype)
+    # d_1 W >= MIN_GROWTH d_0 with the same sign (a pure ramp from zero, d_0 = 0, grows too)
+    slope = d1 * count
+    growing = ok & (d1 != 0) & (d0 * slope >= -1e-6 * slope * slope) & (jnp.abs(slope) >= MIN_GROWTH * jnp.abs(d0))
     gripper = state.rr - (state.r_sum[0] * state.r_sum[0] + state.r_sum[1] * state.r_sum[1]) / count
-    return joint, gripper
+    return joint, growing, gripper
+
+
+MIN_GROWTH = 0.2  # the smallest growth d_1 W / d_0 of a drifting encoder's fit (W / tau_0 >= 0.4 for the slowest drift sampled)
 
 
 def diagnose(settings: DiagnosisSettings, alarm_step, gripper: GripperState | None, n_steps: int):
@@ -192,11 +211,13 @@ def diagnose(settings: DiagnosisSettings, alarm_step, gripper: GripperState | No
     if gripper is None:
         fit_code = jnp.asarray(amb)
     else:
-        joint_ss, grip_ss = fit_residuals(settings, gripper)
-        ss = jnp.concatenate([joint_ss, grip_ss[None]])
+        joint_ss, growing, grip_ss = fit_residuals(settings, gripper)
+        # an encoder hypothesis needs a growing r_g: an offset along J_j is the gripper's
+        ss = jnp.concatenate([jnp.where(growing, joint_ss, jnp.inf), grip_ss[None]])
         order = jnp.argsort(ss)
         best, runner_up = ss[order[0]], ss[order[1]]
-        clear = runner_up > settings.fit_ratio * best
+        variance = best / (2 * settings.window - 2).astype(best.dtype)  # per number of the 2 W fitted, 2 parameters
+        clear = runner_up - best > settings.fit_margin * variance
         # a joint whose encoder is not used: its actuator and its encoder look alike
         hyp = jnp.where(order[0] == n_joints, code_of("G", n_joints), jnp.where(measured[jnp.minimum(order[0], n_joints - 1)], 1 + n_joints + order[0], amb))
         fit_code = jnp.where(clear, hyp, amb)

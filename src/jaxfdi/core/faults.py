@@ -140,4 +140,3 @@ def fault_level(k, t, start, clear, ramp):
     # ramp 0 gives a full level from the start sample (no division by zero under where)
     frac = jnp.where(ramp > 0, jnp.clip((t - start) / jnp.where(ramp > 0, ramp, 1.0), 0.0, 1.0), 1.0)
     return jnp.where(on, k * frac, 0.0)
-

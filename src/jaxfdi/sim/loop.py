@@ -18,11 +18,10 @@ import jax.numpy as jnp
 
 from jaxfdi.core.arm import Arm, forward_kinematics, jacobian
 from jaxfdi.core.control import pi_control
-from jaxfdi.core.detection import DetectorState, detector_init, detector_update, sticking_estimate, summarize
+from jaxfdi.core.detection import DetectorState, detector_init, detector_update, summarize
 from jaxfdi.core.diagnosis import GripperState, diagnose, gripper_init, gripper_update, measured_joints, true_class, uses_gripper
 from jaxfdi.core.faults import fault_level
 from jaxfdi.core.observer import observer_output, observer_update
-from jaxfdi.core.plant import JointModel
 from jaxfdi.core.sensors import GRIPPER_CHANNELS, encoder_reading, gripper_offset, normals, stream_key
 from jaxfdi.sim.plants import advance_model, advance_plant, initial_state, step_consts
 from jaxfdi.sim.supervisor import Plan, Supervisor, initial_plan, outcome, setpoint, supervise
@@ -267,7 +266,9 @@ def rollout_consts(params: SimParams, scenario: Scenario):
     return stream_key(scenario.seed), step_consts(scenario.plant), step_consts(params.observer.model), scenario.onset + scenario.stagger
 
 
-def rollout(arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, record: bool, supervisor: Supervisor | None = None, features: Features = Features()):
+def rollout(
+    arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, record: bool, supervisor: Supervisor | None = None, features: Features = Features()
+):
     """Runs a local batch of ``b`` scenarios (leading axis) for ``n_steps`` samples (``features``
     static, see ``step``).
 

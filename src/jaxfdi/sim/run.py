@@ -16,15 +16,15 @@ import numpy as np
 from jaxfdi._validation import as_float_array, check_memory, check_positive, check_positive_int, check_range, check_seed, check_within_limits, numeric_array
 from jaxfdi.batching import Progress, map_chunks, n_rows, pad_batch
 from jaxfdi.core.arm import Arm, forward_kinematics
+from jaxfdi.core.diagnosis import uses_gripper
 from jaxfdi.core.faults import Lock
+from jaxfdi.core.plant import JointModel
 from jaxfdi.dynamics import check_rigid
 from jaxfdi.kinematics.reach import nearest_reachable
 from jaxfdi.sim.devices import SCENARIO_AXIS, scenario_mesh, shard_scenarios, use_all_cores
 from jaxfdi.sim.loop import Features, rollout
 from jaxfdi.sim.plants import plant_kind, state_order
 from jaxfdi.sim.supervisor import Supervisor
-from jaxfdi.core.diagnosis import uses_gripper
-from jaxfdi.core.plant import JointModel
 from jaxfdi.sim.types import Metrics, Scenario, SimParams, Trajectory, check_faults, check_params, default_params
 
 
@@ -179,8 +179,16 @@ def batch_features(params: SimParams, scenarios: Scenario, record: bool) -> Feat
     fault = a(scenarios.fault)
     return Features(
         noise=bool(np.any(a(scenarios.encoder_noise) != 0) or gripper_noise),
-        timing=bool(np.any(a(scenarios.stagger) != 0) or np.any(np.isfinite(a(scenarios.clear))) or np.any(a(scenarios.ramp) != 0) or np.any(a(scenarios.mix) & np.any((fault > 0) & (fault < 1), -1))),
-        sensors=bool(np.any(np.isfinite(a(sf.onset)) & ((a(sf.bias) != 0) | (a(sf.drift) != 0) | a(sf.stuck))) or np.any(np.isfinite(a(sf.gripper_onset)) & np.any(a(sf.gripper_bias) != 0, -1))),
+        timing=bool(
+            np.any(a(scenarios.stagger) != 0)
+            or np.any(np.isfinite(a(scenarios.clear)))
+            or np.any(a(scenarios.ramp) != 0)
+            or np.any(a(scenarios.mix) & np.any((fault > 0) & (fault < 1), -1))
+        ),
+        sensors=bool(
+            np.any(np.isfinite(a(sf.onset)) & ((a(sf.bias) != 0) | (a(sf.drift) != 0) | a(sf.stuck)))
+            or np.any(np.isfinite(a(sf.gripper_onset)) & np.any(a(sf.gripper_bias) != 0, -1))
+        ),
         partial=bool(np.any((fault > 0) & (fault < 1)) and isinstance(params.observer.model, JointModel) and np.shape(params.observer.model.b)[-1] == 2),
     )
 

@@ -8,10 +8,10 @@ from jaxfdi._validation import as_float_array, check_positive, check_positive_in
 from jaxfdi.core.arm import Arm
 from jaxfdi.core.faults import PARTIAL_MODELS, Lock, all_fault_matrices
 from jaxfdi.core.plant import DEFAULT_DT, DEFAULT_GAIN, DEFAULT_TAU, JointModel, servo_zoh
+from jaxfdi.core.sensors import SensorFaults
 from jaxfdi.dynamics import FIELDS as RIGID_FIELDS
 from jaxfdi.dynamics import RigidArm, check_rigid, rigid_arm, with_payload
 from jaxfdi.kinematics.reach import nearest_reachable
-from jaxfdi.core.sensors import SensorFaults
 from jaxfdi.sim.types import Scenario, check_faults
 
 
@@ -139,7 +139,15 @@ def make_scenarios(
     try:
         joint_batches = [np.shape(a)[:-1] if np.ndim(a) else () for a in extra_joint.values()]
         batch = np.broadcast_shapes(
-            *(a.shape[:-1] for a in per_joint), *(s.shape for s in scalars), onset.shape, seed.shape, plant_batch, mix.shape, grip_onset.shape, grip_bias.shape[:-1], *joint_batches
+            *(a.shape[:-1] for a in per_joint),
+            *(s.shape for s in scalars),
+            onset.shape,
+            seed.shape,
+            plant_batch,
+            mix.shape,
+            grip_onset.shape,
+            grip_bias.shape[:-1],
+            *joint_batches,
         )
     except ValueError as exc:
         raise ValueError(f"scenario fields have shapes that do not broadcast to one batch: {exc}") from exc

@@ -61,9 +61,9 @@ def default_params(
     model: str | RigidArm = "servo",
     outputs=None,
     gripper_threshold: float = 4e-3,
-    window: int = 60,
+    window: int = 100,
     wait: int = 150,
-    fit_ratio: float = 2.0,
+    fit_margin: float = 25.0,
 ) -> SimParams:
     """The default parameters; every argument can be overridden.
 
@@ -83,7 +83,7 @@ def default_params(
     ``outputs`` are the measured outputs the FDI structure uses: ``None`` (every encoder, fig.
     2) or names among ``theta1 ... thetaJ`` and ``gripper`` (fig. 6); the gripper residual's
     ``gripper_threshold`` (m; 4 mm covers the default sensor noise, 1 mm gripper and 0.2 mrad
-    encoders, with ``hold``), the diagnosis ``window`` and ``wait`` (samples) and ``fit_ratio``
+    encoders, with ``hold``), the diagnosis ``window`` and ``wait`` (samples) and ``fit_margin``
     are described in ``jaxfdi.core.diagnosis``."""
     dt = check_positive("dt (sample time)", dt)
     per_joint = dict(tau=tau, gain=gain, kp=kp, ki=ki, u_max=u_max, k_r=k_r, k_i=k_i, threshold=threshold, effort_gain=effort_gain)
@@ -110,7 +110,7 @@ def default_params(
             gripper_threshold=np.float64(as_float_array("gripper_threshold", gripper_threshold, ())),
             window=np.int32(check_positive_int("window (samples)", window)),
             wait=np.int32(check_count("wait (samples)", wait)),
-            fit_ratio=np.float64(as_float_array("fit_ratio", fit_ratio, ())),
+            fit_margin=np.float64(as_float_array("fit_margin", fit_margin, ())),
             outputs=check_outputs("outputs", outputs, n),
         ),
     )
@@ -166,7 +166,7 @@ PARAM_RANGES = dict(
     effort_pole=(0.0, False, 1.0, ""),
     drive_level=(0.0, True, None, "V"),
     gripper_threshold=(0.0, True, None, "m"),
-    fit_ratio=(1.0, True, None, ""),
+    fit_margin=(0.0, True, None, "residual variances"),
 )
 
 # integer settings: name -> smallest value
@@ -219,7 +219,7 @@ PARAM_GROUPS = dict(
     gripper_threshold="diagnosis",
     window="diagnosis",
     wait="diagnosis",
-    fit_ratio="diagnosis",
+    fit_margin="diagnosis",
 )
 
 
@@ -391,7 +391,10 @@ def check_faults(scenario: Scenario, batch: tuple, n_joints: int) -> None:
     if not isinstance(sf, SensorFaults):
         raise ValueError(f"scenario.sensor must be a SensorFaults, got {type(sf).__name__}")
     fields = dict(stagger=(scenario.stagger, j), clear=(scenario.clear, j), ramp=(scenario.ramp, j), mix=(scenario.mix, batch))
-    fields |= {f"sensor.{k}": (getattr(sf, k), shape) for k, shape in (("onset", j), ("bias", j), ("drift", j), ("stuck", j), ("gripper_onset", batch), ("gripper_bias", batch + (2,)))}
+    fields |= {
+        f"sensor.{k}": (getattr(sf, k), shape)
+        for k, shape in (("onset", j), ("bias", j), ("drift", j), ("stuck", j), ("gripper_onset", batch), ("gripper_bias", batch + (2,)))
+    }
     for name, (value, shape) in fields.items():
         if np.shape(value) != shape:
             raise ValueError(f"scenario.{name} has shape {np.shape(value)}; expected {shape}")

@@ -20,7 +20,7 @@ from jaxfdi.core.faults import all_fault_matrices, fault_label
 from jaxfdi.core.plant import DEFAULT_DT
 from jaxfdi.sim.plants import PLANTS
 from jaxfdi.sim.run import MAX_STEPS, memory_needed
-from jaxfdi.sim.types import check_outputs, default_params, with_values
+from jaxfdi.sim.types import PARAM_COUNTS, PARAM_RANGES, check_outputs, default_params, with_values
 
 FORMAT = "jaxfdi-sweep-1"
 
@@ -88,6 +88,14 @@ SCENARIO_DEFAULTS = {
 FIXED_ONLY = {"min_move"}
 
 
+def _diagnosis_bounds(name: str, description: str) -> tuple:
+    """A ``PARAM_FACTORS`` row from ``jaxfdi.sim.types.PARAM_RANGES`` (or ``PARAM_COUNTS``: integers)."""
+    if name in PARAM_COUNTS:
+        return (False, PARAM_COUNTS[name], INF, False, True, "samples", description)
+    lo, lo_open, hi, unit = PARAM_RANGES[name]
+    return (False, lo, INF if hi is None else hi, lo_open, True, unit, description)
+
+
 PARAM_FACTORS = {
     "kp": (True, 0.0, INF, True, True, "V/rad", "PI proportional gain"),
     "ki": (True, 0.0, INF, False, True, "V/rad/s", "PI integral gain"),
@@ -100,10 +108,11 @@ PARAM_FACTORS = {
     "effort_gain": (True, 0.0, 1.0, False, True, "", "adaptive threshold gain a (V per V of command)"),
     "effort_pole": (False, 0.0, 1.0, False, True, "", "pole of the command low-pass of the adaptive threshold"),
     "drive_level": (False, 0.0, INF, True, True, "V", "drive level for k_hat"),
-    "gripper_threshold": (False, 0.0, INF, True, True, "m", "alarm level of the gripper residual |r_g|"),
-    "window": (False, 2, INF, False, True, "samples", "diagnosis fit window after an r_g alarm (integer)"),
-    "wait": (False, 0, INF, False, True, "samples", "diagnosis wait after an x_c1 alarm (integer)"),
-    "fit_ratio": (False, 1.0, INF, True, True, "", "how much better the best diagnosis hypothesis must fit than the runner-up"),
+    # the diagnosis (jaxfdi.core.diagnosis), with the ranges jaxfdi.sim.types checks
+    "gripper_threshold": _diagnosis_bounds("gripper_threshold", "alarm level of the gripper residual |r_g|"),
+    "window": _diagnosis_bounds("window", "samples of r_g fitted after its alarm (integer)"),
+    "wait": _diagnosis_bounds("wait", "samples after an x_c1 alarm in which an r_g alarm makes it an encoder fault (integer)"),
+    "fit_margin": _diagnosis_bounds("fit_margin", "how much better the best diagnosis hypothesis must fit than the runner-up"),
 }
 
 

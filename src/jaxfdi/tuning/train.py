@@ -314,6 +314,10 @@ def tune(
     base = default_params() if base is None else base
     if plant_kind(base.observer.model) != "servo":
         raise ValueError("tune needs the observer's servo model (default_params(model='servo')): its stability penalty is that of the linear observer loop")
+    if base.diagnosis.outputs is not None:
+        raise ValueError(
+            f"tune tunes the x_c1 residuals on every encoder: give params with outputs=None, got outputs={list(base.diagnosis.outputs)} (the tuned gains then serve any output set)"
+        )
     arm = Arm() if arm is None else arm
     config.check_for(arm.n_joints)
     settings = make_settings(
