@@ -133,10 +133,16 @@ def signatures(quick: bool):
             )
         )
     table = {
-        "+".join(c.outputs): dict(isolates=c.isolates, angle_deg=float(np.degrees(c.angle)), ambiguous=[list(p) for p in c.ambiguous], undetectable=c.undetectable)
+        "+".join(c.outputs): dict(
+            isolates=c.isolates, angle_deg=float(np.degrees(c.angle)), ambiguous=[list(p) for p in c.ambiguous], undetectable=c.undetectable
+        )
         for c in chosen.candidates
     }
     return chosen, panels, table
+
+
+def mm(value) -> str:
+    return "-" if value is None else f"{1e3 * value:.1f}"
 
 
 def main() -> None:
@@ -162,13 +168,15 @@ def main() -> None:
         row, confusion = evaluate(name, outputs, faulty, free, calib)
         rows.append(row)
         text.append(f"## {name}: {'+'.join(outputs)}\n\n{confusion}\n")
-        print(f"{name:28s} accuracy {row['accuracy']:6.1%}  ambiguous {row['ambiguous_rate']:6.1%}  wrong {row['wrong_rate']:6.1%}  "
-              f"delay {row['delay_mean_ms']:6.1f} / p95 {row['delay_p95_ms']:6.1f} ms  false alarms {row['false_alarms']}/{row['fault_free_runs']}")
+        print(
+            f"{name:28s} accuracy {row['accuracy']:6.1%}  ambiguous {row['ambiguous_rate']:6.1%}  wrong {row['wrong_rate']:6.1%}  "
+            f"delay {row['delay_mean_ms']:6.1f} / p95 {row['delay_p95_ms']:6.1f} ms  false alarms {row['false_alarms']}/{row['fault_free_runs']}"
+        )
     head = "| output set | detectable | accuracy | ambiguous | wrong | mean delay ms | p95 ms | false alarms | h_g mm |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|\n"
     table = head + "".join(
         f"| {r['set']} | {r['n_detectable']}/{r['n_single']} | {r['accuracy']:.1%} | {r['ambiguous_rate']:.1%} | {r['wrong_rate']:.1%} | "
         f"{r['delay_mean_ms']:.1f} | {r['delay_p95_ms']:.1f} | {r['false_alarms']}/{r['fault_free_runs']} | "
-        f"{'-' if r['gripper_threshold_m'] is None else f'{1e3 * r['gripper_threshold_m']:.1f}'} |\n"
+        f"{mm(r['gripper_threshold_m'])} |\n"
         for r in rows
     )
     jaxfdi.io.save_text(OUT / "table.txt", table + "\n" + "\n".join(text))

@@ -281,7 +281,7 @@ def test_sigkill_then_resume_is_bitwise_identical(small_run, tmp_path):
     out = tmp_path / "killed"
     p = cli(cfg, "--out", out, "--no-plots", JAXFDI_SWEEP_PAUSE="1.5")
     t0 = time.time()
-    while not list((out / "chunks").glob("chunk_*.npz")):
+    while not list((out / "chunks").glob("chunk_*.sha256")):  # a chunk is done with its checksum: kill in the pause after it
         assert p.poll() is None, p.communicate()[0]
         assert time.time() - t0 < 120
         time.sleep(0.05)

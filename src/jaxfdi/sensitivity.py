@@ -46,7 +46,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import itertools
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -483,7 +482,8 @@ def isolable_faults(signature, fault_names) -> list:
     return [fault_names[i] for i in range(n) if all(iso[i, j] for j in range(n))]
 
 
-class IsolabilityIndex(NamedTuple):
+@dataclasses.dataclass(frozen=True)
+class IsolabilityIndex:
     """The quantitative isolability of a set of faults.
 
     angle: smallest angle in degrees (0 to 90) between two fault directions (the residual
@@ -531,7 +531,8 @@ def isolability_index(sens: Sensitivity, *, faults=None, window=None) -> Isolabi
 # ----------------------------------------------------------------------------- output selection
 
 
-class Candidate(NamedTuple):
+@dataclasses.dataclass(frozen=True)
+class Candidate:
     """One output set tried by ``select_outputs``: whether it isolates the faults, and its index."""
 
     outputs: tuple
@@ -542,7 +543,8 @@ class Candidate(NamedTuple):
     undetectable: list
 
 
-class Selection(NamedTuple):
+@dataclasses.dataclass(frozen=True)
+class Selection:
     """The result of ``select_outputs``.
 
     outputs: the chosen output set (the smallest that isolates every requested fault; the
@@ -631,7 +633,8 @@ def select_outputs(
 # ----------------------------------------------------------------------------- inverse sensitivity
 
 
-class InverseEstimate(NamedTuple):
+@dataclasses.dataclass(frozen=True)
+class InverseEstimate:
     """Least-squares fault parameters from residual deviations (``inverse_sensitivity``).
 
     estimate: (B, n_faults) or (n_faults,) the parameters (k, rad, m as ``fault_unit``).

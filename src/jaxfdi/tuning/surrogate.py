@@ -137,7 +137,7 @@ def surrogate_rollout(params: SimParams, scenario: Scenario, temperature, n_step
         win = acc["window"]
         w = jnp.minimum(s, jnp.min(win, 0)) if hold > 1 else s
         z = (w - h) / temperature
-        active = n.astype(dtype) * params.dt >= scenario.onset
+        active = n.astype(dtype) * params.dt >= consts[3]  # each joint's fault start
         faulty = active & (scenario.fault > 0)
         log_surv = acc["log_surv"] + jnp.where(faulty, -jax.nn.softplus(z), 0.0)
         # P(every faulty joint has alarmed) = prod (1 - S_j); -expm1 keeps 1 - S exact near S = 1
@@ -162,7 +162,7 @@ def surrogate_rollout(params: SimParams, scenario: Scenario, temperature, n_step
         carry = jax.checkpoint(functools.partial(run, length=rest), prevent_cse=False)(carry)
     final, acc, _ = carry
     faulty = scenario.fault > 0
-    run_mask = jnp.any(faulty) & (final.onset_step < n_steps) & jnp.all(excitation(params.detector, final.signature) | ~faulty)
+    run_mask = jnp.any(faulty & (final.onset_step < n_steps)) & jnp.all(excitation(params.detector, final.signature) | ~faulty)
     return SurrogateTerms(run_delay=jnp.where(run_mask, acc["run_delay"], 0.0), run_mask=run_mask, peak=acc["peak"])
 
 
