@@ -15,9 +15,9 @@ fault/output pairs by the sensitivity-matrix method. Here:
    same scenario sees), the confusion matrix, mean / p95 time to diagnosis, the ambiguous
    rate, false alarms on fault-free runs.
 
-The gripper threshold of each set is calibrated on separate fault-free runs (1.1 times the
-largest |r_g| seen, at least the default 4 mm): on a joint whose encoder the set leaves out the
-model's open-loop angle stands in, and its drift under the mismatch enters r_g.
+The gripper threshold of each set is calibrated on 1000 separate fault-free runs (1.1 times the
+largest level |r_g| stayed above for ``hold`` samples): on a joint whose encoder the set leaves
+out the model's open-loop angle stands in, and its drift under the mismatch enters r_g.
 
     python experiments/output_selection.py [--per-class 300] [--fault-free 5000] [--quick]
 
@@ -37,6 +37,7 @@ import numpy as np
 
 import jaxfdi
 from jaxfdi import report, sensitivity
+from jaxfdi.batching import n_rows, take_rows
 from jaxfdi.core.diagnosis import class_names, output_names
 from jaxfdi.sim.devices import cpu_name
 from jaxfdi.viz import save_figure, signature_figure
@@ -69,12 +70,21 @@ def noise_free(scen):
 
 
 def calibrated(outputs, calib):
-    """Params for an output set, the gripper threshold calibrated on fault-free runs."""
+    """Params for an output set, the gripper threshold calibrated on fault-free runs: 1.1 times
+    the largest level |r_g| stayed above for ``hold`` samples in a row (the alarm rule's own
+    statistic), so none of these runs would alarm."""
     params = jaxfdi.default_params(outputs=outputs)
     if "gripper" not in outputs:
         return params, None
-    peak = float(np.max(np.asarray(jaxfdi.simulate(calib, params=params, n_steps=STEPS).gripper_peak)))
-    h = max(4e-3, 1.1 * peak)
+    hold = int(params.detector.hold)
+    peak = 0.0
+    for first in range(0, n_rows(calib), 250):
+        chunk = take_rows(calib, slice(first, first + 250))
+        _, traj = jaxfdi.simulate(chunk, params=params, n_steps=STEPS, record=True)
+        r = np.linalg.norm(np.asarray(traj.gripper_residual), axis=-1)
+        window_min = np.min(np.stack([r[:, i : r.shape[1] - hold + 1 + i] for i in range(hold)]), axis=0)
+        peak = max(peak, float(window_min.max()))
+    h = 1.1 * peak
     return jaxfdi.default_params(outputs=outputs, gripper_threshold=h), h
 
 
@@ -121,8 +131,10 @@ def signatures(quick: bool):
     faults = sensitivity.fault_names(J)
     chosen = sensitivity.select_outputs(faults[: 2 * J], sensitivities=sens)
     panels = []
-    for title, outputs in list(SETS.items())[:2] + [("chosen: " + "+".join(chosen.outputs), chosen.outputs)]:
+    shown = dict(SETS) if tuple(chosen.outputs) in SETS.values() else dict(SETS) | {"chosen": chosen.outputs}
+    for title, outputs in shown.items():
         s = sens[tuple(outputs)]
+        title = title + (", chosen by select_outputs" if tuple(outputs) == tuple(chosen.outputs) else "")
         panels.append(
             dict(
                 normalised=sensitivity.normalised_signature(s),
@@ -172,9 +184,9 @@ def main() -> None:
             f"{name:28s} accuracy {row['accuracy']:6.1%}  ambiguous {row['ambiguous_rate']:6.1%}  wrong {row['wrong_rate']:6.1%}  "
             f"delay {row['delay_mean_ms']:6.1f} / p95 {row['delay_p95_ms']:6.1f} ms  false alarms {row['false_alarms']}/{row['fault_free_runs']}"
         )
-    head = "| output set | detectable | accuracy | ambiguous | wrong | mean delay ms | p95 ms | false alarms | h_g mm |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|\n"
+    head = "| output set | detectable | accuracy | ambiguous | wrong (incl. multiple) | mean delay ms | p95 ms | false alarms | h_g mm |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|\n"
     table = head + "".join(
-        f"| {r['set']} | {r['n_detectable']}/{r['n_single']} | {r['accuracy']:.1%} | {r['ambiguous_rate']:.1%} | {r['wrong_rate']:.1%} | "
+        f"| {r['set']} | {r['n_detectable']}/{r['n_single']} | {r['accuracy']:.1%} | {r['ambiguous_rate']:.1%} | {round(r['wrong_rate'] * r['n_detectable'])} | "
         f"{r['delay_mean_ms']:.1f} | {r['delay_p95_ms']:.1f} | {r['false_alarms']}/{r['fault_free_runs']} | "
         f"{mm(r['gripper_threshold_m'])} |\n"
         for r in rows

@@ -20,6 +20,9 @@ its alarm, give one **diagnosis** per scenario:
 * anything the chosen outputs cannot tell apart: ``ambiguous`` (never a confident guess). With
   the encoders alone, an actuator and an encoder fault on the same joint both move only
   ``x_c1,i``: ambiguous. With ``X_g`` every single actuator and encoder fault is isolable.
+  With ``X_g`` but an encoder left out, the model's open-loop angle of that joint enters
+  ``r_g``: its silence no longer clears an encoder and its shape no longer points at one
+  sensor, so only ``x_c1,i`` with ``r_g`` (encoder ``i``) stays a definite answer.
 
 The residual's alarm and the fit sums stream in the carry; the decision is taken from them at
 the end of the run (``diagnose``), with its time.
@@ -64,7 +67,9 @@ class DiagnosisSettings:
         detector's).
       window: () int, samples of ``r_g`` after its alarm fitted to the hypotheses (>= 2).
       wait: () int, samples after an ``x_c1`` alarm during which an ``r_g`` alarm makes it an
-        encoder fault (>= 0).
+        encoder fault (>= 0): it must cover the time a drifting encoder's ``r_g`` takes to
+        reach ``h_g`` (``h_g / (lever x drift rate)``: 220 ms for 6.5 mm at 0.05 rad/s on the
+        0.6 m last link).
       fit_margin: () > 0, how much better the best hypothesis must fit than the runner-up: the
         difference of their residual sums of squares over the window, in units of the best fit's
         residual variance per number (a likelihood-ratio margin; 25 is about 5 sigma).
@@ -72,7 +77,7 @@ class DiagnosisSettings:
 
     gripper_threshold: jax.Array = dataclasses.field(default_factory=lambda: np.float64(4e-3))
     window: jax.Array = dataclasses.field(default_factory=lambda: np.int32(100))
-    wait: jax.Array = dataclasses.field(default_factory=lambda: np.int32(150))
+    wait: jax.Array = dataclasses.field(default_factory=lambda: np.int32(250))
     fit_margin: jax.Array = dataclasses.field(default_factory=lambda: np.float64(25.0))
     outputs: tuple | None = dataclasses.field(default=None, metadata=dict(static=True))
 
@@ -185,7 +190,7 @@ def diagnose(settings: DiagnosisSettings, alarm_step, gripper: GripperState | No
     of one scenario, from its ``x_c1`` alarm steps ``alarm_step (J,)`` and its gripper state
     (``None`` when the gripper is not used)."""
     n_joints = alarm_step.shape[-1]
-    measured = jnp.asarray(measured_joints(settings, n_joints))
+    complete = all(measured_joints(settings, n_joints))  # static: every encoder used
     never = jnp.asarray(n_steps, jnp.int32)
     amb, multi = code_of("ambiguous", n_joints), code_of("multiple", n_joints)
     first = jnp.argmin(alarm_step)
@@ -206,7 +211,10 @@ def diagnose(settings: DiagnosisSettings, alarm_step, gripper: GripperState | No
     if gripper is None:
         x_code = jnp.where(several, multi, amb)
     else:
-        x_code = jnp.where(several, multi, jnp.where(with_g, 1 + n_joints + first, 1 + first))
+        # "x_c1 alone is the actuator" needs r_g sensitive to that joint's encoder: with an
+        # encoder left out, r_g carries the model's open-loop error and its threshold is loose
+        alone = 1 + first if complete else amb
+        x_code = jnp.where(several, multi, jnp.where(with_g, 1 + n_joints + first, alone))
     # the r_g branch: the best-fitting hypothesis, if clearly better than the runner-up
     if gripper is None:
         fit_code = jnp.asarray(amb)
@@ -219,7 +227,11 @@ def diagnose(settings: DiagnosisSettings, alarm_step, gripper: GripperState | No
         variance = best / (2 * settings.window - 2).astype(best.dtype)  # per number of the 2 W fitted, 2 parameters
         clear = runner_up - best > settings.fit_margin * variance
         # a joint whose encoder is not used: its actuator and its encoder look alike
-        hyp = jnp.where(order[0] == n_joints, code_of("G", n_joints), jnp.where(measured[jnp.minimum(order[0], n_joints - 1)], 1 + n_joints + order[0], amb))
+        # with every encoder used; else r_g also carries the open-loop error of a joint out of
+        # sight (its actuator and its encoder look alike, a block there looks like a drift of
+        # a neighbour or, once stopped, like a gripper bias): no fit answer
+        hyp = jnp.where(order[0] == n_joints, code_of("G", n_joints), 1 + n_joints + order[0])
+        hyp = hyp if complete else jnp.asarray(amb)
         fit_code = jnp.where(clear, hyp, amb)
     use_fit = fit_done < x_done
     done = jnp.minimum(x_done, fit_done)

@@ -62,7 +62,7 @@ def default_params(
     outputs=None,
     gripper_threshold: float = 4e-3,
     window: int = 100,
-    wait: int = 150,
+    wait: int = 250,
     fit_margin: float = 25.0,
 ) -> SimParams:
     """The default parameters; every argument can be overridden.
