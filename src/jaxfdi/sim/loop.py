@@ -16,7 +16,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxfdi.core.arm import Arm, forward_kinematics, jacobian
+from jaxfdi.core.arm import Arm, forward_kinematics, joint_positions
 from jaxfdi.core.control import pi_control
 from jaxfdi.core.detection import DetectorState, detector_init, detector_update, summarize
 from jaxfdi.core.diagnosis import GripperState, diagnose, gripper_init, gripper_update, measured_joints, true_class, uses_gripper
@@ -54,7 +54,7 @@ class SimState:
     xm: tuple  # n model state components, each (J,)
     q: jax.Array  # (J,) observer residual integral
     det: DetectorState
-    onset_step: jax.Array  # (J,) first sample with t_n >= the joint's fault start, n_steps if none yet
+    onset_step: jax.Array  # (J,) first sample with t_n >= each joint's fault start (() when they share one), n_steps if none yet
     theta_block: jax.Array  # (J,) true angle at onset (the blocking position theta_0)
     # noise-free twin of the observer (same commands, true angles): its statistic on a
     # faulty joint after onset is the fault's signature, which defines excitation
@@ -110,7 +110,7 @@ def init_state(params: SimParams, scenario: Scenario, key, n_steps: int, feature
         xm=xm,
         q=zeros,
         det=detector_init(n_joints, n_steps, theta.dtype),
-        onset_step=never,
+        onset_step=never if features.timing else jnp.asarray(n_steps, jnp.int32),  # one start for all joints: a scalar
         theta_block=jnp.full(n_joints, jnp.nan, theta.dtype),
         xm_clean=xm,
         q_clean=zeros,
@@ -194,8 +194,11 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
     y_next, v_next = sample_inputs(params, scenario, key, theta_next, n + 1, state.plan, features.noise, held)
     gripper = state.gripper
     if gripper is not None:
-        residual = gripper_measurement(arm, scenario, key, theta, t, n, features) - forward_kinematics(arm, y_fdi)
-        gripper = gripper_update(params.diagnosis, params.detector.hold, gripper, residual, jacobian(arm, y_fdi), n, n_steps)
+        points = joint_positions(arm, y_fdi)  # one set of cos/sin for T(y) and its Jacobian
+        lever = points[-1:, :] - points[:-1, :]  # (J, 2): tip - joint i
+        jac = jnp.stack([-lever[:, 1], lever[:, 0]])
+        residual = gripper_measurement(arm, scenario, key, theta, t, n, features) - points[-1]
+        gripper = gripper_update(params.diagnosis, params.detector.hold, gripper, residual, jac, n, n_steps)
     sticking = state.sticking
     if sticking is not None:
         increment = fdi_angles(y_next, xm) - y_fdi
