@@ -26,6 +26,7 @@ LAYERS = {
     "core": 2,
     "dynamics": 2,
     "kinematics": 3,
+    "residuals": 3,
     "sim": 4,
     "io": 5,
     "report": 5,

@@ -1,0 +1,28 @@
+"""Residual generators beside the paper's observer: a per-joint Kalman filter with a windowed chi-square statistic, a per-joint healthy/blocked IMM bank, and the generalized momentum observer (coupled arm and servos)."""
+
+from jaxfdi.residuals.kalman import (
+    GaussianEstimate,
+    ImmSettings,
+    ImmState,
+    KalmanSettings,
+    KalmanState,
+    check_imm,
+    check_kalman,
+    imm_estimate,
+    imm_init,
+    imm_update,
+    kalman_init,
+    kalman_update,
+)
+from jaxfdi.residuals.momentum import (
+    MomentumSettings,
+    MomentumState,
+    check_momentum,
+    momentum,
+    momentum_init,
+    momentum_rate,
+    momentum_settings,
+    momentum_update,
+    servo_momentum_init,
+    servo_momentum_update,
+)
