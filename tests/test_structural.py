@@ -138,3 +138,33 @@ def test_split_gripper_fault_same_result(fdt):
     assert im.shape == (8, 8)
     assert np.array_equal(im[:6, :6], sr.toolbox_im(True)[np.ix_(AE, AE)])
     assert np.array_equal(im, np.eye(8, dtype=im.dtype))
+
+
+# --- jaxfdi's own structural result, from its sensitivity matrices ---------------------------
+
+
+@pytest.fixture(scope="module")
+def jaxfdi_isolability():
+    """``jaxfdi.sensitivity``'s isolability over FAULTS (the gripper bias G as Gx and Gy
+    together) for the encoders and for the encoders with the gripper, on the default move."""
+    from jaxfdi import sensitivity
+
+    sets = {False: ("theta1", "theta2", "theta3"), True: ("theta1", "theta2", "theta3", "gripper")}
+    sens = sensitivity.output_sensitivities(subsets=list(sets.values()), n_steps=1200)
+    out = {}
+    for gripper, outputs in sets.items():
+        s = sens[outputs]
+        sig = sensitivity.signature_matrix(s)
+        cols = {f: sig[:, s.fault_names.index(f)] for f in sr.FAULTS if f != "G"}
+        cols["G"] = sig[:, s.fault_names.index("Gx")] | sig[:, s.fault_names.index("Gy")]
+        iso = sensitivity.isolability(np.stack([cols[f] for f in sr.FAULTS], axis=1))
+        np.fill_diagonal(iso, False)
+        out[gripper] = iso
+    return out
+
+
+@CONFIGS
+def test_jaxfdi_sensitivities_give_the_toolbox_isolability(fdt, jaxfdi_isolability, gripper):
+    # the sensitivity-matrix method (forward-mode derivatives through the simulator) and the
+    # toolbox's structural analysis of the model agree on every fault pair, G included
+    np.testing.assert_array_equal(jaxfdi_isolability[gripper], sr.toolbox_isolability(gripper))
