@@ -58,22 +58,11 @@ NOISE_OFF = dict(encoder_noise=0.0, gripper_noise=0.0)
 
 def numpy_batch(n, steps, noise=True):
     import numpy as np
-    from reference_numpy import simulate_numpy
+    from reference_numpy import scenario_inputs, simulate_numpy
 
     p = jaxfdi.default_params()
     sc = jaxfdi.sample_scenarios(n, seed=1, **({} if noise else NOISE_OFF))
-    s = dict(
-        theta_start=sc.theta_start,
-        theta_goal=sc.theta_goal,
-        move_start=sc.move_start,
-        move_duration=sc.move_duration,
-        fault=sc.fault,
-        onset=sc.onset,
-        plant_a=sc.plant.a,
-        plant_b=sc.plant.b,
-        encoder_noise=sc.encoder_noise,
-        seed=sc.seed,
-    )
+    s = scenario_inputs(sc)
     t0 = time.perf_counter()
     simulate_numpy(
         s,

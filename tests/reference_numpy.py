@@ -192,3 +192,24 @@ def simulate_numpy(
         joint_motion=motion,
     )
     return out
+
+
+def scenario_inputs(sc, extended: bool = False) -> dict:
+    """The ``s`` dict of ``simulate_numpy`` from a jaxfdi ``Scenario`` batch on the servo plant
+    (attribute reads only); ``extended`` adds the fuller fault model's keys."""
+    s = dict(
+        theta_start=sc.theta_start,
+        theta_goal=sc.theta_goal,
+        move_start=sc.move_start,
+        move_duration=sc.move_duration,
+        fault=sc.fault,
+        onset=sc.onset,
+        plant_a=sc.plant.a,
+        plant_b=sc.plant.b,
+        encoder_noise=sc.encoder_noise,
+        seed=sc.seed,
+    )
+    if extended:
+        sf = sc.sensor
+        s |= dict(stagger=sc.stagger, clear=sc.clear, ramp=sc.ramp, mix=sc.mix, enc_onset=sf.onset, enc_bias=sf.bias, enc_drift=sf.drift, enc_stuck=sf.stuck)
+    return s

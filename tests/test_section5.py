@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from reference_numpy import simulate_numpy
+from reference_numpy import scenario_inputs, simulate_numpy
 
 import jaxfdi
 from jaxfdi.core.diagnosis import class_names, code_of, diagnose, gripper_init
@@ -22,26 +22,7 @@ NAMES = class_names(3)
 
 
 def reference(sc, params, n_steps):
-    s = dict(
-        theta_start=sc.theta_start,
-        theta_goal=sc.theta_goal,
-        move_start=sc.move_start,
-        move_duration=sc.move_duration,
-        fault=sc.fault,
-        onset=sc.onset,
-        plant_a=sc.plant.a,
-        plant_b=sc.plant.b,
-        encoder_noise=sc.encoder_noise,
-        seed=sc.seed,
-        stagger=sc.stagger,
-        clear=sc.clear,
-        ramp=sc.ramp,
-        mix=sc.mix,
-        enc_onset=sc.sensor.onset,
-        enc_bias=sc.sensor.bias,
-        enc_drift=sc.sensor.drift,
-        enc_stuck=sc.sensor.stuck,
-    )
+    s = scenario_inputs(sc, extended=True)
     p = params
     args = (p.dt, p.controller.kp, p.controller.ki, p.controller.u_max, p.observer.k_r, p.observer.k_i, p.observer.model.a, p.observer.model.b)
     return simulate_numpy(

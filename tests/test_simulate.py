@@ -9,7 +9,7 @@ import pytest
 import scipy.signal
 import scipy.stats
 from helpers import assert_fields_close
-from reference_numpy import simulate_numpy
+from reference_numpy import scenario_inputs, simulate_numpy
 
 import jaxfdi
 from jaxfdi.core.control import PIGains, minimum_jerk, pi_control, quintic_move
@@ -24,18 +24,7 @@ PARAMS = jaxfdi.default_params(kp=30.0, ki=150.0, u_max=12.0, k_r=20.0, k_i=200.
 
 
 def reference_run(sc, params, n_steps, record=True):
-    s = dict(
-        theta_start=sc.theta_start,
-        theta_goal=sc.theta_goal,
-        move_start=sc.move_start,
-        move_duration=sc.move_duration,
-        fault=sc.fault,
-        onset=sc.onset,
-        plant_a=sc.plant.a,
-        plant_b=sc.plant.b,
-        encoder_noise=sc.encoder_noise,
-        seed=sc.seed,
-    )
+    s = scenario_inputs(sc)
     p = params
     return simulate_numpy(
         s,
