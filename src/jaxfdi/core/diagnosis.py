@@ -205,7 +205,7 @@ def diagnose(settings: DiagnosisSettings, alarm_step, gripper: GripperState | No
     x_done = jnp.where(ta < n_steps, x_done, never)
     fit_done = jnp.where(g < n_steps, g + settings.window - 1, never)  # past the horizon: undecided
     # the x_c1 branch: a second joint's alarm before its decision makes it multiple, at once
-    second = jnp.sort(alarm_step)[1] if n_joints > 1 else never
+    second = jnp.min(jnp.where(jnp.arange(n_joints) == first, never, alarm_step))  # the second-earliest alarm
     several = second <= x_done
     x_done = jnp.where(several, second, x_done)
     if gripper is None:
