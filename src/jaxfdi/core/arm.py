@@ -111,6 +111,11 @@ def jacobian(arm: Arm, theta: jax.Array) -> jax.Array:
 
     Column i is the tip velocity for a unit rate of joint i: ``ez x (T - p_i)``.
     """
+    return tip_and_jacobian(arm, theta)[1]
+
+
+def tip_and_jacobian(arm: Arm, theta: jax.Array):
+    """``(T (..., 2), dT/dtheta (..., 2, J))`` from one set of joint positions."""
     points = joint_positions(arm, theta)
     lever = points[..., -1:, :] - points[..., :-1, :]  # (..., J, 2): tip - joint i
-    return jnp.stack([-lever[..., 1], lever[..., 0]], axis=-2)
+    return points[..., -1, :], jnp.stack([-lever[..., 1], lever[..., 0]], axis=-2)

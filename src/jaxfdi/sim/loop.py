@@ -16,7 +16,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxfdi.core.arm import Arm, forward_kinematics, joint_positions
+from jaxfdi.core.arm import Arm, forward_kinematics, tip_and_jacobian
 from jaxfdi.core.control import pi_control
 from jaxfdi.core.detection import DetectorState, detector_init, detector_update, summarize
 from jaxfdi.core.diagnosis import GripperState, diagnose, gripper_init, gripper_update, measured_joints, true_class, uses_gripper
@@ -194,10 +194,8 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
     y_next, v_next = sample_inputs(params, scenario, key, theta_next, n + 1, state.plan, features.noise, held)
     gripper = state.gripper
     if gripper is not None:
-        points = joint_positions(arm, y_fdi)  # one set of cos/sin for T(y) and its Jacobian
-        lever = points[-1:, :] - points[:-1, :]  # (J, 2): tip - joint i
-        jac = jnp.stack([-lever[:, 1], lever[:, 0]])
-        residual = gripper_measurement(arm, scenario, key, theta, t, n, features) - points[-1]
+        tip, jac = tip_and_jacobian(arm, y_fdi)  # one set of cos/sin for T(y) and its Jacobian
+        residual = gripper_measurement(arm, scenario, key, theta, t, n, features) - tip
         gripper = gripper_update(params.diagnosis, params.detector.hold, gripper, residual, jac, n, n_steps)
     sticking = state.sticking
     if sticking is not None:
