@@ -5,6 +5,7 @@ and the diagnosis logic, against a plain-numpy reference and the structural fact
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -219,3 +220,28 @@ def test_simulate_refuses_a_tampered_scenario():
     bad = dataclasses.replace(sc, sensor=dataclasses.replace(sc.sensor, bias=np.array([0.0, np.nan, 0.0])))
     with pytest.raises(ValueError, match="sensor.bias"):
         jaxfdi.simulate(bad, n_steps=10)
+
+
+def test_tuned_gains_with_the_gripper_the_supervisor_and_the_coupled_arm(tmp_path):
+    # features together: the shipped tuned gains from their params file, the gripper in the
+    # detector (saved and read back), sensor and actuator faults, the supervisor; and the same
+    # output set on the coupled arm
+    tuned = jaxfdi.io.load_params(Path(__file__).resolve().parents[1] / "experiments" / "results" / "gain_tuning" / "tuned_params.json")
+    params = dataclasses.replace(tuned, diagnosis=jaxfdi.default_params(outputs=ALL).diagnosis)
+    jaxfdi.io.save_params(tmp_path / "p.json", params)
+    params = jaxfdi.io.load_params(tmp_path / "p.json")
+    assert params.diagnosis.outputs == ALL
+    sc = single_fault_batch(noise=True, n_per_class=6, seed=8)
+    m = jaxfdi.simulate(sc, params=params, n_steps=3000, supervisor=True)
+    truth, diag = np.asarray(m.true_class), np.asarray(m.diagnosis)
+    seen = diag != 0
+    assert np.mean(diag[seen] == truth[seen]) > 0.9 and seen[truth > 0].mean() > 0.8
+    actuator = (truth >= 1) & (truth <= 3) & np.asarray(m.isolation_correct)
+    assert actuator.sum() > 10 and np.all(np.isfinite(np.asarray(m.final_tip_error)[actuator]))
+    rigid = jaxfdi.sample_scenarios(24, seed=3, plant="rigid", sensor_faults=True, faults=np.zeros((1, 3)))
+    mr = jaxfdi.simulate(rigid, params=jaxfdi.default_params(model="rigid", outputs=ALL), n_steps=1500)
+    # the parity is kinematic: at the noise level on the fault-free coupled arm, and a gripper bias
+    # is told apart as on the servos (the coupled arm's encoder faults move several x_c1: multiple)
+    truth = np.asarray(mr.true_class)
+    assert np.max(np.asarray(mr.gripper_peak)[truth == 0]) < 5e-3
+    assert np.all(np.asarray(mr.diagnosis)[truth == code_of("G", 3)] == code_of("G", 3))
