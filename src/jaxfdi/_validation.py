@@ -162,3 +162,17 @@ def check_memory(what: str, needed: float, advice: str, share: float = 0.8) -> N
     total = physical_memory()
     if total is not None and needed > share * total:
         raise ValueError(f"{what} needs about {needed / 2**30:.3g} GiB, more than this machine's {total / 2**30:.3g} GiB allows; {advice}")
+
+
+def check_names(name: str, given, known: tuple, what: str) -> tuple:
+    """A non-empty set of names among ``known`` (a list or a comma-separated string), as a tuple
+    in ``known``'s order (so equal sets compare equal); ``what`` names one item in the message."""
+    if isinstance(given, str):
+        given = [g.strip() for g in given.split(",") if g.strip()]
+    given = list(given)
+    for g in given:
+        if not isinstance(g, str) or g not in known:
+            raise ValueError(f"{name}: unknown {what} {g!r}; known: {', '.join(known)}")
+    if not given:
+        raise ValueError(f"{name} must name at least one of {', '.join(known)}")
+    return tuple(k for k in known if k in given)

@@ -51,14 +51,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxfdi._validation import as_float_array, check_range, numeric_array
+from jaxfdi._validation import as_float_array, check_names, check_range, numeric_array
 from jaxfdi.core.arm import Arm, forward_kinematics, jacobian
 from jaxfdi.core.diagnosis import GRIPPER, output_names
 from jaxfdi.core.plant import JointModel
 from jaxfdi.sim.loop import rollout
 from jaxfdi.sim.run import batch_features, cast_floats, validate_inputs
 from jaxfdi.sim.scenarios import make_scenarios
-from jaxfdi.sim.types import Scenario, SimParams, Trajectory, check_outputs, default_params
+from jaxfdi.sim.types import Scenario, SimParams, Trajectory, check_outputs, default_params, with_outputs
 
 DEFAULT_STEPS = 1500  # 1.5 s at the default 1 ms sample time: the move and the onset inside
 DEFAULT_TOL = 1e-3  # signature threshold, relative to the column's largest entry
@@ -99,17 +99,7 @@ def signal_names(outputs: tuple, n_joints: int) -> tuple:
 def check_faults_names(name: str, faults, n_joints: int) -> tuple:
     """A non-empty set of fault names (a list or a comma-separated string), in ``fault_names`` order."""
     known = fault_names(n_joints)
-    if faults is None:
-        return known
-    if isinstance(faults, str):
-        faults = [f.strip() for f in faults.split(",") if f.strip()]
-    given = list(faults)
-    for f in given:
-        if not isinstance(f, str) or f not in known:
-            raise ValueError(f"{name}: unknown fault {f!r}; known: {', '.join(known)}")
-    if not given:
-        raise ValueError(f"{name} must name at least one of {', '.join(known)}")
-    return tuple(f for f in known if f in given)
+    return known if faults is None else check_names(name, faults, known, "fault")
 
 
 def check_output_set(name: str, outputs, n_joints: int) -> tuple:
@@ -295,11 +285,6 @@ def prepare(scenario, arm, params, n_steps, onset, dtype):
     scen = dataclasses.replace(scen, seed=np.asarray(scen.seed).astype(np.uint32))
     features = batch_features(params, scen, True)._replace(noise=False, sensors=True, partial=False)
     return arm, params, scen, n_steps, batched, features, dtype
-
-
-def with_outputs(params: SimParams, outputs: tuple) -> SimParams:
-    """``params`` whose FDI structure uses the outputs ``outputs`` (``DiagnosisSettings.outputs``)."""
-    return dataclasses.replace(params, diagnosis=dataclasses.replace(params.diagnosis, outputs=outputs))
 
 
 def output_sensitivities(

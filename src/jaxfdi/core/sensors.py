@@ -120,6 +120,12 @@ class SensorFaults:
         )
 
 
+def sensor_fault_active(faults: SensorFaults):
+    """(J,) encoders whose fault does something (a bias, a drift or a stuck reading); numpy or
+    jax arrays."""
+    return (faults.bias != 0) | (faults.drift != 0) | faults.stuck
+
+
 def encoder_reading(faults: SensorFaults, t, theta, held):
     """Encoder readings (J,) at time ``t`` for true angles ``theta (J,)`` without noise;
     ``held (J,)`` is the true angle at each encoder's onset (what a stuck encoder shows)."""

@@ -22,7 +22,7 @@ from jaxfdi.core.detection import DetectorState, detector_init, detector_update,
 from jaxfdi.core.diagnosis import GripperState, diagnose, gripper_init, gripper_update, measured_joints, true_class, uses_gripper
 from jaxfdi.core.faults import fault_level
 from jaxfdi.core.observer import observer_output, observer_update
-from jaxfdi.core.sensors import GRIPPER_CHANNELS, encoder_reading, gripper_offset, normals, stream_key
+from jaxfdi.core.sensors import GRIPPER_CHANNELS, encoder_reading, gripper_offset, normals, sensor_fault_active, stream_key
 from jaxfdi.sim.plants import advance_model, advance_plant, initial_state, step_consts
 from jaxfdi.sim.supervisor import Plan, Supervisor, initial_plan, outcome, setpoint, supervise
 from jaxfdi.sim.types import Metrics, Scenario, SimParams
@@ -229,11 +229,6 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
     )
     signals = dict(setpoint=v, theta=theta, measured=y, theta_model=state.xm[0], u=u, x_c1=x_c1, stat=det.stat, alarm=det.alarm_step <= n)
     return next_state, signals
-
-
-def sensor_fault_active(sf) -> jax.Array:
-    """(J,) encoders whose fault does something (a bias, a drift or a stuck reading)."""
-    return (sf.bias != 0) | (sf.drift != 0) | sf.stuck
 
 
 def gripper_measurement(arm: Arm, scenario: Scenario, key, theta, t, n, features: Features):

@@ -19,6 +19,7 @@ from jaxfdi.core.arm import Arm, forward_kinematics
 from jaxfdi.core.diagnosis import uses_gripper
 from jaxfdi.core.faults import Lock
 from jaxfdi.core.plant import JointModel
+from jaxfdi.core.sensors import sensor_fault_active
 from jaxfdi.dynamics import check_rigid
 from jaxfdi.kinematics.reach import nearest_reachable
 from jaxfdi.sim.devices import SCENARIO_AXIS, scenario_mesh, shard_scenarios, use_all_cores
@@ -186,7 +187,7 @@ def batch_features(params: SimParams, scenarios: Scenario, record: bool) -> Feat
             or np.any(a(scenarios.mix) & np.any((fault > 0) & (fault < 1), -1))
         ),
         sensors=bool(
-            np.any(np.isfinite(a(sf.onset)) & ((a(sf.bias) != 0) | (a(sf.drift) != 0) | a(sf.stuck)))
+            np.any(np.isfinite(a(sf.onset)) & sensor_fault_active(jax.tree_util.tree_map(a, sf)))
             or np.any(np.isfinite(a(sf.gripper_onset)) & np.any(a(sf.gripper_bias) != 0, -1))
         ),
         partial=bool(np.any((fault > 0) & (fault < 1)) and isinstance(params.observer.model, JointModel) and np.shape(params.observer.model.b)[-1] == 2),

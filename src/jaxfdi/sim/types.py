@@ -10,7 +10,7 @@ import dataclasses
 import jax
 import numpy as np
 
-from jaxfdi._validation import as_float_array, check_positive, check_positive_int, check_range, numeric_array
+from jaxfdi._validation import as_float_array, check_names, check_positive, check_positive_int, check_range, numeric_array
 from jaxfdi.core.control import PIGains
 from jaxfdi.core.detection import DetectorSettings, FdiOutcome
 from jaxfdi.core.diagnosis import DiagnosisSettings, output_names
@@ -128,18 +128,13 @@ def check_count(name: str, value) -> int:
 def check_outputs(name: str, outputs, n_joints: int):
     """The outputs setting: ``None`` or a non-empty set of names of ``output_names(J)``, as a
     tuple in that order (so equal sets compile once)."""
-    if outputs is None:
-        return None
-    names = output_names(n_joints)
-    if isinstance(outputs, str):
-        outputs = [o.strip() for o in outputs.split(",") if o.strip()]
-    given = list(outputs)
-    unknown = [o for o in given if o not in names]
-    if unknown:
-        raise ValueError(f"{name}: unknown output {unknown[0]!r}; known: {', '.join(names)}")
-    if not given:
-        raise ValueError(f"{name} must name at least one of {', '.join(names)}")
-    return tuple(o for o in names if o in given)
+    return None if outputs is None else check_names(name, outputs, output_names(n_joints), "output")
+
+
+def with_outputs(params: SimParams, outputs) -> SimParams:
+    """``params`` whose FDI structure uses ``outputs`` (``DiagnosisSettings.outputs``, checked)."""
+    outputs = check_outputs("outputs", outputs, np.shape(params.observer.k_r)[-1])
+    return dataclasses.replace(params, diagnosis=dataclasses.replace(params.diagnosis, outputs=outputs))
 
 
 def nominal_model(model, tau, gain, dt):

@@ -20,7 +20,7 @@ from jaxfdi.core.faults import all_fault_matrices, fault_label
 from jaxfdi.core.plant import DEFAULT_DT
 from jaxfdi.sim.plants import PLANTS
 from jaxfdi.sim.run import MAX_STEPS, memory_needed
-from jaxfdi.sim.types import PARAM_COUNTS, PARAM_RANGES, check_outputs, default_params, with_values
+from jaxfdi.sim.types import PARAM_COUNTS, PARAM_RANGES, check_outputs, default_params, with_outputs, with_values
 
 FORMAT = "jaxfdi-sweep-1"
 
@@ -697,7 +697,7 @@ def cell_params(spec: SweepSpec, param_cell: int = 0):
     if spec.params_file:
         params = with_values(io.load_params(spec.params_file), **chosen)
         if spec.fdi_outputs is not None:  # sweep.outputs over the file's
-            params = dataclasses.replace(params, diagnosis=dataclasses.replace(params.diagnosis, outputs=spec.fdi_outputs))
+            params = with_outputs(params, spec.fdi_outputs)
         return params
     try:
         return default_params(spec.dt, model=spec.model, outputs=spec.fdi_outputs, **chosen)
