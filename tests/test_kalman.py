@@ -71,8 +71,8 @@ def run_kalman(settings, coeffs, theta0, u, y):
 def run_imm(settings, coeffs, theta0, u, y):
     def body(state, inputs):
         yn, un = inputs
-        state, p_blocked = imm_update(settings, coeffs, state, yn, un)
-        return state, (imm_estimate(state), p_blocked)
+        state, p_blocked, log_odds = imm_update(settings, coeffs, state, yn, un)
+        return state, (imm_estimate(state), p_blocked, log_odds)
 
     return jax.lax.scan(body, imm_init(settings, theta0), (y, u))[1]
 
@@ -141,7 +141,8 @@ def filterpy_imm(settings, theta0, u, y):
 def test_imm_matches_filterpy_and_sees_a_block():
     theta0, u, y = simulate(2000, seed=2, block_joint=1, block_at=BLOCK_AT)
     settings = imm_settings()
-    est, p_blocked = jax.jit(run_imm)(settings, split(MODEL), theta0, u, y)
+    est, p_blocked, log_odds = jax.jit(run_imm)(settings, split(MODEL), theta0, u, y)
+    np.testing.assert_allclose(jax.nn.sigmoid(log_odds), p_blocked, rtol=1e-12, atol=1e-300)
     mu, xs, ps = filterpy_imm(settings, theta0, u, y)
     np.testing.assert_allclose(p_blocked, mu[..., 1], rtol=0, atol=1e-8)
     np.testing.assert_allclose(est.theta, xs[..., 0], rtol=0, atol=1e-8)

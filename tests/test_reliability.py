@@ -89,6 +89,9 @@ def test_api_refuses_bad_input_naming_the_field(what, call, pattern):
 @settings(max_examples=30, deadline=None)
 @given(field=st.sampled_from(["kp", "ki", "u_max", "k_r", "k_i", "threshold", "effort_gain", "tau", "gain"]), bad=st.sampled_from(BAD_NUMBERS))
 def test_default_params_refuses_any_bad_number_in_any_field(field, bad):
+    if bad is None and field in ("threshold", "effort_gain"):  # None: the residual generator's default
+        assert np.array_equal(getattr(jaxfdi.default_params(**{field: None}).detector, field), getattr(jaxfdi.default_params().detector, field))
+        return
     msg = refused(lambda: jaxfdi.default_params(**{field: bad}))
     assert field in msg, msg
 

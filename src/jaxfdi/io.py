@@ -23,6 +23,7 @@ from jaxfdi.core.diagnosis import DiagnosisSettings
 from jaxfdi.core.observer import ObserverGains
 from jaxfdi.core.plant import JointModel
 from jaxfdi.dynamics import RigidArm
+from jaxfdi.sim.generators import SETTINGS, check_generator_name, generator_name
 from jaxfdi.sim.types import SimParams, check_outputs, check_params
 
 
@@ -198,14 +199,18 @@ def metrics_arrays(metrics, prefix: str = "") -> dict:
 
 
 def params_to_dict(params) -> dict:
-    """``SimParams`` as nested plain lists (JSON-ready)."""
+    """``SimParams`` as nested plain lists (JSON-ready); the residual generator as ``null``
+    (the paper's observer) or a table with its ``name`` and settings."""
 
     def conv(node):
         if dataclasses.is_dataclass(node):
             return {f.name: conv(getattr(node, f.name)) for f in dataclasses.fields(node)}
         return np.asarray(jax.device_get(node)).tolist()
 
-    return conv(params)
+    out = conv(params)
+    if isinstance(params, SimParams) and params.generator is not None:
+        out["generator"] = {"name": generator_name(params.generator)} | out["generator"]
+    return out
 
 
 PARAMS_FORMAT = "jaxfdi-params-2"
@@ -243,8 +248,9 @@ def load_params(path):
             raise ValueError(f"params file {path}: '{where}' needs fields {sorted(names)}, got {sorted(d)}")
         return d
 
-    # files written before the diagnosis settings existed: the defaults (encoders only)
-    p = build(SimParams, {"diagnosis": params_to_dict(DiagnosisSettings())} | data["params"], "params")
+    # files written before the diagnosis settings or the generators existed: the defaults
+    # (encoders only, the paper's observer)
+    p = build(SimParams, {"diagnosis": params_to_dict(DiagnosisSettings()), "generator": None} | data["params"], "params")
     c = build(PIGains, p["controller"], "controller")
     o = build(ObserverGains, p["observer"], "observer")
     rigid = isinstance(o["model"], dict) and "lengths" in o["model"]  # the nominal coupled arm
@@ -260,11 +266,26 @@ def load_params(path):
             observer=ObserverGains(k_r=num(o["k_r"], "observer.k_r"), k_i=num(o["k_i"], "observer.k_i"), model=model_from(m, rigid, num)),
             detector=DetectorSettings(**{k: np.int32(v) if k == "hold" else num(v, f"detector.{k}") for k, v in d.items()}),
             diagnosis=diagnosis_from(build(DiagnosisSettings, p["diagnosis"], "diagnosis"), num, len(np.atleast_1d(o["k_r"]))),
+            generator=generator_from(p["generator"], num, build),
         )
         check_params(params)
     except ValueError as exc:
         raise ValueError(f"params file {path}: {exc}") from exc
     return params
+
+
+def generator_from(g, num, build):
+    """The residual generator from its params-file entry (``null``: the paper's observer)."""
+    if g is None:
+        return None
+    if not isinstance(g, dict) or "name" not in g:
+        raise ValueError(f"generator must be null (the paper's observer) or a table with a 'name', got {g!r}")
+    name = check_generator_name(g["name"])
+    if name == "observer":
+        raise ValueError("generator: the paper's observer is written as null (its gains are in 'observer')")
+    cls = SETTINGS[name]
+    fields = build(cls, {k: v for k, v in g.items() if k != "name"}, "generator")
+    return cls(**{k: num(v, f"generator.{k}") for k, v in fields.items()})
 
 
 def diagnosis_from(d: dict, num, n_joints: int) -> DiagnosisSettings:

@@ -1,4 +1,4 @@
-"""Residual generators beside the paper's observer: a per-joint Kalman filter with a windowed chi-square statistic, a per-joint healthy/blocked IMM bank, and the generalized momentum observer (coupled arm and servos)."""
+"""Residual generators beside the paper's observer: a per-joint Kalman filter with a windowed chi-square statistic, a per-joint healthy/blocked IMM bank, the generalized momentum observer (coupled arm and servos) and the servos' model parity relation."""
 
 from jaxfdi.residuals.kalman import (
     GaussianEstimate,
@@ -26,3 +26,4 @@ from jaxfdi.residuals.momentum import (
     servo_momentum_init,
     servo_momentum_update,
 )
+from jaxfdi.residuals.parity import ParitySettings, ParityState, check_parity, parity_coefficients, parity_init, parity_residual, parity_update

@@ -308,7 +308,9 @@ def imm_update(settings: ImmSettings, coeffs, state: ImmState, y, u):
       y: (J,) measured angles ``y_n`` in rad.
       u: (J,) commands ``u_{n-1}`` in V, held over the sample.
     Returns:
-      ``(state, p_blocked)``: the posterior at ``n`` and the blocked-mode probability (J,).
+      ``(state, p_blocked, log_odds)``: the posterior at ``n``, the blocked-mode probability
+      (J,) and its log-odds ``log(p_blocked / (1 - p_blocked))`` (J,), the same statistic on a
+      scale that does not saturate near 1 in float32.
     """
     p = settings.p_switch
     mu_h, mu_b = state.mu_healthy, state.mu_blocked
@@ -328,4 +330,4 @@ def imm_update(settings: ImmSettings, coeffs, state: ImmState, y, u):
     d = (jnp.log(c_b) + _log_likelihood(nu_b, s_b)) - (jnp.log(c_h) + _log_likelihood(nu_h, s_h))
     mu_b = jax.nn.sigmoid(d)
     new = ImmState(healthy=post_h, blocked=post_b, mu_healthy=jax.nn.sigmoid(-d), mu_blocked=mu_b)
-    return new, mu_b
+    return new, mu_b, d

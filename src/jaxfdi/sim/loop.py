@@ -21,9 +21,9 @@ from jaxfdi.core.control import pi_control
 from jaxfdi.core.detection import DetectorState, detector_init, detector_update, summarize
 from jaxfdi.core.diagnosis import GripperState, diagnose, gripper_init, gripper_update, measured_joints, true_class, uses_gripper
 from jaxfdi.core.faults import fault_level
-from jaxfdi.core.observer import observer_output, observer_update
 from jaxfdi.core.sensors import GRIPPER_CHANNELS, encoder_reading, gripper_offset, normals, sensor_fault_active, stream_key
-from jaxfdi.sim.plants import advance_model, advance_plant, initial_state, step_consts
+from jaxfdi.sim.generators import OFFSET_ESTIMATES, generator_angle, generator_consts, generator_init, generator_name, generator_update
+from jaxfdi.sim.plants import advance_plant, initial_state, step_consts
 from jaxfdi.sim.supervisor import Plan, Supervisor, initial_plan, outcome, setpoint, supervise
 from jaxfdi.sim.types import Metrics, Scenario, SimParams
 
@@ -51,15 +51,13 @@ class SimState:
 
     x: tuple  # n plant state components, each (J,); x[0] is the joint angle
     z: jax.Array  # (J,) controller integral
-    xm: tuple  # n model state components, each (J,)
-    q: jax.Array  # (J,) observer residual integral
+    gen: object  # the residual generator's state (the observer's: model state and residual integral)
     det: DetectorState
     onset_step: jax.Array  # (J,) first sample with t_n >= each joint's fault start (() when they share one), n_steps if none yet
     theta_block: jax.Array  # (J,) true angle at onset (the blocking position theta_0)
-    # noise-free twin of the observer (same commands, true angles): its statistic on a
+    # noise-free twin of the generator (same commands, true angles): its statistic on a
     # faulty joint after onset is the fault's signature, which defines excitation
-    xm_clean: tuple
-    q_clean: jax.Array  # (J,)
+    gen_clean: object
     signature: jax.Array  # (J,) peak of the twin's statistic on faulty joints after onset
     noise_peak: jax.Array  # (J,) peak of |x_c1 - twin x_c1| (the noise part) there
     khat_num: jax.Array  # (J,)
@@ -99,7 +97,8 @@ def init_state(params: SimParams, scenario: Scenario, key, n_steps: int, feature
     n_joints = theta.shape[-1]
     zeros = jnp.zeros(n_joints, theta.dtype)
     x = initial_state(scenario.plant, theta)
-    xm = initial_state(params.observer.model, theta)
+    model = params.observer.model
+    gen = generator_init(params.generator, model, generator_consts(params.generator, model, step_consts(model), params.dt), theta)
     plan = initial_plan(scenario)
     never = jnp.full(n_joints, n_steps, jnp.int32)
     held = theta if features.sensors else None
@@ -107,13 +106,11 @@ def init_state(params: SimParams, scenario: Scenario, key, n_steps: int, feature
     return SimState(
         x=x,
         z=zeros,
-        xm=xm,
-        q=zeros,
+        gen=gen,
         det=detector_init(n_joints, n_steps, theta.dtype),
         onset_step=never if features.timing else jnp.asarray(n_steps, jnp.int32),  # one start for all joints: a scalar
         theta_block=jnp.full(n_joints, jnp.nan, theta.dtype),
-        xm_clean=xm,
-        q_clean=zeros,
+        gen_clean=gen,
         signature=jnp.full(n_joints, -jnp.inf, theta.dtype),
         noise_peak=zeros,
         khat_num=zeros,
@@ -139,7 +136,7 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
     ``noise`` off no draws and no noise-free twin of the observer (it equals the observer).
     ``arm`` is needed when the FDI structure uses the gripper (``params.diagnosis.outputs``).
     """
-    key, plant_coeffs, model_coeffs, start = consts
+    key, plant_coeffs, model_coeffs, start, gen_consts = consts
     dt = params.dt
     theta = state.x[0] if state.theta_r is None else state.theta_r
     n_joints = theta.shape[0]
@@ -148,9 +145,10 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
     u, z = pi_control(params.controller, v - y, state.z, dt)
     # the FDI structure's angles: the encoders it uses, the model's angle on the others
     measured = measured_joints(params.diagnosis, n_joints)
-    fdi_angles = (lambda y_, xm_: y_) if all(measured) else (lambda y_, xm_: jnp.where(jnp.asarray(measured), y_, xm_[0]))
-    y_fdi = fdi_angles(y, state.xm)
-    x_c1 = observer_output(params.observer, y_fdi, state.xm, state.q)
+    generator, model = params.generator, params.observer.model
+    fdi_angles = (lambda y_, g_: y_) if all(measured) else (lambda y_, g_: jnp.where(jnp.asarray(measured), y_, generator_angle(generator, g_)))
+    y_fdi = fdi_angles(y, state.gen)
+    gen, x_c1 = generator_update(params, model, gen_consts, state.gen, y_fdi, u)  # x_c1: the residual of any generator
 
     if features.timing:
         scheduled = t >= start
@@ -164,9 +162,8 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
     mixing = (scenario.mix & (k_active > 0)) if features.timing else None
     x = advance_plant(scenario.plant, plant_coeffs, state.x, u, k_active if mixing is None else jnp.where(mixing, 0.0, k_active), dt)
     theta_next = x[0] if mixing is None else jnp.where(mixing, (1 - k_active) * x[0] + k_active * theta_block, x[0])
-    model = functools.partial(advance_model, params.observer.model, dt=dt)
-    xm, q = observer_update(model_coeffs, y_fdi, state.xm, state.q, u, x_c1, dt, model)
     det = detector_update(params.detector, state.det, x_c1, u, y_fdi, n, n_steps)
+    offset = generator_name(generator) in OFFSET_ESTIMATES  # eq. 9's k_hat applies
 
     faulty_now = k_active > 0
     held, sensor_step = state.held, state.sensor_step
@@ -181,12 +178,11 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
     # of the observer (the noise-free readings, the same commands) on a faulty joint
     if features.noise:
         clean = theta if state.held is None else encoder_reading(scenario.sensor, t, theta, state.held)
-        clean = fdi_angles(clean, state.xm_clean)
-        x_c1_clean = observer_output(params.observer, clean, state.xm_clean, state.q_clean)
-        xm_clean, q_clean = observer_update(model_coeffs, clean, state.xm_clean, state.q_clean, u, x_c1_clean, dt, model)
+        clean = fdi_angles(clean, state.gen_clean)
+        gen_clean, x_c1_clean = generator_update(params, model, gen_consts, state.gen_clean, clean, u)
         noise_peak = jnp.maximum(state.noise_peak, jnp.where(faulty_now, jnp.abs(x_c1 - x_c1_clean), 0.0))
     else:
-        x_c1_clean, xm_clean, q_clean, noise_peak = x_c1, xm, q, state.noise_peak
+        x_c1_clean, gen_clean, noise_peak = x_c1, gen, state.noise_peak
     clean_stat = jnp.abs(x_c1_clean) - params.detector.effort_gain * det.effort
     signature = jnp.maximum(state.signature, jnp.where(faulty_now, clean_stat, -jnp.inf))
     driven = scheduled & (jnp.abs(u) >= params.detector.drive_level)
@@ -199,23 +195,21 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
         gripper = gripper_update(params.diagnosis, params.detector.hold, gripper, residual, jac, n, n_steps)
     sticking = state.sticking
     if sticking is not None:
-        increment = fdi_angles(y_next, xm) - y_fdi
+        increment = fdi_angles(y_next, gen) - y_fdi
         use = driven & (n > state.onset_step)
         sticking = sticking_update(model_coeffs, sticking, increment, u, use)
     next_state = SimState(
         x=x,
         z=z,
-        xm=xm,
-        q=q,
+        gen=gen,
         det=det,
         onset_step=jnp.where(first, n, state.onset_step),
         theta_block=theta_block,
-        xm_clean=xm_clean,
-        q_clean=q_clean,
+        gen_clean=gen_clean,
         signature=signature,
         noise_peak=noise_peak,
-        khat_num=state.khat_num + jnp.where(driven, -x_c1 * u, 0.0),
-        khat_den=state.khat_den + jnp.where(driven, u * u, 0.0),
+        khat_num=state.khat_num + jnp.where(driven, -x_c1 * u, 0.0) if offset else state.khat_num,
+        khat_den=state.khat_den + jnp.where(driven, u * u, 0.0) if offset else state.khat_den,
         peak_healthy=jnp.maximum(state.peak_healthy, jnp.where(healthy, det.stat, 0.0)),
         y=y_next,
         v=v_next,
@@ -227,7 +221,9 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
         gripper=gripper,
         sticking=sticking,
     )
-    signals = dict(setpoint=v, theta=theta, measured=y, theta_model=state.xm[0], u=u, x_c1=x_c1, stat=det.stat, alarm=det.alarm_step <= n)
+    signals = dict(
+        setpoint=v, theta=theta, measured=y, theta_model=generator_angle(generator, state.gen), u=u, x_c1=x_c1, stat=det.stat, alarm=det.alarm_step <= n
+    )
     return next_state, signals
 
 
@@ -257,9 +253,12 @@ def sticking_update(model_coeffs, sums: tuple, increment, u, use):
 
 
 def rollout_consts(params: SimParams, scenario: Scenario):
-    """``(noise key, plant constants, model constants, fault start (J,) s)`` of one scenario
-    (``step_consts``; the start is ``onset + stagger``)."""
-    return stream_key(scenario.seed), step_consts(scenario.plant), step_consts(params.observer.model), scenario.onset + scenario.stagger
+    """``(noise key, plant constants, model constants, fault start (J,) s, generator
+    constants)`` of one scenario (``step_consts``, ``generator_consts``; the start is
+    ``onset + stagger``)."""
+    model = step_consts(params.observer.model)
+    gen = generator_consts(params.generator, params.observer.model, model, params.dt)
+    return stream_key(scenario.seed), step_consts(scenario.plant), model, scenario.onset + scenario.stagger, gen
 
 
 def rollout(

@@ -18,6 +18,8 @@ from jaxfdi.core.observer import ObserverGains
 from jaxfdi.core.plant import DEFAULT_DT, DEFAULT_GAIN, DEFAULT_TAU, JointModel, servo_zoh
 from jaxfdi.core.sensors import SensorFaults
 from jaxfdi.dynamics import RigidArm, check_rigid, rigid_arm
+from jaxfdi.residuals import ImmSettings, KalmanSettings, MomentumSettings, ParitySettings
+from jaxfdi.sim.generators import GENERATOR_DETECTORS, check_generator, check_generator_name, default_generator, generator_name
 from jaxfdi.sim.supervisor import SupervisorOutcome
 
 
@@ -33,6 +35,8 @@ class SimParams:
       detector: alarm thresholds.
       diagnosis: the outputs the FDI structure uses (fig. 2: the encoders; fig. 6: with the
         gripper position) and the diagnosis logic.
+      generator: the residual generator the detector acts on (``jaxfdi.sim.generators``):
+        ``None`` for the paper's observer (``observer``), or the settings of another one.
     """
 
     dt: jax.Array
@@ -40,6 +44,7 @@ class SimParams:
     observer: ObserverGains
     detector: DetectorSettings
     diagnosis: DiagnosisSettings = dataclasses.field(default_factory=DiagnosisSettings)
+    generator: MomentumSettings | KalmanSettings | ImmSettings | ParitySettings | None = None
 
 
 def default_params(
@@ -52,10 +57,10 @@ def default_params(
     u_max=(12.0, 12.0, 12.0),
     k_r=(237.4, 199.4, 161.0),
     k_i=(1366.4, 1159.8, 945.3),
-    threshold=(0.1299, 0.1065, 0.0863),
+    threshold=None,
     hold: int = 5,
     smoothing: float = 0.0,
-    effort_gain=(0.15, 0.15, 0.15),
+    effort_gain=None,
     effort_pole: float = 0.98,
     drive_level: float = 1.0,
     model: str | RigidArm = "servo",
@@ -64,6 +69,7 @@ def default_params(
     window: int = 100,
     wait: int = 250,
     fit_margin: float = 25.0,
+    generator="observer",
 ) -> SimParams:
     """The default parameters; every argument can be overridden.
 
@@ -84,8 +90,18 @@ def default_params(
     2) or names among ``theta1 ... thetaJ`` and ``gripper`` (fig. 6); the gripper residual's
     ``gripper_threshold`` (m; 4 mm covers the default sensor noise, 1 mm gripper and 0.2 mrad
     encoders, with ``hold``), the diagnosis ``window`` and ``wait`` (samples) and ``fit_margin``
-    are described in ``jaxfdi.core.diagnosis``."""
+    are described in ``jaxfdi.core.diagnosis``.
+
+    ``generator`` is the residual generator the detector acts on: a name of
+    ``jaxfdi.sim.generators.GENERATORS`` (``"observer"``, the paper's, by default) with its
+    default settings, or a settings object. ``threshold`` and ``effort_gain`` default to that
+    generator's (``GENERATOR_DETECTORS``: calibrated like the observer's, for 2.5e-4 false
+    alarms per noisy fault-free run)."""
     dt = check_positive("dt (sample time)", dt)
+    gen_name = check_generator_name(generator) if isinstance(generator, str) else generator_name(generator)
+    defaults = GENERATOR_DETECTORS[gen_name]
+    threshold = defaults["threshold"] if threshold is None else threshold
+    effort_gain = defaults["effort_gain"] if effort_gain is None else effort_gain
     per_joint = dict(tau=tau, gain=gain, kp=kp, ki=ki, u_max=u_max, k_r=k_r, k_i=k_i, threshold=threshold, effort_gain=effort_gain)
     sizes = {k: np.size(v) for k, v in per_joint.items() if np.ndim(v) > 0}
     n = max(sizes.values(), default=1)  # a scalar is the same value on every joint
@@ -113,6 +129,7 @@ def default_params(
             fit_margin=np.float64(as_float_array("fit_margin", fit_margin, ())),
             outputs=check_outputs("outputs", outputs, n),
         ),
+        generator=default_generator(gen_name, n) if isinstance(generator, str) else generator,
     )
     check_params(params)
     return params
@@ -186,6 +203,9 @@ def check_params(params: SimParams) -> None:
             raise ValueError(f"{where} must be an integer >= {least} (samples), got {value!r}")
     check_outputs("params.diagnosis.outputs", params.diagnosis.outputs, n[0])
     model = params.observer.model
+    check_generator(
+        params.generator, model, n[0], params.dt, params.diagnosis.outputs is None or all(f"theta{j + 1}" in params.diagnosis.outputs for j in range(n[0]))
+    )
     if isinstance(model, RigidArm):
         try:
             check_rigid(model)

@@ -1,0 +1,233 @@
+"""The residual generators inside the simulator's scan (``jaxfdi.sim.generators``), float64:
+each generator's recorded residual against its standalone update (or a plain-numpy
+reimplementation) driven by the recorded readings and commands; the parity relation's
+exactness; the generators on both plants with the supervisor; the settings' checks."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxfdi
+from jaxfdi.core.plant import split
+from jaxfdi.dynamics import rigid_arm
+from jaxfdi.residuals import imm_init, imm_update, kalman_init, kalman_update, momentum_init, momentum_update, servo_momentum_init, servo_momentum_update
+from jaxfdi.residuals.momentum import voltage_gain
+from jaxfdi.sim.generators import GENERATORS, default_generator
+
+STEPS = 1200
+DT = 1e-3
+
+
+def scenarios(plant=None, noise=2e-4):
+    """Three runs: healthy, joint 2 blocked at 0.5 s, joints 1 and 3 blocked at 0.6 s."""
+    kw = {} if plant is None else dict(plant=plant)
+    return jaxfdi.make_scenarios(
+        [[0.3, 0.9, 0.5]] * 3,
+        [[1.1, 0.4, 1.2]] * 3,
+        move_duration=0.9,
+        fault=[[0, 0, 0], [0, 1, 0], [1, 0, 1]],
+        onset=[np.inf, 0.5, 0.6],
+        tau=np.array(jaxfdi.core.plant.DEFAULT_TAU) * 1.04,
+        gain=np.array(jaxfdi.core.plant.DEFAULT_GAIN) * 0.97,
+        encoder_noise=noise,
+        seed=[1, 2, 3],
+        **kw,
+    )
+
+
+def record(params, sc):
+    m, traj = jaxfdi.simulate(sc, params=params, n_steps=STEPS, record=True, dtype=jnp.float64)
+    return m, np.asarray(traj.measured), np.asarray(traj.u), np.asarray(traj.x_c1)
+
+
+def replay(step, state, y, u, theta0):
+    """Runs ``step(state, (y_n, y_{n-1}, u_n, u_{n-1})) -> (state, residual_n)`` over a recorded
+    run (at rest at ``theta0`` before it): the residuals (N, J)."""
+    y_prev = np.concatenate([theta0[None], y[:-1]])
+    u_prev = np.concatenate([np.zeros_like(u[:1]), u[:-1]])
+    return np.asarray(jax.jit(lambda s0, xs: jax.lax.scan(step, s0, xs)[1])(state, (y, y_prev, u, u_prev)))
+
+
+@pytest.mark.parametrize("name", ["kalman", "imm", "momentum", "parity"])
+def test_recorded_residual_is_the_standalone_generator_on_the_recorded_signals(name):
+    params = jaxfdi.default_params(generator=name)
+    sc = scenarios()
+    m, y, u, residual = record(params, sc)
+    settings = jax.tree_util.tree_map(jnp.asarray, params.generator)
+    coeffs = split(jax.tree_util.tree_map(jnp.asarray, params.observer.model))
+    tau, gain = np.array(jaxfdi.core.plant.DEFAULT_TAU), np.array(jaxfdi.core.plant.DEFAULT_GAIN)
+
+    def kalman(s, x):
+        s, _, stat = kalman_update(settings, coeffs, s, x[0], x[3])  # u_{n-1} held over the sample
+        return s, stat
+
+    def imm(s, x):
+        s, _, log_odds = imm_update(settings, coeffs, s, x[0], x[3])
+        return s, jnp.maximum(log_odds, 0.0)
+
+    def momentum(s, x):
+        return servo_momentum_update(tau, gain, settings, s, (x[0] - x[1]) / DT, x[2], DT)  # the encoder difference
+
+    for b in range(3):
+        theta0 = np.asarray(sc.theta_start)[b]
+        if name == "kalman":
+            got = replay(kalman, kalman_init(settings, jnp.asarray(theta0)), y[b], u[b], theta0)
+        elif name == "imm":
+            got = replay(imm, imm_init(settings, jnp.asarray(theta0)), y[b], u[b], theta0)
+        elif name == "momentum":
+            got = replay(momentum, servo_momentum_init(tau, gain, settings, np.zeros(3)), y[b], u[b], theta0)
+        else:
+            got = numpy_parity(params, theta0, y[b], u[b])
+        np.testing.assert_allclose(residual[b], got, rtol=1e-9, atol=1e-10 * np.abs(got).max())
+    # the blocked joints are found, the healthy run raises nothing
+    assert not m.false_alarm[0] and m.isolation_correct[1] and m.isolation_correct[2]
+
+
+def numpy_parity(params, theta0, y, u):
+    """The parity relation of the servo model, written from the model matrices in numpy: the
+    left null vector ``w`` of the three-sample observability matrix, ``w (Y - T U)``, divided
+    by ``w T 1`` (an input offset's effect), averaged with the forgetting factor."""
+    a, b = np.asarray(params.observer.model.a), np.asarray(params.observer.model.b)
+    forget = float(params.generator.forget)
+    out = np.empty_like(y)
+    for j in range(y.shape[1]):
+        c = np.array([1.0, 0.0])
+        obs = np.stack([c, c @ a[j], c @ a[j] @ a[j]])  # rows y_{n-2}, y_{n-1}, y_n
+        w = np.linalg.svd(obs.T)[2][-1]  # w obs = 0
+        # Toeplitz of the Markov parameters: y_{n-1} gets c b u_{n-2}, y_n gets c a b u_{n-2} + c b u_{n-1}
+        toeplitz = np.array([[0.0, 0.0], [c @ b[j], 0.0], [c @ a[j] @ b[j], c @ b[j]]])
+        gain = w @ toeplitz @ np.ones(2)
+        ys = np.concatenate([[theta0[j]] * 2, y[:, j]])
+        us = np.concatenate([[0.0, 0.0], u[:, j]])
+        e = 0.0
+        for n in range(len(y)):
+            r = w @ (ys[n : n + 3] - toeplitz @ us[n : n + 2])
+            e = forget * e + (1 - forget) * r / gain
+            out[n, j] = e
+    return out
+
+
+def test_parity_is_exact_on_the_nominal_model_and_reads_minus_u_on_a_blocked_joint():
+    params = jaxfdi.default_params(generator="parity")
+    sc = jaxfdi.make_scenarios([0.3, 0.9, 0.5], [1.1, 0.4, 1.2], move_duration=0.9, fault=[0, 1, 0], onset=0.5)  # the nominal plant
+    m, traj = jaxfdi.simulate(sc, params=params, n_steps=STEPS, record=True, dtype=jnp.float64)
+    r, u = np.asarray(traj.x_c1), np.asarray(traj.u)
+    assert np.abs(r[:500]).max() < 1e-9  # healthy, exact model, no noise: the relation holds
+    # blocked: e -> the window's average of -u (the input lost); u is smooth over the window
+    forget = float(params.generator.forget)
+    expected = np.zeros(STEPS)
+    for n in range(501, STEPS):
+        expected[n] = forget * expected[n - 1] + (1 - forget) * (-u[n - 1, 1])
+    np.testing.assert_allclose(r[700:, 1], expected[700:], atol=0.02 * np.abs(u[700:, 1]).max() + 1e-3)
+    assert np.abs(r[:, [0, 2]]).max() < 1e-9 and m.isolation_correct
+
+
+def test_momentum_on_the_rigid_model_is_the_standalone_observer():
+    params = jaxfdi.default_params(generator="momentum", model="rigid")
+    sc = scenarios(plant=rigid_arm(), noise=0.0)
+    m, y, u, residual = record(params, sc)
+    rigid = jax.tree_util.tree_map(jnp.asarray, params.observer.model)
+    settings = jax.tree_util.tree_map(jnp.asarray, params.generator)
+    k_u = np.asarray(voltage_gain(rigid, jnp.float64))
+
+    def step(s, x):
+        s, r = momentum_update(rigid, settings, s, x[0], (x[0] - x[1]) / DT, x[2], DT)
+        return s, r / k_u
+
+    for b in (0, 1):
+        theta0 = np.asarray(sc.theta_start)[b]
+        got = replay(step, momentum_init(rigid, settings, jnp.asarray(theta0), jnp.zeros(3)), y[b], u[b], theta0)
+        np.testing.assert_allclose(residual[b], got, rtol=1e-9, atol=1e-10 * np.abs(got).max())
+    # the braked joint: its residual follows -u (the motor's torque taken by the brake, in volts)
+    late = slice(1000, STEPS)
+    np.testing.assert_allclose(residual[1, late, 1], -u[1, late, 1], atol=0.1 * np.abs(u[1, late, 1]).max() + 0.05)
+
+
+@pytest.mark.parametrize("name", GENERATORS)
+def test_every_generator_with_the_supervisor_on_both_plants(name):
+    # one compiled program per generator and plant. Servos: the blocked joints are isolated at
+    # the shipped thresholds, their angles estimated and the supervisor re-plans with the
+    # healthy joints. Coupled arm (gravity and coupling are mismatch to the servo model): at
+    # thresholds calibrated there, the blocks are detected, the healthy run raises nothing
+    sc = scenarios()
+    m = jaxfdi.simulate(sc, params=jaxfdi.default_params(generator=name), n_steps=STEPS, supervisor=True, dtype=jnp.float64)
+    assert bool(m.isolation_correct[1]) and bool(m.isolation_correct[2]) and not bool(m.false_alarm[0])
+    np.testing.assert_allclose(m.theta0_hat[1, 1], m.theta0_true[1, 1], atol=0.01)
+    assert bool(m.replanned[1]) and bool(m.replanned[2])
+    params = jaxfdi.default_params(generator=name, model="rigid" if name in ("observer", "momentum") else "servo")
+    cal = jaxfdi.tuning.calibrate_thresholds(params, plant="rigid", n_runs=64, false_alarm_rate=0.1, n_steps=STEPS)
+    params = jaxfdi.sim.types.with_values(params, threshold=cal["threshold"])
+    m = jaxfdi.simulate(scenarios(plant=rigid_arm()), params=params, n_steps=STEPS, supervisor=True)
+    assert bool(m.detected[1]) and bool(m.detected[2]) and not bool(m.false_alarm[0]), (m.alarm_time, cal["threshold"])
+    assert bool(m.replanned[1]) and bool(m.replanned[2])
+
+
+def test_k_hat_where_the_residual_estimates_an_input_offset():
+    # eq. 9's least squares -sum(r u) / sum(u^2) over the driven samples after onset, from the
+    # recorded residual; the lagging residuals (momentum 1 / k_o = 50 ms, parity 100 samples)
+    # read low, the observer's within 5 % of k = 1
+    sc = jaxfdi.make_scenarios([0.3, 0.9, 0.5], [1.1, 0.4, 1.2], move_duration=0.9, fault=[0, 1, 0], onset=0.5)
+    for name in GENERATORS:
+        params = jaxfdi.default_params(generator=name)
+        m, traj = jaxfdi.simulate(sc, params=params, n_steps=STEPS, dtype=jnp.float64, record=True)
+        r, u = np.asarray(traj.x_c1)[:, 1], np.asarray(traj.u)[:, 1]
+        driven = (np.asarray(traj.t) >= 0.5) & (np.abs(u) >= float(params.detector.drive_level))
+        if name in ("kalman", "imm"):
+            assert np.isnan(float(m.k_hat[1]))
+            continue
+        np.testing.assert_allclose(m.k_hat[1], -np.sum(r[driven] * u[driven]) / np.sum(u[driven] ** 2), rtol=1e-10)
+        assert 0.8 < float(m.k_hat[1]) < 1.05, name
+        if name == "observer":
+            assert abs(float(m.k_hat[1]) - 1.0) < 0.05
+
+
+def test_bad_generator_settings_are_refused_before_tracing():
+    with pytest.raises(ValueError, match="unknown residual generator 'luenberger'"):
+        jaxfdi.default_params(generator="luenberger")
+    kalman = default_generator("kalman", 3)
+    for field, value, match in (
+        ("r", np.array([4e-8, 0.0, 4e-8]), "KalmanSettings.r"),
+        ("q_omega", np.array([1e-5, -1.0, 1e-5]), "KalmanSettings.q_omega"),
+        ("forget", np.float64(1.0), "forget"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            jaxfdi.default_params(generator=dataclasses.replace(kalman, **{field: value}))
+    imm = default_generator("imm", 3)
+    with pytest.raises(ValueError, match="q_omega_blocked"):
+        jaxfdi.default_params(generator=dataclasses.replace(imm, q_omega_blocked=np.zeros(3)))
+    with pytest.raises(ValueError, match="p_switch"):
+        jaxfdi.default_params(generator=dataclasses.replace(imm, p_switch=np.float64(0.0)))
+    with pytest.raises(ValueError, match="k_o \\* dt"):  # the residual's pole 1 - k_o dt outside the unit circle
+        jaxfdi.default_params(generator=jaxfdi.residuals.MomentumSettings(k_o=np.full(3, 2500.0)))
+    with pytest.raises(ValueError, match="shape \\(3,\\)"):
+        jaxfdi.default_params(generator=jaxfdi.residuals.MomentumSettings(k_o=np.full(2, 20.0)))
+    with pytest.raises(ValueError, match="servo model of order 2"):
+        jaxfdi.default_params(generator="kalman", model="rigid")
+    with pytest.raises(ValueError, match="every encoder"):
+        jaxfdi.default_params(generator="parity", outputs=["theta1", "theta3", "gripper"])
+    with pytest.raises(ValueError, match="params.generator must be None"):
+        jaxfdi.simulate(scenarios(), params=dataclasses.replace(jaxfdi.default_params(), generator=object()), n_steps=10)
+
+
+@pytest.mark.parametrize("name", GENERATORS)
+def test_params_files_carry_the_generator(tmp_path, name):
+    params = jaxfdi.default_params(generator=name)
+    path = jaxfdi.io.save_params(tmp_path / "p.json", params)
+    back = jaxfdi.io.load_params(path)
+    assert jax.tree_util.tree_structure(back) == jax.tree_util.tree_structure(params)
+    for a, b in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(back)):
+        np.testing.assert_array_equal(a, b)
+    if name == "observer":
+        return
+    data = jaxfdi.io.read_json(path, "params file")
+    data["params"]["generator"]["name"] = "luenberger"
+    jaxfdi.io.save_json(tmp_path / "bad.json", data)
+    with pytest.raises(ValueError, match="unknown residual generator 'luenberger'"):
+        jaxfdi.io.load_params(tmp_path / "bad.json")
+    data["params"]["generator"] = {"name": name}
+    jaxfdi.io.save_json(tmp_path / "bad.json", data)
+    with pytest.raises(ValueError, match="'generator' needs fields"):
+        jaxfdi.io.load_params(tmp_path / "bad.json")
