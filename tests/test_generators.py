@@ -66,7 +66,7 @@ def test_recorded_residual_is_the_standalone_generator_on_the_recorded_signals(n
 
     def imm(s, x):
         s, _, log_odds = imm_update(settings, coeffs, s, x[0], x[3])
-        return s, jnp.maximum(log_odds, 0.0)
+        return s, jax.nn.softplus(log_odds)  # -log P(healthy)
 
     def momentum(s, x):
         return servo_momentum_update(tau, gain, settings, s, (x[0] - x[1]) / DT, x[2], DT)  # the encoder difference
@@ -231,3 +231,56 @@ def test_params_files_carry_the_generator(tmp_path, name):
     jaxfdi.io.save_json(tmp_path / "bad.json", data)
     with pytest.raises(ValueError, match="'generator' needs fields"):
         jaxfdi.io.load_params(tmp_path / "bad.json")
+
+
+def short_batch(n, seed, faults):
+    sc = jaxfdi.sample_scenarios(n, seed=seed, faults=faults, duration_range=(0.25, 0.35), onset_range=(0.2, 0.4))
+    return jaxfdi.sim.run.cast_floats(sc, jnp.float64)
+
+
+@pytest.mark.parametrize("name", ["momentum", "kalman", "imm", "parity"])
+def test_gradient_of_the_tuning_objective_matches_central_differences(name):
+    # the chance-constrained objective (expected isolation delay at Gumbel thresholds of the
+    # fault-free peaks) through each generator's parameters, in their unconstrained form
+    from jaxfdi import tuning
+
+    base = jaxfdi.sim.run.cast_floats(jaxfdi.default_params(generator=name), jnp.float64)
+    faulty = short_batch(6, 5, jaxfdi.all_fault_matrices(3)[1:])
+    free = short_batch(4, 6, np.zeros((1, 3)))
+    sett = jaxfdi.sim.run.cast_floats(tuning.make_settings(base, temperature=0.05 * tuning.residual_scale(base)), jnp.float64)
+    fn = jax.jit(lambda lp: tuning.objective(lp, base, faulty, free, sett, 400, int(base.detector.hold), 50)[0])
+    lp = tuning.to_log(base)
+    assert set(lp) == set(tuning.GENERATOR_TRAINABLE[name])
+    grad = jax.jit(jax.grad(fn))(lp)
+    value = float(fn(lp))
+    assert value > 0.1  # a delay in ms
+    # a component far below the gradient's largest one is compared at 1e-4 of that one: the
+    # peaks and window minima are maxima over samples, whose kinks a difference step may cross
+    scale = max(float(np.max(np.abs(g))) for g in grad.values())
+    eps, nonzero = 1e-5, 0
+    for k, v in lp.items():
+        for j in range(np.size(v)):
+            d = jnp.zeros(np.shape(v)).at[(j,) if np.ndim(v) else ()].set(eps)
+            fd = (float(fn({**lp, k: v + d})) - float(fn({**lp, k: v - d}))) / (2 * eps)
+            g = float(np.ravel(grad[k])[j])
+            assert g == pytest.approx(fd, rel=1e-4, abs=1e-4 * scale), (k, j, g, fd, scale)
+            nonzero += abs(fd) > 1e-2 * scale
+    assert nonzero >= 2
+
+
+@pytest.mark.parametrize("name", ["kalman", "parity"])
+def test_tune_runs_on_a_generator_and_its_result_runs_with_the_supervisor(tmp_path, name):
+    # the same tuner on another generator's parameters, its params file, the supervisor
+    result = jaxfdi.tuning.tune(
+        jaxfdi.default_params(generator=name), iterations=3, batch_size=24, n_steps=500, calibration_runs=0, recalibrate_every=0, dtype=jnp.float32
+    )
+    assert [r["iteration"] for r in result.history] == [0, 1, 2]
+    assert all(np.isfinite(r["objective"]) for r in result.history)
+    start = jaxfdi.tuning.current_values(jaxfdi.default_params(generator=name))
+    moved = jaxfdi.tuning.current_values(result.params)
+    assert set(moved) == set(start) and any(not np.allclose(moved[k], start[k]) for k in start)
+    back = jaxfdi.io.load_params(jaxfdi.io.save_params(tmp_path / "tuned.json", result.params))
+    m = jaxfdi.simulate(scenarios(), params=back, n_steps=STEPS, supervisor=True)
+    assert m.detected[1] and m.detected[2]
+    with pytest.raises(ValueError, match="trainable must be a non-empty subset of \\('forget'"):
+        jaxfdi.tuning.tune(jaxfdi.default_params(generator="parity"), trainable=("k_r",), iterations=1)

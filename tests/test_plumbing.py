@@ -90,7 +90,7 @@ def test_metrics_is_the_fdi_outcome_and_the_supervisor_outcome():
 
 def test_tune_config_checks_every_field_before_anything_runs():
     c = tuning.TuneConfig(batch_size=64)
-    assert c.n_fault_free == 16 and c.trainable == tuning.TRAINABLE
+    assert c.n_fault_free == 16 and c.trainable is None and tuning.trainable_for(jaxfdi.default_params()) == tuning.TRAINABLE
     for bad, match in [
         (dict(iterations=0), "iterations must be a positive integer"),
         (dict(budget=-1.0), "budget"),

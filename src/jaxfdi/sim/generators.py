@@ -8,7 +8,7 @@ each generator compiles its own program and its numbers never recompile):
 | ``None`` | ``observer`` | the paper's corrective control ``x_c1`` (V) of ``SimParams.observer`` |
 | ``MomentumSettings`` | ``momentum`` | the momentum observer's input-offset estimate (V) |
 | ``KalmanSettings`` | ``kalman`` | the windowed normalised innovation (dimensionless, 1 when healthy) |
-| ``ImmSettings`` | ``imm`` | the log-odds of the blocked mode in the healthy/blocked bank, floored at 0 |
+| ``ImmSettings`` | ``imm`` | ``-log P(healthy)`` of the healthy/blocked bank (the softplus of the blocked mode's log-odds) |
 | ``ParitySettings`` | ``parity`` | the windowed parity input-offset estimate (V) |
 
 Per sample ``n`` of one scenario, ``generator_update`` takes the FDI structure's angles ``y_n``
@@ -27,6 +27,7 @@ parity relation use the nominal servo model (order 2), on either plant.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -64,7 +65,7 @@ GENERATOR_DETECTORS = dict(
     observer=dict(threshold=(0.1299, 0.1065, 0.0863), effort_gain=(0.15, 0.15, 0.15)),
     momentum=dict(threshold=(0.7499, 0.5067, 0.2978), effort_gain=(0.15, 0.15, 0.15)),
     kalman=dict(threshold=(6.457, 7.9345, 9.9535), effort_gain=(0.0, 0.0, 0.0)),
-    imm=dict(threshold=(6.091, 6.0518, 5.9853), effort_gain=(0.0, 0.0, 0.0)),
+    imm=dict(threshold=(6.0933, 6.0541, 5.9879), effort_gain=(0.0, 0.0, 0.0)),
     parity=dict(threshold=(0.3762, 0.2556, 0.149), effort_gain=(0.15, 0.15, 0.15)),
 )
 
@@ -214,8 +215,9 @@ def generator_update(params, model, consts, state, y, u):
         return (post, u), stat
     if name == "imm":
         post, _, log_odds = imm_update(settings, consts, state[0], y, state[1])
-        # the detector takes |r|: only the evidence for the blocked mode counts
-        return (post, u), jnp.maximum(log_odds, 0.0)
+        # -log P(healthy) = softplus(log-odds) >= 0: the evidence for the blocked mode, smooth
+        # (a floor at even odds would make the fault-free peaks tie at 0, with no gradient)
+        return (post, u), jax.nn.softplus(log_odds)
     if name == "parity":
         return parity_update(settings, consts, state, y, u)
     omega = (y - state[1]) / dt  # the encoder difference: no velocity sensor

@@ -2,7 +2,23 @@
 
 from jaxfdi.tuning.baselines import evaluation_batches, grid_candidates, hard_score, hard_statistics, random_candidates, search
 from jaxfdi.tuning.calibrate import REPLAN_MIN_DURATION, REPLAN_SPEEDS, calibrate_thresholds, fault_free_runs, window_peaks
-from jaxfdi.tuning.params import EFFORT_FLOOR, TRAINABLE, current_values, from_log, natural, to_log, with_gains, with_threshold
+from jaxfdi.tuning.params import (
+    ALL_TRAINABLE,
+    EFFORT_FLOOR,
+    GENERATOR_TRAINABLE,
+    TRAINABLE,
+    check_trainable,
+    current_values,
+    from_log,
+    natural,
+    residual_scale,
+    to_log,
+    trainable_for,
+    with_gains,
+    with_natural,
+    with_threshold,
+    with_tuned,
+)
 from jaxfdi.tuning.stability import char_poly, controller_radius, default_radius, loop_radii, n_feasible, schur_cohn, stability_margins
 from jaxfdi.tuning.surrogate import (
     SurrogateSettings,

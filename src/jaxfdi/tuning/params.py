@@ -1,5 +1,12 @@
-"""The tuner's parametrisation: gains in log space (the effort gain through a logit), and
-``SimParams`` rebuilt from new gains and thresholds.
+"""The tuner's parametrisation: every tuned number in unconstrained form (positive numbers in
+log space, numbers inside an interval through a logit), and ``SimParams`` rebuilt from them.
+
+What is tuned depends on the residual generator (``SimParams.generator``): the observer's
+gains ``K_R``, ``K_I`` and the adaptive-threshold gain ``a``; the momentum observer's ``K_O``
+and ``a``; the Kalman filter's noise variances and forgetting factor; the IMM bank's variances
+and switch probability; the parity window and ``a``. The transforms keep every value inside
+its allowed range, so no iterate is ever refused (``K_O dt`` stays in (0, 1): the momentum
+residual stable and monotone).
 """
 
 from __future__ import annotations
@@ -10,48 +17,115 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxfdi.sim.generators import GENERATOR_DETECTORS, generator_name
 from jaxfdi.sim.types import SimParams, with_values
 
-TRAINABLE = ("k_r", "k_i", "effort_gain")
-
+# per generator: the parameters tuned by default
+GENERATOR_TRAINABLE = dict(
+    observer=("k_r", "k_i", "effort_gain"),
+    momentum=("k_o", "effort_gain"),
+    kalman=("q_theta", "q_omega", "r", "forget"),
+    imm=("q_theta", "q_omega", "r", "q_omega_blocked", "p_switch"),
+    parity=("forget", "effort_gain"),
+)
+TRAINABLE = GENERATOR_TRAINABLE["observer"]
+ALL_TRAINABLE = tuple(dict.fromkeys(k for keys in GENERATOR_TRAINABLE.values() for k in keys))
 
 # the adaptive-threshold gain is optimised as a logit, kept inside (EFFORT_FLOOR, 1)
 EFFORT_FLOOR = 1e-3
+# numbers in (0, 1) through a logit; k_o through the logit of k_o dt
+UNIT_INTERVAL = ("effort_gain", "forget", "p_switch")
 
 
-def to_log(params: SimParams) -> dict:
-    """The tuned parameters of ``params`` in unconstrained form, each (J,): ``log K_R``,
-    ``log K_I`` and ``logit a`` of the adaptive-threshold gain (``a`` floored at ``EFFORT_FLOOR``)."""
-    a = jnp.clip(jnp.asarray(params.detector.effort_gain), EFFORT_FLOOR, 1.0 - EFFORT_FLOOR)
-    return dict(k_r=jnp.log(jnp.asarray(params.observer.k_r)), k_i=jnp.log(jnp.asarray(params.observer.k_i)), effort_gain=jnp.log(a) - jnp.log1p(-a))
+def trainable_for(params: SimParams) -> tuple:
+    """The default tuned parameters of ``params``'s generator."""
+    return GENERATOR_TRAINABLE[generator_name(params.generator)]
 
 
-def natural(log_params: dict) -> dict:
-    """``to_log``'s inverse on the numbers, for the keys present (traceable)."""
-    inverse = dict(k_r=jnp.exp, k_i=jnp.exp, effort_gain=jax.nn.sigmoid)
-    return {k: inverse[k](v) for k, v in log_params.items()}
+def check_trainable(params: SimParams, trainable) -> tuple:
+    """``trainable`` (None: the generator's default) as a tuple of parameters of ``params``'s
+    generator (``ValueError`` naming the allowed ones)."""
+    allowed = trainable_for(params)
+    if trainable is None:
+        return allowed
+    trainable = tuple(trainable)
+    if not trainable or not set(trainable) <= set(allowed):
+        raise ValueError(f"trainable must be a non-empty subset of {allowed} for the {generator_name(params.generator)!r} generator, got {trainable}")
+    return trainable
+
+
+def residual_scale(params: SimParams) -> float:
+    """The size of ``params``'s residual relative to ``x_c1`` (the ratio of the generators'
+    default thresholds): the sigmoid temperatures, given in V for ``x_c1``, are scaled by it."""
+    mean = lambda name: float(np.mean(GENERATOR_DETECTORS[name]["threshold"]))  # noqa: E731
+    return mean(generator_name(params.generator)) / mean("observer")
+
+
+def _group(params: SimParams, name: str):
+    """The ``SimParams`` group that holds the tuned parameter ``name``."""
+    if name in ("k_r", "k_i"):
+        return "observer"
+    if name == "effort_gain":
+        return "detector"
+    return "generator"
 
 
 def current_values(base: SimParams) -> dict:
-    """The ``TRAINABLE`` numbers of ``base`` as float64 arrays (J,)."""
-    return dict(
-        k_r=np.asarray(base.observer.k_r, np.float64),
-        k_i=np.asarray(base.observer.k_i, np.float64),
-        effort_gain=np.asarray(base.detector.effort_gain, np.float64),
-    )
+    """The tuned numbers of ``base``'s generator as float64 arrays ((J,) or ())."""
+    return {k: np.asarray(getattr(getattr(base, _group(base, k)), k), np.float64) for k in trainable_for(base)}
+
+
+def _logit(x):
+    return jnp.log(x) - jnp.log1p(-x)
+
+
+def to_log(params: SimParams) -> dict:
+    """The tuned parameters of ``params`` in unconstrained form: ``log`` of the positive
+    numbers, ``logit`` of those in (0, 1) (``a`` floored at ``EFFORT_FLOOR``), ``logit(k_o dt)``."""
+    out = {}
+    for k, v in current_values(params).items():
+        v = jnp.asarray(v)
+        if k == "effort_gain":
+            out[k] = _logit(jnp.clip(v, EFFORT_FLOOR, 1.0 - EFFORT_FLOOR))
+        elif k in UNIT_INTERVAL:
+            out[k] = _logit(v)
+        elif k == "k_o":
+            out[k] = _logit(v * jnp.asarray(params.dt))
+        else:
+            out[k] = jnp.log(v)
+    return out
+
+
+def natural(log_params: dict, dt=None) -> dict:
+    """``to_log``'s inverse on the numbers, for the keys present (traceable); ``dt`` (s) is
+    needed for ``k_o``."""
+    out = {}
+    for k, v in log_params.items():
+        if k in UNIT_INTERVAL:
+            out[k] = jax.nn.sigmoid(v)
+        elif k == "k_o":
+            out[k] = jax.nn.sigmoid(v) / dt
+        else:
+            out[k] = jnp.exp(v)
+    return out
+
+
+def with_natural(base: SimParams, values: dict) -> SimParams:
+    """``base`` with the tuned numbers in ``values`` (natural units, may be traced) replaced."""
+    groups = {}
+    for k, v in values.items():
+        groups.setdefault(_group(base, k), {})[k] = v
+    return dataclasses.replace(base, **{g: dataclasses.replace(getattr(base, g), **kv) for g, kv in groups.items()})
 
 
 def from_log(base: SimParams, log_params: dict) -> SimParams:
-    """``base`` with those of ``K_R``, ``K_I`` (V/rad, V/(rad s)) and ``a`` that ``log_params``
-    holds (``to_log`` form) replaced."""
-    nat = natural(log_params)
-    obs = dataclasses.replace(base.observer, k_r=nat.get("k_r", base.observer.k_r), k_i=nat.get("k_i", base.observer.k_i))
-    det = dataclasses.replace(base.detector, effort_gain=nat.get("effort_gain", base.detector.effort_gain))
-    return dataclasses.replace(base, observer=obs, detector=det)
+    """``base`` with those of its tuned parameters that ``log_params`` holds (``to_log``
+    form) replaced."""
+    return with_natural(base, natural(log_params, base.dt))
 
 
 def with_threshold(params: SimParams, threshold) -> SimParams:
-    """``params`` with the thresholds ``h`` (V, (J,), may be traced) replaced."""
+    """``params`` with the thresholds ``h`` (the residual's unit, (J,), may be traced) replaced."""
     return dataclasses.replace(params, detector=dataclasses.replace(params.detector, threshold=threshold))
 
 
@@ -60,3 +134,12 @@ def with_gains(base: SimParams, k_r, k_i, threshold, effort_gain=None) -> SimPar
     gains (each broadcast to (J,), float64)."""
     extra = {} if effort_gain is None else dict(effort_gain=effort_gain)
     return with_values(base, k_r=k_r, k_i=k_i, threshold=threshold, **extra)
+
+
+def with_tuned(base: SimParams, values: dict, threshold) -> SimParams:
+    """``base`` with concrete tuned numbers ``values`` (natural units) and thresholds, float64,
+    checked (``check_params``)."""
+    params = with_natural(
+        base, {k: np.broadcast_to(np.asarray(v, np.float64), np.shape(getattr(getattr(base, _group(base, k)), k))).copy() for k, v in values.items()}
+    )
+    return with_values(params, threshold=threshold)

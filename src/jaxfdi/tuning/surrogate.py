@@ -91,7 +91,10 @@ def make_settings(
 
 
 def stability_penalty(params: SimParams, settings: SurrogateSettings) -> jax.Array:
-    """``sum relu(delta - margin)^2 / delta^2`` over joints and Schur-Cohn margins: ()."""
+    """``sum relu(delta - margin)^2 / delta^2`` over joints and Schur-Cohn margins: () (0 when
+    the residual generator is not the observer: its loop is then not tuned)."""
+    if params.generator is not None:
+        return jnp.zeros((), jnp.asarray(params.dt).dtype)
     margin = stability_margins(params.observer, params.dt, settings.radius)
     delta = settings.stability_delta
     return jnp.sum(jnp.square(jax.nn.relu(delta - margin) / delta))

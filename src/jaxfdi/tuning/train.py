@@ -23,7 +23,7 @@ from jaxfdi.sim.run import MAX_STEPS, cast_floats, validate_inputs
 from jaxfdi.sim.scenarios import sample_scenarios
 from jaxfdi.sim.types import SimParams, default_params
 from jaxfdi.tuning.calibrate import calibrate_thresholds, fault_free_runs
-from jaxfdi.tuning.params import TRAINABLE, current_values, natural, to_log, with_gains
+from jaxfdi.tuning.params import ALL_TRAINABLE, check_trainable, current_values, natural, residual_scale, to_log, with_tuned
 from jaxfdi.tuning.stability import loop_radii
 from jaxfdi.tuning.surrogate import SurrogateSettings, check_false_alarm_rate, make_settings, min_calibration_runs, objective
 
@@ -91,7 +91,8 @@ class TuneConfig:
         coupled arm, ``jaxfdi.dynamics``); the observer's model stays ``base``'s (it must be
         the servo model: the stability penalty is that of its linear loop).
       fault_free_fraction: share of each minibatch that is fault-free, in (0, 1).
-      trainable: the parameters optimised, a subset of ``TRAINABLE``.
+      trainable: the parameters optimised (None: those of the residual generator,
+        ``GENERATOR_TRAINABLE``), a subset of that generator's.
       recalibrate_every, recalibrate_runs: every ``recalibrate_every`` iterations (0: never)
         the current thresholds are calibrated on ``recalibrate_runs`` fresh fault-free runs,
         and the ratio of that quantile to the Gumbel estimate on the same runs scales the
@@ -117,7 +118,7 @@ class TuneConfig:
     mismatch: float = 0.05
     encoder_noise: float = 2e-4
     fault_free_fraction: float = 0.25
-    trainable: tuple = TRAINABLE
+    trainable: tuple | None = None
     recalibrate_every: int = 40
     recalibrate_runs: int = 24000
     plant: str = "servo"
@@ -140,9 +141,10 @@ class TuneConfig:
         check_range("encoder_noise", self.encoder_noise, 0.0, None, unit="rad")
         if self.plant not in PLANTS:
             raise ValueError(f"plant must be one of {', '.join(PLANTS)}, got {self.plant!r}")
-        object.__setattr__(self, "trainable", tuple(self.trainable))
-        if not self.trainable or not set(self.trainable) <= set(TRAINABLE):
-            raise ValueError(f"trainable must be a non-empty subset of {TRAINABLE}, got {self.trainable}")
+        if self.trainable is not None:
+            object.__setattr__(self, "trainable", tuple(self.trainable))
+            if not self.trainable or not set(self.trainable) <= set(ALL_TRAINABLE):
+                raise ValueError(f"trainable must be a non-empty subset of {ALL_TRAINABLE}, got {self.trainable}")
         if self.batch_size - self.n_fault_free < 1:
             raise ValueError(
                 f"batch_size must be at least {self.n_fault_free + 1} ({self.n_fault_free} fault-free runs for the thresholds and one faulty run), got {self.batch_size}"
@@ -226,9 +228,11 @@ def train(base: SimParams, config: TuneConfig, settings: SurrogateSettings, arm:
         return optax.apply_updates(log_params, updates), opt_state
 
     base_c = cast_floats(base, dtype)
-    log_params = {k: jnp.asarray(v, dtype) for k, v in to_log(base).items() if k in config.trainable}
+    trainable = check_trainable(base, config.trainable)
+    log_params = {k: jnp.asarray(v, dtype) for k, v in to_log(base).items() if k in trainable}
     fixed = current_values(base)
-    values = lambda lp: {k: np.asarray(v, np.float64) for k, v in (fixed | natural(jax.device_get(lp))).items()}  # noqa: E731
+    values = lambda lp: {k: np.asarray(v, np.float64) for k, v in (fixed | natural(jax.device_get(lp), float(base.dt))).items()}  # noqa: E731
+    scale = residual_scale(base)  # the temperatures are in V of x_c1
     opt_state = opt.init(log_params)
     history, sim_steps, start = [], 0, time.perf_counter()
     for i in range(config.iterations):
@@ -238,12 +242,12 @@ def train(base: SimParams, config: TuneConfig, settings: SurrogateSettings, arm:
         lr_scale, temp = schedule(frac)
         current = values(log_params)
         if config.recalibrate_every and i % config.recalibrate_every == 0:
-            now = with_gains(base, current["k_r"], current["k_i"], base.detector.threshold, current["effort_gain"])
+            now = with_tuned(base, current, base.detector.threshold)
             settings = recalibrated(settings, config, now, i, arm, dtype)
             sim_steps += config.recalibrate_runs * config.n_steps
         faulty, free = sample(i)
         sim_steps += config.batch_size * config.n_steps
-        sett = cast_floats(dataclasses.replace(settings, temperature=np.float64(temp)), dtype)
+        sett = cast_floats(dataclasses.replace(settings, temperature=np.float64(temp * scale)), dtype)
         (_, terms), grads = grad_fn(base_c, faulty, free, sett, config.n_steps, hold, config.block, log_params)
         log_params, opt_state = opt_step(grads, opt_state, log_params, jnp.asarray(lr_scale, dtype))
         terms = jax.device_get(terms)
@@ -273,12 +277,15 @@ def train(base: SimParams, config: TuneConfig, settings: SurrogateSettings, arm:
 
 
 def pick_final(base: SimParams, history: list, last: dict, radius) -> dict:
-    """The last iterate, unless it breaks the loop bound (the penalty is soft): then the
-    latest iterate that keeps it (at worst the start, when the start is inside it)."""
+    """The last iterate, unless it breaks the observer's loop bound (the penalty is soft):
+    then the latest iterate that keeps it (at worst the start, when the start is inside it).
+    Another generator's iterates are always inside their ranges (``tuning.params``)."""
+    if base.generator is not None:
+        return last
     feasible = lambda r: bool(np.all(loop_radii(base, r["k_r"], r["k_i"]) < np.asarray(radius)))  # noqa: E731
     if feasible(last):
         return last
-    return next(({k: np.asarray(r[k]) for k in (*TRAINABLE, "threshold")} for r in reversed(history) if feasible(r)), last)
+    return next(({k: np.asarray(r[k]) for k in last} for r in reversed(history) if feasible(r)), last)
 
 
 def tune(
@@ -312,8 +319,10 @@ def tune(
         options["temperature_start"], options["temperature_end"] = options.pop("temperature")
     config = dataclasses.replace(config or TuneConfig(), **options)
     base = default_params() if base is None else base
-    if plant_kind(base.observer.model) != "servo":
+    observer = base.generator is None
+    if observer and plant_kind(base.observer.model) != "servo":
         raise ValueError("tune needs the observer's servo model (default_params(model='servo')): its stability penalty is that of the linear observer loop")
+    check_trainable(base, config.trainable)
     if base.diagnosis.outputs is not None:
         raise ValueError(
             f"tune tunes the x_c1 residuals on every encoder: give params with outputs=None, got outputs={list(base.diagnosis.outputs)} (the tuned gains then serve any output set)"
@@ -328,11 +337,13 @@ def tune(
         rho_max=config.rho_max,
         speed_ratio=config.speed_ratio,
     )
-    check_start(base, settings)
+    if observer:
+        check_start(base, settings)
     start = time.perf_counter()
     history, last = train(base, config, settings, arm, dtype, progress)
     final = pick_final(base, history, last, settings.radius)
-    params = with_gains(base, final["k_r"], final["k_i"], final["threshold"], final["effort_gain"])
+    tuned = {k: v for k, v in final.items() if k != "threshold"}
+    params = with_tuned(base, tuned, final["threshold"])
     calibration = None
     if config.calibration_runs:
         calibration = calibrate_thresholds(
@@ -349,13 +360,13 @@ def tune(
             plant=config.plant,
         )
         calibration["gumbel_threshold"] = np.asarray(final["threshold"], np.float64)
-        params = with_gains(base, final["k_r"], final["k_i"], calibration["threshold"], final["effort_gain"])
+        params = with_tuned(base, tuned, calibration["threshold"])
     steps = history[-1]["scenario_steps"] + config.calibration_runs * config.n_steps
     return TuneResult(
         params=params,
         history=history,
         seconds=time.perf_counter() - start,
-        spectral_radius=np.asarray(spectral_radius(params.observer, params.dt)),
+        spectral_radius=np.asarray(spectral_radius(params.observer, params.dt)) if observer else np.full(arm.n_joints, np.nan),
         calibration=calibration,
         scenario_steps=steps,
     )
