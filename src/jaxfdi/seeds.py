@@ -20,6 +20,7 @@ STREAMS = (
     "tune_calibration",  # tune: the final calibration
     "evaluation_faulty",  # held-out faulty batch
     "evaluation_fault_free",  # held-out fault-free batch
+    "compare_sensor",  # compare: the sensor-fault runs of the held-out batch
 )
 
 

@@ -16,9 +16,9 @@ import traceback
 
 import jax
 
-from jaxfdi.cli import demo, kinematics, sensitivity, sweep, tune
+from jaxfdi.cli import compare, demo, kinematics, sensitivity, sweep, tune
 
-COMMAND_MODULES = (demo, kinematics, tune, sweep, sensitivity)
+COMMAND_MODULES = (demo, kinematics, tune, sweep, sensitivity, compare)
 
 
 def build_parser() -> argparse.ArgumentParser:

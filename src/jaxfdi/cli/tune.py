@@ -13,6 +13,7 @@ from jaxfdi import io, tuning
 from jaxfdi.cli.progress import Bar
 from jaxfdi.io import read_json
 from jaxfdi.sim.devices import backends_started, configure_cpu
+from jaxfdi.sim.generators import GENERATORS, generator_name
 from jaxfdi.sim.plants import PLANTS
 from jaxfdi.sim.run import simulate
 from jaxfdi.sim.types import default_params
@@ -64,6 +65,12 @@ def register(sub) -> None:
     p.add_argument("--plant", choices=PLANTS, default=None, help="real joints of the runs: decoupled DC servos or the coupled rigid-body arm (default servo)")
     p.add_argument("--eval-scenarios", dest="eval_scenarios", type=int, default=None, help=EVAL_HELP)
     p.add_argument("--start", type=Path, default=None, help="params file to start from (default: built-in defaults)")
+    p.add_argument(
+        "--generator",
+        default=None,
+        choices=GENERATORS,
+        help="residual generator to tune, from its defaults (default: the paper's observer; with --start: the file's)",
+    )
     p.add_argument("--config", type=Path, default=None, help="JSON file with any of the options above (command-line values win)")
     p.add_argument("--out", type=Path, default=Path("jaxfdi_tuned.json"), help="params file to write (default ./jaxfdi_tuned.json)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -111,7 +118,9 @@ def run(args: argparse.Namespace) -> int:
         configure_cpu()
     config, n_eval = resolve_options(args)
     io.writable_folder(Path(args.out).resolve().parent, "the folder of --out")
-    base = io.load_params(args.start) if args.start else default_params()
+    base = io.load_params(args.start) if args.start else default_params(generator=args.generator or "observer")
+    if args.start and args.generator and generator_name(base.generator) != args.generator:
+        raise ValueError(f"--generator {args.generator} but the --start file holds the {generator_name(base.generator)!r} generator")
     print(
         f"jaxfdi tune: minibatches of {config.batch_size} scenarios x {config.n_steps} steps ({config.plant} plant) on {len(jax.devices())} {jax.default_backend()} device(s), "
         f"at most {config.iterations} iterations / {config.budget:g} s"
@@ -121,8 +130,12 @@ def run(args: argparse.Namespace) -> int:
     p = result.params
     fmt = lambda v: "(" + ", ".join(f"{x:.4g}" for x in np.asarray(v)) + ")"  # noqa: E731
     print(f"\n{len(result.history)} iterations in {result.seconds:.1f} s")
-    print(f"K_R = {fmt(p.observer.k_r)} V/rad, K_I = {fmt(p.observer.k_i)} V/(rad s), a = {fmt(p.detector.effort_gain)}, h = {fmt(p.detector.threshold)} V")
-    print(f"observer loop spectral radius {fmt(result.spectral_radius)} (bound {fmt(tuning.default_radius(p, config.rho_max, config.speed_ratio))})")
+    if p.generator is None:
+        print(f"K_R = {fmt(p.observer.k_r)} V/rad, K_I = {fmt(p.observer.k_i)} V/(rad s), a = {fmt(p.detector.effort_gain)}, h = {fmt(p.detector.threshold)} V")
+        print(f"observer loop spectral radius {fmt(result.spectral_radius)} (bound {fmt(tuning.default_radius(p, config.rho_max, config.speed_ratio))})")
+    else:
+        values = ", ".join(f"{k} = {fmt(np.atleast_1d(v))}" for k, v in tuning.current_values(p).items())
+        print(f"{generator_name(p.generator)}: {values}, h = {fmt(p.detector.threshold)}")
     cal = result.calibration
     if cal is not None:
         print(

@@ -2,6 +2,7 @@
 
 from jaxfdi.tuning.baselines import evaluation_batches, grid_candidates, hard_score, hard_statistics, random_candidates, search
 from jaxfdi.tuning.calibrate import REPLAN_MIN_DURATION, REPLAN_SPEEDS, calibrate_thresholds, fault_free_runs, window_peaks
+from jaxfdi.tuning.compare import CompareConfig, compare_generators, delay_curve, format_comparison
 from jaxfdi.tuning.params import (
     ALL_TRAINABLE,
     EFFORT_FLOOR,

@@ -1,5 +1,6 @@
 """Every matplotlib figure of jaxfdi (imported only by the command line and the experiments)."""
 
+from jaxfdi.viz.compare import comparison_figure
 from jaxfdi.viz.demo import plot_cases, plot_delay_histograms, plot_tip_paths
 from jaxfdi.viz.figures import JOINT_COLOURS, new_figure, save_figure
 from jaxfdi.viz.sensitivity import plot_signature, signature_figure
