@@ -330,3 +330,46 @@ def test_compare_command_writes_the_table_the_numbers_and_the_figure(tmp_path, c
     ):
         assert main(["compare", *bad, "--out", str(tmp_path / "bad"), "--no-progress"]) == 2
         assert msg in capsys.readouterr().err
+
+
+def test_sweep_over_generators_equals_direct_simulation(tmp_path):
+    # sweep.generator at its defaults, and a params file of another generator (its thresholds
+    # swept): each cell's runs are the simulator's on the same scenarios
+    from jaxfdi import sweep as sw
+
+    text = """
+[sweep]
+name = "gen"
+seed = 3
+samples = 6
+steps = 700
+chunk_size = 12
+generator = "imm"
+
+[scenario]
+fault = [[0, 1, 0], [1, 0, 1]]
+duration = 0.4
+move_start = 0.05
+onset = 0.2
+"""
+    (tmp_path / "imm.toml").write_text(text)
+    spec = sw.load_sweep(tmp_path / "imm.toml")
+    scen, params, _ = sw.chunk_scenarios(spec, 0)
+    assert isinstance(params.generator, jaxfdi.residuals.ImmSettings)
+    sw.run_sweep(spec, tmp_path / "out")
+    sw.merge(spec, tmp_path / "out")
+    with np.load(tmp_path / "out" / "results.npz") as z:
+        got = {k: z[k] for k in ("detected", "detection_delay", "isolation_correct")}
+    m = jaxfdi.simulate(scen, params=params, n_steps=spec.steps)
+    np.testing.assert_array_equal(got["detected"][:12], np.asarray(m.detected))
+    np.testing.assert_array_equal(got["isolation_correct"][:12], np.asarray(m.isolation_correct))
+    np.testing.assert_allclose(got["detection_delay"][:12], np.asarray(m.detection_delay), rtol=1e-6)
+    assert got["detected"].mean() > 0.5
+    jaxfdi.io.save_params(tmp_path / "parity.json", jaxfdi.default_params(generator="parity"))
+    (tmp_path / "p.toml").write_text(text.replace('generator = "imm"', 'params_file = "parity.json"') + "\n[params]\nthreshold = {values = [0.2, 0.4]}\n")
+    spec = sw.load_sweep(tmp_path / "p.toml")
+    _, params, _ = sw.chunk_scenarios(spec, 1)
+    assert isinstance(params.generator, jaxfdi.residuals.ParitySettings)
+    with pytest.raises(ValueError, match="sweep.generator: unknown residual generator"):
+        (tmp_path / "bad.toml").write_text(text.replace('"imm"', '"luenberger"'))
+        sw.load_sweep(tmp_path / "bad.toml")

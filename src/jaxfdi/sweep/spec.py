@@ -18,6 +18,7 @@ from jaxfdi._validation import check_memory, check_positive_int, check_range, ch
 from jaxfdi.core.arm import Arm
 from jaxfdi.core.faults import all_fault_matrices, fault_label
 from jaxfdi.core.plant import DEFAULT_DT
+from jaxfdi.sim.generators import check_generator_name
 from jaxfdi.sim.plants import PLANTS
 from jaxfdi.sim.run import MAX_STEPS, memory_needed
 from jaxfdi.sim.types import PARAM_COUNTS, PARAM_RANGES, check_outputs, default_params, with_outputs, with_values
@@ -120,7 +121,7 @@ PARAM_FACTORS = {
 INTEGER_PARAMS = ("hold", "window", "wait")
 
 
-SWEEP_KEYS = {"name", "kind", "seed", "samples", "steps", "chunk_size", "dtype", "dt", "params_file", "description", "plant", "model", "outputs"}
+SWEEP_KEYS = {"name", "kind", "seed", "samples", "steps", "chunk_size", "dtype", "dt", "params_file", "description", "plant", "model", "outputs", "generator"}
 
 
 OUTPUT_KEYS = {"scenario_csv", "plots"}
@@ -236,6 +237,7 @@ class SweepSpec:
     config_hash: str
     config: dict
     fdi_outputs: tuple | None = None  # sweep.outputs: the outputs the FDI structure uses (None: every encoder)
+    generator: str = "observer"  # sweep.generator: the residual generator, at its defaults (ignored with a params file)
 
     @property
     def scenario_axes(self) -> list:
@@ -498,9 +500,14 @@ def _parse_sweep_table(sweep: dict, where: str, base_dir) -> dict:
     for key, value in (("plant", plant), ("model", model)):
         if value not in PLANTS:
             raise ValueError(f"sweep.{key} must be one of {', '.join(repr(k) for k in PLANTS)}, got {value!r}")
+    try:
+        generator = check_generator_name(sweep.get("generator", "observer"))
+    except ValueError as exc:
+        raise ValueError(f"sweep.{exc}") from exc
     return dict(
         plant=plant,
         model=model,
+        generator=generator,
         name=name,
         kind=kind,
         seed=seed,
@@ -700,7 +707,7 @@ def cell_params(spec: SweepSpec, param_cell: int = 0):
             params = with_outputs(params, spec.fdi_outputs)
         return params
     try:
-        return default_params(spec.dt, model=spec.model, outputs=spec.fdi_outputs, **chosen)
+        return default_params(spec.dt, model=spec.model, outputs=spec.fdi_outputs, generator=spec.generator, **chosen)
     except ValueError as exc:
         raise ValueError(f"params: {exc}") from exc
 
