@@ -76,7 +76,7 @@ def main():
     for g, p in defaults.items():
         r = jaxfdi.tune(p, budget=args.tune_budget, iterations=1000, n_steps=args.steps, calibration_runs=args.calibration_runs)
         tuned[g] = r.params
-        jaxfdi.io.save_params(out / f"tuned_{g}.json", r.params, history=r.history)
+        jaxfdi.io.save_params(out / f"tuned_{g}.json", r.params)
         values = {k: np.asarray(v).tolist() for k, v in tuning.current_values(r.params).items()}
         results["tuning"][g] = dict(iterations=len(r.history), seconds=r.seconds, values=values, threshold=np.asarray(r.params.detector.threshold).tolist())
         print(f"{g}: tuned in {len(r.history)} iterations, {r.seconds:.0f} s: {values}", flush=True)

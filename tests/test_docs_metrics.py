@@ -131,6 +131,7 @@ def documented_sets(produced) -> dict[str, set[str]]:
         "`outcome_by_fault`": produced["outcome_by_fault"],
         "`SUMMARY_COLUMNS`": set(sweep.SUMMARY_COLUMNS),
         "`hard_statistics`": produced["hard_statistics"] | {"hard_score"},
+        "`compare_generators`": set(tuning.compare.COMPARE_COLUMNS),
     }
 
 

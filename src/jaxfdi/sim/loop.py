@@ -1,8 +1,10 @@
 """One scenario's pure step and the scan over time, batched with ``vmap`` at the edge.
 
-Order of one sample ``n``: measure ``y_n``; set point ``v_n``; controller ``u_n``; observer
-``x_c1,n``; plant and model step to ``n + 1``; detection on ``x_c1,n`` (and on the gripper
-residual when the FDI structure uses ``X_g``). Metrics are streamed in the carry (memory
+Order of one sample ``n``: measure ``y_n``; set point ``v_n``; controller ``u_n``; residual
+generator (``jaxfdi.sim.generators``: the paper's observer ``x_c1,n`` by default, its model
+stepped to ``n + 1``); plant step to ``n + 1``; detection on the residual (and on the gripper
+residual when the FDI structure uses ``X_g``). In the carry and the signals ``x_c1`` names the
+residual of whichever generator runs. Metrics are streamed in the carry (memory
 independent of the horizon); ``record=True`` also returns the signals. ``Features`` are static
 switches set from the batch: what a batch does not use is not computed.
 """

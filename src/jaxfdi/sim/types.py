@@ -313,9 +313,11 @@ class Trajectory:
       setpoint: (B, N, J) set points ``v`` in rad.
       theta: (B, N, J) true joint angles in rad.
       measured: (B, N, J) encoder readings ``y`` in rad.
-      theta_model: (B, N, J) model angles ``y_m`` in rad.
+      theta_model: (B, N, J) model angles ``y_m`` in rad (another generator's angle estimate,
+        ``jaxfdi.sim.generators.generator_angle``).
       u: (B, N, J) controller commands in V.
-      x_c1: (B, N, J) corrective control in V.
+      x_c1: (B, N, J) corrective control in V (another generator's residual, in its unit,
+        when ``SimParams.generator`` is set).
       stat: (B, N, J) detection statistic ``s`` in V.
       alarm: (B, N, J) joint in alarm.
       tip: (B, N, 2) true tip position in m.

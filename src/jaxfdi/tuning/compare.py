@@ -28,6 +28,9 @@ from jaxfdi.tuning.calibrate import window_peaks
 # threshold factors of the delay / false-alarm curve: h times each
 ROC_FACTORS = tuple(np.geomspace(0.5, 4.0, 25).round(6))
 
+# what a candidate's entry holds beside ``hard_statistics`` (docs/metrics.md defines each)
+COMPARE_COLUMNS = ("generator", "threshold", "diagnosis_accuracy", "k_hat_error", "ns_per_step", "cost_vs_observer", "curve")
+
 
 @dataclasses.dataclass(frozen=True)
 class CompareConfig:
