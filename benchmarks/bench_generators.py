@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -38,19 +39,8 @@ from jaxfdi.sim.devices import cpu_name
 from jaxfdi.sim.generators import GENERATORS
 
 BENCH = Path(__file__).resolve().parent
-
-
-def timed(fn, repeats: int = 3) -> tuple[float, float]:
-    """``(first call s, best of repeats s)`` of ``fn`` (its result blocked on)."""
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn())
-    first = time.perf_counter() - t0
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        best = min(best, time.perf_counter() - t0)
-    return first, best
+sys.path.insert(0, str(BENCH))
+from bench_supervisor import timed  # noqa: E402  (first call s, best of the repeats s)
 
 
 def simulate_rates(n: int, steps: int, plant: str) -> dict:
@@ -61,7 +51,7 @@ def simulate_rates(n: int, steps: int, plant: str) -> dict:
         cases |= {f"{g} (rigid model)": jaxfdi.default_params(generator=g, model="rigid") for g in ("observer", "momentum")}
     out = {}
     for label, params in cases.items():
-        first, best = timed(lambda params=params: jaxfdi.simulate(sc, params=params, n_steps=steps).detected)
+        first, best = timed(lambda params=params: jaxfdi.simulate(sc, params=params, n_steps=steps).detected, 3)
         out[label] = dict(steps_per_s=n * steps / best, ns_per_step=best / (n * steps) * 1e9, first_call_s=first)
         print(
             f"  {plant:5s} {label:24s} {out[label]['steps_per_s']:.3g} scenario-steps/s ({out[label]['ns_per_step']:.0f} ns), first call {first:.1f} s",
@@ -127,7 +117,7 @@ def imm_versus_filterpy(n: int, steps: int, n_filterpy: int) -> dict:
     for dtype in (jnp.float32, jnp.float64) if jax.config.jax_enable_x64 else (jnp.float32,):
         cast = lambda tree, dtype=dtype: jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), tree)  # noqa: E731
         args = (cast(params.generator), cast(split(params.observer.model)), *cast((theta0, y, u_prev)))
-        first, best = timed(lambda args=args: fn(*args))
+        first, best = timed(lambda args=args: fn(*args), 3)
         out[f"jaxfdi {jnp.dtype(dtype).name}"] = dict(steps_per_s=n * steps / best, first_call_s=first, runs=n)
         print(f"  IMM bank, jaxfdi batched {jnp.dtype(dtype).name}: {n * steps / best:.3g} scenario-steps/s ({n} runs)", flush=True)
         if dtype == jnp.float64:

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxfdi._validation import check_positive_int
+from jaxfdi._validation import check_nonnegative_int, check_positive_int
 from jaxfdi.batching import Progress
 from jaxfdi.core.arm import Arm
 from jaxfdi.core.diagnosis import output_names
@@ -63,8 +63,7 @@ class CompareConfig:
         for k in ("n_faulty", "n_fault_free", "n_steps"):
             check_positive_int(k, getattr(self, k))
         for k in ("n_sensor", "n_roc"):
-            if isinstance(getattr(self, k), bool) or not isinstance(getattr(self, k), int) or getattr(self, k) < 0:
-                raise ValueError(f"{k} must be an integer >= 0, got {getattr(self, k)!r}")
+            check_nonnegative_int(k, getattr(self, k))
 
 
 def batches(config: CompareConfig, arm: Arm) -> dict:

@@ -32,9 +32,11 @@ from jaxfdi.tuning.surrogate import SurrogateSettings, check_false_alarm_rate, m
 class TuneResult:
     """Outcome of ``tune``: ``params`` (the final gains with the calibrated thresholds,
     concrete float64); ``history`` a list of per-iteration dicts (iteration, seconds,
-    temperature, learning_rate, objective, delay_ms, stability, peak_max, fa_faulty, k_r, k_i, threshold:
-    the scaled Gumbel thresholds of that iterate, threshold_scale, scenario_steps: simulated
-    so far); ``seconds`` the whole run, calibration included; ``calibration`` the dict of
+    temperature, learning_rate, objective, delay_ms, stability, peak_max, fa_faulty, the tuned
+    numbers of the generator (k_r, k_i, effort_gain for the observer), threshold: the scaled
+    Gumbel thresholds of that iterate, threshold_scale, scenario_steps: simulated so far);
+    ``spectral_radius`` the observer loop's (nan when another generator was tuned);
+    ``seconds`` the whole run, calibration included; ``calibration`` the dict of
     ``calibrate_thresholds`` (None when skipped); ``scenario_steps`` every simulated
     scenario-step of the run, re-calibrations and the final calibration included (a gradient
     step counts its minibatch once)."""
