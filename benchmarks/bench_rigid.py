@@ -116,8 +116,9 @@ def pinocchio_run(n, steps, observer="a"):
 
 
 ONE_CORE = """
-import json, sys
+import json, os, sys
 sys.path.insert(0, {bench!r})
+os.sched_setaffinity(0, {{min(os.sched_getaffinity(0))}})  # one CPU: XLA may run a device's independent kernels on other threads
 import jaxfdi
 jaxfdi.configure_cpu(1)
 import bench_rigid as b

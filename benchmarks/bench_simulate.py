@@ -189,7 +189,8 @@ def main():
     for noise, tag in ((False, "noise_off"), (True, "noise_on")):
         r = results[tag] = {}
         r["jax"] = jax_run(n, steps, noise=noise)
-        r["jax_1core"] = sub(noise, "jaxfdi.configure_cpu(1)", {"XLA_FLAGS": ""})
+        # pinned to one CPU: XLA may run independent kernels of one device on other threads
+        r["jax_1core"] = sub(noise, "import os\nos.sched_setaffinity(0, {min(os.sched_getaffinity(0))})\njaxfdi.configure_cpu(1)", {"XLA_FLAGS": ""})
         r["jax_xla_defaults"] = sub(noise, "", {"XLA_FLAGS": "", "JAXFDI_CPU": "keep"})
         r["numba"] = bench_numba(n, steps, noise=noise)
         r["numba_1thread"] = bench_numba(n, steps, threads=1, noise=noise)

@@ -1,6 +1,7 @@
 """The batched simulator against an independent numpy implementation and closed forms."""
 
 import dataclasses
+import re
 
 import jax
 import jax.numpy as jnp
@@ -242,6 +243,10 @@ def test_streamed_metrics_equal_recorded_and_are_batch_invariant():
     sub = jax.tree_util.tree_map(lambda x: np.asarray(x)[perm[:13]], sc)
     m3 = jaxfdi.simulate(sub, n_steps=1200, dtype=jnp.float64)
     assert_fields_close(m1, m3, rows=perm[:13])
+    # as many scenarios as joints: (B,) against (J, B) in the lane layout must still broadcast
+    # per scenario (a per-joint (J,) array mixed into (J, B) lanes would not fail here)
+    sub3 = jax.tree_util.tree_map(lambda x: np.asarray(x)[perm[13:16]], sc)
+    assert_fields_close(m1, jaxfdi.simulate(sub3, n_steps=1200, dtype=jnp.float64), rows=perm[13:16])
     iso = np.asarray(m1.isolation_correct)
     assert iso.sum() > 20 and np.all(np.isfinite(np.asarray(m1.isolation_delay)[iso]))
     assert np.all(np.asarray(m1.isolation_delay)[iso] >= np.asarray(m1.detection_delay)[iso])
@@ -321,6 +326,21 @@ def test_false_alarm_before_onset_is_counted():
 
 
 # --- compilation and memory ----------------------------------------------------------------
+
+
+def test_the_scan_keeps_scenarios_in_the_vector_lanes():
+    """The compiled loop of the default program carries every per-joint array as (J, B), the
+    scenario axis minor (jaxfdi.sim.lanes), and moves no data between layouts inside it."""
+    sc = jaxfdi.sample_scenarios(8, seed=0, encoder_noise=0.0, gripper_noise=0.0)
+    params = jaxfdi.default_params()
+    fn = compiled_runner(tuple(jax.local_devices()[:1]), 50, False, False, Features(noise=False))
+    sc = dataclasses.replace(sc, seed=np.asarray(sc.seed).astype(np.uint32))
+    text = fn.lower(ARM, params, jax.tree_util.tree_map(jnp.asarray, sc), Supervisor()).compile().as_text()
+    loop = next(line for line in text.splitlines() if " while(" in line)
+    assert "[3,8]" in loop and "[8,3]" not in loop
+    name = re.search(r"body=%([\w.\-]+)", loop).group(1)
+    body = text[text.index(f"\n%{name} ") :]
+    assert "transpose" not in body[: body.index("\n}\n")]
 
 
 def test_changing_numbers_does_not_recompile():
@@ -496,10 +516,21 @@ def test_simulate_uses_every_core_without_being_asked():
     import subprocess
     import sys
 
-    code = "import json, jaxfdi, jax\njaxfdi.simulate(jaxfdi.sample_scenarios(4, seed=0), n_steps=50)\nprint(json.dumps(dict(devices=len(jax.devices()))))\n"
+    code = (
+        "import json, jaxfdi, jax, numpy as np\n"
+        "m = jaxfdi.simulate(jaxfdi.sample_scenarios(6, seed=0), n_steps=1500)\n"
+        "print(json.dumps(dict(devices=len(jax.devices()), signature=np.asarray(m.signature_peak).tolist(), alarm=np.asarray(m.alarm_time).tolist())))\n"
+    )
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXFDI_KEEP_XLA_FLAGS", "JAXFDI_CPU")} | {"JAX_PLATFORMS": "cpu"}
     cores = len(os.sched_getaffinity(0))
+    # float32 as a script runs it, here with the suite's classic fusion emitters (conftest)
+    here = jaxfdi.simulate(jaxfdi.sample_scenarios(6, seed=0), n_steps=1500)
     for extra, expected in (({}, cores), ({"JAXFDI_CPU": "keep"}, 1), ({"XLA_FLAGS": "--xla_force_host_platform_device_count=3"}, 3)):
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env | extra, timeout=120)
         assert out.returncode == 0, out.stderr
-        assert json.loads(out.stdout.strip().splitlines()[-1])["devices"] == expected, extra
+        got = json.loads(out.stdout.strip().splitlines()[-1])
+        assert got["devices"] == expected, extra
+        # the fusion emitters a script gets, other device counts: the same alarms, the same
+        # signature peaks to float32 rounding of a few thousand samples
+        np.testing.assert_array_equal(got["alarm"], np.asarray(here.alarm_time))
+        np.testing.assert_allclose(got["signature"], np.asarray(here.signature_peak), rtol=1e-4, atol=1e-5)

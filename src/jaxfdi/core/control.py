@@ -79,14 +79,18 @@ def quintic_coefficients(start, rate, accel, goal, duration) -> tuple:
     return (start, v, a, c3, c4, c5)
 
 
-def quintic_eval(coeffs: tuple, t0, duration, t, derivatives: bool = False):
-    """Evaluates the quintic of ``quintic_coefficients`` at time ``t`` (see ``quintic_move``)."""
+def quintic_eval(coeffs: tuple, t0, duration, t, derivatives: bool = False, joints_first: bool = False):
+    """Evaluates the quintic of ``quintic_coefficients`` at time ``t`` (see ``quintic_move``).
+
+    ``joints_first``: the coefficients are (J, ...) and ``t0``, ``duration`` (...), the joint
+    axis first (the simulator's lane layout, ``jaxfdi.sim.lanes``) instead of last."""
     c0, c1, c2, c3, c4, c5 = coeffs
-    s = jnp.clip((t - t0) / duration, 0.0, 1.0)[..., None]
+    s = jnp.clip((t - t0) / duration, 0.0, 1.0)
+    s = s if joints_first else s[..., None]
     pos = c0 + s * (c1 + s * (c2 + s * (c3 + s * (c4 + s * c5))))
     if not derivatives:
         return pos
-    T = jnp.asarray(duration)[..., None]
+    T = jnp.asarray(duration) if joints_first else jnp.asarray(duration)[..., None]
     vel = (c1 + s * (2.0 * c2 + s * (3.0 * c3 + s * (4.0 * c4 + s * 5.0 * c5)))) / T
     acc = (2.0 * c2 + s * (6.0 * c3 + s * (12.0 * c4 + s * 20.0 * c5))) / (T * T)
     # past the end the move rests at the goal

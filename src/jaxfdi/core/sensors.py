@@ -67,7 +67,8 @@ def _cos_sin_turn(u):
 
 
 def normals(key, sample, first_channel: int, count: int, dtype=jnp.float32):
-    """``count`` standard normals for one scenario at one sample: (count,).
+    """``count`` standard normals for one scenario at one sample: (count,); for keys of shape
+    (B,) (the lane layout) one column per scenario, (count, B).
 
     Channel ``c = first_channel + i`` draws two uniforms (counters ``2c``, ``2c + 1``) and
     takes the cosine branch of Box-Muller, ``sqrt(-2 ln u1) cos(2 pi (u2 - 1/2))``. The sine
@@ -76,6 +77,7 @@ def normals(key, sample, first_channel: int, count: int, dtype=jnp.float32):
     """
     dtype = jnp.dtype(dtype).type
     ch = (jnp.arange(count, dtype=jnp.uint32) + np.uint32(first_channel)) * np.uint32(2)
+    ch = ch.reshape((count,) + (1,) * jnp.ndim(key))
     u1 = _uniform(key, sample, ch, dtype)
     u2 = _uniform(key, sample, ch + np.uint32(1), dtype)
     c, _ = _cos_sin_turn(u2)

@@ -21,9 +21,12 @@ SCENARIO_AXIS = "scenario"
 
 
 # Single-threaded CPU kernels make the small per-sample kernels of the scan ~1.5x faster
-# (benchmarks/bench_simulate.py: cores are used through one device each instead); the classic
-# fusion emitters compile the simulator ~30 % faster at equal speed (measured side by side).
-CPU_FLAGS = {"xla_cpu_multi_thread_eigen": "false", "xla_cpu_use_fusion_emitters": "false"}
+# (benchmarks/bench_simulate.py: cores are used through one device each instead). XLA's
+# fusion emitters (its default, named so that an older setting in XLA_FLAGS is not silently
+# kept) run the scan's lanes 2x faster than the classic ones, which compile ~25 % faster but
+# let LLVM fall back to scalar code wherever a kernel updates a carry array in place
+# (docs/performance.md).
+CPU_FLAGS = {"xla_cpu_multi_thread_eigen": "false", "xla_cpu_use_fusion_emitters": "true"}
 
 
 def backends_started() -> bool:

@@ -23,8 +23,10 @@ from jaxfdi.core.control import pi_control
 from jaxfdi.core.detection import DetectorState, detector_init, detector_update, summarize
 from jaxfdi.core.diagnosis import GripperState, diagnose, gripper_init, gripper_update, measured_joints, true_class, uses_gripper
 from jaxfdi.core.faults import fault_level
+from jaxfdi.core.plant import JointModel
 from jaxfdi.core.sensors import GRIPPER_CHANNELS, encoder_reading, gripper_offset, normals, sensor_fault_active, stream_key
 from jaxfdi.sim.generators import OFFSET_ESTIMATES, generator_angle, generator_consts, generator_init, generator_name, generator_update
+from jaxfdi.sim.lanes import columns, from_lanes, lane_map, lane_params, to_lanes
 from jaxfdi.sim.plants import advance_plant, initial_state, step_consts
 from jaxfdi.sim.supervisor import Plan, Supervisor, initial_plan, outcome, setpoint, supervise
 from jaxfdi.sim.types import Metrics, Scenario, SimParams
@@ -81,14 +83,14 @@ class SimState:
 
 def sample_inputs(params: SimParams, scenario: Scenario, key, theta, n, plan: Plan, noise: bool = True, held=None):
     """Encoder reading ``y_n`` and set point ``v_n`` of sample ``n`` for true angles ``theta (J,)``
-    and the move ``plan`` being followed. ``noise`` (static) False: no noise is drawn (the
+    (or a batch in the lane layout, (J, B)) and the move ``plan`` being followed. ``noise`` (static) False: no noise is drawn (the
     batch has none), ``y_n = theta``, the same numbers as zero noise. ``held (J,)`` (sensor
     faults on): the angles stuck encoders show; the reading then carries the sensor faults."""
     dtype = theta.dtype
     t = jnp.asarray(n).astype(dtype) * params.dt
     clean = theta if held is None else encoder_reading(scenario.sensor, t, theta, held)
     y = clean + scenario.encoder_noise * normals(key, n, 0, theta.shape[0], dtype) if noise else clean
-    v = setpoint(plan, t)
+    v = setpoint(plan, t, joints_first=theta.ndim > 1)
     return y, v
 
 
@@ -133,24 +135,37 @@ def init_state(params: SimParams, scenario: Scenario, key, n_steps: int, feature
 def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_steps: int, features: Features = Features(), arm: Arm | None = None):
     """One sample of one scenario: returns ``(next_state, signals)`` (signals as a dict).
 
+    The same code steps a batch in the lane layout (``jaxfdi.sim.lanes``: ``scenario``,
+    ``consts`` and ``state`` with the scenario axis last, (J, B)), which the rollout uses.
     ``consts = rollout_consts(params, scenario)``, computed once per rollout outside the scan.
     ``features`` (static) turn off what the batch does not use, with the same results: with
     ``noise`` off no draws and no noise-free twin of the observer (it equals the observer).
     ``arm`` is needed when the FDI structure uses the gripper (``params.diagnosis.outputs``).
     """
-    key, plant_coeffs, model_coeffs, start, gen_consts = consts
+    key, plant_coeffs, model_coeffs, start, gen_consts = consts  # the model's and generator's the same for every scenario
     dt = params.dt
     theta = state.x[0] if state.theta_r is None else state.theta_r
     n_joints = theta.shape[0]
+    lanes = theta.ndim > 1  # a batch in the lane layout
+    # per scenario unless the code is element-wise (then it runs on the lanes directly)
+    per_scenario = lane_map if lanes else (lambda f, *args: f(*args))
+    lp = lane_params(params) if lanes else params  # per-joint gains as (J, 1) columns
     t = n.astype(theta.dtype) * dt
     y, v = state.y, state.v
-    u, z = pi_control(params.controller, v - y, state.z, dt)
+    u, z = pi_control(lp.controller, v - y, state.z, dt)
     # the FDI structure's angles: the encoders it uses, the model's angle on the others
     measured = measured_joints(params.diagnosis, n_joints)
     generator, model = params.generator, params.observer.model
-    fdi_angles = (lambda y_, g_: y_) if all(measured) else (lambda y_, g_: jnp.where(jnp.asarray(measured), y_, generator_angle(generator, g_)))
+    elementwise = generator is None and isinstance(model, JointModel)  # the paper's observer on the servo model
+    angle = functools.partial(generator_angle, generator)
+    mask = jnp.asarray(measured).reshape((n_joints,) + (1,) * (theta.ndim - 1))
+    fdi_angles = (lambda y_, g_: y_) if all(measured) else (lambda y_, g_: jnp.where(mask, y_, angle(g_) if elementwise else per_scenario(angle, g_)))
     y_fdi = fdi_angles(y, state.gen)
-    gen, x_c1 = generator_update(params, model, gen_consts, state.gen, y_fdi, u)  # x_c1: the residual of any generator
+    if elementwise:
+        update = functools.partial(generator_update, lp, model, columns(gen_consts) if lanes else gen_consts)
+    else:
+        update = lambda g_, y_, u_: per_scenario(functools.partial(generator_update, params, model, gen_consts), g_, y_, u_)  # noqa: E731
+    gen, x_c1 = update(state.gen, y_fdi, u)  # x_c1: the residual of any generator
 
     if features.timing:
         scheduled = t >= start
@@ -162,9 +177,13 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
     theta_block = jnp.where(first, theta, state.theta_block)
     # eq. 10's mix reading: the actuator runs free, the joint shows (1 - k) theta + k theta_0
     mixing = (scenario.mix & (k_active > 0)) if features.timing else None
-    x = advance_plant(scenario.plant, plant_coeffs, state.x, u, k_active if mixing is None else jnp.where(mixing, 0.0, k_active), dt)
+    k_plant = k_active if mixing is None else jnp.where(mixing, 0.0, k_active)
+    if isinstance(scenario.plant, JointModel):
+        x = advance_plant(scenario.plant, plant_coeffs, state.x, u, k_plant, dt)
+    else:
+        x = per_scenario(lambda m, c, x_, u_, k_: advance_plant(m, c, x_, u_, k_, dt), scenario.plant, plant_coeffs, state.x, u, k_plant)
     theta_next = x[0] if mixing is None else jnp.where(mixing, (1 - k_active) * x[0] + k_active * theta_block, x[0])
-    det = detector_update(params.detector, state.det, x_c1, u, y_fdi, n, n_steps)
+    det = detector_update(lp.detector, state.det, x_c1, u, y_fdi, n, n_steps)
     offset = generator_name(generator) in OFFSET_ESTIMATES  # eq. 9's k_hat applies
 
     faulty_now = k_active > 0
@@ -181,25 +200,29 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
     if features.noise:
         clean = theta if state.held is None else encoder_reading(scenario.sensor, t, theta, state.held)
         clean = fdi_angles(clean, state.gen_clean)
-        gen_clean, x_c1_clean = generator_update(params, model, gen_consts, state.gen_clean, clean, u)
+        gen_clean, x_c1_clean = update(state.gen_clean, clean, u)
         noise_peak = jnp.maximum(state.noise_peak, jnp.where(faulty_now, jnp.abs(x_c1 - x_c1_clean), 0.0))
     else:
         x_c1_clean, gen_clean, noise_peak = x_c1, gen, state.noise_peak
-    clean_stat = jnp.abs(x_c1_clean) - params.detector.effort_gain * det.effort
+    clean_stat = jnp.abs(x_c1_clean) - lp.detector.effort_gain * det.effort
     signature = jnp.maximum(state.signature, jnp.where(faulty_now, clean_stat, -jnp.inf))
     driven = scheduled & (jnp.abs(u) >= params.detector.drive_level)
     healthy = ~faulty_now if features.timing or features.sensors else (~scheduled) | (scenario.fault == 0)
     y_next, v_next = sample_inputs(params, scenario, key, theta_next, n + 1, state.plan, features.noise, held)
     gripper = state.gripper
     if gripper is not None:
-        tip, jac = tip_and_jacobian(arm, y_fdi)  # one set of cos/sin for T(y) and its Jacobian
-        residual = gripper_measurement(arm, scenario, key, theta, t, n, features) - tip
-        gripper = gripper_update(params.diagnosis, params.detector.hold, gripper, residual, jac, n, n_steps)
+
+        def gripper_step(scen, key_, theta_, y_, g):
+            tip, jac = tip_and_jacobian(arm, y_)  # one set of cos/sin for T(y) and its Jacobian
+            residual = gripper_measurement(arm, scen, key_, theta_, t, n, features) - tip
+            return gripper_update(params.diagnosis, params.detector.hold, g, residual, jac, n, n_steps)
+
+        gripper = per_scenario(gripper_step, scenario, key, theta, y_fdi, gripper)
     sticking = state.sticking
     if sticking is not None:
         increment = fdi_angles(y_next, gen) - y_fdi
         use = driven & (n > state.onset_step)
-        sticking = sticking_update(model_coeffs, sticking, increment, u, use)
+        sticking = sticking_update(columns(model_coeffs) if lanes else model_coeffs, sticking, increment, u, use)
     next_state = SimState(
         x=x,
         z=z,
@@ -224,7 +247,14 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
         sticking=sticking,
     )
     signals = dict(
-        setpoint=v, theta=theta, measured=y, theta_model=generator_angle(generator, state.gen), u=u, x_c1=x_c1, stat=det.stat, alarm=det.alarm_step <= n
+        setpoint=v,
+        theta=theta,
+        measured=y,
+        theta_model=angle(state.gen) if elementwise else per_scenario(angle, state.gen),
+        u=u,
+        x_c1=x_c1,
+        stat=det.stat,
+        alarm=det.alarm_step <= n,
     )
     return next_state, signals
 
@@ -273,42 +303,50 @@ def rollout(
     can act at batch level on its own ticks. Returns ``Metrics`` (b, ...) and, if ``record``,
     the per-sample signals of ``Trajectory`` as (b, N, ...) arrays.
     """
-    consts = jax.vmap(rollout_consts, in_axes=(None, 0))(params, scenarios)
-    keys = consts[0]
+    # the model's and the generator's constants do not depend on the scenario: not batched
+    consts = jax.vmap(rollout_consts, in_axes=(None, 0), out_axes=(0, 0, None, 0, None))(params, scenarios)
     targets = jax.vmap(forward_kinematics, in_axes=(None, 0))(arm, scenarios.theta_goal)
-    batched_step = jax.vmap(functools.partial(step, features=features, arm=arm), in_axes=(None, 0, 0, 0, None, None))
-    state0 = jax.vmap(functools.partial(init_state, features=features), in_axes=(None, 0, 0, None))(params, scenarios, keys, n_steps)
+    state0 = jax.vmap(functools.partial(init_state, features=features), in_axes=(None, 0, 0, None))(params, scenarios, consts[0], n_steps)
+    # inside the scan every batched array has the scenario axis last (jaxfdi.sim.lanes)
+    lane_scen = to_lanes(scenarios)
+    lane_consts = (to_lanes(consts[0]), to_lanes(consts[1]), consts[2], to_lanes(consts[3]), consts[4])
     n_joints = arm.n_joints
-    measured = jnp.asarray(measured_joints(params.diagnosis, n_joints))
+    measured = jnp.asarray(measured_joints(params.diagnosis, n_joints))[:, None]
 
     def tick(state, n):
-        """Supervisor after sample n: re-plan, restart the move at sample n + 1."""
+        """Supervisor after sample n: re-plan, restart the move at sample n + 1 (at batch
+        level, in the (B, ...) layout)."""
         t_next = (n + 1).astype(state.y.dtype) * params.dt
-        isolated = state.det.alarm_step < n_steps
-        plans, done = supervise(arm, supervisor, state.plan, isolated, state.det.theta0_hat, state.y, targets, t_next)
+        plan, y, z, v, det = from_lanes((state.plan, state.y, state.z, state.v, state.det))
+        isolated = det.alarm_step < n_steps
+        plans, done = supervise(arm, supervisor, plan, isolated, det.theta0_hat, y, targets, t_next)
         v_next = jax.vmap(setpoint, in_axes=(0, None))(plans, t_next)
         # a blocked joint's controller is switched off: no integral wind-up against the stop
-        z = jnp.where(done[:, None] & plans.mask, 0.0, state.z)
-        return dataclasses.replace(state, plan=plans, v=jnp.where(done[:, None], v_next, state.v), z=z)
+        z = jnp.where(done[:, None] & plans.mask, 0.0, z)
+        plan, v, z = to_lanes((plans, jnp.where(done[:, None], v_next, v), z))
+        return dataclasses.replace(state, plan=plan, v=v, z=z)
 
     def body(carry, _):
         state, n = carry  # the sample counter rides in the carry: no (n_steps,) input array
-        state, signals = batched_step(params, scenarios, consts, state, n, n_steps)
+        state, signals = step(params, lane_scen, lane_consts, state, n, n_steps, features, arm)
         if supervisor is not None:
             state = jax.lax.cond(n % supervisor.period == supervisor.period - 1, tick, lambda s, _: s, state, n)
         if not record:
             return (state, n + 1), None
-        signals["tip"] = jax.vmap(forward_kinematics, in_axes=(None, 0))(arm, signals["theta"])
+        tip = functools.partial(forward_kinematics, arm)
+        signals["tip"] = lane_map(tip, signals["theta"])
         t = n.astype(signals["theta"].dtype) * params.dt
-        signals["gripper"] = jax.vmap(gripper_measurement, in_axes=(None, 0, 0, 0, None, None, None))(arm, scenarios, keys, signals["theta"], t, n, features)
+        signals["gripper"] = lane_map(lambda sc, k, th: gripper_measurement(arm, sc, k, th, t, n, features), lane_scen, lane_consts[0], signals["theta"])
         fdi = jnp.where(measured, signals["measured"], signals["theta_model"])
-        signals["gripper_residual"] = signals["gripper"] - jax.vmap(forward_kinematics, in_axes=(None, 0))(arm, fdi)
+        signals["gripper_residual"] = signals["gripper"] - lane_map(tip, fdi)
         return (state, n + 1), signals
 
-    (final, _), signals = jax.lax.scan(body, (state0, jnp.asarray(0, jnp.int32)), None, length=n_steps)
-    metrics = jax.vmap(finish, in_axes=(None, None, 0, 0, 0, None))(arm, params, scenarios, final, targets, n_steps)
+    # the lanes broadcast per-scenario scalars (B,) against (J, B) on purpose
+    with jax.numpy_rank_promotion("allow"):
+        (final, _), signals = jax.lax.scan(body, (to_lanes(state0), jnp.asarray(0, jnp.int32)), None, length=n_steps)
+    metrics = jax.vmap(finish, in_axes=(None, None, 0, 0, 0, None))(arm, params, scenarios, from_lanes(final), targets, n_steps)
     if record:
-        signals = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), signals)
+        signals = jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, -1, 0), signals)  # (N, ..., B) -> (B, N, ...)
     return metrics, signals
 
 

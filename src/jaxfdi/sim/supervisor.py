@@ -79,10 +79,11 @@ def initial_plan(scenario) -> Plan:
     )
 
 
-def setpoint(plan: Plan, t, derivatives: bool = False):
+def setpoint(plan: Plan, t, derivatives: bool = False, joints_first: bool = False):
     """Set points ``v (J,)`` in rad of a plan at time ``t`` s (with ``derivatives``, also
-    their velocity and acceleration)."""
-    return quintic_eval(plan.coeffs, plan.t0, plan.duration, t, derivatives)
+    their velocity and acceleration); ``joints_first`` for a plan in the lane layout
+    (coefficients (J, B), times (B,))."""
+    return quintic_eval(plan.coeffs, plan.t0, plan.duration, t, derivatives, joints_first)
 
 
 def replan(arm, sup: Supervisor, plan: Plan, isolated, theta0_hat, y, target, t) -> Plan:
