@@ -8,10 +8,6 @@ import jax  # noqa: E402
 
 import jaxfdi  # noqa: E402
 
-# the suite's time is mostly compilation: XLA's classic fusion emitters compile ~25 % faster
-# than the fusion emitters jaxfdi sets for runs (the numbers agree to rounding; a subprocess
-# test compares the two in test_simulate)
-os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
 # one CPU device with jaxfdi's single-threaded kernels, as a script that calls it gets
 jaxfdi.configure_cpu(1)
 jax.config.update("jax_enable_x64", True)

@@ -523,14 +523,13 @@ def test_simulate_uses_every_core_without_being_asked():
     )
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXFDI_KEEP_XLA_FLAGS", "JAXFDI_CPU")} | {"JAX_PLATFORMS": "cpu"}
     cores = len(os.sched_getaffinity(0))
-    # float32 as a script runs it, here with the suite's classic fusion emitters (conftest)
+    # float32 as a script runs it, here on one device
     here = jaxfdi.simulate(jaxfdi.sample_scenarios(6, seed=0), n_steps=1500)
     for extra, expected in (({}, cores), ({"JAXFDI_CPU": "keep"}, 1), ({"XLA_FLAGS": "--xla_force_host_platform_device_count=3"}, 3)):
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env | extra, timeout=120)
         assert out.returncode == 0, out.stderr
         got = json.loads(out.stdout.strip().splitlines()[-1])
         assert got["devices"] == expected, extra
-        # the fusion emitters a script gets, other device counts: the same alarms, the same
-        # signature peaks to float32 rounding of a few thousand samples
+        # other device counts: the same alarms, the same signature peaks to float32 rounding
         np.testing.assert_array_equal(got["alarm"], np.asarray(here.alarm_time))
         np.testing.assert_allclose(got["signature"], np.asarray(here.signature_peak), rtol=1e-4, atol=1e-5)

@@ -21,12 +21,19 @@ SCENARIO_AXIS = "scenario"
 
 
 # Single-threaded CPU kernels make the small per-sample kernels of the scan ~1.5x faster
-# (benchmarks/bench_simulate.py: cores are used through one device each instead). XLA's
-# fusion emitters (its default, named so that an older setting in XLA_FLAGS is not silently
-# kept) run the scan's lanes 2x faster than the classic ones, which compile ~25 % faster but
-# let LLVM fall back to scalar code wherever a kernel updates a carry array in place
-# (docs/performance.md).
-CPU_FLAGS = {"xla_cpu_multi_thread_eigen": "false", "xla_cpu_use_fusion_emitters": "true"}
+# (benchmarks/bench_simulate.py: cores are used through one device each instead); the classic
+# fusion emitters compile ~25 % faster and run the kinematics solver 1.6x faster.
+CPU_FLAGS = {"xla_cpu_multi_thread_eigen": "false", "xla_cpu_use_fusion_emitters": "false"}
+
+# The simulator's scan is compiled with XLA's fusion emitters instead: on its lanes they run 2x
+# faster, as the classic ones let LLVM fall back to scalar code wherever a kernel updates a
+# carry array in place (docs/performance.md). Compiler options of one program, CPU only.
+SCAN_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": True}
+
+
+def scan_options(devices) -> dict:
+    """``SCAN_CPU_OPTIONS`` for a program on CPU ``devices``, else none."""
+    return dict(SCAN_CPU_OPTIONS) if all(d.platform == "cpu" for d in devices) else {}
 
 
 def backends_started() -> bool:

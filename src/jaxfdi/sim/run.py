@@ -22,7 +22,7 @@ from jaxfdi.core.plant import JointModel
 from jaxfdi.core.sensors import sensor_fault_active
 from jaxfdi.dynamics import check_rigid
 from jaxfdi.kinematics.reach import nearest_reachable
-from jaxfdi.sim.devices import SCENARIO_AXIS, scenario_mesh, shard_scenarios, use_all_cores
+from jaxfdi.sim.devices import SCENARIO_AXIS, scan_options, scenario_mesh, shard_scenarios, use_all_cores
 from jaxfdi.sim.loop import Features, rollout
 from jaxfdi.sim.plants import plant_kind, state_order
 from jaxfdi.sim.supervisor import Supervisor
@@ -72,7 +72,7 @@ def compiled_runner(devices: tuple, n_steps: int, record: bool, supervised: bool
         return rollout(arm, params, scenarios, n_steps, record, supervisor if supervised else None, features)
 
     # check_vma=False: the carry starts from replicated zeros and becomes per-device data
-    return jax.jit(jax.shard_map(local, mesh=mesh, in_specs=(rep, rep, spec, rep), out_specs=spec, check_vma=False))
+    return jax.jit(jax.shard_map(local, mesh=mesh, in_specs=(rep, rep, spec, rep), out_specs=spec, check_vma=False), compiler_options=scan_options(devices))
 
 
 def _simulate_batch(arm, params, scenarios, n_steps: int, record: bool, supervisor: Supervisor | None = None, devices=None, features: Features = Features()):
