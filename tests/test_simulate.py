@@ -490,18 +490,34 @@ def test_import_has_no_side_effects_and_configure_cpu_sets_the_flags():
     assert "--xla_cpu_multi_thread_eigen=false" in r["after"] and "--xla_cpu_use_fusion_emitters=false" in r["after"]
 
 
+def test_scan_options_pick_the_emitters_and_reject_unknown_names(monkeypatch):
+    from jaxfdi.sim.devices import scan_options
+
+    cpu = jax.local_devices()[:1]
+    monkeypatch.delenv("JAXFDI_SCAN_EMITTERS", raising=False)
+    monkeypatch.delenv("JAXFDI_KEEP_XLA_FLAGS", raising=False)
+    assert scan_options(cpu) == {"xla_cpu_use_fusion_emitters": True}
+    monkeypatch.setenv("JAXFDI_SCAN_EMITTERS", "Classic")
+    assert scan_options(cpu) == {"xla_cpu_use_fusion_emitters": False}
+    monkeypatch.setenv("JAXFDI_KEEP_XLA_FLAGS", "1")
+    assert scan_options(cpu) == {}
+    monkeypatch.setenv("JAXFDI_SCAN_EMITTERS", "mlir")
+    with pytest.raises(ValueError, match="JAXFDI_SCAN_EMITTERS must be one of"):
+        scan_options(cpu)
+
+
 def test_program_without_noise_equals_the_noisy_program_at_zero_noise():
     # simulate compiles a program that draws no noise when the batch has none; it must give
-    # the numbers of the general program fed zero noise, bitwise (same ops on the same values).
-    # The program with every feature on (extended fault model, sensor faults, the sticking
-    # estimate) fed neutral settings is another program (XLA fuses it differently): equal to
-    # float64 rounding.
+    # the numbers of the general program fed zero noise, and so must the program with every
+    # feature on (extended fault model, sensor faults, the sticking estimate) fed neutral
+    # settings. They are other programs, which XLA may fuse and contract differently (the
+    # fusion emitters do: 1 ulp in a signature peak): equal to float64 rounding.
     sc = jaxfdi.sample_scenarios(16, seed=4, encoder_noise=0.0, gripper_noise=0.0)
     fast, traj = jaxfdi.simulate(sc, params=PARAMS, n_steps=1500, record=True, dtype=jnp.float64, supervisor=True)
     devices = tuple(jax.local_devices())
     args = (jaxfdi.Arm(), PARAMS, dataclasses.replace(sc, seed=np.asarray(sc.seed, np.uint32)), Supervisor())
     assert np.any(np.isfinite(np.asarray(fast.alarm_time)))  # alarms fired: the comparison sees them
-    for features, rtol in ((Features(noise=True), 0.0), (Features(noise=True, timing=True, sensors=True, partial=True), 1e-13)):
+    for features, rtol in ((Features(noise=True), 1e-13), (Features(noise=True, timing=True, sensors=True, partial=True), 1e-13)):
         ref, signals = compiled_runner(devices, 1500, True, True, features)(*jaxfdi.sim.cast_floats(args, jnp.float64))
         ref = jaxfdi.with_optimal_error(ref, sc)
         for name in ("alarm_time", "final_theta", "k_hat", "signature_peak", "noise_peak", "theta0_hat", "joint_motion", "final_tip_error", "diagnosis"):
@@ -521,7 +537,10 @@ def test_simulate_uses_every_core_without_being_asked():
         "m = jaxfdi.simulate(jaxfdi.sample_scenarios(6, seed=0), n_steps=1500)\n"
         "print(json.dumps(dict(devices=len(jax.devices()), signature=np.asarray(m.signature_peak).tolist(), alarm=np.asarray(m.alarm_time).tolist())))\n"
     )
-    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXFDI_KEEP_XLA_FLAGS", "JAXFDI_CPU")} | {"JAX_PLATFORMS": "cpu"}
+    # the script runs as a user's does: default flags and the scan's fusion emitters (the suite
+    # compiles its programs with the classic ones, conftest.py)
+    drop = ("XLA_FLAGS", "JAXFDI_KEEP_XLA_FLAGS", "JAXFDI_CPU", "JAXFDI_SCAN_EMITTERS")
+    env = {k: v for k, v in os.environ.items() if k not in drop} | {"JAX_PLATFORMS": "cpu"}
     cores = len(os.sched_getaffinity(0))
     # float32 as a script runs it, here on one device
     here = jaxfdi.simulate(jaxfdi.sample_scenarios(6, seed=0), n_steps=1500)

@@ -29,11 +29,22 @@ CPU_FLAGS = {"xla_cpu_multi_thread_eigen": "false", "xla_cpu_use_fusion_emitters
 # faster, as the classic ones let LLVM fall back to scalar code wherever a kernel updates a
 # carry array in place (docs/performance.md). Compiler options of one program, CPU only.
 SCAN_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": True}
+SCAN_EMITTERS = ("fusion", "classic")
 
 
 def scan_options(devices) -> dict:
-    """``SCAN_CPU_OPTIONS`` for a program on CPU ``devices``, else none."""
-    return dict(SCAN_CPU_OPTIONS) if all(d.platform == "cpu" for d in devices) else {}
+    """``SCAN_CPU_OPTIONS`` for a program on CPU ``devices``, else none.
+
+    ``JAXFDI_SCAN_EMITTERS=classic`` compiles the scan with the classic emitters instead: about
+    30 % less compile time for a 2x slower loop, the numbers equal to rounding (the test suite
+    uses it; many small programs). ``JAXFDI_KEEP_XLA_FLAGS`` leaves XLA's choice alone here too.
+    """
+    emitters = os.environ.get("JAXFDI_SCAN_EMITTERS", "fusion").lower() or "fusion"
+    if emitters not in SCAN_EMITTERS:
+        raise ValueError(f"JAXFDI_SCAN_EMITTERS must be one of {SCAN_EMITTERS}, got {emitters!r}")
+    if os.environ.get("JAXFDI_KEEP_XLA_FLAGS") or not all(d.platform == "cpu" for d in devices):
+        return {}
+    return dict(SCAN_CPU_OPTIONS) if emitters == "fusion" else {"xla_cpu_use_fusion_emitters": False}
 
 
 def backends_started() -> bool:

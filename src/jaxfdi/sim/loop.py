@@ -142,7 +142,7 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
     ``noise`` off no draws and no noise-free twin of the observer (it equals the observer).
     ``arm`` is needed when the FDI structure uses the gripper (``params.diagnosis.outputs``).
     """
-    key, plant_coeffs, model_coeffs, start, gen_consts = consts  # the model's and generator's the same for every scenario
+    key, plant_coeffs, model_coeffs, start, gen_consts = consts  # model_coeffs, gen_consts: one set for every scenario
     dt = params.dt
     theta = state.x[0] if state.theta_r is None else state.theta_r
     n_joints = theta.shape[0]
