@@ -69,7 +69,9 @@ class SimState:
     peak_healthy: jax.Array  # (J,)
     # y_n and v_n ride in the carry, computed at the end of the previous sample: XLA would
     # otherwise recompute them inside every fusion that reads them (measured: 25 % slower).
-    y: jax.Array  # (J,) encoder reading of this sample
+    # Without noise and sensor faults y_n is the true angle: not carried (None), which saves
+    # XLA two copies of it per sample.
+    y: jax.Array | None  # (J,) encoder reading of this sample
     v: jax.Array  # (J,) set point of this sample
     plan: Plan  # the move being followed (changed by the supervisor)
     motion: jax.Array  # (J,) joint travel so far, rad
@@ -92,6 +94,11 @@ def sample_inputs(params: SimParams, scenario: Scenario, key, theta, n, plan: Pl
     y = clean + scenario.encoder_noise * normals(key, n, 0, theta.shape[0], dtype) if noise else clean
     v = setpoint(plan, t, joints_first=theta.ndim > 1)
     return y, v
+
+
+def carries_reading(features: Features) -> bool:
+    """Whether the encoder reading ``y_n`` differs from the true angle (noise or sensor faults)."""
+    return features.noise or features.sensors
 
 
 def init_state(params: SimParams, scenario: Scenario, key, n_steps: int, features: Features = Features()) -> SimState:
@@ -120,7 +127,7 @@ def init_state(params: SimParams, scenario: Scenario, key, n_steps: int, feature
         khat_num=zeros,
         khat_den=zeros,
         peak_healthy=zeros,
-        y=y,
+        y=y if carries_reading(features) else None,
         v=v,
         plan=plan,
         motion=zeros,
@@ -151,7 +158,7 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
     per_scenario = lane_map if lanes else (lambda f, *args: f(*args))
     lp = lane_params(params) if lanes else params  # per-joint gains as (J, 1) columns
     t = n.astype(theta.dtype) * dt
-    y, v = state.y, state.v
+    y, v = (theta if state.y is None else state.y), state.v
     u, z = pi_control(lp.controller, v - y, state.z, dt)
     # the FDI structure's angles: the encoders it uses, the model's angle on the others
     measured = measured_joints(params.diagnosis, n_joints)
@@ -236,7 +243,7 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
         khat_num=state.khat_num + jnp.where(driven, -x_c1 * u, 0.0) if offset else state.khat_num,
         khat_den=state.khat_den + jnp.where(driven, u * u, 0.0) if offset else state.khat_den,
         peak_healthy=jnp.maximum(state.peak_healthy, jnp.where(healthy, det.stat, 0.0)),
-        y=y_next,
+        y=None if state.y is None else y_next,
         v=v_next,
         plan=state.plan,
         motion=state.motion + jnp.abs(theta_next - theta),
@@ -316,8 +323,9 @@ def rollout(
     def tick(state, n):
         """Supervisor after sample n: re-plan, restart the move at sample n + 1 (at batch
         level, in the (B, ...) layout)."""
-        t_next = (n + 1).astype(state.y.dtype) * params.dt
-        plan, y, z, v, det = from_lanes((state.plan, state.y, state.z, state.v, state.det))
+        t_next = (n + 1).astype(state.z.dtype) * params.dt
+        reading = state.x[0] if state.theta_r is None else state.theta_r
+        plan, y, z, v, det = from_lanes((state.plan, reading if state.y is None else state.y, state.z, state.v, state.det))
         isolated = det.alarm_step < n_steps
         plans, done = supervise(arm, supervisor, plan, isolated, det.theta0_hat, y, targets, t_next)
         v_next = jax.vmap(setpoint, in_axes=(0, None))(plans, t_next)
