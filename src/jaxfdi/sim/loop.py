@@ -85,9 +85,10 @@ class SimState:
 
 def sample_inputs(params: SimParams, scenario: Scenario, key, theta, n, plan: Plan, noise: bool = True, held=None):
     """Encoder reading ``y_n`` and set point ``v_n`` of sample ``n`` for true angles ``theta (J,)``
-    (or a batch in the lane layout, (J, B)) and the move ``plan`` being followed. ``noise`` (static) False: no noise is drawn (the
-    batch has none), ``y_n = theta``, the same numbers as zero noise. ``held (J,)`` (sensor
-    faults on): the angles stuck encoders show; the reading then carries the sensor faults."""
+    (or a batch in the lane layout, (J, B)) and the move ``plan`` being followed. ``noise``
+    (static) False: no noise is drawn (the batch has none), ``y_n = theta``, the same numbers as
+    zero noise. ``held (J,)`` (sensor faults on): the angles stuck encoders show; the reading
+    then carries the sensor faults."""
     dtype = theta.dtype
     t = jnp.asarray(n).astype(dtype) * params.dt
     clean = theta if held is None else encoder_reading(scenario.sensor, t, theta, held)
