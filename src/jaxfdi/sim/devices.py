@@ -28,23 +28,24 @@ CPU_FLAGS = {"xla_cpu_multi_thread_eigen": "false", "xla_cpu_use_fusion_emitters
 # The simulator's scan is compiled with XLA's fusion emitters instead: on its lanes they run 2x
 # faster, as the classic ones let LLVM fall back to scalar code wherever a kernel updates a
 # carry array in place (docs/performance.md). Compiler options of one program, CPU only.
-SCAN_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": True}
-SCAN_EMITTERS = ("fusion", "classic")
+# ``JAXFDI_SCAN_EMITTERS`` -> xla_cpu_use_fusion_emitters of the scan's program.
+SCAN_EMITTERS = {"fusion": True, "classic": False}
 
 
 def scan_options(devices) -> dict:
-    """``SCAN_CPU_OPTIONS`` for a program on CPU ``devices``, else none.
+    """The compiler options of the simulator's program on CPU ``devices`` (none elsewhere).
 
-    ``JAXFDI_SCAN_EMITTERS=classic`` compiles the scan with the classic emitters instead: about
-    30 % less compile time for a 2x slower loop, the numbers equal to rounding (the test suite
-    uses it; many small programs). ``JAXFDI_KEEP_XLA_FLAGS`` leaves XLA's choice alone here too.
+    ``JAXFDI_SCAN_EMITTERS=classic`` compiles the scan with the classic emitters instead of the
+    fusion ones: about 30 % less compile time for a 2x slower loop, the numbers equal to
+    rounding (the test suite uses it; many small programs). ``JAXFDI_KEEP_XLA_FLAGS`` leaves
+    XLA's choice alone here too.
     """
-    emitters = os.environ.get("JAXFDI_SCAN_EMITTERS", "fusion").lower() or "fusion"
+    emitters = os.environ.get("JAXFDI_SCAN_EMITTERS", "").lower() or "fusion"
     if emitters not in SCAN_EMITTERS:
-        raise ValueError(f"JAXFDI_SCAN_EMITTERS must be one of {SCAN_EMITTERS}, got {emitters!r}")
+        raise ValueError(f"JAXFDI_SCAN_EMITTERS must be one of {tuple(SCAN_EMITTERS)}, got {emitters!r}")
     if os.environ.get("JAXFDI_KEEP_XLA_FLAGS") or not all(d.platform == "cpu" for d in devices):
         return {}
-    return dict(SCAN_CPU_OPTIONS) if emitters == "fusion" else {"xla_cpu_use_fusion_emitters": False}
+    return {"xla_cpu_use_fusion_emitters": SCAN_EMITTERS[emitters]}
 
 
 def backends_started() -> bool:

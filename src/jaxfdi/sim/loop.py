@@ -97,9 +97,14 @@ def sample_inputs(params: SimParams, scenario: Scenario, key, theta, n, plan: Pl
     return y, v
 
 
-def carries_reading(features: Features) -> bool:
-    """Whether the encoder reading ``y_n`` differs from the true angle (noise or sensor faults)."""
-    return features.noise or features.sensors
+def joint_output(state: SimState):
+    """The joints' true output angles (J,) of a carry (``theta_r`` under eq. 10's mix reading)."""
+    return state.x[0] if state.theta_r is None else state.theta_r
+
+
+def reading(state: SimState):
+    """The encoder reading ``y_n`` (J,) of a carry: the true angle when it is not carried."""
+    return joint_output(state) if state.y is None else state.y
 
 
 def init_state(params: SimParams, scenario: Scenario, key, n_steps: int, features: Features = Features()) -> SimState:
@@ -128,7 +133,7 @@ def init_state(params: SimParams, scenario: Scenario, key, n_steps: int, feature
         khat_num=zeros,
         khat_den=zeros,
         peak_healthy=zeros,
-        y=y if carries_reading(features) else None,
+        y=y if features.noise or features.sensors else None,  # else y_n is the true angle
         v=v,
         plan=plan,
         motion=zeros,
@@ -152,14 +157,14 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
     """
     key, plant_coeffs, model_coeffs, start, gen_consts = consts  # model_coeffs, gen_consts: one set for every scenario
     dt = params.dt
-    theta = state.x[0] if state.theta_r is None else state.theta_r
+    theta = joint_output(state)
     n_joints = theta.shape[0]
     lanes = theta.ndim > 1  # a batch in the lane layout
     # per scenario unless the code is element-wise (then it runs on the lanes directly)
     per_scenario = lane_map if lanes else (lambda f, *args: f(*args))
     lp = lane_params(params) if lanes else params  # per-joint gains as (J, 1) columns
     t = n.astype(theta.dtype) * dt
-    y, v = (theta if state.y is None else state.y), state.v
+    y, v = reading(state), state.v
     u, z = pi_control(lp.controller, v - y, state.z, dt)
     # the FDI structure's angles: the encoders it uses, the model's angle on the others
     measured = measured_joints(params.diagnosis, n_joints)
@@ -325,8 +330,7 @@ def rollout(
         """Supervisor after sample n: re-plan, restart the move at sample n + 1 (at batch
         level, in the (B, ...) layout)."""
         t_next = (n + 1).astype(state.z.dtype) * params.dt
-        reading = state.x[0] if state.theta_r is None else state.theta_r
-        plan, y, z, v, det = from_lanes((state.plan, reading if state.y is None else state.y, state.z, state.v, state.det))
+        plan, y, z, v, det = from_lanes((state.plan, reading(state), state.z, state.v, state.det))
         isolated = det.alarm_step < n_steps
         plans, done = supervise(arm, supervisor, plan, isolated, det.theta0_hat, y, targets, t_next)
         v_next = jax.vmap(setpoint, in_axes=(0, None))(plans, t_next)
@@ -362,7 +366,7 @@ def rollout(
 def finish(arm: Arm, params: SimParams, scenario: Scenario, final: SimState, target, n_steps: int) -> Metrics:
     """Metrics of one scenario from its final carry (the optimal error is filled in later by
     ``with_optimal_error``: it needs the exact kinematics, which take long to compile)."""
-    final_theta = final.x[0] if final.theta_r is None else final.theta_r
+    final_theta = joint_output(final)
     dtype = final_theta.dtype
     never = jnp.asarray(n_steps, jnp.int32)
     # a joint is faulty from its actuator's start (k > 0) or its encoder fault's onset, whichever first
