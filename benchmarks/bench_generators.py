@@ -34,9 +34,8 @@ import numpy as np
 import jaxfdi
 import jaxfdi.io
 from jaxfdi.core.plant import split
-from jaxfdi.residuals import imm_init, imm_update
+from jaxfdi.residuals import generator_names, imm_init, imm_update
 from jaxfdi.sim.devices import cpu_name
-from jaxfdi.sim.generators import GENERATORS
 
 BENCH = Path(__file__).resolve().parent
 sys.path.insert(0, str(BENCH))
@@ -45,7 +44,7 @@ from bench_supervisor import timed  # noqa: E402  (first call s, best of the rep
 
 def simulate_rates(n: int, steps: int, plant: str) -> dict:
     sc = jaxfdi.sample_scenarios(n, seed=0, plant=plant, faults=jaxfdi.all_fault_matrices(3)[1:])
-    cases = {g: jaxfdi.default_params(generator=g) for g in GENERATORS}
+    cases = {g: jaxfdi.default_params(generator=g) for g in generator_names()}
     if plant == "rigid":
         cases = {f"{g} (servo model)": p for g, p in cases.items()}
         cases |= {f"{g} (rigid model)": jaxfdi.default_params(generator=g, model="rigid") for g in ("observer", "momentum")}

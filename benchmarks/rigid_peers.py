@@ -118,16 +118,10 @@ def prefix_sums(x) -> list:
     return out
 
 
-def accelerations_numpy(c: ChainNumpy, th, om, tau, locked=None):
-    """``M(theta) a = tau - h(theta, omega)`` for (J, B) arrays, locked joints (a (J, B) bool
-    mask or None) held: their rows and columns of ``M`` become identity rows, ``a = 0``."""
+def mass_numpy(c: ChainNumpy, cos) -> list:
+    """The mass matrix ``m[j][k]`` ((B,) arrays) from the cosines of the angle differences."""
     n, pair = c.n, c.pair
-    phi = prefix_sums(th)  # absolute angles
-    rel = [phi[b] - phi[a] for a, b in c.pairs]  # phi_b - phi_a, a < b
-    cos = np.cos(np.stack(rel + phi))
-    sin = np.sin(np.stack(rel))
-    cos_abs = cos[len(rel) :]
-    # mass matrix: M^phi, then suffix sums over both indices, armature on the diagonal
+    # M^phi, then suffix sums over both indices, armature on the diagonal
     mphi = [[None] * n for _ in range(n)]
     for a in range(n):
         mphi[a][a] = c.diag[a]
@@ -145,6 +139,34 @@ def accelerations_numpy(c: ChainNumpy, th, om, tau, locked=None):
                 m[j][k] = acc + c.armature[j] if k == j else acc
         for k in range(j):
             m[j][k] = m[k][j]
+    return m
+
+
+def engage_numpy(c: ChainNumpy, th, om, locked):
+    """Velocities just after the brakes of ``locked`` (J, B) engage: the free joints keep their
+    momenta (jaxfdi.dynamics.integrate.engage), the locked ones stop."""
+    phi = prefix_sums(th)
+    m = np.stack([np.stack(row) for row in mass_numpy(c, np.cos(np.stack([phi[b] - phi[a] for a, b in c.pairs])))])  # (J, J, B)
+    m = np.moveaxis(m, -1, 0)  # (B, J, J)
+    lk, free = locked.T, ~locked.T  # (B, J)
+    rhs = np.einsum("bjk,bk->bj", m, np.where(lk, om.T, 0.0))
+    eye = np.broadcast_to(np.eye(c.n, dtype=m.dtype), m.shape)
+    both = free[:, :, None] & free[:, None, :]
+    mm = np.where(both, m, np.where(lk[:, :, None] & np.eye(c.n, dtype=bool), eye, 0.0))
+    delta = np.linalg.solve(mm, np.where(free, rhs, 0.0)[..., None])[..., 0]
+    return np.where(locked, 0.0, om + delta.T).astype(om.dtype)
+
+
+def accelerations_numpy(c: ChainNumpy, th, om, tau, locked=None):
+    """``M(theta) a = tau - h(theta, omega)`` for (J, B) arrays, locked joints (a (J, B) bool
+    mask or None) held: their rows and columns of ``M`` become identity rows, ``a = 0``."""
+    n, pair = c.n, c.pair
+    phi = prefix_sums(th)  # absolute angles
+    rel = [phi[b] - phi[a] for a, b in c.pairs]  # phi_b - phi_a, a < b
+    cos = np.cos(np.stack(rel + phi))
+    sin = np.sin(np.stack(rel))
+    cos_abs = cos[len(rel) :]
+    m = mass_numpy(c, cos)
     # bias: centrifugal terms in absolute rates and gravity, then suffix sums
     sq = [r * r for r in prefix_sums(om)]
     hphi = []
@@ -201,6 +223,8 @@ def rigid_step_numpy(c: ChainNumpy, th, om, u, dt, substeps: int, locked=None):
     h = F(dt) / F(substeps)
     drive_u = c.k_u * u
     zero = F(0)
+    if locked is not None and np.any(locked & (om != zero)):  # brakes engaging
+        om = engage_numpy(c, th, om, locked)
     for _ in range(substeps):
         th0 = th
         om0 = om if locked is None else np.where(locked, zero, om)
@@ -363,6 +387,13 @@ class PinArm:
         h = dt / substeps
         drive_u = self.k_u * u
         lk = self.locked
+        if lk is not None and np.any(om[lk] != 0.0):  # brakes engaging: the free joints keep their momenta
+            m = self.pin.crba(self.model, self.data, th)  # armature included
+            m = np.triu(m) + np.triu(m, 1).T
+            fr, stopped = self.free, np.flatnonzero(lk)
+            engaged = np.zeros_like(om)
+            engaged[fr] = om[fr] + np.linalg.solve(m[np.ix_(fr, fr)], m[np.ix_(fr, stopped)] @ om[stopped])
+            om = engaged
         for _ in range(substeps):
             th0, om0 = th, (om if lk is None else np.where(lk, 0.0, om))
             acc_th, acc_om = np.zeros_like(th), np.zeros_like(th)

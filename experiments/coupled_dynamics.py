@@ -38,7 +38,7 @@ import numpy as np
 import jaxfdi
 from jaxfdi import report, tuning
 from jaxfdi.sim.devices import cpu_name
-from jaxfdi.sim.types import with_values
+from jaxfdi.sim.params import with_values
 from jaxfdi.viz import sweep_figures
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -10,7 +10,8 @@
   controller (eq. 2), real joint with the blocking fault (eq. 10-12), encoder, nominal model
   driven by u + x_c1, corrective PI x_c1 (eq. 3-5), detector on x_c1 and supervisor.
 - fdi_structure_gripper.png: the same with the gripper position X_g (section 5, fig. 6) as a
-  further measured output; dashed, since jaxfdi records X_g but its detector does not use it.
+  further measured output: the gripper residual r_g = X_g - T(y) joins x_c1 in the detector,
+  and the diagnosis names the faulty actuator, encoder or the gripper sensor (core.diagnosis).
 - fault_zones.png: zone III (joint 3 blocked at 0 rad) against zone 0 (no joint blocked),
   exact reachable sets, with the arm drawn at one configuration inside zone III.
 
@@ -257,10 +258,17 @@ def observer(d: Diagram, rows):
     d.label(xs2 + 0.12, 0.5 * (mid + low) + 0.1, "$x_{c1}$", ha="left", va="center")
 
 
-def detection(d: Diagram, rows, set_point):
-    """The detector on x_c1 (adaptive threshold with the command) and the supervisor it informs."""
+def detection(d: Diagram, rows, set_point, gripper: bool = False):
+    """The detector on x_c1 (adaptive threshold with the command) and the supervisor it informs;
+    with ``gripper`` also the gripper residual r_g and the diagnosis of section 5."""
     low, bottom = rows["low"], rows["bottom"]
-    det = d.box(9.6, bottom, 6.0, 2.2, "detector (per joint)\n$s = |x_{c1}| - a\\,e$,  $e$ = low-passed $|u|$\nalarm when $s > h$ for $m$ samples", DETECT_FILL)
+    text = "detector (per joint)\n$s = |x_{c1}| - a\\,e$,  $e$ = low-passed $|u|$\nalarm when $s > h$ for $m$ samples"
+    if gripper:
+        text = (
+            "detector + diagnosis (section 5)\nalarms $s > h$, $|r_g| > h_g$ ($m$ samples)\n"
+            "faulty: actuator $i$, encoder $i$,\nthe gripper sensor, or ambiguous"
+        )
+    det = d.box(9.6, bottom, 6.0, 2.2, text, DETECT_FILL)
     d.line((X["u"], rows["mid"]), (X["u"], det[3]))
     d.label(X["u"] - 0.12, 0.5 * (low + det[3]), "$u$", ha="right", va="center")
     d.line((X["model_sum"], low), (X["model_sum"], det[3]))
@@ -274,17 +282,20 @@ def detection(d: Diagram, rows, set_point):
 
 def fdi_diagram(ax, gripper: bool = False):
     """The FDI structure of fig. 2 (one observer per joint, all joints alike); with
-    ``gripper`` also the gripper output X_g of section 5 (fig. 6), drawn as planned."""
+    ``gripper`` also the gripper output X_g of section 5 (fig. 6): its residual
+    r_g = X_g - T(y) in the detector and the diagnosis (``jaxfdi.core.diagnosis``)."""
     d = Diagram(ax)
     rows = {"gripper": 11.9, "top": 9.0, "feedback": 7.45, "mid": 5.9, "low": 3.2, "bottom": 0.4}
     set_point, grip = real_loop(d, rows, gripper)
     observer(d, rows)
-    det = detection(d, rows, set_point)
-    if grip is not None:  # X_g would feed the detector: planned (section 5), not implemented
+    det = detection(d, rows, set_point, gripper=grip is not None)
+    if grip is not None:  # X_g feeds the detector: the gripper residual r_g = X_g - T(y) (core.diagnosis)
         xr, yb, xin = 21.7, -1.5, 11.6
-        d.line((grip[1], rows["gripper"]), (xr, rows["gripper"]), (xr, yb), (xin, yb), (xin, det[2]), dashed=True, colour="tab:red")
-        d.label(0.5 * (xin + xr), yb - 0.12, "$X_g$ to the detector: planned (section 5)", va="top", colour="tab:red", fontsize=FONT - 1)
-        d.label(xr + 0.15, 4.2, "$X_g$ — planned: section 5", ha="left", va="center", rotation=90, colour="tab:red")
+        d.line((grip[1], rows["gripper"]), (xr, rows["gripper"]), (xr, yb), (xin, yb), (xin, det[2]), colour="tab:red")
+        d.label(
+            0.5 * (xin + xr), yb - 0.12, "gripper residual $r_g = X_g - T(y)$ to the detector and the diagnosis", va="top", colour="tab:red", fontsize=FONT - 1
+        )
+        d.label(xr + 0.15, 4.2, "$X_g$ — in the detector (section 5)", ha="left", va="center", rotation=90, colour="tab:red")
 
 
 def diagram_limits(gripper: bool):
@@ -302,7 +313,7 @@ def fdi_figure(out: Path, gripper: bool = False) -> Path:
     ax.axis("off")
     title = "FDI structure of fig. 2 as jaxfdi implements it (one observer per joint)"
     if gripper:
-        title = "FDI structure with the gripper output of section 5 / fig. 6 ($X_g$ recorded, not yet used by the detector)"
+        title = "FDI structure with the gripper output of section 5 / fig. 6 ($r_g = X_g - T(y)$ in the detector, diagnosis of the faulty part)"
     ax.set_title(title, fontsize=FONT + 2)
     return save_figure(fig, out / ("fdi_structure_gripper.png" if gripper else "fdi_structure.png"))
 

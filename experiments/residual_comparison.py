@@ -2,7 +2,7 @@
 observer, a per-joint Kalman filter, a healthy/blocked IMM bank and the servo parity relation,
 on one held-out batch, at their defaults and after the same gradient tuning at an equal budget.
 
-1. The shipped default thresholds of every generator (``sim.generators.GENERATOR_DETECTORS``)
+1. The shipped default thresholds of every generator (each ``jaxfdi.residuals`` class's ``threshold``)
    re-calibrated: the ``1 - alpha_j`` quantile of ``--calibration-runs`` noisy fault-free runs
    (2.5e-4 false alarms per run, seed 0), as ``experiments/default_params.py`` does for the
    observer.
@@ -32,10 +32,14 @@ import numpy as np
 
 import jaxfdi
 from jaxfdi import tuning
+from jaxfdi.residuals import detector_defaults
 from jaxfdi.sim.devices import cpu_name
-from jaxfdi.sim.generators import GENERATOR_DETECTORS, GENERATORS
-from jaxfdi.sim.types import with_values
+from jaxfdi.sim.params import with_values
 from jaxfdi.viz import comparison_figure, save_figure
+
+# the generators of the study: the five that run on the servo model (torque needs the rigid one)
+GENERATORS = ("observer", "momentum", "kalman", "imm", "parity")
+GENERATOR_DETECTORS = {g: detector_defaults(g) for g in GENERATORS}
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "experiments" / "results" / "residual_comparison"

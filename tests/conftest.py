@@ -3,10 +3,6 @@
 import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
-# the simulator's scans compile ~30 % faster with the classic emitters, and the suite compiles
-# hundreds; test_simulate_uses_every_core_without_being_asked runs the default (fusion) in a
-# fresh process and checks it agrees
-os.environ.setdefault("JAXFDI_SCAN_EMITTERS", "classic")
 
 import jax  # noqa: E402
 

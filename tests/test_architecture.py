@@ -1,5 +1,6 @@
 """docs/architecture.md matches the code: every module it names exists, every module and
-package of jaxfdi is named in it, and every name the README documents can be imported."""
+package of jaxfdi is named in it, and every name the README and the docs pages document can be
+imported."""
 
 import importlib
 import re
@@ -36,8 +37,10 @@ def test_the_layer_order_in_the_doc_is_the_one_the_layer_test_enforces():
 
 
 def test_every_name_the_readme_documents_imports():
-    readme = (ROOT / "README.md").read_text()
-    names = set(re.findall(r"\bjaxfdi((?:\.[A-Za-z_]\w*)+)", readme))
+    """Every ``jaxfdi.x.y`` that README.md or a page of docs/ (the API pages included) names."""
+    pages = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+    text = "\n".join(page.read_text() for page in pages)
+    names = set(re.findall(r"\bjaxfdi((?:\.[A-Za-z_]\w*)+)", text))
     assert len(names) > 20, names
     for dotted in sorted(names):
         obj, parts = jaxfdi, dotted.lstrip(".").split(".")

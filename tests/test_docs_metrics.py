@@ -22,8 +22,8 @@ import pytest
 import jaxfdi
 from jaxfdi import report, sweep, tuning
 from jaxfdi.core.detection import FdiOutcome, detector_init, summarize
+from jaxfdi.sim.records import Metrics
 from jaxfdi.sim.supervisor import SupervisorOutcome, initial_plan, outcome
-from jaxfdi.sim.types import Metrics
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = (ROOT / "docs" / "metrics.md").read_text()

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import jaxfdi
-from jaxfdi.fusion import materialize, plain, short_loop, unrolled
+from jaxfdi.fusion import DIRECT, LEAN, PLAIN, SIMULATOR, Layout, materialize, short_loop
 
 EPS = np.finfo(np.float64).eps
 
@@ -26,7 +26,7 @@ def test_value_is_fn_of_args_where_pred_holds(xs, k):
     # (no subnormals: XLA flushes them to zero on CPU, with or without the boundary)
     x = jnp.asarray(xs, jnp.float64)
     kk = jnp.full(x.shape, k, jnp.int32)
-    got = jax.jit(lambda p, x_, k_: materialize(p, shared, x_, k_))(jnp.asarray(True), x, kk)
+    got = jax.jit(lambda p, x_, k_: materialize(DIRECT, p, shared, x_, k_))(jnp.asarray(True), x, kk)
     want = shared(np.asarray(xs), np.full(len(xs), k))  # numpy reference
     np.testing.assert_allclose(np.asarray(got["s"]), np.asarray(want["s"]), rtol=4 * EPS, atol=4 * EPS)
     np.testing.assert_array_equal(np.asarray(got["rest"][0]), np.asarray(want["rest"][0]))
@@ -36,7 +36,7 @@ def test_value_is_fn_of_args_where_pred_holds(xs, k):
 
 def test_false_pred_gives_nan_floats_and_zero_integers():
     x, k = jnp.asarray([1.0, -2.0]), jnp.asarray([3, 4], jnp.int32)
-    got = jax.jit(lambda p: materialize(p, shared, x, k))(jnp.asarray(False))
+    got = jax.jit(lambda p: materialize(DIRECT, p, shared, x, k))(jnp.asarray(False))
     assert np.all(np.isnan(np.asarray(got["s"])))
     np.testing.assert_array_equal(np.asarray(got["rest"][0]), [0, 0])
     np.testing.assert_array_equal(np.asarray(got["rest"][1]), [False, False])
@@ -44,7 +44,7 @@ def test_false_pred_gives_nan_floats_and_zero_integers():
 
 def test_gradient_equals_central_differences():
     def loss(x, p):
-        return jnp.sum(materialize(p, lambda y: shared(y, jnp.zeros_like(y, jnp.int32)), x)["s"] ** 2)
+        return jnp.sum(materialize(DIRECT, p, lambda y: shared(y, jnp.zeros_like(y, jnp.int32)), x)["s"] ** 2)
 
     x = jnp.asarray([0.3, -1.2, 2.0])
     g = jax.grad(loss)(x, jnp.asarray(True))
@@ -56,7 +56,7 @@ def test_gradient_equals_central_differences():
 def test_batched_pred_selects_per_element():
     x = jnp.asarray([1.0, 2.0, 3.0])
     pred = jnp.asarray([True, False, True])
-    got = jax.vmap(lambda p, y: materialize(p, jnp.exp, y))(pred, x)
+    got = jax.vmap(lambda p, y: materialize(DIRECT, p, jnp.exp, y))(pred, x)
     np.testing.assert_allclose(np.asarray(got)[[0, 2]], np.exp([1.0, 3.0]), rtol=4 * EPS)
     assert np.isnan(np.asarray(got)[1])
 
@@ -66,17 +66,12 @@ def conditionals(fn, *args) -> int:
 
 
 def test_the_boundary_survives_xla_and_the_rigid_step_has_four():
-    # a traced predicate keeps the conditional (XLA cannot fuse across it); a constant one folds
+    # a traced predicate keeps the conditional (XLA cannot fuse across it); a constant one folds;
+    # a layout without boundaries has none
     x = jnp.ones(64)
-    assert conditionals(lambda p, y: materialize(p, jnp.sin, y) * 2.0, jnp.asarray(True), x) == 1
-    assert conditionals(lambda y: materialize(True, jnp.sin, y) * 2.0, x) == 0
-
-    def traced_plain(p, y):
-        with plain():
-            return materialize(p, jnp.sin, y) * 2.0
-
-    assert conditionals(traced_plain, jnp.asarray(True), x) == 0
-    assert conditionals(lambda p, y: materialize(p, jnp.sin, y) * 2.0, jnp.asarray(False), x + 1) == 1  # the context has ended
+    assert conditionals(lambda p, y: materialize(DIRECT, p, jnp.sin, y) * 2.0, jnp.asarray(True), x) == 1
+    assert conditionals(lambda y: materialize(DIRECT, True, jnp.sin, y) * 2.0, x) == 0
+    assert conditionals(lambda p, y: materialize(PLAIN, p, jnp.sin, y) * 2.0, jnp.asarray(True), x) == 0
     # the coupled arm: the sample's joint cosines and sines, then in the RK4 stage (one stage in
     # the stage and sub-step loops) the rotated geometry, the L D L^T factors with the
     # right-hand side, and the accelerations, each once for the three joints
@@ -84,19 +79,33 @@ def test_the_boundary_survives_xla_and_the_rigid_step_has_four():
     th = jnp.zeros((256, 3), jnp.float32)
     step = jax.vmap(lambda t, o, u, dt: jaxfdi.dynamics.rigid_step(rigid, t, o, u, dt), in_axes=(0, 0, 0, None))
     assert conditionals(step, th, th, th + 1.0, jnp.float32(1e-3)) == 4
+    plain_step = jax.vmap(lambda t, o, u, dt: jaxfdi.dynamics.rigid_step(rigid, t, o, u, dt, layout=PLAIN), in_axes=(0, 0, 0, None))
+    assert conditionals(plain_step, th, th, th + 1.0, jnp.float32(1e-3)) == 0
+
+
+def test_a_layout_is_checked_and_hashable():
+    assert SIMULATOR != LEAN and len({SIMULATOR, LEAN, Layout(unroll=True)}) == 2
+    with pytest.raises(ValueError, match="layout.emitters must be one of"):
+        Layout(emitters="mlir")
+    with pytest.raises(ValueError, match="layout must be a jaxfdi.fusion.Layout"):
+        jaxfdi.simulate(jaxfdi.sample_scenarios(2, seed=0), n_steps=10, layout="fast")
 
 
 @pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
 def test_rigid_step_with_and_without_boundaries_agree(dtype):
-    # a constant dt folds the boundaries away: the same dynamics, another program
+    # a constant dt folds the boundaries away, and so does the PLAIN layout: the same dynamics, other programs
     rigid = jaxfdi.sim.cast_floats(jaxfdi.dynamics.rigid_arm(), dtype)
     rng = np.random.default_rng(0)
     th, om, u = (jnp.asarray(rng.uniform(-1, 1, (16, 3)), dtype) for _ in range(3))
     traced = jax.jit(jax.vmap(lambda t, o, v, dt: jaxfdi.dynamics.rigid_step(rigid, t, o, v, dt), in_axes=(0, 0, 0, None)))(th, om, u, jnp.asarray(1e-3, dtype))
     folded = jax.jit(jax.vmap(lambda t, o, v: jaxfdi.dynamics.rigid_step(rigid, t, o, v, 1e-3)))(th, om, u)
+    plain = jax.jit(jax.vmap(lambda t, o, v, dt: jaxfdi.dynamics.rigid_step(rigid, t, o, v, dt, layout=PLAIN), in_axes=(0, 0, 0, None)))(
+        th, om, u, jnp.asarray(1e-3, dtype)
+    )
     eps = np.finfo(dtype).eps
-    for a, b in zip(traced, folded):
+    for a, b, c in zip(traced, folded, plain):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=64 * eps, atol=64 * eps)
+        np.testing.assert_allclose(np.asarray(a), np.asarray(c), rtol=64 * eps, atol=64 * eps)
 
 
 def loops(fn, *args) -> int:
@@ -104,29 +113,17 @@ def loops(fn, *args) -> int:
     return text.count(" scan[") + text.count(" while[")
 
 
-def test_short_loop_is_a_loop_unless_traced_inside_unrolled_and_outside_plain():
-    # the same values either way; written out only inside unrolled(), and never inside plain()
-    # (gradient programs keep their loops)
+def test_short_loop_is_a_loop_unless_the_layout_unrolls_it():
+    # the same values either way; written out only where the layout unrolls, and never without
+    # boundaries (gradient programs keep their loops)
     body = lambda i, c: (c[0] * 1.5 + jnp.sin(c[1]) * i, c[1] - 0.25 * c[0])  # noqa: E731
     x = (jnp.asarray([0.3, -1.1]), jnp.asarray([2.0, 0.5]))
     want = x
     for i in range(4):  # numpy reference of the same recurrence
         want = (np.asarray(want[0]) * 1.5 + np.sin(np.asarray(want[1])) * i, np.asarray(want[1]) - 0.25 * np.asarray(want[0]))
-
-    def run(c):
-        return short_loop(4, body, c)
-
-    def run_unrolled(c):
-        with unrolled():
-            return short_loop(4, body, c)
-
-    def run_plain(c):
-        with unrolled(), plain():
-            return short_loop(4, body, c)
-
-    assert (loops(run, x), loops(run_unrolled, x), loops(run_plain, x)) == (1, 0, 1)
-    assert loops(run, x) == 1  # the context has ended
-    for fn in (run, run_unrolled, run_plain):
+    runs = {layout: (lambda c, layout=layout: short_loop(layout, 4, body, c)) for layout in (DIRECT, SIMULATOR, Layout(boundaries=False, unroll=True))}
+    assert [loops(fn, x) for fn in runs.values()] == [1, 0, 1]
+    for fn in runs.values():
         for got, ref in zip(jax.jit(fn)(x), want):
             np.testing.assert_allclose(np.asarray(got), ref, rtol=8 * EPS, atol=8 * EPS)
 
@@ -137,15 +134,13 @@ def test_rigid_step_with_unrolled_stages_agrees_and_has_a_boundary_set_per_stage
     rng = np.random.default_rng(1)
     th, om, u = (jnp.asarray(rng.uniform(-1, 1, (16, 3)), dtype) for _ in range(3))
     locked = jnp.asarray(rng.uniform(size=(16, 3)) < 0.3)
-    step = jax.vmap(lambda t, o, v, lk, dt: jaxfdi.dynamics.rigid_step(rigid, t, o, v, dt, locked=lk), in_axes=(0, 0, 0, 0, None))
 
-    def step_unrolled(*args):
-        with unrolled():
-            return step(*args)
+    def stepper(layout):
+        return jax.vmap(lambda t, o, v, lk, dt: jaxfdi.dynamics.rigid_step(rigid, t, o, v, dt, locked=lk, layout=layout), in_axes=(0, 0, 0, 0, None))
 
     args = (th, om, u, locked, jnp.asarray(1e-3, dtype))
     # the sample's trigonometry, then 3 boundaries in each of the 4 written-out stages
-    assert conditionals(step_unrolled, *args) == 1 + 4 * 3
+    assert conditionals(stepper(SIMULATOR), *args) == 1 + 4 * 3
     eps = np.finfo(dtype).eps
-    for a, b in zip(jax.jit(step)(*args), jax.jit(step_unrolled)(*args)):
+    for a, b in zip(jax.jit(stepper(DIRECT))(*args), jax.jit(stepper(SIMULATOR))(*args)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=64 * eps, atol=64 * eps)

@@ -1,4 +1,4 @@
-"""The residual generators inside the simulator's scan (``jaxfdi.sim.generators``), float64:
+"""The residual generators inside the simulator's scan (``jaxfdi.residuals``), float64:
 each generator's recorded residual against its standalone update (or a plain-numpy
 reimplementation) driven by the recorded readings and commands; the parity relation's
 exactness; the generators on both plants with the supervisor; the settings' checks."""
@@ -13,9 +13,20 @@ import pytest
 import jaxfdi
 from jaxfdi.core.plant import split
 from jaxfdi.dynamics import rigid_arm
-from jaxfdi.residuals import imm_init, imm_update, kalman_init, kalman_update, momentum_init, momentum_update, servo_momentum_init, servo_momentum_update
+from jaxfdi.residuals import (
+    default_generator,
+    imm_init,
+    imm_update,
+    kalman_init,
+    kalman_update,
+    momentum_init,
+    momentum_update,
+    servo_momentum_init,
+    servo_momentum_update,
+)
 from jaxfdi.residuals.momentum import voltage_gain
-from jaxfdi.sim.generators import GENERATORS, default_generator
+
+GENERATORS = ("observer", "momentum", "kalman", "imm", "parity")  # the generators of the servo model
 
 STEPS = 1200
 DT = 1e-3
@@ -159,7 +170,7 @@ def test_every_generator_with_the_supervisor_on_both_plants(name):
     assert bool(m.replanned[1]) and bool(m.replanned[2])
     params = jaxfdi.default_params(generator=name, model="rigid" if name in ("observer", "momentum") else "servo")
     cal = jaxfdi.tuning.calibrate_thresholds(params, plant="rigid", n_runs=48, false_alarm_rate=0.1, n_steps=900)
-    params = jaxfdi.sim.types.with_values(params, threshold=cal["threshold"])
+    params = jaxfdi.sim.params.with_values(params, threshold=cal["threshold"])
     m = jaxfdi.simulate(scenarios(plant=rigid_arm()), params=params, n_steps=900, supervisor=True)
     assert not bool(m.false_alarm[0]) and not bool(m.replanned[0])
     if name == "imm":  # its log-odds saturate below thresholds calibrated there (README: 0 % isolated)
@@ -212,7 +223,7 @@ def test_bad_generator_settings_are_refused_before_tracing():
         jaxfdi.default_params(generator="kalman", model="rigid")
     with pytest.raises(ValueError, match="every encoder"):
         jaxfdi.default_params(generator="parity", outputs=["theta1", "theta3", "gripper"])
-    with pytest.raises(ValueError, match="params.generator must be None"):
+    with pytest.raises(ValueError, match="params.generator must be a registered residual generator"):
         jaxfdi.simulate(scenarios(), params=dataclasses.replace(jaxfdi.default_params(), generator=object()), n_steps=10)
 
 
@@ -254,7 +265,7 @@ def test_gradient_of_the_tuning_objective_matches_central_differences(name):
     sett = jaxfdi.sim.run.cast_floats(tuning.make_settings(base, temperature=0.05 * tuning.residual_scale(base)), jnp.float64)
     fn = jax.jit(lambda lp: tuning.objective(lp, base, faulty, free, sett, 400, int(base.detector.hold), 50)[0])
     lp = tuning.to_log(base)
-    assert set(lp) == set(tuning.GENERATOR_TRAINABLE[name])
+    assert set(lp) == set(tuning.trainable_of(name))
     grad = jax.jit(jax.grad(fn))(lp)
     value = float(fn(lp))
     assert value > 0.1  # a delay in ms
@@ -299,7 +310,7 @@ def test_delay_curve_at_the_given_thresholds_is_the_hard_detector():
     arm = jaxfdi.Arm()
     data = batches(config, arm)
     for name in ("observer", "imm"):
-        params = jaxfdi.default_params(generator=name, threshold=0.5 * np.asarray(jaxfdi.sim.generators.GENERATOR_DETECTORS[name]["threshold"]))
+        params = jaxfdi.default_params(generator=name, threshold=0.5 * np.asarray(jaxfdi.residuals.generator_class(name).threshold))
         curve = delay_curve(params, data["faulty"], fault_free_peaks(params, data["fault_free"], config, arm), config, arm, factors=(1.0,))
         m = jaxfdi.simulate(data["faulty"], params=params, n_steps=config.n_steps)
         free = jaxfdi.simulate(data["fault_free"], params=params, n_steps=config.n_steps)

@@ -24,19 +24,21 @@ LAYERS = {
     "batching": 1,
     "seeds": 1,
     "fusion": 1,
+    "fastmath": 1,
     "core": 2,
     "dynamics": 2,
     "kinematics": 3,
-    "residuals": 3,
-    "sim": 4,
-    "io": 5,
-    "report": 5,
-    "sensitivity": 5,
-    "tuning": 6,
-    "sweep": 6,
-    "__init__": 7,  # the public namespace: everything but viz and cli
-    "viz": 8,
-    "cli": 9,
+    "plants": 3,
+    "residuals": 4,
+    "sim": 5,
+    "io": 6,
+    "report": 6,
+    "tuning": 7,
+    "sweep": 7,
+    "sensitivity": 7,
+    "__init__": 8,  # the public namespace: everything but viz and cli
+    "viz": 9,
+    "cli": 10,
 }
 FLAG = re.compile(r"(?<![\w-])--[a-z][a-z0-9-]+")
 
@@ -167,7 +169,7 @@ def test_the_layer_checker_catches_violations():
         "imports the command line",
         "matplotlib outside viz",
         "'--resume'",
-        "layer tuning (6) imports jaxfdi.sweep",
+        "layer tuning (7) imports jaxfdi.sweep",
         "import cycle: jaxfdi.sim.run -> jaxfdi.sim.loop -> jaxfdi.sim.run",
     ]
     for e in expected:

@@ -16,8 +16,8 @@ from jaxfdi import seeds, tuning
 from jaxfdi.batching import map_chunks, pad_batch, pad_to, take_rows
 from jaxfdi.cli.progress import Bar
 from jaxfdi.core.detection import FdiOutcome
+from jaxfdi.sim.params import with_values
 from jaxfdi.sim.supervisor import SupervisorOutcome
-from jaxfdi.sim.types import with_values
 
 
 @settings(max_examples=25, deadline=None)

@@ -1,10 +1,15 @@
-"""README.md's code blocks run as written (a documentation test).
+"""The code blocks of README.md and of every documentation page run as written (a
+documentation test).
 
-Every fenced block of README.md is one test, in README order, in one shared work folder (like
-one terminal: ``tuned.json`` written by one block is read by a later one). The folder holds a
-copy of the repository's scripts and sweep files (``experiments/``, ``benchmarks/``,
-``sweeps/``, without their results), so what the commands write lands there, never in the
-repository.
+Every fenced block of README.md and of the pages of ``docs/`` is one test: README.md first, then
+the pages in the fixed order of ``PAGES`` (every ``docs/*.md`` page must be listed there; the
+API pages of ``docs/reference/`` follow), each page's blocks in page order. Each page has its own
+work folder, shared by its blocks (like one terminal: ``tuned.json`` written by one block is read
+by a later block of the same page), so a page never depends on another. The folder holds a copy
+of the repository's scripts and sweep files (``experiments/``, ``benchmarks/``, ``sweeps/``,
+without their results), so what the commands write lands there, never in the repository. A fence
+without a language (or ``text``) is a drawing, shown and not run; any other language the test
+does not know is an error.
 
 * ``bash``: each command line runs in ``bash`` in the work folder, with the venv's ``jaxfdi``
   and ``python`` first on PATH and ``JAX_PLATFORMS=cpu``; it must exit 0. A comment
@@ -62,7 +67,26 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-README = ROOT / "README.md"
+# the pages of docs/ in the order their blocks run (after README.md); docs/reference/ follows
+PAGES = (
+    "docs/index.md",
+    "docs/guide.md",
+    "docs/model.md",
+    "docs/metrics.md",
+    "docs/kinematics.md",
+    "docs/supervisor.md",
+    "docs/rigid.md",
+    "docs/section5.md",
+    "docs/residuals.md",
+    "docs/tuning.md",
+    "docs/sweeps.md",
+    "docs/devices.md",
+    "docs/performance.md",
+    "docs/cli.md",
+    "docs/architecture.md",
+)
+REFERENCE = tuple(sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / "docs" / "reference").glob("*.md")))
+DOCUMENTS = ("README.md", *PAGES, *REFERENCE)
 TIMEOUT = 300  # s per command: a hung command fails instead of stalling the suite
 LANGUAGES = ("bash", "python", "toml", "json")
 
@@ -71,15 +95,21 @@ LANGUAGES = ("bash", "python", "toml", "json")
 class Block:
     lang: str
     code: str
-    line: int  # README line of the opening fence
+    line: int  # line of the opening fence in its document
     rules: list = field(default_factory=list)  # (selector or None, action, argument)
+    doc: str = "README.md"  # the document, relative to the repository root
 
     @property
     def id(self) -> str:
-        return f"L{self.line}-{self.lang}"
+        name = self.doc.removeprefix("docs/").removesuffix(".md")
+        return f"{name}-L{self.line}-{self.lang}"
+
+    @property
+    def where(self) -> str:
+        return f"{self.doc} line {self.line}"
 
 
-def parse_rules(text: str, where: int) -> list:
+def parse_rules(text: str, where: int, doc: str = "README.md") -> list:
     rules = []
     for raw in text.splitlines():
         rule = raw.strip() if raw.strip().startswith("replace") else re.split(r"\s#", raw)[0].strip()
@@ -93,21 +123,22 @@ def parse_rules(text: str, where: int) -> list:
         action = action.strip()
         verb, _, arg = action.partition(" ")
         if verb not in ("append", "parse", "replace", "file", "hosts"):
-            raise ValueError(f"README line {where}: unknown doctest action {action!r}")
+            raise ValueError(f"{doc} line {where}: unknown doctest action {action!r}")
         if verb == "replace":
             found = re.fullmatch(r"`([^`]+)` with `([^`]*)`(\s+#.*)?", arg.strip())
             if not found:
-                raise ValueError(f"README line {where}: write replace `OLD` with `NEW`, got {arg!r}")
+                raise ValueError(f"{doc} line {where}: write replace `OLD` with `NEW`, got {arg!r}")
             arg = (found.group(1), found.group(2))
         rules.append((selector, verb, arg.strip() if isinstance(arg, str) else arg))
     return rules
 
 
-def readme_blocks(text: str | None = None) -> list[Block]:
-    """The fenced blocks of README.md, each with the doctest rules of the HTML comment right
-    before it. A fence of an unknown language, or a doctest comment that is not right
-    before a block, is an error: nothing is skipped silently."""
-    lines = (README.read_text() if text is None else text).splitlines()
+def doc_blocks(text: str | None = None, doc: str = "README.md") -> list[Block]:
+    """The fenced code blocks of a document (README.md, or a page of docs/), each with the
+    doctest rules of the HTML comment right before it. A fence of an unknown language, or a
+    doctest comment that is not right before a block, is an error: nothing is skipped silently;
+    a fence without a language (or ``text``) is a drawing, not code, and is left out."""
+    lines = ((ROOT / doc).read_text() if text is None else text).splitlines()
     blocks, pending, i = [], None, 0
     while i < len(lines):
         stripped = lines[i].strip()
@@ -119,49 +150,61 @@ def readme_blocks(text: str | None = None) -> list[Block]:
                 body.append(lines[i].strip())
             body[-1] = body[-1].split("-->")[0]
             if pending is not None:
-                raise ValueError(f"README line {pending[0] + 1}: doctest comment not followed by a code block")
+                raise ValueError(f"{doc} line {pending[0] + 1}: doctest comment not followed by a code block")
             pending = (start, "\n".join(body))
         elif stripped.startswith("```"):
-            lang = stripped[3:].strip()
-            if lang not in LANGUAGES:
-                raise ValueError(f"README line {i + 1}: code block of language {lang!r}; the doc test knows {LANGUAGES}")
+            lang = stripped[3:].strip() or "text"
+            if lang not in (*LANGUAGES, "text"):
+                raise ValueError(f"{doc} line {i + 1}: code block of language {lang!r}; the doc test knows {LANGUAGES}")
             indent = len(lines[i]) - len(lines[i].lstrip())
             j = i + 1
             while lines[j].strip() != "```":
                 j += 1
             code = "\n".join(ln[indent:] if ln[:indent].strip() == "" else ln for ln in lines[i + 1 : j]) + "\n"
-            rules = parse_rules(pending[1], pending[0] + 1) if pending else []
-            blocks.append(Block(lang, code, i + 1, rules))
+            rules = parse_rules(pending[1], pending[0] + 1, doc) if pending else []
+            if lang == "text" and rules:
+                raise ValueError(f"{doc} line {i + 1}: doctest rules before a block that is not code")
+            if lang != "text":
+                blocks.append(Block(lang, code, i + 1, rules, doc))
             pending, i = None, j
         elif stripped and pending is not None:
-            raise ValueError(f"README line {pending[0] + 1}: doctest comment not right before a code block")
+            raise ValueError(f"{doc} line {pending[0] + 1}: doctest comment not right before a code block")
         i += 1
     if pending is not None:
-        raise ValueError(f"README line {pending[0] + 1}: doctest comment at the end")
+        raise ValueError(f"{doc} line {pending[0] + 1}: doctest comment at the end")
     return blocks
 
 
-BLOCKS = readme_blocks()
-SETUP, EXAMPLES = BLOCKS[:2], BLOCKS[2:]
+BLOCKS = {doc: doc_blocks(doc=doc) for doc in DOCUMENTS}
+SETUP = BLOCKS["README.md"][:2]
+EXAMPLES = BLOCKS["README.md"][2:] + [block for doc in DOCUMENTS[1:] for block in BLOCKS[doc]]
 
 
 # --- running things -----------------------------------------------------------------------
 
 
 @pytest.fixture(scope="module")
-def work(tmp_path_factory) -> Path:
-    """One folder for the whole README, with the scripts and sweep files a user runs from
-    the repository root (copies, without their results: nothing is written into the repo)."""
-    work = tmp_path_factory.mktemp("readme")
-    for folder, pattern in (("experiments", "*.py"), ("benchmarks", "*.py"), ("sweeps", "*.toml")):
-        (work / folder).mkdir()
-        for f in (ROOT / folder).glob(pattern):
-            shutil.copy2(f, work / folder / f.name)
-    for block in BLOCKS:  # files the README shows (``file NAME``), there before any command runs
-        for _, verb, name in block.rules:
-            if verb == "file":
-                (work / name).write_text(block.code)
-    return work
+def folders() -> dict:
+    """The work folders, one per document, each made when its document's first block runs."""
+    return {}
+
+
+@pytest.fixture
+def work(block: Block, folders: dict, tmp_path_factory) -> Path:
+    """The folder of the block's document, with the scripts and sweep files a user runs from the
+    repository root (copies, without their results: nothing is written into the repo)."""
+    if block.doc not in folders:
+        work = tmp_path_factory.mktemp(block.doc.removeprefix("docs/").removesuffix(".md").replace("/", "-"))
+        for folder, pattern in (("experiments", "*.py"), ("benchmarks", "*.py"), ("sweeps", "*.toml")):
+            (work / folder).mkdir()
+            for f in (ROOT / folder).glob(pattern):
+                shutil.copy2(f, work / folder / f.name)
+        for shown in BLOCKS[block.doc]:  # files the page shows (``file NAME``), there before any command runs
+            for _, verb, name in shown.rules:
+                if verb == "file":
+                    (work / name).write_text(shown.code)
+        folders[block.doc] = work
+    return folders[block.doc]
 
 
 def environment() -> dict:
@@ -314,11 +357,11 @@ def check_claims(claims: list[tuple[int, str]], output: str, block: Block) -> No
     lines, k = output.splitlines(), 0
     for number, claim in claims:
         want = tokens(claim)
-        assert want, f"README line {number}: claim {claim!r} states no value"
+        assert want, f"{block.doc} line {number}: claim {claim!r} states no value"
         while k < len(lines) and not matches(want, tokens(lines[k])):
             k += 1
         if k == len(lines):
-            pytest.fail(f"README line {number}: claim '-> {claim}' not printed; the block printed:\n{output[-3000:]}")
+            pytest.fail(f"{block.doc} line {number}: claim '-> {claim}' not printed; the block printed:\n{output[-3000:]}")
         k += 1
 
 
@@ -347,13 +390,26 @@ def test_rules_are_read():
         "<!-- doctest:\nfoo --x => append --n 2   # smaller\nbar.py => parse\n-->\n```bash\nfoo --x\npython bar.py\n```\n"
         "<!-- doctest: replace `a=1` with `a=2` -->\n```python\nprint(1)\n```\n"
     )
-    bash, py = readme_blocks(text)
+    bash, py = doc_blocks(text)
     assert bash.rules == [("foo --x", "append", "--n 2"), ("bar.py", "parse", "")]
     assert py.rules == [(None, "replace", ("a=1", "a=2"))]
     with pytest.raises(ValueError, match="language"):
-        readme_blocks("```sh\nls\n```\n")
+        doc_blocks("```sh\nls\n```\n")
     with pytest.raises(ValueError, match="not right before"):
-        readme_blocks("<!-- doctest: parse -->\ntext\n```bash\nls\n```\n")
+        doc_blocks("<!-- doctest: parse -->\ntext\n```bash\nls\n```\n")
+    assert doc_blocks("```\na drawing\n```\n```text\nanother\n```\n") == []
+    with pytest.raises(ValueError, match="not code"):
+        doc_blocks("<!-- doctest: parse -->\n```\na drawing\n```\n")
+    with pytest.raises(ValueError, match="docs/x.md line 1"):
+        doc_blocks("```sh\nls\n```\n", doc="docs/x.md")
+
+
+def test_every_page_is_run_in_a_fixed_order():
+    """A new page of docs/ must be placed in PAGES, so its blocks run, in a known order."""
+    pages = {p.relative_to(ROOT).as_posix() for p in (ROOT / "docs").glob("*.md")}
+    assert set(PAGES) == pages and len(PAGES) == len(pages), f"add to PAGES: {sorted(pages - set(PAGES))}; gone: {sorted(set(PAGES) - pages)}"
+    with_code = [doc for doc in PAGES if BLOCKS[doc]]
+    assert len(with_code) >= 8 and len(EXAMPLES) >= 16, (with_code, len(EXAMPLES))
 
 
 def test_parse_rejects_what_the_cli_rejects(tmp_path):
@@ -368,17 +424,17 @@ def test_parse_rejects_what_the_cli_rejects(tmp_path):
 
 
 @pytest.mark.parametrize("block", EXAMPLES, ids=[b.id for b in EXAMPLES])
-def test_readme_block(block: Block, work: Path):
+def test_doc_block(block: Block, work: Path):
     used: set = set()
     if block.lang == "json":
-        json.loads(block.code, parse_constant=lambda c: pytest.fail(f"README line {block.line}: {c} is not JSON"))
+        json.loads(block.code, parse_constant=lambda c: pytest.fail(f"{block.where}: {c} is not JSON"))
         for k, (_, verb, name) in enumerate(block.rules):
             assert verb == "file" and (work / name).read_text() == block.code, block.rules
             used.add(k)
     elif block.lang == "toml":
         from jaxfdi import sweep
 
-        path = work / f"readme_line_{block.line}.toml"
+        path = work / f"doc_line_{block.line}.toml"
         path.write_text(block.code)
         spec = sweep.load_sweep(path)
         assert spec.n_scenarios > 0 and sweep.describe(spec)
@@ -386,7 +442,7 @@ def test_readme_block(block: Block, work: Path):
         code = block.code
         for k, (_, verb, arg) in enumerate(block.rules):
             assert verb == "replace", f"python blocks take replace rules, got {verb}"
-            assert arg[0] in code, f"README line {block.line}: replace: {arg[0]!r} is not in the block"
+            assert arg[0] in code, f"{block.where}: replace: {arg[0]!r} is not in the block"
             code = code.replace(arg[0], arg[1])
             used.add(k)
         claims = []
@@ -396,8 +452,8 @@ def test_readme_block(block: Block, work: Path):
             if "print(" in cmd and claim:
                 claims.append((n, claim))
             elif re.match(r"\s*(~|-?\d|\[|True\b|False\b|T\b|F\b)", claim):
-                pytest.fail(f"README line {n}: the claim '-> {claim}' is not printed: print(...) the value")
-        output = run([sys.executable, "-c", code], work, f"python block at README line {block.line}")
+                pytest.fail(f"{block.doc} line {n}: the claim '-> {claim}' is not printed: print(...) the value")
+        output = run([sys.executable, "-c", code], work, f"python block at {block.where}")
         check_claims(claims, output, block)
     elif any(verb == "hosts" for _, verb, _ in block.rules):
         run_two_hosts(block, work)
@@ -406,7 +462,7 @@ def test_readme_block(block: Block, work: Path):
         lines = [cmd for cmd, _ in command_lines(block.code)]
         for selector, _, _ in block.rules:
             hits = [cmd for cmd in lines if selector is not None and selector in cmd]
-            assert len(hits) == 1, f"README line {block.line}: rule selector {selector!r} must match one command line, matches {hits}"
+            assert len(hits) == 1, f"{block.where}: rule selector {selector!r} must match one command line, matches {hits}"
         scripts = []
         for cmd, comment in command_lines(block.code):
             verb, arg = rule_for(block, cmd, used)
@@ -416,15 +472,15 @@ def test_readme_block(block: Block, work: Path):
                 else:
                     scripts.append(cmd)
                 continue
-            assert verb in (None, "append"), f"README line {block.line}: {verb} is not a rule for a bash line"
-            out = run(cmd + (" " + arg if verb == "append" else ""), work, f"README line {block.line}: {cmd!r}", shell=True)
+            assert verb in (None, "append"), f"{block.where}: {verb} is not a rule for a bash line"
+            out = run(cmd + (" " + arg if verb == "append" else ""), work, f"{block.where}: {cmd!r}", shell=True)
             if comment.startswith("prints"):
                 for text in re.findall(r'"([^"]+)"', comment):
                     assert text in out, f"{cmd!r} should print {text!r}; it printed:\n{out[-3000:]}"
         if scripts:
             parse_scripts(scripts, work)
     unused = [block.rules[k] for k in range(len(block.rules)) if k not in used]
-    assert not unused, f"README line {block.line}: doctest rules that match no line: {unused}"
+    assert not unused, f"{block.where}: doctest rules that match no line: {unused}"
 
 
 TINY_SWEEP = """\

@@ -72,7 +72,7 @@ API_CASES = [
     ("effort gain 1", lambda: jaxfdi.default_params(effort_gain=1.0), r"effort_gain = 1 .*\[0, 1\)"),
     ("hold 0", lambda: jaxfdi.default_params(hold=0), r"hold"),
     ("negative tau", lambda: jaxfdi.default_params(tau=-0.05), r"tau = -0.05 .* s"),
-    ("unknown parameter", lambda: jaxfdi.sim.types.with_values(jaxfdi.default_params(), k_x=1.0), r"unknown parameter 'k_x'"),
+    ("unknown parameter", lambda: jaxfdi.sim.params.with_values(jaxfdi.default_params(), k_x=1.0), r"unknown parameter 'k_x'"),
     ("n_steps 1e12", lambda: jaxfdi.simulate(jaxfdi.sample_scenarios(2), n_steps=10**12), r"n_steps .* int32"),
     ("record of 1e9 steps", lambda: jaxfdi.simulate(jaxfdi.sample_scenarios(2), n_steps=10**9, record=True), r"needs about .* GiB.*record fewer"),
     ("tune seed 1.5", lambda: tuning.TuneConfig(seed=1.5), r"seed must be an integer"),
@@ -101,12 +101,12 @@ def test_default_params_refuses_any_bad_number_in_any_field(field, bad):
 def test_simulate_refuses_params_that_default_params_refuses(field, bad):
     """The same values are refused whatever the entry: built by hand, they fail in simulate."""
     p = jaxfdi.default_params()
-    group = jaxfdi.sim.types.PARAM_GROUPS[field]
+    group = jaxfdi.sim.params.PARAM_GROUPS[field]
     old = getattr(getattr(p, group), field)
     value = np.int32(0) if field == "hold" else np.broadcast_to(np.float64(bad), np.shape(old)).copy()
     bad_p = dataclasses.replace(p, **{group: dataclasses.replace(getattr(p, group), **{field: value})})
     try:
-        jaxfdi.sim.types.check_params(bad_p)
+        jaxfdi.sim.params.check_params(bad_p)
     except ValueError:
         pass
     else:  # a value inside the range (e.g. smoothing 0): nothing to refuse

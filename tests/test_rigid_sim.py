@@ -70,7 +70,7 @@ def test_blocked_joint_on_the_coupled_arm_is_isolated_and_the_supervisor_recover
     # calibrates on the coupled arm): joint 3 blocks mid-move, is isolated alone, the supervisor
     # reaches the target with joints 1 and 2
     sc = one_scenario(fault=[0.0, 0.0, 1.0], onset=0.45)
-    params = jaxfdi.sim.types.with_values(jaxfdi.default_params(), threshold=(3.0, 6.2, 9.3))
+    params = jaxfdi.sim.params.with_values(jaxfdi.default_params(), threshold=(3.0, 6.2, 9.3))
     m = jaxfdi.simulate(sc, params=params, n_steps=3000, dtype=jnp.float64, supervisor=True)
     np.testing.assert_array_equal(np.asarray(m.alarm), [False, False, True])
     assert bool(m.isolation_correct) and float(m.theta0_hat[2]) == float(m.theta0_true[2])  # noise off: exact
@@ -99,31 +99,18 @@ def test_sampled_rigid_batch_is_mismatched_validated_and_batch_invariant():
     np.testing.assert_allclose(np.asarray(whole.final_theta)[4:], np.asarray(half.final_theta), rtol=1000 * np.finfo(np.float64).eps, atol=0)
 
 
-def test_simulator_with_unrolled_rk4_stages_gives_the_numbers_of_the_looped_one(monkeypatch):
-    # the default CPU set-up writes the coupled arm's RK4 stages out (the suite runs the
-    # compile-lean one, with loops): the same trajectory to float64 rounding, the same events
-    import contextlib
-    import functools
-
+def test_simulator_with_unrolled_rk4_stages_gives_the_numbers_of_the_looped_one():
+    # the default layout writes the coupled arm's RK4 stages out; the compile-lean one keeps
+    # them a loop (and compiles with the classic emitters): the same trajectory to float64
+    # rounding, the same events. Two layouts are two programs (the layout is in the cache key).
     from jaxfdi.sim import run
 
     sc = one_scenario(fault=[0.0, 0.0, 1.0], onset=0.45)
-    params = jaxfdi.sim.types.with_values(jaxfdi.default_params(), threshold=(3.0, 6.2, 9.3))
-    looped, traj = record(sc, params)  # the program of the first test (other numbers)
-    fresh = functools.cache(run.compiled_runner.__wrapped__)  # a new program, the shared cache untouched
-    monkeypatch.setattr(run, "compiled_runner", fresh)
-    monkeypatch.setattr(run, "scan_unrolled", lambda: True)
-    traced = []
-
-    @contextlib.contextmanager
-    def spy():  # records that the program was traced inside fusion.unrolled()
-        with jaxfdi.fusion.unrolled():
-            traced.append(True)
-            yield
-
-    monkeypatch.setattr(run, "unrolled", spy)
-    written_out, traj_u = record(sc, params)
-    assert fresh.cache_info().currsize == 1 and traced == [True]
+    params = jaxfdi.sim.params.with_values(jaxfdi.default_params(), threshold=(3.0, 6.2, 9.3))
+    before = run.compiled_runner.cache_info().currsize
+    looped, traj = jaxfdi.simulate(sc, params=params, n_steps=800, record=True, dtype=jnp.float64, layout=jaxfdi.fusion.LEAN)
+    written_out, traj_u = jaxfdi.simulate(sc, params=params, n_steps=800, record=True, dtype=jnp.float64, layout=jaxfdi.fusion.SIMULATOR)
+    assert run.compiled_runner.cache_info().currsize >= before + 1
     assert bool(looped.detected) and bool(looped.isolation_correct)
     for name in ("detected", "detection_time", "alarm", "alarm_time", "isolation_correct", "false_alarm", "diagnosis"):
         np.testing.assert_array_equal(np.asarray(getattr(written_out, name)), np.asarray(getattr(looped, name)))

@@ -53,7 +53,7 @@ def test_forward_mode_equals_central_finite_differences():
     rows = np.repeat(np.arange(2), 2 * n_par)
     batch = jax.tree_util.tree_map(lambda x: np.asarray(x)[rows], scen)
     batch = S.perturbed(batch, np.tile(p, (2, 1)), 3)
-    params = jaxfdi.sim.types.with_outputs(jaxfdi.default_params(), ALL)
+    params = jaxfdi.sim.params.with_outputs(jaxfdi.default_params(), ALL)
     sig = jax.device_get(recorded(cast_floats(arm, jnp.float64), cast_floats(params, jnp.float64), cast_floats(batch, jnp.float64), n_steps))
     for name, ours in (
         ("measured", sens.outputs[..., :3, :]),

@@ -490,20 +490,16 @@ def test_import_has_no_side_effects_and_configure_cpu_sets_the_flags():
     assert "--xla_cpu_multi_thread_eigen=false" in r["after"] and "--xla_cpu_use_fusion_emitters=false" in r["after"]
 
 
-def test_scan_options_pick_the_emitters_and_reject_unknown_names(monkeypatch):
+def test_scan_options_come_from_the_layout(monkeypatch):
+    from jaxfdi.fusion import LEAN, SIMULATOR
     from jaxfdi.sim.devices import scan_options
 
     cpu = jax.local_devices()[:1]
-    monkeypatch.delenv("JAXFDI_SCAN_EMITTERS", raising=False)
     monkeypatch.delenv("JAXFDI_KEEP_XLA_FLAGS", raising=False)
-    assert scan_options(cpu) == {"xla_cpu_use_fusion_emitters": True}
-    monkeypatch.setenv("JAXFDI_SCAN_EMITTERS", "Classic")
-    assert scan_options(cpu) == {"xla_cpu_use_fusion_emitters": False}
+    assert scan_options(cpu, SIMULATOR) == {"xla_cpu_use_fusion_emitters": True}
+    assert scan_options(cpu, LEAN) == {"xla_cpu_use_fusion_emitters": False}
     monkeypatch.setenv("JAXFDI_KEEP_XLA_FLAGS", "1")
-    assert scan_options(cpu) == {}
-    monkeypatch.setenv("JAXFDI_SCAN_EMITTERS", "mlir")
-    with pytest.raises(ValueError, match="JAXFDI_SCAN_EMITTERS must be one of"):
-        scan_options(cpu)
+    assert scan_options(cpu, LEAN) == {}
 
 
 def test_program_without_noise_equals_the_noisy_program_at_zero_noise():
@@ -537,9 +533,8 @@ def test_simulate_uses_every_core_without_being_asked():
         "m = jaxfdi.simulate(jaxfdi.sample_scenarios(6, seed=0), n_steps=1500)\n"
         "print(json.dumps(dict(devices=len(jax.devices()), signature=np.asarray(m.signature_peak).tolist(), alarm=np.asarray(m.alarm_time).tolist())))\n"
     )
-    # the script runs as a user's does: default flags and the scan's fusion emitters (the suite
-    # compiles its programs with the classic ones, conftest.py)
-    drop = ("XLA_FLAGS", "JAXFDI_KEEP_XLA_FLAGS", "JAXFDI_CPU", "JAXFDI_SCAN_EMITTERS")
+    # the script runs as a user's does: default flags
+    drop = ("XLA_FLAGS", "JAXFDI_KEEP_XLA_FLAGS", "JAXFDI_CPU")
     env = {k: v for k, v in os.environ.items() if k not in drop} | {"JAX_PLATFORMS": "cpu"}
     cores = len(os.sched_getaffinity(0))
     # float32 as a script runs it, here on one device

@@ -15,8 +15,8 @@ jax.config.update("jax_enable_x64", True)
 
 import jaxfdi  # noqa: E402
 from jaxfdi import Arm, Lock  # noqa: E402
+from jaxfdi.kinematics.enumeration import nearest_enumerated  # noqa: E402
 from jaxfdi.kinematics.reach import prepare_query  # noqa: E402
-from jaxfdi.kinematics.solver import nearest_enumerated  # noqa: E402
 from jaxfdi.kinematics.zones import BLOCKED, MOVING, border_samples, describe_arc  # noqa: E402
 
 ARM = Arm()
@@ -200,7 +200,7 @@ ARMS_3 = {
 @pytest.mark.parametrize("faults, n", [("mixed", 600), ("free", 300), ("mixed", N)])
 def test_three_joint_solver_matches_the_enumeration(faults, n):
     """nearest_reachable's element-wise 3-joint solver against the generic enumeration of
-    every candidate family and IK sub-problem (solver.nearest_enumerated, one target per vmap
+    every candidate family and IK sub-problem (enumeration.nearest_enumerated, one target per vmap
     lane): same distances, flags and (up to ties and singular configurations) angles. 600
     mixed targets take the path where the fault-free ones are gathered apart, 300 fault-free
     ones the path where every lane is solved, N the small-batch path."""

@@ -6,6 +6,7 @@ number never turns into a silent NaN deep inside a compiled scan.
 
 from __future__ import annotations
 
+import dataclasses
 import numbers
 import os
 
@@ -176,3 +177,102 @@ def check_names(name: str, given, known: tuple, what: str) -> tuple:
     if not given:
         raise ValueError(f"{name} must name at least one of {', '.join(known)}")
     return tuple(k for k in known if k in given)
+
+
+# the key of a parameter field's rule in ``dataclasses.field(metadata=...)``; not ``static``:
+# a field with a rule stays a data field of ``jax.tree_util.register_dataclass``
+PARAM_RULE = "jaxfdi.param"
+
+
+@dataclasses.dataclass(frozen=True)
+class ParamRule:
+    """The allowed values of one number: its range, unit, shape and meaning.
+
+    The defaults allow any real below ``inf``. Attached to a field of a parameter dataclass by
+    ``param`` and read back by ``param_rule`` / ``param_rules_of``; the sweep's factor tables
+    are made of the same records.
+
+    Attributes:
+      lo, hi: lower and upper bound (``None``: no bound; ``-inf``, ``inf`` with an open end:
+        any finite value on that side).
+      lo_open, hi_open: the bound itself is outside the range.
+      unit: the unit the bounds and values are in (``""``: dimensionless).
+      per_joint: the value is (J,), one per joint; else a scalar ().
+      integer: an integer ``>= lo`` (a count of samples), stored as int32.
+      doc: a one-line description.
+      name, group: the flat name and the ``SimParams`` field that holds it (``"controller"``,
+        ...), filled in by ``jaxfdi.sim.params.param_rules`` (``""`` on a bare rule).
+    """
+
+    lo: float | None = None
+    lo_open: bool = False
+    hi: float | None = np.inf
+    hi_open: bool = True
+    unit: str = ""
+    per_joint: bool = False
+    integer: bool = False
+    doc: str = ""
+    name: str = ""
+    group: str = ""
+
+    @property
+    def where(self) -> str:
+        """``params.group.name``: how error messages name the field."""
+        return f"params.{self.group}.{self.name}" if self.group else self.name
+
+    @property
+    def allowed(self) -> str:
+        """The allowed values as text: ``(0, inf) V/rad``, or ``integer >= 1 (samples)``."""
+        if self.integer:
+            return f"integer >= {self.lo:g}" + (f" ({self.unit})" if self.unit else "")
+        return format_range(self.lo, self.hi, lo_open=self.lo_open, hi_open=self.hi_open, unit=self.unit)
+
+    def check_range(self, name: str, arr) -> None:
+        """``check_range`` of ``arr`` against this rule's bounds (integers included: their
+        bound is a range too)."""
+        check_range(name, arr, self.lo, self.hi, lo_open=self.lo_open, hi_open=self.hi_open, unit=self.unit)
+
+    def check(self, name: str, value, n_joints: int | None = None) -> np.ndarray:
+        """A concrete parameter value checked against the rule (``ValueError`` naming ``name``):
+        an integer () ``>= lo``, or finite floats in the range, of shape (``n_joints``,) when
+        per joint. Returns it as a numpy array (int or float64)."""
+        if self.integer:
+            arr = numeric_array(name, value)
+            if arr.shape != () or arr.dtype.kind not in "iu" or int(arr) < self.lo:
+                raise ValueError(f"{name} must be an integer >= {self.lo:g}" + (f" ({self.unit})" if self.unit else "") + f", got {arr!r}")
+            return arr
+        arr = as_float_array(name, value)
+        if self.per_joint and n_joints is not None and arr.shape != (n_joints,):
+            raise ValueError(f"{name} must have shape {(n_joints,)} (one per joint), got {arr.shape}")
+        self.check_range(name, arr)
+        return arr
+
+
+def param(
+    *,
+    lo: float | None = None,
+    lo_open: bool = False,
+    hi: float | None = np.inf,
+    hi_open: bool = True,
+    unit: str = "",
+    per_joint: bool = False,
+    integer: bool = False,
+    doc: str = "",
+    **field_args,
+):
+    """A ``dataclasses.field`` that carries a ``ParamRule`` in its metadata (under
+    ``PARAM_RULE``, never ``static``: the field stays a pytree data field). ``field_args``
+    (``default_factory``, ...) go to ``dataclasses.field``. An integer's bound is closed:
+    ``param(lo=1, integer=True)`` is ``>= 1``."""
+    rule = ParamRule(lo=lo, lo_open=lo_open and not integer, hi=hi, hi_open=hi_open, unit=unit, per_joint=per_joint, integer=integer, doc=doc)
+    return dataclasses.field(metadata={PARAM_RULE: rule}, **field_args)
+
+
+def param_rule(field: dataclasses.Field) -> ParamRule | None:
+    """The ``ParamRule`` of a dataclass field made by ``param`` (None for other fields)."""
+    return field.metadata.get(PARAM_RULE)
+
+
+def param_rules_of(cls) -> dict[str, ParamRule]:
+    """Field name -> ``ParamRule`` of the fields of dataclass ``cls`` that have one, in field order."""
+    return {f.name: rule for f in dataclasses.fields(cls) if (rule := param_rule(f)) is not None}

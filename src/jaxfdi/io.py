@@ -23,8 +23,8 @@ from jaxfdi.core.diagnosis import DiagnosisSettings
 from jaxfdi.core.observer import ObserverGains
 from jaxfdi.core.plant import JointModel
 from jaxfdi.dynamics import RigidArm
-from jaxfdi.sim.generators import SETTINGS, check_generator_name, generator_name
-from jaxfdi.sim.types import SimParams, check_outputs, check_params
+from jaxfdi.residuals import ObserverSettings, generator_class, generator_name
+from jaxfdi.sim.params import SimParams, check_outputs, check_params
 
 
 def _umask() -> int:
@@ -199,8 +199,8 @@ def metrics_arrays(metrics, prefix: str = "") -> dict:
 
 
 def params_to_dict(params) -> dict:
-    """``SimParams`` as nested plain lists (JSON-ready); the residual generator as ``null``
-    (the paper's observer) or a table with its ``name`` and settings."""
+    """``SimParams`` as nested plain lists (JSON-ready); the residual generator as a table with
+    its ``name`` and settings."""
 
     def conv(node):
         if dataclasses.is_dataclass(node):
@@ -208,7 +208,7 @@ def params_to_dict(params) -> dict:
         return np.asarray(jax.device_get(node)).tolist()
 
     out = conv(params)
-    if isinstance(params, SimParams) and params.generator is not None:
+    if isinstance(params, SimParams):
         out["generator"] = {"name": generator_name(params.generator)} | out["generator"]
     return out
 
@@ -250,7 +250,7 @@ def load_params(path):
 
     # files written before the diagnosis settings or the generators existed: the defaults
     # (encoders only, the paper's observer)
-    p = build(SimParams, {"diagnosis": params_to_dict(DiagnosisSettings()), "generator": None} | data["params"], "params")
+    p = build(SimParams, {"diagnosis": params_to_dict(DiagnosisSettings()), "generator": {"name": ObserverSettings.name}} | data["params"], "params")
     c = build(PIGains, p["controller"], "controller")
     o = build(ObserverGains, p["observer"], "observer")
     rigid = isinstance(o["model"], dict) and "lengths" in o["model"]  # the nominal coupled arm
@@ -275,15 +275,13 @@ def load_params(path):
 
 
 def generator_from(g, num, build):
-    """The residual generator from its params-file entry (``null``: the paper's observer)."""
+    """The residual generator from its params-file entry: a table with its registry ``name``
+    and settings (``null``, as files written before the registry hold it: the paper's observer)."""
     if g is None:
-        return None
+        return ObserverSettings()
     if not isinstance(g, dict) or "name" not in g:
-        raise ValueError(f"generator must be null (the paper's observer) or a table with a 'name', got {g!r}")
-    name = check_generator_name(g["name"])
-    if name == "observer":
-        raise ValueError("generator: the paper's observer is written as null (its gains are in 'observer')")
-    cls = SETTINGS[name]
+        raise ValueError(f"generator must be a table with a 'name' (or null: the paper's observer), got {g!r}")
+    cls = generator_class(g["name"])
     fields = build(cls, {k: v for k, v in g.items() if k != "name"}, "generator")
     return cls(**{k: num(v, f"generator.{k}") for k, v in fields.items()})
 

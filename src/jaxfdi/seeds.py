@@ -21,6 +21,7 @@ STREAMS = (
     "evaluation_faulty",  # held-out faulty batch
     "evaluation_fault_free",  # held-out fault-free batch
     "compare_sensor",  # compare: the sensor-fault runs of the held-out batch
+    "com_mismatch",  # sample_scenarios: the coupled arms' centres of mass
 )
 
 

@@ -8,10 +8,10 @@ from pathlib import Path
 
 from jaxfdi import io
 from jaxfdi.cli.progress import Bar
+from jaxfdi.plants import PLANTS
+from jaxfdi.residuals import check_generator_name, generator_class, generator_names
 from jaxfdi.sim.devices import backends_started, configure_cpu
-from jaxfdi.sim.generators import GENERATORS, check_generator_name
-from jaxfdi.sim.plants import PLANTS
-from jaxfdi.sim.types import default_params
+from jaxfdi.sim.params import default_params
 from jaxfdi.tuning.compare import CompareConfig, compare_generators, format_comparison
 from jaxfdi.viz.compare import comparison_figure
 from jaxfdi.viz.figures import save_figure
@@ -32,9 +32,9 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--generators",
-        default=",".join(GENERATORS),
+        default=None,
         metavar="NAMES",
-        help=f"comma-separated generators at their defaults (default: all, {','.join(GENERATORS)})",
+        help=f"comma-separated generators at their defaults, among {','.join(generator_names())} (default: every one whose default model runs on --plant)",
     )
     p.add_argument(
         "--params", action="append", default=[], metavar="LABEL=FILE", help="also compare a params file (e.g. a tuned one) under LABEL; repeat for several"
@@ -58,7 +58,10 @@ def register(sub) -> None:
 def candidates_of(args: argparse.Namespace) -> dict:
     """``{label: SimParams}`` from the generator names and the params files."""
     out = {}
-    names = [g.strip() for g in args.generators.split(",") if g.strip()] if args.generators else []
+    if args.generators is None:  # those whose default nominal model suits the plant (the rigid one needs the coupled arm)
+        names = [g for g in generator_names() if args.plant == "rigid" or generator_class(g).default_model == args.plant]
+    else:
+        names = [g.strip() for g in args.generators.split(",") if g.strip()]
     for name in names:
         try:
             out[check_generator_name(name)] = default_params(generator=name)

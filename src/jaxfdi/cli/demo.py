@@ -16,9 +16,9 @@ from jaxfdi.cli.progress import Bar
 from jaxfdi.core.arm import Arm, forward_kinematics
 from jaxfdi.core.faults import Lock, all_fault_matrices, fault_code, fault_label
 from jaxfdi.sim.devices import backends_started, configure_cpu
+from jaxfdi.sim.params import default_params
 from jaxfdi.sim.run import run_chunked, simulate
 from jaxfdi.sim.scenarios import sample_scenarios
-from jaxfdi.sim.types import default_params
 from jaxfdi.viz.demo import plot_cases, plot_delay_histograms, plot_tip_paths
 
 DEMO_FILES = ("summary.txt", "summary.json", "metrics.npz", "metrics_supervised.npz", "cases.png", "delay_histograms.png", "tip_paths.png")

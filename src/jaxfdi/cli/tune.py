@@ -12,11 +12,11 @@ import numpy as np
 from jaxfdi import io, tuning
 from jaxfdi.cli.progress import Bar
 from jaxfdi.io import read_json
+from jaxfdi.plants import PLANTS
+from jaxfdi.residuals import generator_names
 from jaxfdi.sim.devices import backends_started, configure_cpu
-from jaxfdi.sim.generators import GENERATORS, generator_name
-from jaxfdi.sim.plants import PLANTS
+from jaxfdi.sim.params import default_params
 from jaxfdi.sim.run import simulate
-from jaxfdi.sim.types import default_params
 from jaxfdi.tuning.train import TuneConfig
 
 # option name (--flag, --config key) -> (TuneConfig field, help); types and defaults come
@@ -68,7 +68,7 @@ def register(sub) -> None:
     p.add_argument(
         "--generator",
         default=None,
-        choices=GENERATORS,
+        choices=generator_names(),
         help="residual generator to tune, from its defaults (default: the paper's observer; with --start: the file's)",
     )
     p.add_argument("--config", type=Path, default=None, help="JSON file with any of the options above (command-line values win)")
@@ -118,9 +118,9 @@ def run(args: argparse.Namespace) -> int:
         configure_cpu()
     config, n_eval = resolve_options(args)
     io.writable_folder(Path(args.out).resolve().parent, "the folder of --out")
-    base = io.load_params(args.start) if args.start else default_params(generator=args.generator or "observer")
-    if args.start and args.generator and generator_name(base.generator) != args.generator:
-        raise ValueError(f"--generator {args.generator} but the --start file holds the {generator_name(base.generator)!r} generator")
+    base = io.load_params(args.start) if args.start else default_params(generator=args.generator) if args.generator else default_params()
+    if args.start and args.generator and base.generator.name != args.generator:
+        raise ValueError(f"--generator {args.generator} but the --start file holds the {base.generator.name!r} generator")
     print(
         f"jaxfdi tune: minibatches of {config.batch_size} scenarios x {config.n_steps} steps ({config.plant} plant) on {len(jax.devices())} {jax.default_backend()} device(s), "
         f"at most {config.iterations} iterations / {config.budget:g} s"
@@ -130,12 +130,12 @@ def run(args: argparse.Namespace) -> int:
     p = result.params
     fmt = lambda v: "(" + ", ".join(f"{x:.4g}" for x in np.asarray(v)) + ")"  # noqa: E731
     print(f"\n{len(result.history)} iterations in {result.seconds:.1f} s")
-    if p.generator is None:
+    if p.generator.observer_loop:
         print(f"K_R = {fmt(p.observer.k_r)} V/rad, K_I = {fmt(p.observer.k_i)} V/(rad s), a = {fmt(p.detector.effort_gain)}, h = {fmt(p.detector.threshold)} V")
         print(f"observer loop spectral radius {fmt(result.spectral_radius)} (bound {fmt(tuning.default_radius(p, config.rho_max, config.speed_ratio))})")
     else:
         values = ", ".join(f"{k} = {fmt(np.atleast_1d(v))}" for k, v in tuning.current_values(p).items())
-        print(f"{generator_name(p.generator)}: {values}, h = {fmt(p.detector.threshold)}")
+        print(f"{p.generator.name}: {values}, h = {fmt(p.detector.threshold)}")
     cal = result.calibration
     if cal is not None:
         print(

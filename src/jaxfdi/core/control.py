@@ -9,6 +9,8 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from jaxfdi._validation import param
+
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
@@ -21,9 +23,9 @@ class PIGains:
       u_max: (J,) command saturation in V.
     """
 
-    kp: jax.Array
-    ki: jax.Array
-    u_max: jax.Array
+    kp: jax.Array = param(lo=0.0, lo_open=True, unit="V/rad", per_joint=True, doc="PI proportional gain")
+    ki: jax.Array = param(lo=0.0, unit="V/(rad s)", per_joint=True, doc="PI integral gain")
+    u_max: jax.Array = param(lo=0.0, lo_open=True, unit="V", per_joint=True, doc="command saturation")
 
 
 def minimum_jerk(start: jax.Array, goal: jax.Array, t0, duration, t) -> jax.Array:

@@ -15,6 +15,8 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from jaxfdi._validation import param
+
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
@@ -30,12 +32,12 @@ class DetectorSettings:
       drive_level: () V; samples with ``|u| >= drive_level`` feed the estimate ``k_hat``.
     """
 
-    threshold: jax.Array
-    hold: jax.Array
-    smoothing: jax.Array
-    effort_gain: jax.Array
-    effort_pole: jax.Array
-    drive_level: jax.Array
+    threshold: jax.Array = param(lo=0.0, lo_open=True, unit="V", per_joint=True, doc="alarm threshold h")
+    hold: jax.Array = param(lo=1, integer=True, unit="samples", doc="consecutive samples above h")
+    smoothing: jax.Array = param(lo=0.0, hi=1.0, doc="statistic smoothing")
+    effort_gain: jax.Array = param(lo=0.0, hi=1.0, unit="V per V of command", per_joint=True, doc="adaptive threshold gain a")
+    effort_pole: jax.Array = param(lo=0.0, hi=1.0, doc="pole of the command low-pass of the adaptive threshold")
+    drive_level: jax.Array = param(lo=0.0, lo_open=True, unit="V", doc="drive level for k_hat")
 
 
 @jax.tree_util.register_dataclass
@@ -69,12 +71,15 @@ def detector_init(n_joints: int, n_steps: int, dtype) -> DetectorState:
     )
 
 
-def detector_update(settings: DetectorSettings, state: DetectorState, x_c1, u, y, n, n_steps: int) -> DetectorState:
+def detector_update(settings: DetectorSettings, state: DetectorState, x_c1, u, y, n, n_steps: int, margin=None) -> DetectorState:
     """One sample of the alarm logic on ``x_c1 (J,)`` with commands ``u (J,)`` and measured
-    angles ``y (J,)`` at sample ``n``."""
+    angles ``y (J,)`` at sample ``n``; ``margin (J,)`` (optional, the residual's unit) is a
+    state-dependent part of the threshold the residual generator computed."""
     residual = settings.smoothing * state.residual + (1 - settings.smoothing) * jnp.abs(x_c1)
     effort = settings.effort_pole * state.effort + (1 - settings.effort_pole) * jnp.abs(u)
     stat = residual - settings.effort_gain * effort
+    if margin is not None:
+        stat = stat - margin
     over = stat > settings.threshold
     count = jnp.where(over, state.count + 1, 0)
     y_sum = jnp.where(over, state.y_sum + y, 0.0)

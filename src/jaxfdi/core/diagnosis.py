@@ -36,6 +36,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxfdi._validation import param
+
 GRIPPER = "gripper"
 
 
@@ -75,10 +77,24 @@ class DiagnosisSettings:
         residual variance per number (a likelihood-ratio margin; 25 is about 5 sigma).
     """
 
-    gripper_threshold: jax.Array = dataclasses.field(default_factory=lambda: np.float64(4e-3))
-    window: jax.Array = dataclasses.field(default_factory=lambda: np.int32(100))
-    wait: jax.Array = dataclasses.field(default_factory=lambda: np.int32(250))
-    fit_margin: jax.Array = dataclasses.field(default_factory=lambda: np.float64(25.0))
+    gripper_threshold: jax.Array = param(
+        lo=0.0, lo_open=True, unit="m", doc="alarm level of the gripper residual |r_g|", default_factory=lambda: np.float64(4e-3)
+    )
+    window: jax.Array = param(lo=2, integer=True, unit="samples", doc="samples of r_g fitted after its alarm", default_factory=lambda: np.int32(100))
+    wait: jax.Array = param(
+        lo=0,
+        integer=True,
+        unit="samples",
+        doc="samples after an x_c1 alarm in which an r_g alarm makes it an encoder fault",
+        default_factory=lambda: np.int32(250),
+    )
+    fit_margin: jax.Array = param(
+        lo=0.0,
+        lo_open=True,
+        unit="residual variances",
+        doc="how much better the best diagnosis hypothesis must fit than the runner-up",
+        default_factory=lambda: np.float64(25.0),
+    )
     outputs: tuple | None = dataclasses.field(default=None, metadata=dict(static=True))
 
 

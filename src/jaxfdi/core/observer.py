@@ -15,7 +15,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxfdi.core.plant import JointModel, model_step
+from jaxfdi._validation import param
+from jaxfdi.core.plant import JointModel
 
 
 @jax.tree_util.register_dataclass
@@ -29,8 +30,8 @@ class ObserverGains:
       model: nominal discrete joint models, ``a (J, n, n)``, ``b (J, n)``.
     """
 
-    k_r: jax.Array
-    k_i: jax.Array
+    k_r: jax.Array = param(lo=0.0, lo_open=True, unit="V/rad", per_joint=True, doc="observer gain K_R")
+    k_i: jax.Array = param(lo=0.0, unit="V/(rad s)", per_joint=True, doc="observer gain K_I")
     model: JointModel
 
 
@@ -40,11 +41,10 @@ def observer_output(gains: ObserverGains, y: jax.Array, xm, q: jax.Array) -> jax
     return gains.k_r * (y - xm[0]) + gains.k_i * q
 
 
-def observer_update(model_coeffs, y, xm, q, u, x_c1, dt, advance=model_step):
-    """Advances the model and the residual integral: ``(xm_next, q_next)``. ``advance(coeffs,
-    xm, v)`` steps the model driven by ``v = u + x_c1`` (default: the LTI joints on ``split``
-    coefficients; the simulator passes the rigid arm's step for a nonlinear model)."""
-    return advance(model_coeffs, xm, u + x_c1), q + dt * (y - xm[0])
+def residual_integral(q: jax.Array, y: jax.Array, xm, dt) -> jax.Array:
+    """The residual integral of the next sample, ``q_{n+1} = q_n + Ts (y_n - y_m,n)`` (J,) rad s
+    (the model itself is advanced, driven by ``u + x_c1``, by ``jaxfdi.plants.advance_model``)."""
+    return q + dt * (y - xm[0])
 
 
 def loop_matrix(gains: ObserverGains, dt, xp=jnp):

@@ -6,7 +6,7 @@ Discretisation is done once, on the host, in float64: ``exp([[A, b], [0, 0]] Ts)
 (closed form for the servo), never by Euler steps.
 
 ``plant_step(coeffs, x, u, k)`` advances every joint one sample with the blocking fault of
-eq. 10-12 applied; ``jaxfdi.sim.plants`` puts it, or the coupled rigid arm of
+eq. 10-12 applied; ``jaxfdi.plants`` puts it, or the coupled rigid arm of
 ``jaxfdi.dynamics``, behind the simulator's step.
 """
 

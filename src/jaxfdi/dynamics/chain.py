@@ -30,12 +30,15 @@ the dtype of the state).
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from jaxfdi.dynamics.rigid import RigidArm
+from jaxfdi.fastmath import cos_sin_small
+from jaxfdi.fusion import PLAIN, Layout, materialize
 
 
 class ChainCoefficients(NamedTuple):
@@ -142,21 +145,6 @@ def geometry_of_turns(turns: tuple, need_sin_abs: bool = False) -> Geometry:
         cos_abs.append(r[0])
         sin_abs.append(r[1])
     return Geometry(tuple(map(tuple, cos)), tuple(map(tuple, sin)), tuple(cos_abs), tuple(sin_abs) if need_sin_abs else ())
-
-
-def cos_sin_small(d):
-    """``(cos d, sin d)`` by Taylor polynomials, a few multiply-adds instead of two library
-    calls: to the rounding of ``d``'s dtype for ``|d| <= 0.2`` rad. Degree 10 and 11 in float64
-    (the next terms are below 1e-17), 6 and 7 in float32 (below 7e-11, three orders under its
-    6e-8 rounding)."""
-    d2 = d * d
-    if jnp.asarray(d).dtype == jnp.float32:
-        s = d * (1 - d2 / 6 * (1 - d2 / 20 * (1 - d2 / 42)))
-        c = 1 - d2 / 2 * (1 - d2 / 12 * (1 - d2 / 30))
-        return c, s
-    s = d * (1 - d2 / 6 * (1 - d2 / 20 * (1 - d2 / 42 * (1 - d2 / 72 * (1 - d2 / 110)))))
-    c = 1 - d2 / 2 * (1 - d2 / 12 * (1 - d2 / 30 * (1 - d2 / 56 * (1 - d2 / 90))))
-    return c, s
 
 
 def rotate(base: Geometry, dtheta: tuple, need_sin_abs: bool = False) -> Geometry:
@@ -281,15 +269,17 @@ def minus(start, terms):
     return start
 
 
-def accelerations(coef: ChainCoefficients, theta: tuple, omega: tuple, tau, locked: tuple | None = None, geo: Geometry | None = None, boundary=None) -> tuple:
+def accelerations(
+    coef: ChainCoefficients, theta: tuple, omega: tuple, tau, locked: tuple | None = None, geo: Geometry | None = None, layout: Layout = PLAIN, valid=True
+) -> tuple:
     """Joint accelerations (rad/s^2) of ``M a = tau - h`` on components, locked joints held (0).
 
     ``tau``: J arrays (N m), or a function of ``omega`` giving them (then evaluated with the
-    mass matrix). ``geo``: the ``Geometry`` of ``theta`` if known (else computed).
-    ``boundary(fn, *args)`` (default: ``fn(*args)``) computes the mass matrix's ``L D L^T``
-    factors with the right-hand side, then the accelerations, each once for all joints
-    (``jaxfdi.fusion.materialize``)."""
-    call = (lambda fn, *args: fn(*args)) if boundary is None else boundary
+    mass matrix). ``geo``: the ``Geometry`` of ``theta`` if known (else computed). With
+    ``layout.boundaries`` the mass matrix's ``L D L^T`` factors with the right-hand side, then
+    the accelerations, are each computed once for all joints (``jaxfdi.fusion.materialize`` on
+    the runtime predicate ``valid``, () bool)."""
+    call = functools.partial(materialize, layout, valid)
     geo = geometry(theta) if geo is None else geo
 
     def system(geo, omega):
@@ -297,7 +287,7 @@ def accelerations(coef: ChainCoefficients, theta: tuple, omega: tuple, tau, lock
         drive = tau(omega) if callable(tau) else tau
         m, rhs = mask_locked(mass_entries(coef, geo), tuple(t - b for t, b in zip(drive, h)), locked)
         # the factors recompute the few mass-matrix entries they read: faster than a boundary
-        # between them (measured 10 %)
+        # between them (docs/performance.md)
         return ldl(m), rhs
 
     factors, rhs = call(system, geo, omega)

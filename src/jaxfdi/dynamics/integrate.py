@@ -6,24 +6,24 @@ drive torque is either given (``rollout``: held over each sample) or the motor t
 voltage held over the sample (``rigid_step``), re-evaluated at every RK4 stage because the
 back-EMF depends on the velocity.
 
-Brakes: a locked joint's velocity is set to 0 at the start of every sub-step (the brake engages
-at once, as in the servo model of ``core/plant.py`` where a blocked joint keeps its angle and
-loses its velocity), its acceleration is 0 inside the stages, and after each sub-step its angle
-and velocity are set with ``where``, so the angle stays bitwise at its blocking position.
+Brakes: a brake engages at once, as in the servo model of ``core/plant.py`` where a blocked joint
+keeps its angle and loses its velocity. Its impulse acts on its own joint's coordinate, so the
+free joints keep their momenta (``engage``: they speed up or slow down as the locked joint
+stops). Then the locked joint's velocity is set to 0 at the start of every sub-step, its
+acceleration is 0 inside the stages, and after each sub-step its angle and velocity are set with
+``where``, so the angle stays bitwise at its blocking position.
 
 Program layout: inside each RK4 stage the rotated geometry, the mass matrix's ``L D L^T``
 factors with the right-hand side (drive, friction, bias) and the accelerations are each
 computed once behind a kernel boundary (``jaxfdi.fusion``: XLA's CPU fusion would recompute
 them in every kernel that reads them), and the sample's trigonometry comes from one library
 cosine and sine per joint. The sub-steps are a ``fori_loop``: unrolled, the reverse-mode
-program of a rollout grew faster than linearly with them (about 57 s to compile at 4 sub-steps
-on one CPU core, against about 3 s as a loop) for no speed gain in batched forward runs. The
-four RK4 stages are a ``fusion.short_loop``: a loop (one copy of the dynamics in the program),
-written out where the program is traced inside ``fusion.unrolled()``, as the simulator's is
-outside its compile-lean set-up. Written out, a long batched run is about 7-12 % faster (the
-stage sums fuse into the kernels that read them instead of passing through copies) and the
-first call compiles 1.5-4.5 s longer; a gradient program (a tuning step on the coupled arm: 23 s
-against 15 s to compile) keeps the loop.
+program of a rollout grew faster than linearly with them, for no speed gain in batched forward
+runs. The four RK4 stages are a ``fusion.short_loop``: a loop (one copy of the dynamics in the
+program), written out where the ``layout`` argument unrolls (``fusion.SIMULATOR``, the
+simulator's forward program): the stage sums then fuse into the kernels that read them instead
+of passing through copies, at some compile time; gradient programs (``fusion.PLAIN``) keep the
+loop. docs/performance.md has the measured costs.
 
 Sub-steps: ``DEFAULT_SUBSTEPS = 2`` at the default sample time ``dt = 1e-3`` s (``h = 0.5`` ms).
 The joint dynamics themselves are slow next to ``dt`` (time constants >= 30 ms), but the smoothed
@@ -58,12 +58,14 @@ from jaxfdi.dynamics.chain import (
     geometry_of_turns,
     joint_params,
     locked_components,
+    mask_locked,
     mass_entries,
     rotate,
+    solve_spd,
     stack,
 )
 from jaxfdi.dynamics.rigid import RigidArm, check_rigid
-from jaxfdi.fusion import materialize, short_loop
+from jaxfdi.fusion import DIRECT, Layout, check_layout, materialize, short_loop
 
 
 def motor_coefficients(rigid: RigidArm, dtype) -> tuple[tuple, tuple]:
@@ -114,7 +116,7 @@ def servo_equivalent(rigid: RigidArm, theta) -> tuple[jax.Array, jax.Array]:
     return stack(tau), stack(gain)
 
 
-def substep(coef, fric: tuple, torque_of, theta: tuple, omega: tuple, h, locked: tuple | None, base) -> tuple[tuple, tuple]:
+def substep(coef, fric: tuple, torque_of, theta: tuple, omega: tuple, h, locked: tuple | None, base, layout: Layout = DIRECT) -> tuple[tuple, tuple]:
     """One RK4 sub-step of length ``h`` (s) of the full plant on components.
 
     Args:
@@ -123,6 +125,7 @@ def substep(coef, fric: tuple, torque_of, theta: tuple, omega: tuple, h, locked:
         stage's trigonometry is rotated from it (``chain.rotate``).
       torque_of: ``omega -> drive torque`` (components, N m), evaluated at every stage.
       theta, omega: tuples of J arrays (rad, rad/s); locked: J bool arrays or None.
+      layout: the program's ``jaxfdi.fusion.Layout`` (kernel boundaries, the stages written out).
     Returns:
       ``(theta, omega)`` after the sub-step.
     """
@@ -131,13 +134,13 @@ def substep(coef, fric: tuple, torque_of, theta: tuple, omega: tuple, h, locked:
         omega = tuple(jnp.where(lk, zero, o) for lk, o in zip(locked, omega))
 
     # the rotated geometry and the factored system are read by every joint's acceleration:
-    # computed once per stage (jaxfdi.fusion, chain.accelerations; measured 2.2x faster)
-    boundary = functools.partial(materialize, h > 0)
+    # computed once per stage (jaxfdi.fusion, chain.accelerations; docs/performance.md)
+    boundary = functools.partial(materialize, layout, h > 0)
 
     def accel(th, om):
         tau = lambda om_: tuple(d - f for d, f in zip(torque_of(om_), friction_entries(*fric, om_)))
         geo = boundary(lambda th_: rotate(base[1], tuple(t - t0 for t, t0 in zip(th_, base[0]))), th)
-        return accelerations(coef, th, om, tau, locked, geo, boundary)
+        return accelerations(coef, th, om, tau, locked, geo, layout, h > 0)
 
     # classical RK4 over its 4 stages: stage s evaluates at y + nodes[s] h k_{s-1} and adds
     # weights[s] k_s
@@ -155,9 +158,8 @@ def substep(coef, fric: tuple, torque_of, theta: tuple, omega: tuple, h, locked:
         return om, a, tuple(x + w * k for x, k in zip(acc_th, om)), tuple(x + w * k for x, k in zip(acc_om, a))
 
     zeros = tuple(jnp.zeros_like(o) for o in omega)
-    # a loop (one copy of the dynamics in the program) unless traced inside fusion.unrolled()
-    # (the module docstring)
-    _, _, acc_th, acc_om = short_loop(4, stage, (zeros, zeros, zeros, zeros))
+    # a loop (one copy of the dynamics in the program) unless the layout unrolls (the module docstring)
+    _, _, acc_th, acc_om = short_loop(layout, 4, stage, (zeros, zeros, zeros, zeros))
     theta_n = tuple(t + h * d for t, d in zip(theta, acc_th))
     omega_n = tuple(o + h * d for o, d in zip(omega, acc_om))
     if locked is not None:  # bitwise: the blocking angle never moves, the velocity stays 0
@@ -166,18 +168,41 @@ def substep(coef, fric: tuple, torque_of, theta: tuple, omega: tuple, h, locked:
     return theta_n, omega_n
 
 
-def integrate_sample(rigid: RigidArm, theta: tuple, omega: tuple, torque_of, dt, substeps: int, locked: tuple | None, dtype) -> tuple[tuple, tuple]:
-    """``substeps`` RK4 sub-steps covering one sample ``dt`` (components in and out)."""
+def integrate_sample(
+    rigid: RigidArm, theta: tuple, omega: tuple, torque_of, dt, substeps: int, locked: tuple | None, dtype, layout: Layout = DIRECT
+) -> tuple[tuple, tuple]:
+    """``substeps`` RK4 sub-steps covering one sample ``dt`` (components in and out), laid out by ``layout``."""
     coef = coefficients(rigid, dtype)
     fric = joint_params(rigid, ("viscous", "coulomb", "coulomb_width"), dtype)
     h = jnp.asarray(dt, dtype) / substeps
     # the only library cosines and sines of the sample, one pair per joint (computed once: the
     # geometry's sums of angles are composed from them)
-    turns = materialize(h > 0, lambda th: tuple((jnp.cos(t), jnp.sin(t)) for t in th), theta)
+    turns = materialize(layout, h > 0, lambda th: tuple((jnp.cos(t), jnp.sin(t)) for t in th), theta)
     base = (theta, geometry_of_turns(turns, need_sin_abs=True))
+    if locked is not None:
+        omega = engage(coef, base[1], omega, locked)
     # a loop, not unrolled: see the module docstring
-    body = lambda _, state: substep(coef, fric, torque_of, state[0], state[1], h, locked, base)
+    body = lambda _, state: substep(coef, fric, torque_of, state[0], state[1], h, locked, base, layout)
     return jax.lax.fori_loop(0, substeps, body, (theta, omega))
+
+
+def engage(coef, geo, omega: tuple, locked: tuple) -> tuple:
+    """The velocities just after brakes engage on the ``locked`` joints (components in and out).
+
+    A brake stops its joint by an impulse on that joint's coordinate alone, so the momenta of
+    the free joints, ``p_f = M_ff omega_f + M_fl omega_l``, are kept: ``omega_f+ = omega_f +
+    M_ff^-1 M_fl omega_l`` and ``omega_l+ = 0``. (Zeroing ``omega_l`` alone would hand every free
+    joint an impulse ``-M_fl omega_l`` that no brake exerts.) Once a locked joint is at rest it
+    is the identity.
+    """
+    m = mass_entries(coef, geo)
+    n = len(omega)
+    zero = jnp.zeros((), omega[0].dtype)
+    stopped = tuple(jnp.where(lk, o, zero) for lk, o in zip(locked, omega))
+    rhs = tuple(sum(m[i][k] * stopped[k] for k in range(n)) for i in range(n))
+    mm, rhs = mask_locked(m, rhs, locked)
+    delta = solve_spd(mm, rhs)
+    return tuple(jnp.where(lk, zero, o + d) for lk, o, d in zip(locked, omega, delta))
 
 
 def check_step_args(rigid: RigidArm, dt, substeps) -> tuple[RigidArm, int]:
@@ -188,7 +213,7 @@ def check_step_args(rigid: RigidArm, dt, substeps) -> tuple[RigidArm, int]:
     return rigid, substeps
 
 
-def rigid_step(rigid: RigidArm, theta, omega, u, dt, substeps: int | None = None, locked=None) -> tuple[jax.Array, jax.Array]:
+def rigid_step(rigid: RigidArm, theta, omega, u, dt, substeps: int | None = None, locked=None, layout: Layout = DIRECT) -> tuple[jax.Array, jax.Array]:
     """One sample of the coupled arm driven by motor voltages: the plant step of a simulator.
 
     The voltage ``u`` is held over the sample; the motor torque (with back-EMF) is re-evaluated
@@ -200,6 +225,7 @@ def rigid_step(rigid: RigidArm, theta, omega, u, dt, substeps: int | None = None
       dt: sample time in s (may be traced); substeps: RK4 sub-steps per sample (static int >= 1;
         default ``rigid.substeps``).
       locked: optional (..., J) bools, traced (one program for every lock pattern).
+      layout: static ``jaxfdi.fusion.Layout`` (the simulator passes its own).
     Returns:
       ``(theta_next, omega_next)``, each (..., J).
     """
@@ -214,11 +240,13 @@ def rigid_step(rigid: RigidArm, theta, omega, u, dt, substeps: int | None = None
     k_u, k_w = motor_coefficients(rigid, dtype)
     drive_u = tuple(a * v for a, v in zip(k_u, uu))  # the voltage part is constant over the sample
     torque_of = lambda o: tuple(d - b * oi for d, b, oi in zip(drive_u, k_w, o))
-    th, om = integrate_sample(rigid, th, om, torque_of, dt, substeps, lk, dtype)
+    th, om = integrate_sample(rigid, th, om, torque_of, dt, substeps, lk, dtype, layout)
     return stack(th), stack(om)
 
 
-def rollout(rigid: RigidArm, theta0, omega0, tau, dt, n_steps: int, substeps: int | None = None, locked=None) -> tuple[jax.Array, jax.Array]:
+def rollout(
+    rigid: RigidArm, theta0, omega0, tau, dt, n_steps: int, substeps: int | None = None, locked=None, layout: Layout = DIRECT
+) -> tuple[jax.Array, jax.Array]:
     """Trajectory of the coupled arm under joint torques held over each sample (``lax.scan``).
 
     Integrates ``M omega' = tau - h - friction`` (friction is off where its fields are 0) with
@@ -228,7 +256,7 @@ def rollout(rigid: RigidArm, theta0, omega0, tau, dt, n_steps: int, substeps: in
       theta0, omega0: (J,) initial state (rad, rad/s); tau: (n_steps, J) torques in N m.
       dt: sample time in s; n_steps: number of samples (static, = tau.shape[0]).
       substeps: RK4 sub-steps per sample (static int >= 1; default ``rigid.substeps``);
-        locked: optional (J,) bools.
+        locked: optional (J,) bools; layout: static ``jaxfdi.fusion.Layout`` of the program.
     Returns:
       ``(theta, omega)``, each (n_steps + 1, J), row 0 the initial state.
     """
@@ -242,18 +270,18 @@ def rollout(rigid: RigidArm, theta0, omega0, tau, dt, n_steps: int, substeps: in
         if np.shape(locked) != (n,):
             raise ValueError(f"locked must have shape {(n,)}, got {np.shape(locked)}")
         locked_components(locked, n)  # checks the dtype
-    return scan_rollout(rigid, jnp.asarray(theta0), jnp.asarray(omega0), jnp.asarray(tau), dt, locked, substeps=substeps)
+    return scan_rollout(rigid, jnp.asarray(theta0), jnp.asarray(omega0), jnp.asarray(tau), dt, locked, substeps=substeps, layout=check_layout(layout))
 
 
-@functools.partial(jax.jit, static_argnames=("substeps",))
-def scan_rollout(rigid: RigidArm, theta0, omega0, tau, dt, locked, *, substeps: int):
+@functools.partial(jax.jit, static_argnames=("substeps", "layout"))
+def scan_rollout(rigid: RigidArm, theta0, omega0, tau, dt, locked, *, substeps: int, layout: Layout = DIRECT):
     """The compiled body of ``rollout`` (arguments already checked)."""
     n = rigid.n_joints
     dtype = float_dtype(theta0, omega0, tau)
     lk = locked_components(locked, n)
 
     def step(carry, tq):
-        th, om = integrate_sample(rigid, carry[0], carry[1], lambda o: tq, dt, substeps, lk, dtype)
+        th, om = integrate_sample(rigid, carry[0], carry[1], lambda o: tq, dt, substeps, lk, dtype, layout)
         return (th, om), (th, om)
 
     start = (components("theta0", theta0, n, dtype), components("omega0", omega0, n, dtype))

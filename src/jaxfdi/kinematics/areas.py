@@ -8,8 +8,8 @@ import numpy as np
 
 from jaxfdi.core.arm import Arm
 from jaxfdi.core.faults import Lock
+from jaxfdi.kinematics.geometry import TWO_PI
 from jaxfdi.kinematics.reach import reachable_chunked
-from jaxfdi.kinematics.solver import TWO_PI
 from jaxfdi.kinematics.zones import zone_arcs
 
 

@@ -14,8 +14,8 @@ import optax
 from jaxfdi._validation import check_positive_int
 from jaxfdi.core.arm import Arm, forward_kinematics
 from jaxfdi.core.faults import Lock
+from jaxfdi.kinematics.geometry import NearestResult
 from jaxfdi.kinematics.reach import prepare_query
-from jaxfdi.kinematics.solver import NearestResult
 
 
 def distance_criterion(tip, theta, target):
@@ -30,6 +30,53 @@ def motion_criterion(weight: float, current):
         return jnp.sum((tip - target) ** 2) + weight * jnp.sum((theta - current) ** 2)
 
     return criterion
+
+
+def _projected_adam(loss, opt, th, lo, hi, steps):
+    """``steps`` Adam steps on ``loss`` from ``th (J,)`` rad, each projected onto ``[lo, hi]``."""
+    state = opt.init(th)
+
+    def step(carry, _):
+        th, state = carry
+        g = jax.grad(loss)(th)
+        upd, state = opt.update(g, state, th)
+        th = jnp.clip(optax.apply_updates(th, upd), lo, hi)  # projection onto the box
+        return (th, state), None
+
+    (th, _), _ = jax.lax.scan(step, (th, state), None, length=steps)
+    return th
+
+
+def _newton_polish(loss, th, blocked, lo, hi, steps):
+    """``steps`` projected, regularised Newton steps on ``loss`` from ``th (J,)`` rad over the
+    joints that are free and not pushed against a limit (Adam alone crawls where the arm is
+    nearly stretched); a step is taken only where it lowers ``loss``."""
+    n = th.shape[0]
+    dtype = lo.dtype
+
+    def polish(th, _):
+        g = jax.grad(loss)(th)
+        h = jax.hessian(loss)(th)
+        active = blocked | ((th <= lo) & (g > 0)) | ((th >= hi) & (g < 0))
+        keep = ~active
+        g = jnp.where(keep, g, 0.0)
+        h = jnp.where(keep[:, None] & keep[None, :], h, jnp.eye(n, dtype=dtype))
+        shift = jnp.maximum(0.0, -jnp.min(jnp.linalg.eigvalsh(h))) + 1e-12
+        step_ = jnp.linalg.solve(h + shift * jnp.eye(n, dtype=dtype), g)
+        new = jnp.clip(th - step_, lo, hi)
+        return jnp.where(loss(new) < loss(th), new, th), None
+
+    th, _ = jax.lax.scan(polish, th, None, length=steps)
+    return th
+
+
+def _checked_arm(lengths, lo, hi) -> Arm:
+    """An ``Arm`` of arrays already checked (no re-validation under tracing)."""
+    arm_like = Arm.__new__(Arm)
+    object.__setattr__(arm_like, "lengths", lengths)
+    object.__setattr__(arm_like, "lower", lo)
+    object.__setattr__(arm_like, "upper", hi)
+    return arm_like
 
 
 def optimal_reachable(
@@ -84,32 +131,8 @@ def optimal_reachable(
             return criterion(forward_kinematics(arm_like, th), th, tgt)
 
         def run(th):
-            state = opt.init(th)
-
-            def step(carry, _):
-                th, state = carry
-                g = jax.grad(loss)(th)
-                upd, state = opt.update(g, state, th)
-                th = jnp.clip(optax.apply_updates(th, upd), lo, hi)  # projection onto the box
-                return (th, state), None
-
-            (th, _), _ = jax.lax.scan(step, (th, state), None, length=steps)
-
-            def polish(th, _):
-                # projected, regularised Newton on the joints that are free and not pushed
-                # against a limit: Adam alone crawls where the arm is nearly stretched
-                g = jax.grad(loss)(th)
-                h = jax.hessian(loss)(th)
-                active = blocked | ((th <= lo) & (g > 0)) | ((th >= hi) & (g < 0))
-                keep = ~active
-                g = jnp.where(keep, g, 0.0)
-                h = jnp.where(keep[:, None] & keep[None, :], h, jnp.eye(n, dtype=dtype))
-                shift = jnp.maximum(0.0, -jnp.min(jnp.linalg.eigvalsh(h))) + 1e-12
-                step_ = jnp.linalg.solve(h + shift * jnp.eye(n, dtype=dtype), g)
-                new = jnp.clip(th - step_, lo, hi)
-                return jnp.where(loss(new) < loss(th), new, th), None
-
-            th, _ = jax.lax.scan(polish, th, None, length=polish_steps)
+            th = _projected_adam(loss, opt, th, lo, hi, steps)
+            th = _newton_polish(loss, th, blocked, lo, hi, polish_steps)
             return full(th), loss(th)
 
         ths, vals = jax.vmap(run)(starts)
@@ -118,10 +141,7 @@ def optimal_reachable(
         d = jnp.sqrt(jnp.sum((tip - tgt) ** 2))
         return NearestResult(tip, th, d, d <= 1e-6)
 
-    arm_like = Arm.__new__(Arm)  # the arrays already checked; skip re-validation under tracing
-    object.__setattr__(arm_like, "lengths", lengths)
-    object.__setattr__(arm_like, "lower", lo)
-    object.__setattr__(arm_like, "upper", hi)
+    arm_like = _checked_arm(lengths, lo, hi)
     if batch == ():
         return one(blocked, theta0, target_b, key)
     size = int(np.prod(batch))

@@ -14,7 +14,9 @@ from jaxfdi._validation import as_float_array, is_concrete
 from jaxfdi.batching import map_chunks
 from jaxfdi.core.arm import Arm
 from jaxfdi.core.faults import Lock, validate_lock
-from jaxfdi.kinematics.solver import MAX_JOINTS, NearestResult, nearest_arm3, nearest_enumerated, tolerances, with_fixed_joints
+from jaxfdi.kinematics.arm3 import nearest_arm3
+from jaxfdi.kinematics.enumeration import nearest_enumerated
+from jaxfdi.kinematics.geometry import MAX_JOINTS, NearestResult, tolerances, with_fixed_joints
 
 
 def prepare_query(arm: Arm, lock: Lock, target, current):
@@ -60,8 +62,8 @@ def prepare_query(arm: Arm, lock: Lock, target, current):
 
 
 # targets per vectorised block of the 3-joint solver: the intermediate arrays of one block
-# stay in a core's cache (blocks of 512 to 4096 measured alike with bench_nearest.py, within
-# the noise of a shared machine; smaller ones pay XLA's per-kernel overhead more often)
+# stay in a core's cache (smaller ones pay XLA's per-kernel overhead more often; the
+# measurement behind the size is in docs/performance.md)
 BLOCK = 1024
 
 

@@ -14,8 +14,8 @@ import numpy as np
 from jaxfdi._validation import check_positive_int
 from jaxfdi.core.arm import Arm
 from jaxfdi.core.faults import Lock, validate_lock
+from jaxfdi.kinematics.geometry import MAX_JOINTS, TWO_PI, group_chain, joint_groups, safe_abs, safe_arg, tip_point, tolerances, with_fixed_joints
 from jaxfdi.kinematics.reach import is_reachable
-from jaxfdi.kinematics.solver import MAX_JOINTS, TWO_PI, group_chain, joint_groups, safe_abs, safe_arg, tip_point, tolerances, with_fixed_joints
 
 # Joint states in :class:`ZoneArcs.status` (why an arc exists).
 BLOCKED, AT_LOWER, AT_UPPER, MOVING, STRAIGHT, FOLDED = range(6)

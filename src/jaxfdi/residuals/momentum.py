@@ -83,18 +83,29 @@ differentiable in every argument, ``K_O`` included.
 from __future__ import annotations
 
 import dataclasses
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxfdi._validation import as_float_array, check_positive, check_range, is_concrete
 from jaxfdi.dynamics import RigidArm, bias, friction, mass_matrix, motor_torque, rigid_step
+from jaxfdi.fusion import DIRECT, Layout
+from jaxfdi.plants import PlantModel, is_servo, plant_kind
+from jaxfdi.residuals.base import ResidualGenerator
 
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
-class MomentumSettings:
+class MomentumSettings(ResidualGenerator):
     """Gains of the momentum observer.
+
+    As a residual generator it has no velocity sensor: it takes the encoder difference
+    ``(y_n - y_{n-1}) / dt``. With the servo model it is the per-joint analogue
+    (``servo_momentum_update``); with the rigid model the generalized momentum observer on the
+    coupled arm, its torque divided by each joint's ``k_u = r kt / R`` (N m per V) so that it
+    reads in volts like ``x_c1``. State: the observer's ``MomentumState`` and the last reading.
 
     Attributes:
       k_o: (J,) observer gains ``K_O`` in 1/s, > 0, with ``k_o * dt < 2`` (``check_momentum``);
@@ -102,6 +113,53 @@ class MomentumSettings:
     """
 
     k_o: jax.Array
+
+    name: ClassVar[str] = "momentum"
+    description: ClassVar[str] = "the generalized momentum observer (De Luca): an input-offset estimate (V)"
+    offset_estimate: ClassVar[bool] = True
+    threshold: ClassVar[tuple] = (0.7499, 0.5067, 0.2978)
+    effort_gain: ClassVar[tuple] = (0.15, 0.15, 0.15)
+    trainable: ClassVar[dict] = dict(k_o="logit_dt", effort_gain="logit")
+
+    @classmethod
+    def default(cls, n_joints: int, encoder_noise: float = 2e-4) -> MomentumSettings:
+        """``K_O = 20 /s``: a 50 ms lag against the noise of the encoder difference."""
+        return cls(k_o=np.full(n_joints, 20.0, np.float64))
+
+    def check(self, model: PlantModel, n_joints: int, dt, all_encoders: bool) -> None:
+        """Shape, a stable residual (``0 < k_o dt < 2``), the order-2 servo or the rigid model, every encoder."""
+        super().check(model, n_joints, dt, all_encoders)
+        check_momentum(self, float(as_float_array("params.dt", dt, ())))
+        if not (is_servo(model, 2) or plant_kind(model) == "rigid"):
+            raise ValueError(f"generator {self.name!r} needs the nominal servo model of order 2 or the rigid model")
+        self.needs_every_encoder(all_encoders)
+
+    def consts(self, model: PlantModel, model_consts, dt):
+        """The servos' ``(tau, gain)`` (from ``a11 = exp(-dt / tau)``, ``b1 = K (1 - a11)``) or the ``RigidArm``."""
+        if is_servo(model):
+            a11, b1 = model_consts[0][1][1], model_consts[1][1]
+            return -dt / jnp.log(a11), b1 / (1 - a11)
+        return model_consts
+
+    def init(self, model: PlantModel, consts, theta0: jax.Array):
+        """At rest: the observer's state and the first reading ``theta0``."""
+        zeros = jnp.zeros_like(theta0)
+        if is_servo(model):
+            return servo_momentum_init(consts[0], consts[1], self, zeros), theta0
+        return momentum_init(consts, self, theta0, zeros), theta0
+
+    def update(self, fdi, consts, state, y: jax.Array, u: jax.Array, dt, layout: Layout = DIRECT):
+        """The residual from the encoder difference (the coupled arm's in V: divided by ``k_u``)."""
+        omega = (y - state[1]) / dt  # the encoder difference: no velocity sensor
+        if is_servo(fdi.model):
+            inner, r = servo_momentum_update(consts[0], consts[1], self, state[0], omega, u, dt)
+            return (inner, y), r
+        inner, r = momentum_update(consts, self, state[0], y, omega, u, dt, layout)
+        return (inner, y), r / voltage_gain(consts, r.dtype)
+
+    def angle(self, state) -> jax.Array:
+        """The last reading."""
+        return state[1]
 
 
 @jax.tree_util.register_dataclass
@@ -190,7 +248,9 @@ def momentum_init(rigid: RigidArm, settings: MomentumSettings, theta0, omega0) -
     return MomentumState(zero, p0, zero)
 
 
-def momentum_update(rigid: RigidArm, settings: MomentumSettings, state: MomentumState, theta, omega, u, dt) -> tuple[MomentumState, jax.Array]:
+def momentum_update(
+    rigid: RigidArm, settings: MomentumSettings, state: MomentumState, theta, omega, u, dt, layout: Layout = DIRECT
+) -> tuple[MomentumState, jax.Array]:
     """One sample of the momentum observer on the coupled arm.
 
     ``r_n = K_O (p(x_n) - p0 - integral_n)`` from the measurement ``x_n = (theta_n, omega_n)``,
@@ -204,7 +264,7 @@ def momentum_update(rigid: RigidArm, settings: MomentumSettings, state: Momentum
       theta: (J,) measured joint angles in rad at ``t_n``; omega: (J,) measured joint velocities
         in rad/s at ``t_n`` (the encoder difference on a real arm).
       u: (J,) the voltage commanded over ``[t_n, t_n + dt]``, V.
-      dt: sample time in s.
+      dt: sample time in s; layout: the static ``jaxfdi.fusion.Layout`` of the prediction.
     Returns:
       ``(state_next, r_n)``, ``r_n (J,)`` in N m: the external joint torque estimate.
     """
@@ -213,7 +273,7 @@ def momentum_update(rigid: RigidArm, settings: MomentumSettings, state: Momentum
     p = momentum(rigid, theta, omega)
     r = settings.k_o * (p - state.p0 - state.integral)
     # the model's sample with r held as an external torque: the motor turns r / k_u volts into r
-    theta_hat, omega_hat = rigid_step(rigid, theta, omega, u + r / voltage_gain(rigid, r.dtype), dt)
+    theta_hat, omega_hat = rigid_step(rigid, theta, omega, u + r / voltage_gain(rigid, r.dtype), dt, layout=layout)
     integral = state.integral + (momentum(rigid, theta_hat, omega_hat) - p)
     return MomentumState(integral, state.p0, r), r
 

@@ -29,16 +29,20 @@ element-wise and differentiable.
 from __future__ import annotations
 
 import dataclasses
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxfdi._validation import as_float_array, check_range, is_concrete
+from jaxfdi.plants import PlantModel
+from jaxfdi.residuals.base import ResidualGenerator
 
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
-class ParitySettings:
+class ParitySettings(ResidualGenerator):
     """Window of the parity estimate.
 
     Attributes:
@@ -46,6 +50,42 @@ class ParitySettings:
     """
 
     forget: jax.Array
+
+    name: ClassVar[str] = "parity"
+    description: ClassVar[str] = "the servos' model parity relation (Chow-Willsky): a windowed input-offset estimate (V)"
+    offset_estimate: ClassVar[bool] = True
+    threshold: ClassVar[tuple] = (0.3762, 0.2556, 0.149)
+    effort_gain: ClassVar[tuple] = (0.15, 0.15, 0.15)
+    trainable: ClassVar[dict] = dict(forget="logit", effort_gain="logit")
+    scalars: ClassVar[tuple] = ("forget",)
+
+    @classmethod
+    def default(cls, n_joints: int, encoder_noise: float = 2e-4) -> ParitySettings:
+        """A window of about 100 samples (``forget = 0.99``)."""
+        return cls(forget=np.float64(0.99))
+
+    def check(self, model: PlantModel, n_joints: int, dt, all_encoders: bool) -> None:
+        """``forget`` in (0, 1), the order-2 servo model, every encoder."""
+        super().check(model, n_joints, dt, all_encoders)
+        check_parity(self)
+        self.needs_servo2(model)
+        self.needs_every_encoder(all_encoders)
+
+    def consts(self, model: PlantModel, model_consts, dt):
+        """``parity_coefficients`` of the nominal servos."""
+        return parity_coefficients(model_consts)
+
+    def init(self, model: PlantModel, consts, theta0: jax.Array) -> ParityState:
+        """At rest at ``theta0``."""
+        return parity_init(theta0)
+
+    def update(self, fdi, consts, state, y: jax.Array, u: jax.Array, dt, layout=None):
+        """``parity_update``: the windowed estimate ``e_n``."""
+        return parity_update(self, consts, state, y, u)
+
+    def angle(self, state) -> jax.Array:
+        """The last reading."""
+        return state.y1
 
 
 @jax.tree_util.register_dataclass

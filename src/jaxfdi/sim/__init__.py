@@ -12,7 +12,8 @@ from jaxfdi.sim.devices import (
     shard_scenarios,
 )
 from jaxfdi.sim.loop import SimState, finish, init_state, rollout, rollout_consts, sample_inputs, step
-from jaxfdi.sim.run import cast_floats, compiled_runner, run_batch, run_chunked, simulate, validate_inputs, with_optimal_error
+from jaxfdi.sim.params import SimParams, default_params
+from jaxfdi.sim.records import Metrics, Scenario, Trajectory
+from jaxfdi.sim.run import cast_floats, compiled_runner, prepare_batch, run_batch, run_chunked, simulate, validate_inputs, with_optimal_error
 from jaxfdi.sim.scenarios import joints_for_tip, make_scenarios, sample_scenarios
 from jaxfdi.sim.supervisor import CANT_REACH, Plan, Supervisor, initial_plan, replan, setpoint, supervise
-from jaxfdi.sim.types import Metrics, Scenario, SimParams, Trajectory, default_params

@@ -17,6 +17,8 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from jaxfdi.fusion import EMITTERS, SIMULATOR, Layout
+
 SCENARIO_AXIS = "scenario"
 
 
@@ -25,43 +27,20 @@ SCENARIO_AXIS = "scenario"
 # fusion emitters compile ~25 % faster and run the kinematics solver 1.6x faster.
 CPU_FLAGS = {"xla_cpu_multi_thread_eigen": "false", "xla_cpu_use_fusion_emitters": "false"}
 
-# The simulator's scan is compiled with XLA's fusion emitters instead: on its lanes they run 2x
-# faster, as the classic ones let LLVM fall back to scalar code wherever a kernel updates a
-# carry array in place (docs/performance.md). Compiler options of one program, CPU only.
-# ``JAXFDI_SCAN_EMITTERS`` -> xla_cpu_use_fusion_emitters of the scan's program.
-SCAN_EMITTERS = {"fusion": True, "classic": False}
+# The simulator's scan is compiled with XLA's fusion emitters instead (``Layout.emitters``): on
+# its lanes they run faster, as the classic ones let LLVM fall back to scalar code wherever a
+# kernel updates a carry array in place (docs/performance.md). Compiler options of one program,
+# CPU only.
 
 
-def scan_emitters() -> str:
-    """``JAXFDI_SCAN_EMITTERS`` (``"fusion"`` by default, or ``"classic"``), checked."""
-    emitters = os.environ.get("JAXFDI_SCAN_EMITTERS", "").lower() or "fusion"
-    if emitters not in SCAN_EMITTERS:
-        raise ValueError(f"JAXFDI_SCAN_EMITTERS must be one of {tuple(SCAN_EMITTERS)}, got {emitters!r}")
-    return emitters
-
-
-def scan_options(devices) -> dict:
-    """The compiler options of the simulator's program on CPU ``devices`` (none elsewhere).
-
-    ``JAXFDI_SCAN_EMITTERS=classic`` is the compile-lean set-up: the scan is compiled with the
-    classic emitters instead of the fusion ones (about 30 % less compile time for a 2x slower
-    loop, the numbers equal to rounding) and the coupled arm's RK4 stages stay a loop
-    (``scan_unrolled``). The test suite uses it: many small programs. ``JAXFDI_KEEP_XLA_FLAGS``
-    leaves XLA's choice of emitters alone.
-    """
-    emitters = scan_emitters()
+def scan_options(devices, layout: Layout = SIMULATOR) -> dict:
+    """The compiler options of the simulator's program on CPU ``devices`` (none elsewhere):
+    the emitters of ``layout`` (``jaxfdi.fusion.Layout``). ``JAXFDI_KEEP_XLA_FLAGS`` (read
+    here, on every call: the options are part of the compiled program's cache key) leaves
+    XLA's choice of emitters alone."""
     if os.environ.get("JAXFDI_KEEP_XLA_FLAGS") or not all(d.platform == "cpu" for d in devices):
         return {}
-    return {"xla_cpu_use_fusion_emitters": SCAN_EMITTERS[emitters]}
-
-
-def scan_unrolled() -> bool:
-    """Whether the simulator's program unrolls the coupled arm's RK4 stages
-    (``jaxfdi.fusion.unrolled``): yes, except in the compile-lean set-up
-    (``JAXFDI_SCAN_EMITTERS=classic``). Written out, a long run is about 7-12 % faster and the
-    first call compiles about 1.5 s longer (observer option (b), with a second copy of the
-    dynamics: about 4.5 s; docs/performance.md)."""
-    return scan_emitters() != "classic"
+    return {"xla_cpu_use_fusion_emitters": EMITTERS[layout.emitters]}
 
 
 def backends_started() -> bool:

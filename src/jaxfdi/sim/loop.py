@@ -1,7 +1,7 @@
 """One scenario's pure step and the scan over time, batched with ``vmap`` at the edge.
 
 Order of one sample ``n``: measure ``y_n``; set point ``v_n``; controller ``u_n``; residual
-generator (``jaxfdi.sim.generators``: the paper's observer ``x_c1,n`` by default, its model
+generator (``jaxfdi.residuals``: the paper's observer ``x_c1,n`` by default, its model
 stepped to ``n + 1``); plant step to ``n + 1``; detection on the residual (and on the gripper
 residual when the FDI structure uses ``X_g``). In the carry and the signals ``x_c1`` names the
 residual of whichever generator runs. Metrics are streamed in the carry (memory
@@ -13,24 +13,25 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxfdi.core.arm import Arm, forward_kinematics, tip_and_jacobian
 from jaxfdi.core.control import pi_control
 from jaxfdi.core.detection import DetectorState, detector_init, detector_update, summarize
 from jaxfdi.core.diagnosis import GripperState, diagnose, gripper_init, gripper_update, measured_joints, true_class, uses_gripper
 from jaxfdi.core.faults import fault_level
-from jaxfdi.core.plant import JointModel
 from jaxfdi.core.sensors import GRIPPER_CHANNELS, encoder_reading, gripper_offset, normals, sensor_fault_active, stream_key
-from jaxfdi.fusion import materialize
-from jaxfdi.sim.generators import OFFSET_ESTIMATES, generator_angle, generator_consts, generator_init, generator_name, generator_update
+from jaxfdi.fusion import DIRECT, Layout, materialize
+from jaxfdi.plants import advance_plant, initial_state, is_servo, step_consts
 from jaxfdi.sim.lanes import columns, from_lanes, lane_map, lane_params, to_lanes
-from jaxfdi.sim.plants import advance_plant, initial_state, step_consts
+from jaxfdi.sim.params import SimParams
+from jaxfdi.sim.records import Metrics, Scenario
 from jaxfdi.sim.supervisor import Plan, Supervisor, initial_plan, outcome, setpoint, supervise
-from jaxfdi.sim.types import Metrics, Scenario, SimParams
 
 
 class Features(NamedTuple):
@@ -41,12 +42,16 @@ class Features(NamedTuple):
       ramps and eq. 10's mix reading of partial faults.
     sensors: sensor faults.
     partial: partial faults (0 < k < 1): the sticking estimate ``k_hat_sticking`` is streamed.
+    layout: the program's ``jaxfdi.fusion.Layout`` (kernel boundaries, the coupled arm's RK4
+      stages written out, the emitters): ``simulate`` passes ``fusion.SIMULATOR`` by default,
+      the tuner ``fusion.PLAIN``.
     """
 
     noise: bool = True
     timing: bool = False
     sensors: bool = False
     partial: bool = False
+    layout: Layout = DIRECT
 
 
 @jax.tree_util.register_dataclass
@@ -116,7 +121,8 @@ def init_state(params: SimParams, scenario: Scenario, key, n_steps: int, feature
     zeros = jnp.zeros(n_joints, theta.dtype)
     x = initial_state(scenario.plant, theta)
     model = params.observer.model
-    gen = generator_init(params.generator, model, generator_consts(params.generator, model, step_consts(model), params.dt), theta)
+    generator = params.generator
+    gen = generator.init(model, generator.consts(model, step_consts(model), params.dt), theta)
     plan = initial_plan(scenario)
     never = jnp.full(n_joints, n_steps, jnp.int32)
     held = theta if features.sensors else None
@@ -146,100 +152,178 @@ def init_state(params: SimParams, scenario: Scenario, key, n_steps: int, feature
     )
 
 
+class Sample(NamedTuple):
+    """What every stage of one sample reads (``step`` builds it; nothing here is carried)."""
+
+    params: SimParams
+    lp: SimParams  # params with the per-joint gains as (J, 1) columns in the lane layout
+    scenario: Scenario
+    consts: tuple  # rollout_consts
+    n: jax.Array  # () int32 sample counter
+    n_steps: int
+    t: jax.Array  # () s
+    features: Features
+    lanes: bool  # a batch in the lane layout, (J, B)
+    per_scenario: Callable  # a one-scenario function over the lanes (or a plain call)
+    boundary: Callable  # jaxfdi.fusion.materialize with the layout and a runtime-true predicate
+
+
+class GeneratorStage(NamedTuple):
+    """The residual generator's functions for one sample (``generator_stage``)."""
+
+    fdi_angles: Callable  # (readings, gen state) -> the FDI structure's angles
+    update: Callable  # (gen state, angles, u) -> (gen state, residual)
+    angle: Callable  # gen state -> its angles
+    margin: Callable  # gen state -> the state-dependent part of the threshold, or None
+
+
+def control(c: Sample, state: SimState):
+    """The PI command ``u_n`` (V) and the next controller integral (eq. 2)."""
+    dt = c.params.dt
+    return c.boundary(lambda v_, y_, z_: pi_control(c.lp.controller, v_ - y_, z_, dt), state.v, reading(state), state.z)
+
+
+def generator_stage(c: Sample) -> GeneratorStage:
+    """The generator of ``params`` on this sample's layout: element-wise ones run on the lanes
+    directly, the others per scenario; the FDI structure's angles are the encoders it uses and
+    the generator's own angle on the others."""
+    params, lp, dt, layout = c.params, c.lp, c.params.dt, c.features.layout
+    generator, model = params.generator, params.observer.model
+    gen_consts = c.consts[4]
+    if generator.elementwise(model):
+        lane_consts = columns(gen_consts) if c.lanes else gen_consts
+        update = lambda g_, y_, u_: lp.generator.update(lp.observer, lane_consts, g_, y_, u_, dt, layout)  # noqa: E731
+        angle = generator.angle
+        margin = lambda g_: lp.generator.margin(lp.observer, lane_consts, g_)  # noqa: E731
+    else:
+        one = lambda g_, y_, u_: generator.update(params.observer, gen_consts, g_, y_, u_, dt, layout)  # noqa: E731
+        update = lambda g_, y_, u_: c.per_scenario(one, g_, y_, u_)  # noqa: E731
+        angle = lambda g_: c.per_scenario(generator.angle, g_)  # noqa: E731
+        margin = lambda g_: c.per_scenario(lambda s_: generator.margin(params.observer, gen_consts, s_), g_)  # noqa: E731
+    margin = margin if generator.has_margin else (lambda g_: None)
+    measured = measured_joints(params.diagnosis, np.shape(params.observer.k_r)[-1])
+    if all(measured):
+        return GeneratorStage(lambda y_, g_: y_, update, angle, margin)
+    mask = jnp.asarray(measured).reshape((len(measured),) + (1,) * c.lanes)
+    return GeneratorStage(lambda y_, g_: jnp.where(mask, y_, angle(g_)), update, angle, margin)
+
+
+def fault_schedule(c: Sample, state: SimState, theta):
+    """The actuator fault this sample (eq. 10-12): ``(scheduled, k_active, first, theta_block,
+    mixing)``; ``mixing`` (eq. 10's mix reading) is None without the extended fault model."""
+    scenario = c.scenario
+    if c.features.timing:
+        scheduled = c.t >= c.consts[3]
+        k_active = fault_level(scenario.fault, c.t, c.consts[3], scenario.clear, scenario.ramp)
+    else:
+        scheduled = c.t >= scenario.onset
+        k_active = jnp.where(scheduled, scenario.fault, 0.0)
+    first = scheduled & (state.onset_step == c.n_steps)
+    theta_block = jnp.where(first, theta, state.theta_block)
+    # eq. 10's mix reading: the actuator runs free, the joint shows (1 - k) theta + k theta_0
+    mixing = (scenario.mix & (k_active > 0)) if c.features.timing else None
+    return scheduled, k_active, first, theta_block, mixing
+
+
+def plant_stage(c: Sample, state: SimState, u, k_active, mixing, theta_block):
+    """The real joints to ``n + 1``: ``(x, theta_next)`` (the output under the mix reading)."""
+    plant, coeffs, dt, layout = c.scenario.plant, c.consts[1], c.params.dt, c.features.layout
+    k_plant = k_active if mixing is None else jnp.where(mixing, 0.0, k_active)
+    if is_servo(plant):
+        x = c.boundary(lambda c_, x_, u_, k_: advance_plant(plant, c_, x_, u_, k_, dt, layout), coeffs, state.x, u, k_plant)
+    else:
+        x = c.per_scenario(lambda m, c_, x_, u_, k_: advance_plant(m, c_, x_, u_, k_, dt, layout), plant, coeffs, state.x, u, k_plant)
+    return x, (x[0] if mixing is None else jnp.where(mixing, (1 - k_active) * x[0] + k_active * theta_block, x[0]))
+
+
+def sensor_stage(c: Sample, state: SimState, k_active, theta_next):
+    """Which joints are faulty now (actuator or encoder) and the encoder faults' bookkeeping:
+    ``(faulty_now, held, sensor_step)``."""
+    faulty_now = k_active > 0
+    held, sensor_step = state.held, state.sensor_step
+    if c.features.sensors:
+        sf = c.scenario.sensor
+        t_next = (c.n + 1).astype(theta_next.dtype) * c.params.dt
+        faulty_now = faulty_now | (sensor_fault_active(sf) & (c.t >= sf.onset))
+        start_next = (t_next >= sf.onset) & (sensor_step == c.n_steps)
+        held = jnp.where(start_next, theta_next, held)
+        sensor_step = jnp.where(start_next, c.n + 1, sensor_step)
+    return faulty_now, held, sensor_step
+
+
+def twin_stage(c: Sample, g: GeneratorStage, state: SimState, theta, u, x_c1, gen, faulty_now):
+    """The fault's signature as the FDI structure sees it: the noise-free twin of the generator
+    (the noise-free readings, the same commands). ``(gen_clean, x_c1_clean, noise_peak)``."""
+    if not c.features.noise:
+        return gen, x_c1, state.noise_peak
+    clean = theta if state.held is None else encoder_reading(c.scenario.sensor, c.t, theta, state.held)
+    gen_clean, x_c1_clean = c.boundary(g.update, state.gen_clean, g.fdi_angles(clean, state.gen_clean), u)
+    return gen_clean, x_c1_clean, jnp.maximum(state.noise_peak, jnp.where(faulty_now, jnp.abs(x_c1 - x_c1_clean), 0.0))
+
+
+def gripper_stage(c: Sample, state: SimState, arm: Arm, theta, y_fdi):
+    """The gripper residual ``r_g = X_g - T(y)`` and its detector (fig. 6), when it is in the outputs."""
+    if state.gripper is None:
+        return None
+    params, n, n_steps, features = c.params, c.n, c.n_steps, c.features
+
+    def one(scen, key_, theta_, y_, g):
+        tip, jac = tip_and_jacobian(arm, y_)  # one set of cos/sin for T(y) and its Jacobian
+        residual = gripper_measurement(arm, scen, key_, theta_, c.t, n, features) - tip
+        return gripper_update(params.diagnosis, params.detector.hold, g, residual, jac, n, n_steps)
+
+    return c.per_scenario(one, c.scenario, c.consts[0], theta, y_fdi, state.gripper)
+
+
 def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_steps: int, features: Features = Features(), arm: Arm | None = None):
     """One sample of one scenario: returns ``(next_state, signals)`` (signals as a dict).
 
-    The same code steps a batch in the lane layout (``jaxfdi.sim.lanes``: ``scenario``,
-    ``consts`` and ``state`` with the scenario axis last, (J, B)), which the rollout uses.
-    ``consts = rollout_consts(params, scenario)``, computed once per rollout outside the scan.
-    ``features`` (static) turn off what the batch does not use, with the same results: with
-    ``noise`` off no draws and no noise-free twin of the observer (it equals the observer).
-    ``arm`` is needed when the FDI structure uses the gripper (``params.diagnosis.outputs``).
+    Stages in order: control, generator, fault and plant, detection, sensors, the noise-free
+    twin, next readings, gripper, sticking estimate, bookkeeping. The same code steps a batch
+    in the lane layout (``jaxfdi.sim.lanes``: ``scenario``, ``consts`` and ``state`` with the
+    scenario axis last, (J, B)), which the rollout uses. ``consts = rollout_consts(params,
+    scenario)``, computed once per rollout outside the scan. ``features`` (static) turn off
+    what the batch does not use, with the same results: with ``noise`` off no draws and no
+    noise-free twin of the observer (it equals the observer). ``arm`` is needed when the FDI
+    structure uses the gripper (``params.diagnosis.outputs``).
     """
-    key, plant_coeffs, model_coeffs, start, gen_consts = consts  # model_coeffs, gen_consts: one set for every scenario
-    dt = params.dt
     theta = joint_output(state)
-    n_joints = theta.shape[0]
-    lanes = theta.ndim > 1  # a batch in the lane layout
-    # per scenario unless the code is element-wise (then it runs on the lanes directly)
-    per_scenario = lane_map if lanes else (lambda f, *args: f(*args))
-    lp = lane_params(params) if lanes else params  # per-joint gains as (J, 1) columns
-    t = n.astype(theta.dtype) * dt
-    y, v = reading(state), state.v
+    lanes = theta.ndim > 1
     # the command, the generator's update and the plant step are each read by several of the
-    # sample's kernels: computed once (jaxfdi.fusion; measured 14 % faster on the core model)
-    boundary = functools.partial(materialize, dt > 0)
-    u, z = boundary(lambda v_, y_, z_: pi_control(lp.controller, v_ - y_, z_, dt), v, y, state.z)
-    # the FDI structure's angles: the encoders it uses, the model's angle on the others
-    measured = measured_joints(params.diagnosis, n_joints)
-    generator, model = params.generator, params.observer.model
-    elementwise = generator is None and isinstance(model, JointModel)  # the paper's observer on the servo model
-    angle = functools.partial(generator_angle, generator)
-    mask = jnp.asarray(measured).reshape((n_joints,) + (1,) * (theta.ndim - 1))
-    fdi_angles = (lambda y_, g_: y_) if all(measured) else (lambda y_, g_: jnp.where(mask, y_, angle(g_) if elementwise else per_scenario(angle, g_)))
-    y_fdi = fdi_angles(y, state.gen)
-    if elementwise:
-        update = functools.partial(generator_update, lp, model, columns(gen_consts) if lanes else gen_consts)
-    else:
-        update = lambda g_, y_, u_: per_scenario(functools.partial(generator_update, params, model, gen_consts), g_, y_, u_)  # noqa: E731
-    gen, x_c1 = boundary(update, state.gen, y_fdi, u)  # x_c1: the residual of any generator
-
-    if features.timing:
-        scheduled = t >= start
-        k_active = fault_level(scenario.fault, t, start, scenario.clear, scenario.ramp)
-    else:
-        scheduled = t >= scenario.onset
-        k_active = jnp.where(scheduled, scenario.fault, 0.0)
-    first = scheduled & (state.onset_step == n_steps)
-    theta_block = jnp.where(first, theta, state.theta_block)
-    # eq. 10's mix reading: the actuator runs free, the joint shows (1 - k) theta + k theta_0
-    mixing = (scenario.mix & (k_active > 0)) if features.timing else None
-    k_plant = k_active if mixing is None else jnp.where(mixing, 0.0, k_active)
-    if isinstance(scenario.plant, JointModel):
-        x = boundary(lambda c, x_, u_, k_: advance_plant(scenario.plant, c, x_, u_, k_, dt), plant_coeffs, state.x, u, k_plant)
-    else:
-        x = per_scenario(lambda m, c, x_, u_, k_: advance_plant(m, c, x_, u_, k_, dt), scenario.plant, plant_coeffs, state.x, u, k_plant)
-    theta_next = x[0] if mixing is None else jnp.where(mixing, (1 - k_active) * x[0] + k_active * theta_block, x[0])
-    det = detector_update(lp.detector, state.det, x_c1, u, y_fdi, n, n_steps)
-    offset = generator_name(generator) in OFFSET_ESTIMATES  # eq. 9's k_hat applies
-
-    faulty_now = k_active > 0
-    held, sensor_step = state.held, state.sensor_step
-    t_next = (n + 1).astype(theta.dtype) * dt
-    if features.sensors:
-        sf = scenario.sensor
-        faulty_now = faulty_now | (sensor_fault_active(sf) & (t >= sf.onset))
-        start_next = (t_next >= sf.onset) & (sensor_step == n_steps)
-        held = jnp.where(start_next, theta_next, held)
-        sensor_step = jnp.where(start_next, n + 1, sensor_step)
-    # the fault's signature as the FDI structure sees it: the statistic of a noise-free twin
-    # of the observer (the noise-free readings, the same commands) on a faulty joint
-    if features.noise:
-        clean = theta if state.held is None else encoder_reading(scenario.sensor, t, theta, state.held)
-        clean = fdi_angles(clean, state.gen_clean)
-        gen_clean, x_c1_clean = boundary(update, state.gen_clean, clean, u)
-        noise_peak = jnp.maximum(state.noise_peak, jnp.where(faulty_now, jnp.abs(x_c1 - x_c1_clean), 0.0))
-    else:
-        x_c1_clean, gen_clean, noise_peak = x_c1, gen, state.noise_peak
-    clean_stat = jnp.abs(x_c1_clean) - lp.detector.effort_gain * det.effort
-    signature = jnp.maximum(state.signature, jnp.where(faulty_now, clean_stat, -jnp.inf))
+    # sample's kernels: computed once (jaxfdi.fusion)
+    c = Sample(
+        params=params,
+        lp=lane_params(params) if lanes else params,
+        scenario=scenario,
+        consts=consts,
+        n=n,
+        n_steps=n_steps,
+        t=n.astype(theta.dtype) * params.dt,
+        features=features,
+        lanes=lanes,
+        per_scenario=lane_map if lanes else (lambda f, *args: f(*args)),
+        boundary=functools.partial(materialize, features.layout, params.dt > 0),
+    )
+    u, z = control(c, state)
+    g = generator_stage(c)
+    y_fdi = g.fdi_angles(reading(state), state.gen)
+    gen, x_c1 = c.boundary(g.update, state.gen, y_fdi, u)  # x_c1: the residual of any generator
+    scheduled, k_active, first, theta_block, mixing = fault_schedule(c, state, theta)
+    x, theta_next = plant_stage(c, state, u, k_active, mixing, theta_block)
+    det = detector_update(c.lp.detector, state.det, x_c1, u, y_fdi, n, n_steps, g.margin(gen))
+    faulty_now, held, sensor_step = sensor_stage(c, state, k_active, theta_next)
+    gen_clean, x_c1_clean, noise_peak = twin_stage(c, g, state, theta, u, x_c1, gen, faulty_now)
+    clean_stat = jnp.abs(x_c1_clean) - c.lp.detector.effort_gain * det.effort
+    if params.generator.has_margin:
+        clean_stat = clean_stat - g.margin(gen_clean)
     driven = scheduled & (jnp.abs(u) >= params.detector.drive_level)
     healthy = ~faulty_now if features.timing or features.sensors else (~scheduled) | (scenario.fault == 0)
-    y_next, v_next = sample_inputs(params, scenario, key, theta_next, n + 1, state.plan, features.noise, held)
-    gripper = state.gripper
-    if gripper is not None:
-
-        def gripper_step(scen, key_, theta_, y_, g):
-            tip, jac = tip_and_jacobian(arm, y_)  # one set of cos/sin for T(y) and its Jacobian
-            residual = gripper_measurement(arm, scen, key_, theta_, t, n, features) - tip
-            return gripper_update(params.diagnosis, params.detector.hold, g, residual, jac, n, n_steps)
-
-        gripper = per_scenario(gripper_step, scenario, key, theta, y_fdi, gripper)
+    y_next, v_next = sample_inputs(params, scenario, consts[0], theta_next, n + 1, state.plan, features.noise, held)
     sticking = state.sticking
     if sticking is not None:
-        increment = fdi_angles(y_next, gen) - y_fdi
         use = driven & (n > state.onset_step)
-        sticking = sticking_update(columns(model_coeffs) if lanes else model_coeffs, sticking, increment, u, use)
+        sticking = sticking_update(columns(consts[2]) if lanes else consts[2], sticking, g.fdi_angles(y_next, gen) - y_fdi, u, use)
+    offset = params.generator.offset_estimate  # eq. 9's k_hat applies
     next_state = SimState(
         x=x,
         z=z,
@@ -248,7 +332,7 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
         onset_step=jnp.where(first, n, state.onset_step),
         theta_block=theta_block,
         gen_clean=gen_clean,
-        signature=signature,
+        signature=jnp.maximum(state.signature, jnp.where(faulty_now, clean_stat, -jnp.inf)),
         noise_peak=noise_peak,
         khat_num=state.khat_num + jnp.where(driven, -x_c1 * u, 0.0) if offset else state.khat_num,
         khat_den=state.khat_den + jnp.where(driven, u * u, 0.0) if offset else state.khat_den,
@@ -260,18 +344,11 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
         theta_r=None if state.theta_r is None else theta_next,
         held=held,
         sensor_step=sensor_step,
-        gripper=gripper,
+        gripper=gripper_stage(c, state, arm, theta, y_fdi),
         sticking=sticking,
     )
     signals = dict(
-        setpoint=v,
-        theta=theta,
-        measured=y,
-        theta_model=angle(state.gen) if elementwise else per_scenario(angle, state.gen),
-        u=u,
-        x_c1=x_c1,
-        stat=det.stat,
-        alarm=det.alarm_step <= n,
+        setpoint=state.v, theta=theta, measured=reading(state), theta_model=g.angle(state.gen), u=u, x_c1=x_c1, stat=det.stat, alarm=det.alarm_step <= n
     )
     return next_state, signals
 
@@ -303,10 +380,10 @@ def sticking_update(model_coeffs, sums: tuple, increment, u, use):
 
 def rollout_consts(params: SimParams, scenario: Scenario):
     """``(noise key, plant constants, model constants, fault start (J,) s, generator
-    constants)`` of one scenario (``step_consts``, ``generator_consts``; the start is
+    constants)`` of one scenario (``step_consts``, the generator's ``consts``; the start is
     ``onset + stagger``)."""
     model = step_consts(params.observer.model)
-    gen = generator_consts(params.generator, params.observer.model, model, params.dt)
+    gen = params.generator.consts(params.observer.model, model, params.dt)
     return stream_key(scenario.seed), step_consts(scenario.plant), model, scenario.onset + scenario.stagger, gen
 
 

@@ -5,7 +5,6 @@ exact optimal error for plain runs.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import functools
 import time
@@ -19,16 +18,16 @@ from jaxfdi.batching import Progress, map_chunks, n_rows, pad_batch
 from jaxfdi.core.arm import Arm, forward_kinematics
 from jaxfdi.core.diagnosis import uses_gripper
 from jaxfdi.core.faults import Lock
-from jaxfdi.core.plant import JointModel
 from jaxfdi.core.sensors import sensor_fault_active
 from jaxfdi.dynamics import check_rigid
-from jaxfdi.fusion import unrolled
+from jaxfdi.fusion import SIMULATOR, Layout, check_layout
 from jaxfdi.kinematics.reach import nearest_reachable
-from jaxfdi.sim.devices import SCENARIO_AXIS, scan_options, scan_unrolled, scenario_mesh, shard_scenarios, use_all_cores
+from jaxfdi.plants import is_servo, plant_kind, state_order
+from jaxfdi.sim.devices import SCENARIO_AXIS, scan_options, scenario_mesh, shard_scenarios, use_all_cores
 from jaxfdi.sim.loop import Features, rollout
-from jaxfdi.sim.plants import plant_kind, state_order
+from jaxfdi.sim.params import SimParams, check_params, default_params
+from jaxfdi.sim.records import Metrics, Scenario, Trajectory, check_faults
 from jaxfdi.sim.supervisor import Supervisor
-from jaxfdi.sim.types import Metrics, Scenario, SimParams, Trajectory, check_faults, check_params, default_params
 
 
 @jax.jit
@@ -62,28 +61,28 @@ def with_optimal_error(metrics: Metrics, scenarios: Scenario, arm: Arm | None = 
 
 
 @functools.cache
-def compiled_runner(devices: tuple, n_steps: int, record: bool, supervised: bool, features: Features = Features()):
+def compiled_runner(devices: tuple, n_steps: int, record: bool, supervised: bool, features: Features = Features(), options: tuple = ()):
     """The jitted batch run for a device set; the scenario axis is split with ``shard_map``
     so each device steps its own scenarios with no communication inside the loop.
-    ``features`` (``jaxfdi.sim.loop.Features``) compile only what the batch uses."""
+    ``features`` (``jaxfdi.sim.loop.Features``, its ``layout`` included) compile only what the
+    batch uses; ``options`` are the XLA compiler options as ``(name, value)`` pairs
+    (``jaxfdi.sim.devices.scan_options``). Every argument is part of the cache key."""
     mesh = scenario_mesh(list(devices))
     spec = jax.sharding.PartitionSpec(SCENARIO_AXIS)
     rep = jax.sharding.PartitionSpec()
 
-    layout = unrolled if scan_unrolled() else contextlib.nullcontext
-
     def local(arm, params, scenarios, supervisor):
-        with layout():  # read while tracing
-            return rollout(arm, params, scenarios, n_steps, record, supervisor if supervised else None, features)
+        return rollout(arm, params, scenarios, n_steps, record, supervisor if supervised else None, features)
 
     # check_vma=False: the carry starts from replicated zeros and becomes per-device data
-    return jax.jit(jax.shard_map(local, mesh=mesh, in_specs=(rep, rep, spec, rep), out_specs=spec, check_vma=False), compiler_options=scan_options(devices))
+    return jax.jit(jax.shard_map(local, mesh=mesh, in_specs=(rep, rep, spec, rep), out_specs=spec, check_vma=False), compiler_options=dict(options))
 
 
 def _simulate_batch(arm, params, scenarios, n_steps: int, record: bool, supervisor: Supervisor | None = None, devices=None, features: Features = Features()):
     """Runs a (B, ...) batch whose size is a multiple of the number of ``devices``."""
     devices = tuple(jax.local_devices() if devices is None else devices)
-    fn = compiled_runner(devices, n_steps, record, supervisor is not None, features)
+    options = tuple(sorted(scan_options(devices, features.layout).items()))
+    fn = compiled_runner(devices, n_steps, record, supervisor is not None, features, options)
     return fn(arm, params, scenarios, Supervisor() if supervisor is None else supervisor)
 
 
@@ -156,6 +155,22 @@ def validate_inputs(arm: Arm, params: SimParams, scenarios: Scenario, n_steps) -
     return n_steps, batch
 
 
+def prepare_batch(arm: Arm, params: SimParams, scenarios: Scenario, n_steps, dtype=None) -> tuple[SimParams, Scenario, int, tuple]:
+    """The one way into the simulator's programs for ``simulate``, the tuner, the calibration,
+    the comparison and the sensitivity method: the concrete inputs checked before tracing
+    (``validate_inputs``), an unbatched scenario given a batch axis of one, the noise seeds as
+    uint32 and, unless ``dtype`` is None, every float of ``params`` and ``scenarios`` cast to it.
+
+    Returns ``(params, scenarios (B, ...), n_steps, batch shape as given)``.
+    """
+    n_steps, batch = validate_inputs(arm, params, scenarios, n_steps)
+    scen = scenarios if batch else jax.tree_util.tree_map(lambda x: np.asarray(x)[None], scenarios)
+    scen = dataclasses.replace(scen, seed=np.asarray(scen.seed).astype(np.uint32))
+    if dtype is not None:
+        params, scen = cast_floats(params, dtype), cast_floats(scen, dtype)
+    return params, scen, n_steps, batch
+
+
 def cast_floats(tree, dtype):
     """Floating leaves to ``dtype``; integer and boolean leaves keep their kind."""
 
@@ -175,10 +190,10 @@ def memory_needed(batch: int, n_steps: int, n_joints: int, record: bool, itemsiz
     return state + signals
 
 
-def batch_features(params: SimParams, scenarios: Scenario, record: bool) -> Features:
+def batch_features(params: SimParams, scenarios: Scenario, record: bool, layout: Layout = SIMULATOR) -> Features:
     """What a concrete batch uses (``jaxfdi.sim.loop.Features``): a batch without sensor noise
     runs a program that draws none, one without the extended fault model or sensor faults a
-    program without them (the same numbers, faster)."""
+    program without them (the same numbers, faster); the program laid out by ``layout``."""
     a = lambda x: np.asarray(x)  # noqa: E731
     gripper_noise = np.any(a(scenarios.gripper_noise) != 0) and (record or uses_gripper(params.diagnosis))
     sf = scenarios.sensor
@@ -195,11 +210,22 @@ def batch_features(params: SimParams, scenarios: Scenario, record: bool) -> Feat
             np.any(np.isfinite(a(sf.onset)) & sensor_fault_active(jax.tree_util.tree_map(a, sf)))
             or np.any(np.isfinite(a(sf.gripper_onset)) & np.any(a(sf.gripper_bias) != 0, -1))
         ),
-        partial=bool(np.any((fault > 0) & (fault < 1)) and isinstance(params.observer.model, JointModel) and np.shape(params.observer.model.b)[-1] == 2),
+        partial=bool(np.any((fault > 0) & (fault < 1)) and is_servo(params.observer.model, 2)),
+        layout=layout,
     )
 
 
-def run_batch(arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, record: bool, dtype, devices=None, supervisor: Supervisor | None = None):
+def run_batch(
+    arm: Arm,
+    params: SimParams,
+    scenarios: Scenario,
+    n_steps: int,
+    record: bool,
+    dtype,
+    devices=None,
+    supervisor: Supervisor | None = None,
+    layout: Layout = SIMULATOR,
+):
     """Runs a validated (B, ...) batch, sharded over ``devices`` (default: all local ones).
 
     The batch is padded to a multiple of the device count and the padding dropped again,
@@ -208,7 +234,7 @@ def run_batch(arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, re
     differently).
     """
     devices = jax.local_devices() if devices is None else devices
-    features = batch_features(params, scenarios, record)
+    features = batch_features(params, scenarios, record, layout)
     scen = dataclasses.replace(scenarios, seed=np.asarray(scenarios.seed).astype(np.uint32))
     scen, size = pad_batch(scen, len(devices))
     scen = shard_scenarios(cast_floats(scen, dtype), scenario_mesh(devices))
@@ -227,6 +253,7 @@ def simulate(
     record: bool = False,
     dtype=jnp.float32,
     supervisor: Supervisor | bool | None = None,
+    layout: Layout = SIMULATOR,
 ):
     """Simulates a batch of scenarios (jit-compiled, vmapped over the leading axis).
 
@@ -239,6 +266,9 @@ def simulate(
       dtype: ``jnp.float32`` (default) or ``jnp.float64`` (needs ``jax_enable_x64``).
       supervisor: the fault-tolerant supervisor (steps 1-4): a ``Supervisor``, ``True`` for
         the default one, or ``None``/``False`` (default) for plain FDI without re-planning.
+      layout: the program's ``jaxfdi.fusion.Layout`` (static): ``fusion.SIMULATOR`` (default,
+        the fastest run), or ``fusion.LEAN`` (about 30 % less compile time for a slower loop,
+        the numbers equal to rounding: for many small runs).
     Returns:
       ``Metrics`` with leading axis B, or ``(Metrics, Trajectory)`` when ``record``.
 
@@ -250,7 +280,7 @@ def simulate(
     use_all_cores()
     arm = Arm() if arm is None else arm
     params = default_params() if params is None else params
-    n_steps, batch = validate_inputs(arm, params, scenarios, n_steps)
+    _, scen, n_steps, batch = prepare_batch(arm, params, scenarios, n_steps)
     dtype = jnp.dtype(dtype)
     if dtype == jnp.float64 and not jax.config.jax_enable_x64:
         raise ValueError("dtype float64 needs jax.config.update('jax_enable_x64', True) before any JAX work")
@@ -259,9 +289,6 @@ def simulate(
     size = int(np.prod(batch, dtype=np.int64)) if batch else 1
     advice = "record fewer scenarios or steps (metrics without record= are streamed)" if record else "simulate the batch in chunks (run_chunked)"
     check_memory(f"simulate({size} scenarios x {n_steps} steps, record={record})", memory_needed(size, n_steps, arm.n_joints, record, dtype.itemsize), advice)
-    scen = scenarios
-    if not batch:
-        scen = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], scenarios)
     if supervisor is True:
         supervisor = Supervisor()
     elif supervisor is False:
@@ -270,7 +297,7 @@ def simulate(
         check_positive("supervisor.speed", np.asarray(supervisor.speed))
         check_positive("supervisor.min_duration", np.asarray(supervisor.min_duration))
         check_positive_int("supervisor.period", supervisor.period)
-    metrics, signals = run_batch(arm, params, scen, n_steps, record, dtype, supervisor=supervisor)
+    metrics, signals = run_batch(arm, params, scen, n_steps, record, dtype, supervisor=supervisor, layout=check_layout(layout))
     if supervisor is not None:
         metrics = with_optimal_error(metrics, scen, arm)
     if not batch:

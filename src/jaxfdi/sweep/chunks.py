@@ -14,10 +14,12 @@ from jaxfdi.core.plant import DEFAULT_GAIN, DEFAULT_TAU
 from jaxfdi.dynamics import rigid_arm, with_payload
 from jaxfdi.kinematics.reach import nearest_chunked
 from jaxfdi.seeds import stream
+from jaxfdi.sim.mismatch import mismatched_rigid
 from jaxfdi.sim.run import simulate
-from jaxfdi.sim.scenarios import make_scenarios, mismatched_rigid, random_goals
+from jaxfdi.sim.scenarios import make_scenarios, random_goals
 from jaxfdi.sim.supervisor import Supervisor
-from jaxfdi.sweep.spec import SCENARIO_FACTORS, SweepSpec, cell_params
+from jaxfdi.sweep.schema import SCENARIO_FACTORS
+from jaxfdi.sweep.spec import SweepSpec, cell_params
 
 
 def chunk_rows(spec: SweepSpec, chunk: int) -> tuple[int, int, int]:
@@ -64,29 +66,14 @@ def chunk_scenarios(spec: SweepSpec, chunk: int):
 
     p, first, stop = chunk_rows(spec, chunk)
     n = stop - first
-    arm = spec.arm
-    J = arm.n_joints
+    J = spec.arm.n_joints
     C = spec.n_scenario_cells
     s = np.arange(first, stop, dtype=np.int64)
     scen_cell = s % C
-    sample = s // C
     rng = np.random.default_rng(stream(spec.seed, "sweep_chunk", chunk % spec.chunks_per_param_cell))
     vals = factor_values(spec, scen_cell, rng)
-
-    lower, upper = np.asarray(arm.lower), np.asarray(arm.upper)
-    span = upper - lower
-    fault = vals["fault"]
-    start = vals["theta_start"] if "theta_start" in vals else lower + span * rng.random((n, J))
-    if "blocking_angle" in vals:
-        start = np.where(fault > 0, vals["blocking_angle"][:, None], start)
-    if "theta_goal" in vals:
-        goal = vals["theta_goal"]
-    elif "target_x" in vals:
-        target = np.stack([vals["target_x"], vals["target_y"]], -1)
-        theta, target_reachable, _ = nearest_chunked(arm, np.zeros((n, J), bool), np.zeros((n, J)), target, start)
-        goal = np.clip(theta, lower, upper)
-    else:
-        goal = random_goals(rng, start, lower, upper, vals["min_move"])
+    # the draws in this order: start, goal, plant mismatch, noise seeds
+    start, goal, target_reachable = start_and_goal(spec, vals, rng, n)
     move_start, duration = vals["move_start"], vals["duration"]
     if "blocking_angle" in vals:
         onset = np.zeros(n)
@@ -94,15 +81,7 @@ def chunk_scenarios(spec: SweepSpec, chunk: int):
         onset = vals["onset"]
     else:
         onset = move_start + duration * vals["onset_fraction"]
-    m = vals["mismatch"][:, None]
-    if spec.plant == "rigid":
-        # the default arm with the payload at the tip, this cell's gravity, mismatch 1 + m U(-1, 1)
-        base = with_payload(rigid_arm(), vals["payload"])
-        plant = dict(plant=mismatched_rigid(base, n, lambda: 1.0 + m * rng.uniform(-1.0, 1.0, (n, J)), gravity=vals["gravity"]))
-    else:
-        tau = np.asarray(DEFAULT_TAU) * (1.0 + m * rng.uniform(-1.0, 1.0, (n, J)))
-        gain = np.asarray(DEFAULT_GAIN) * (1.0 + m * rng.uniform(-1.0, 1.0, (n, J)))
-        plant = dict(tau=tau, gain=gain)
+    plant = plant_draws(spec, vals, rng, n)
     seeds = rng.integers(0, 2**32, n, dtype=np.uint64).astype(np.uint32)
     faults, fault_cols = fault_model(vals, onset, move_start, duration, J)
     scen = make_scenarios(
@@ -110,7 +89,7 @@ def chunk_scenarios(spec: SweepSpec, chunk: int):
         goal,
         move_start=move_start,
         move_duration=duration,
-        fault=fault,
+        fault=vals["fault"],
         onset=onset,
         **plant,
         encoder_noise=vals["encoder_noise"],
@@ -119,24 +98,67 @@ def chunk_scenarios(spec: SweepSpec, chunk: int):
         dt=spec.dt,
         **faults,
     )
-    cols = dict(index=p * spec.per_param_cell + s, cell=p * C + scen_cell, param_cell=np.full(n, p, np.int64), sample=sample)
+    cols = dict(index=p * spec.per_param_cell + s, cell=p * C + scen_cell, param_cell=np.full(n, p, np.int64), sample=s // C)
+    input_columns(cols, spec, p, vals, scen, fault_cols, target_reachable)
+    return scen, cell_params(spec, p), cols
+
+
+def start_and_goal(spec: SweepSpec, vals: dict, rng: np.random.Generator, n: int) -> tuple:
+    """``(start, goal, target_reachable)``: (n, J) start and goal angles in rad (drawn in the
+    joint limits where the sweep does not set them; a blocking angle starts the faulty joints
+    there; a tip target's goal is the exact IK nearest the start) and (n,) whether the target
+    is in zone 0 (None without a target)."""
+    arm = spec.arm
+    J = arm.n_joints
+    lower, upper = np.asarray(arm.lower), np.asarray(arm.upper)
+    start = vals["theta_start"] if "theta_start" in vals else lower + (upper - lower) * rng.random((n, J))
+    if "blocking_angle" in vals:
+        start = np.where(vals["fault"] > 0, vals["blocking_angle"][:, None], start)
+    if "theta_goal" in vals:
+        return start, vals["theta_goal"], None
+    if "target_x" in vals:
+        target = np.stack([vals["target_x"], vals["target_y"]], -1)
+        theta, target_reachable, _ = nearest_chunked(arm, np.zeros((n, J), bool), np.zeros((n, J)), target, start)
+        return start, np.clip(theta, lower, upper), target_reachable
+    return start, random_goals(rng, start, lower, upper, vals["min_move"]), None
+
+
+def plant_draws(spec: SweepSpec, vals: dict, rng: np.random.Generator, n: int) -> dict:
+    """The real joints' ``make_scenarios`` arguments, with the plant/model mismatch
+    ``1 + m U(-1, 1)`` drawn per scenario and joint: the rigid arm with the cell's payload
+    (kg) and gravity (m/s^2), or the servos' ``tau`` (s) and ``gain``."""
+    J = spec.arm.n_joints
+    m = vals["mismatch"][:, None]
+    if spec.plant == "rigid":
+        # the default arm with the payload at the tip, this cell's gravity, mismatch 1 + m U(-1, 1)
+        base = with_payload(rigid_arm(), vals["payload"])
+        return dict(plant=mismatched_rigid(base, n, lambda: 1.0 + m * rng.uniform(-1.0, 1.0, (n, J)), gravity=vals["gravity"]))
+    tau = np.asarray(DEFAULT_TAU) * (1.0 + m * rng.uniform(-1.0, 1.0, (n, J)))
+    gain = np.asarray(DEFAULT_GAIN) * (1.0 + m * rng.uniform(-1.0, 1.0, (n, J)))
+    return dict(tau=tau, gain=gain)
+
+
+def input_columns(cols: dict, spec: SweepSpec, param_cell: int, vals: dict, scen, fault_cols: dict, target_reachable) -> None:
+    """Adds the per-scenario input columns to ``cols``: the factor values, the params cell's
+    grid values (``params_<name>``), the realised onset and fault times, ``target_reachable``
+    (with a tip target), start and goal."""
+    n = len(cols["index"])
     for key, v in vals.items():
         if key in ("theta_start", "theta_goal"):
             continue
         put_column(cols, key, v)
     if spec.param_axes:  # the params cell's grid values
-        pidx = np.unravel_index(p, [len(f.values) for f in spec.param_axes])
+        pidx = np.unravel_index(param_cell, [len(f.values) for f in spec.param_axes])
         for pf, i in zip(spec.param_axes, pidx):
             v = np.broadcast_to(pf.values[i], (n, len(pf.values[i])))
             put_column(cols, f"params_{pf.name}", v if pf.per_joint else v[:, 0])
     cols["onset_time"] = scen.onset
     for key, v in fault_cols.items():
         put_column(cols, key, v)
-    if "target_x" in vals:
+    if target_reachable is not None:
         cols["target_reachable"] = target_reachable
     put_column(cols, "theta_start", scen.theta_start)
     put_column(cols, "theta_goal", scen.theta_goal)
-    return scen, cell_params(spec, p), cols
 
 
 def fault_model(vals: dict, onset, move_start, duration, n_joints: int) -> tuple[dict, dict]:

@@ -12,7 +12,8 @@ import numpy as np
 from jaxfdi import io
 from jaxfdi.batching import Progress
 from jaxfdi.sweep.chunks import chunk_rows
-from jaxfdi.sweep.spec import FORMAT, SweepSpec
+from jaxfdi.sweep.schema import FORMAT
+from jaxfdi.sweep.spec import SweepSpec
 
 
 def chunk_path(out: Path, chunk: int) -> Path:

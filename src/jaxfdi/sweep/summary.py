@@ -11,7 +11,8 @@ import numpy as np
 from jaxfdi import io
 from jaxfdi.core.diagnosis import code_of
 from jaxfdi.sweep.chunks import put_column
-from jaxfdi.sweep.spec import RECOVER_TOL, SweepSpec
+from jaxfdi.sweep.columns import RECOVER_TOL
+from jaxfdi.sweep.spec import SweepSpec
 from jaxfdi.sweep.store import load_results
 
 
@@ -85,38 +86,58 @@ def summarize_cells(spec: SweepSpec, res: dict) -> dict:
             target_reachable_rate=cnt(res["target_reachable"].astype(bool)) / n if "target_reachable" in res else np.ones(n_cells),
         )
         if "alarm_unreachable" in res:
-            alarm = res["alarm_unreachable"].astype(bool)
-            recovered = faulty & ~alarm & (res["final_tip_error"] <= RECOVER_TOL)
-            opt = res["optimal_tip_error"]
-            has = np.isfinite(opt)
-            table.update(
-                replanned_rate=cnt(res["replanned"].astype(bool)) / n,
-                alarm_rate=cnt(alarm) / n,
-                alarm_correct_rate=cnt(res["alarm_correct"].astype(bool) & has) / cnt(has),
-                recovered_rate=cnt(recovered) / cnt(faulty),
-                optimal_error_mean_m=np.bincount(cell, weights=np.where(has, opt, 0.0), minlength=n_cells) / cnt(has),
-                excess_error_mean_m=np.bincount(cell, weights=np.where(has, res["excess_error"], 0.0), minlength=n_cells) / cnt(has),
-            )
+            table.update(supervisor_summary(res, cnt, n, faulty))
         if "diagnosis" in res:
-            has_fault = res["true_class"] != 0
-            right = res["diagnosis_correct"].astype(bool) & has_fault
-            table.update(
-                diagnosis_accuracy=cnt(right) / cnt(has_fault),
-                ambiguous_rate=cnt(res["diagnosis"] == code_of("ambiguous", spec.arm.n_joints)) / n,
-                diagnosis_time_mean_ms=np.bincount(cell, weights=np.where(right, res["diagnosis_time"].astype(np.float64), 0.0) * 1e3, minlength=n_cells)
-                / cnt(right),
-            )
-    # percentiles: sort once by (cell, delay)
+            table.update(diagnosis_summary(res, cnt, n, spec.arm.n_joints))
+    table["delay_p50_ms"], table["delay_p95_ms"] = delay_percentiles(cell, delay, det, n_cells, (50, 95))
+    return table
+
+
+def supervisor_summary(res: dict, cnt: Callable, n: np.ndarray, faulty: np.ndarray) -> dict:
+    """The supervisor's per-cell columns (runs with ``[supervisor]``): re-plan, alarm and
+    alarm-correct rates, the recovered share of the faulty runs (within ``RECOVER_TOL`` m and
+    no alarm), the mean optimal and excess tip errors in m; ``cnt(mask)`` counts per cell."""
+    n_cells = len(n)
+    cell = res["cell"]
+    alarm = res["alarm_unreachable"].astype(bool)
+    recovered = faulty & ~alarm & (res["final_tip_error"] <= RECOVER_TOL)
+    opt = res["optimal_tip_error"]
+    has = np.isfinite(opt)
+    return dict(
+        replanned_rate=cnt(res["replanned"].astype(bool)) / n,
+        alarm_rate=cnt(alarm) / n,
+        alarm_correct_rate=cnt(res["alarm_correct"].astype(bool) & has) / cnt(has),
+        recovered_rate=cnt(recovered) / cnt(faulty),
+        optimal_error_mean_m=np.bincount(cell, weights=np.where(has, opt, 0.0), minlength=n_cells) / cnt(has),
+        excess_error_mean_m=np.bincount(cell, weights=np.where(has, res["excess_error"], 0.0), minlength=n_cells) / cnt(has),
+    )
+
+
+def diagnosis_summary(res: dict, cnt: Callable, n: np.ndarray, n_joints: int) -> dict:
+    """The diagnosis's per-cell columns: accuracy over the runs with a true fault, the
+    ambiguous share of all runs, the mean time of the correct diagnoses in ms."""
+    has_fault = res["true_class"] != 0
+    right = res["diagnosis_correct"].astype(bool) & has_fault
+    return dict(
+        diagnosis_accuracy=cnt(right) / cnt(has_fault),
+        ambiguous_rate=cnt(res["diagnosis"] == code_of("ambiguous", n_joints)) / n,
+        diagnosis_time_mean_ms=np.bincount(res["cell"], weights=np.where(right, res["diagnosis_time"].astype(np.float64), 0.0) * 1e3, minlength=len(n))
+        / cnt(right),
+    )
+
+
+def delay_percentiles(cell: np.ndarray, delay: np.ndarray, det: np.ndarray, n_cells: int, qs: tuple) -> tuple:
+    """Per-cell percentiles ``qs`` (each (n_cells,), nan for a cell with no detection) of the
+    delays (ms) of the detected runs ``det``, sorting once by (cell, delay)."""
     order = np.lexsort((delay, cell))
     sel = order[det[order]]
     cs, ds = cell[sel], delay[sel]
     bounds = np.searchsorted(cs, np.arange(n_cells + 1))
-    p50, p95 = np.full(n_cells, np.nan), np.full(n_cells, np.nan)
-    for q, arr in ((50, p50), (95, p95)):
+    out = tuple(np.full(n_cells, np.nan) for _ in qs)
+    for q, arr in zip(qs, out):
         for k in np.flatnonzero(np.diff(bounds) > 0):
             arr[k] = np.percentile(ds[bounds[k] : bounds[k + 1]], q)
-    table["delay_p50_ms"], table["delay_p95_ms"] = p50, p95
-    return table
+    return out
 
 
 def merge(spec: SweepSpec, out, *, scenario_csv: bool | None = None, plot: Callable | None = None) -> dict:

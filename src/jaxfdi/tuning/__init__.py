@@ -4,10 +4,10 @@ from jaxfdi.tuning.baselines import evaluation_batches, grid_candidates, hard_sc
 from jaxfdi.tuning.calibrate import REPLAN_MIN_DURATION, REPLAN_SPEEDS, calibrate_thresholds, fault_free_runs, window_peaks
 from jaxfdi.tuning.compare import CompareConfig, compare_generators, delay_curve, format_comparison
 from jaxfdi.tuning.params import (
-    ALL_TRAINABLE,
     EFFORT_FLOOR,
-    GENERATOR_TRAINABLE,
     TRAINABLE,
+    TRANSFORMS,
+    all_trainable,
     check_trainable,
     current_values,
     from_log,
@@ -15,6 +15,7 @@ from jaxfdi.tuning.params import (
     residual_scale,
     to_log,
     trainable_for,
+    trainable_of,
     with_gains,
     with_natural,
     with_threshold,

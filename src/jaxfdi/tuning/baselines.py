@@ -13,9 +13,10 @@ from jaxfdi.batching import Progress
 from jaxfdi.core.arm import Arm
 from jaxfdi.core.faults import all_fault_matrices
 from jaxfdi.seeds import stream_seed
+from jaxfdi.sim.params import SimParams
+from jaxfdi.sim.records import Scenario
 from jaxfdi.sim.run import simulate
 from jaxfdi.sim.scenarios import sample_scenarios
-from jaxfdi.sim.types import Scenario, SimParams
 from jaxfdi.tuning.calibrate import fault_free_runs
 from jaxfdi.tuning.params import with_gains
 from jaxfdi.tuning.stability import default_radius, loop_radii

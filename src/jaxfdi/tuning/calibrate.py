@@ -17,9 +17,10 @@ from jaxfdi.batching import Progress, map_chunks, n_rows, pad_batch
 from jaxfdi.core.arm import Arm
 from jaxfdi.seeds import stream
 from jaxfdi.sim.devices import scenario_mesh, shard_scenarios
-from jaxfdi.sim.run import cast_floats, validate_inputs
+from jaxfdi.sim.params import SimParams
+from jaxfdi.sim.records import Scenario
+from jaxfdi.sim.run import prepare_batch
 from jaxfdi.sim.scenarios import sample_scenarios
-from jaxfdi.sim.types import Scenario, SimParams
 from jaxfdi.tuning.surrogate import batched_surrogate, check_false_alarm_rate, min_calibration_runs, per_joint_rate, tail_factor, tail_threshold
 
 # fault-free runs for the thresholds: half move like ``sample_scenarios`` (1-2 s moves),
@@ -104,9 +105,8 @@ def calibrate_thresholds(
     a_j = per_joint_rate(alpha, arm.n_joints)
     t0 = time.perf_counter()
     free = fault_free_runs(n_runs, seed=seed, arm=arm, dt=float(params.dt), mismatch=mismatch, encoder_noise=encoder_noise, plant=plant)
-    validate_inputs(arm, params, free, n_steps)
-    free = cast_floats(dataclasses.replace(free, seed=np.asarray(free.seed).astype(np.uint32)), dtype)
-    peaks = window_peaks(cast_floats(params, dtype), free, n_steps, progress=progress).astype(np.float64)
+    cast, free, n_steps, _ = prepare_batch(arm, params, free, n_steps, dtype)
+    peaks = window_peaks(cast, free, n_steps, progress=progress).astype(np.float64)
     h = np.quantile(peaks, 1.0 - a_j, axis=0, method="higher")
     over = peaks > h
     gumbel = np.asarray(tail_threshold(peaks, tail_factor(alpha, arm.n_joints)))

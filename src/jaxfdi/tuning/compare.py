@@ -16,12 +16,12 @@ from jaxfdi._validation import check_nonnegative_int, check_positive_int
 from jaxfdi.batching import Progress
 from jaxfdi.core.arm import Arm
 from jaxfdi.core.diagnosis import output_names
+from jaxfdi.plants import PLANTS
+from jaxfdi.residuals import ObserverSettings
 from jaxfdi.seeds import stream_seed
-from jaxfdi.sim.generators import OFFSET_ESTIMATES, generator_name
-from jaxfdi.sim.plants import PLANTS
-from jaxfdi.sim.run import cast_floats, simulate, validate_inputs
+from jaxfdi.sim.params import SimParams, with_outputs
+from jaxfdi.sim.run import prepare_batch, simulate
 from jaxfdi.sim.scenarios import sample_scenarios
-from jaxfdi.sim.types import SimParams, with_outputs
 from jaxfdi.tuning.baselines import evaluation_batches, hard_statistics
 from jaxfdi.tuning.calibrate import window_peaks
 
@@ -133,9 +133,8 @@ def delay_curve(params: SimParams, faulty, free_peaks: np.ndarray, config: Compa
 
 def fault_free_peaks(params: SimParams, free, config: CompareConfig, arm: Arm, dtype=jnp.float32) -> np.ndarray:
     """Peak window minimum (R, J) of every fault-free run and joint (``window_peaks``)."""
-    validate_inputs(arm, params, free, config.n_steps)
-    free = cast_floats(dataclasses.replace(free, seed=np.asarray(free.seed).astype(np.uint32)), dtype)
-    return np.asarray(window_peaks(cast_floats(params, dtype), free, config.n_steps), np.float64)
+    cast, free, n_steps, _ = prepare_batch(arm, params, free, config.n_steps, dtype)
+    return np.asarray(window_peaks(cast, free, n_steps), np.float64)
 
 
 def diagnosis_outputs(params: SimParams, arm: Arm) -> SimParams:
@@ -168,9 +167,9 @@ def compare_generators(
         m_faulty = jax.device_get(simulate(data["faulty"], arm=arm, params=params, n_steps=config.n_steps))
         m_free = jax.device_get(simulate(data["fault_free"], arm=arm, params=params, n_steps=config.n_steps))
         stats = hard_statistics(m_faulty, m_free)
-        name = generator_name(params.generator)
+        name = params.generator.name
         k_err = float("nan")
-        if name in OFFSET_ESTIMATES:
+        if params.generator.offset_estimate:
             blocked = (np.asarray(data["faulty"].fault) >= 1) & np.asarray(m_faulty.alarm) & np.asarray(m_faulty.isolation_correct)[:, None]
             k = np.asarray(m_faulty.k_hat)[blocked]
             k_err = float(np.nanmean(np.abs(k - 1.0))) if np.isfinite(k).any() else float("nan")
@@ -189,8 +188,8 @@ def compare_generators(
         results[label] = entry
         if progress is not None:
             progress(i + 1, len(candidates), dict(candidate=label))
-    if timing and "observer" in {r["generator"] for r in results.values()}:
-        ref = next(r["ns_per_step"] for r in results.values() if r["generator"] == "observer")
+    if timing and ObserverSettings.name in {r["generator"] for r in results.values()}:
+        ref = next(r["ns_per_step"] for r in results.values() if r["generator"] == ObserverSettings.name)
         for r in results.values():
             r["cost_vs_observer"] = r["ns_per_step"] / ref
     return dict(config=dataclasses.asdict(config), candidates=results)

@@ -17,29 +17,33 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxfdi.sim.generators import GENERATOR_DETECTORS, generator_name
-from jaxfdi.sim.types import SimParams, with_values
+from jaxfdi.residuals import ObserverSettings, generator_class, generator_names
+from jaxfdi.sim.params import SimParams, with_values
 
-# per generator: the parameters tuned by default
-GENERATOR_TRAINABLE = dict(
-    observer=("k_r", "k_i", "effort_gain"),
-    momentum=("k_o", "effort_gain"),
-    kalman=("q_theta", "q_omega", "r", "forget"),
-    imm=("q_theta", "q_omega", "r", "q_omega_blocked", "p_switch"),
-    parity=("forget", "effort_gain"),
-)
-TRAINABLE = GENERATOR_TRAINABLE["observer"]
-ALL_TRAINABLE = tuple(dict.fromkeys(k for keys in GENERATOR_TRAINABLE.values() for k in keys))
+# the observer's tuned parameters
+TRAINABLE = tuple(ObserverSettings.trainable)
 
-# the adaptive-threshold gain is optimised as a logit, kept inside (EFFORT_FLOOR, 1)
+# numbers in (0, 1) through a logit ("logit"); the adaptive-threshold gain kept inside
+# (EFFORT_FLOOR, 1 - EFFORT_FLOOR) ("logit_floored", so that a gain starting at 0 can move);
+# k_o through the logit of k_o dt ("logit_dt"); positive numbers in log space ("log")
 EFFORT_FLOOR = 1e-3
-# numbers in (0, 1) through a logit; k_o through the logit of k_o dt
-UNIT_INTERVAL = ("effort_gain", "forget", "p_switch")
+TRANSFORMS = ("log", "logit", "logit_floored", "logit_dt")
+
+
+def trainable_of(name: str) -> dict:
+    """Generator ``name``'s tuned parameters by default: name -> transform (``TRANSFORMS``;
+    ``effort_gain`` as ``logit_floored``)."""
+    return {k: "logit_floored" if k == "effort_gain" else t for k, t in generator_class(name).trainable.items()}
+
+
+def all_trainable() -> tuple:
+    """Every parameter some registered generator tunes."""
+    return tuple(dict.fromkeys(k for name in generator_names() for k in generator_class(name).trainable))
 
 
 def trainable_for(params: SimParams) -> tuple:
     """The default tuned parameters of ``params``'s generator."""
-    return GENERATOR_TRAINABLE[generator_name(params.generator)]
+    return tuple(trainable_of(params.generator.name))
 
 
 def check_trainable(params: SimParams, trainable) -> tuple:
@@ -50,24 +54,23 @@ def check_trainable(params: SimParams, trainable) -> tuple:
         return allowed
     trainable = tuple(trainable)
     if not trainable or not set(trainable) <= set(allowed):
-        raise ValueError(f"trainable must be a non-empty subset of {allowed} for the {generator_name(params.generator)!r} generator, got {trainable}")
+        raise ValueError(f"trainable must be a non-empty subset of {allowed} for the {params.generator.name!r} generator, got {trainable}")
     return trainable
 
 
 def residual_scale(params: SimParams) -> float:
     """The size of ``params``'s residual relative to ``x_c1`` (the ratio of the generators'
     default thresholds): the sigmoid temperatures, given in V for ``x_c1``, are scaled by it."""
-    mean = lambda name: float(np.mean(GENERATOR_DETECTORS[name]["threshold"]))  # noqa: E731
-    return mean(generator_name(params.generator)) / mean("observer")
+    return float(np.mean(type(params.generator).threshold)) / float(np.mean(ObserverSettings.threshold))
 
 
 def _group(params: SimParams, name: str):
-    """The ``SimParams`` group that holds the tuned parameter ``name``."""
-    if name in ("k_r", "k_i"):
-        return "observer"
-    if name == "effort_gain":
-        return "detector"
-    return "generator"
+    """The ``SimParams`` group that holds the tuned parameter ``name``: the generator's own
+    fields first, then the groups of ``SimParams``."""
+    for group in ("generator", "observer", "detector", "controller", "diagnosis"):
+        if name in {f.name for f in dataclasses.fields(getattr(params, group))}:
+            return group
+    raise ValueError(f"{name!r} is not a tuned parameter of {type(params.generator).__name__} or SimParams")
 
 
 def current_values(base: SimParams) -> dict:
@@ -80,30 +83,35 @@ def _logit(x):
 
 
 def to_log(params: SimParams) -> dict:
-    """The tuned parameters of ``params`` in unconstrained form: ``log`` of the positive
-    numbers, ``logit`` of those in (0, 1) (``a`` floored at ``EFFORT_FLOOR``), ``logit(k_o dt)``."""
+    """The tuned parameters of ``params`` in unconstrained form (``trainable_of``): ``log`` of
+    the positive numbers, ``logit`` of those in (0, 1) (``a`` floored at ``EFFORT_FLOOR``),
+    ``logit(k_o dt)``."""
+    transforms = trainable_of(params.generator.name)
     out = {}
     for k, v in current_values(params).items():
-        v = jnp.asarray(v)
-        if k == "effort_gain":
+        v, t = jnp.asarray(v), transforms[k]
+        if t == "logit_floored":
             out[k] = _logit(jnp.clip(v, EFFORT_FLOOR, 1.0 - EFFORT_FLOOR))
-        elif k in UNIT_INTERVAL:
+        elif t == "logit":
             out[k] = _logit(v)
-        elif k == "k_o":
+        elif t == "logit_dt":
             out[k] = _logit(v * jnp.asarray(params.dt))
         else:
             out[k] = jnp.log(v)
     return out
 
 
-def natural(log_params: dict, dt=None) -> dict:
-    """``to_log``'s inverse on the numbers, for the keys present (traceable); ``dt`` (s) is
-    needed for ``k_o``."""
+def natural(base: SimParams, log_params: dict) -> dict:
+    """``to_log``'s inverse on the numbers of ``base``'s generator, for the keys present
+    (traceable)."""
+    transforms = trainable_of(base.generator.name)
+    dt = base.dt if isinstance(base.dt, jax.Array) else float(base.dt)  # a host number stays weakly typed
     out = {}
     for k, v in log_params.items():
-        if k in UNIT_INTERVAL:
+        t = transforms[k]
+        if t in ("logit", "logit_floored"):
             out[k] = jax.nn.sigmoid(v)
-        elif k == "k_o":
+        elif t == "logit_dt":
             out[k] = jax.nn.sigmoid(v) / dt
         else:
             out[k] = jnp.exp(v)
@@ -121,7 +129,7 @@ def with_natural(base: SimParams, values: dict) -> SimParams:
 def from_log(base: SimParams, log_params: dict) -> SimParams:
     """``base`` with those of its tuned parameters that ``log_params`` holds (``to_log``
     form) replaced."""
-    return with_natural(base, natural(log_params, base.dt))
+    return with_natural(base, natural(base, log_params))
 
 
 def with_threshold(params: SimParams, threshold) -> SimParams:

@@ -12,8 +12,8 @@ import numpy as np
 
 from jaxfdi._validation import check_range
 from jaxfdi.core.observer import ObserverGains, loop_matrix, spectral_radius
+from jaxfdi.sim.params import SimParams
 from jaxfdi.sim.run import cast_floats
-from jaxfdi.sim.types import SimParams
 
 
 def char_poly(m: jax.Array) -> jax.Array:

@@ -13,11 +13,15 @@ import numpy as np
 
 from jaxfdi._validation import check_positive, check_range
 from jaxfdi.core.detection import excitation
-from jaxfdi.fusion import plain
-from jaxfdi.sim.loop import init_state, rollout_consts, step
-from jaxfdi.sim.types import Scenario, SimParams
+from jaxfdi.fusion import PLAIN
+from jaxfdi.sim.loop import Features, init_state, rollout_consts, step
+from jaxfdi.sim.params import SimParams
+from jaxfdi.sim.records import Scenario
 from jaxfdi.tuning.params import from_log, with_threshold
 from jaxfdi.tuning.stability import default_radius, stability_margins
+
+# the gradient program: noisy scenarios, no kernel boundaries (they only add compile time there)
+GRADIENT = Features(layout=PLAIN)
 
 
 @jax.tree_util.register_dataclass
@@ -79,14 +83,16 @@ def make_settings(
     params: SimParams, *, temperature=0.02, false_alarm_rate=2.5e-4, stability_weight=1e3, stability_delta=2e-4, rho_max=0.999, speed_ratio=1.0
 ) -> SurrogateSettings:
     """``SurrogateSettings`` with checked values, the Gumbel factor of ``false_alarm_rate``
-    (per fault-free run, all joints together) and the radius bound of ``default_radius``."""
+    (per fault-free run, all joints together) and the radius bound of ``default_radius`` (1
+    where the generator is not the observer's loop, which is then not tuned: any nominal model)."""
     n_joints = int(np.shape(params.observer.k_r)[-1])
+    radius = default_radius(params, rho_max, speed_ratio) if params.generator.observer_loop else np.ones(n_joints)
     return SurrogateSettings(
         temperature=np.float64(check_positive("temperature", temperature)),
         tail_z=np.float64(tail_factor(check_false_alarm_rate(false_alarm_rate), n_joints)),
         stability_weight=np.float64(check_positive("stability_weight", stability_weight)),
         stability_delta=np.float64(check_positive("stability_delta", stability_delta)),
-        radius=default_radius(params, rho_max, speed_ratio),
+        radius=radius,
         threshold_scale=np.ones(n_joints),
     )
 
@@ -94,7 +100,7 @@ def make_settings(
 def stability_penalty(params: SimParams, settings: SurrogateSettings) -> jax.Array:
     """``sum relu(delta - margin)^2 / delta^2`` over joints and Schur-Cohn margins: () (0 when
     the residual generator is not the observer: its loop is then not tuned)."""
-    if params.generator is not None:
+    if not params.generator.observer_loop:
         return jnp.zeros((), jnp.asarray(params.dt).dtype)
     margin = stability_margins(params.observer, params.dt, settings.radius)
     delta = settings.stability_delta
@@ -126,14 +132,8 @@ def surrogate_rollout(params: SimParams, scenario: Scenario, temperature, n_step
       temperature: () sigmoid temperature ``T`` in V.
       n_steps: horizon (static); hold: ``m`` (static); block: checkpoint block length (static).
     """
-    with plain():  # kernel boundaries only add compile time to a gradient program
-        return rollout_terms(params, scenario, temperature, n_steps, hold, block)
-
-
-def rollout_terms(params: SimParams, scenario: Scenario, temperature, n_steps: int, hold: int, block: int) -> SurrogateTerms:
-    """The body of ``surrogate_rollout`` (same arguments)."""
     consts = rollout_consts(params, scenario)
-    state = init_state(params, scenario, consts[0], n_steps)
+    state = init_state(params, scenario, consts[0], n_steps, GRADIENT)
     n_joints = scenario.theta_start.shape[-1]
     dtype = scenario.theta_start.dtype
     h = params.detector.threshold
@@ -142,7 +142,7 @@ def rollout_terms(params: SimParams, scenario: Scenario, temperature, n_steps: i
 
     def one(carry, _):
         state, acc, n = carry
-        state, sig = step(params, scenario, consts, state, n, n_steps)
+        state, sig = step(params, scenario, consts, state, n, n_steps, GRADIENT)
         s = sig["stat"]
         win = acc["window"]
         w = jnp.minimum(s, jnp.min(win, 0)) if hold > 1 else s

@@ -16,14 +16,14 @@ from jaxfdi.batching import Progress
 from jaxfdi.core.arm import Arm
 from jaxfdi.core.faults import all_fault_matrices
 from jaxfdi.core.observer import spectral_radius
+from jaxfdi.plants import PLANTS, plant_kind
 from jaxfdi.seeds import stream_seed
 from jaxfdi.sim.devices import scenario_mesh, shard_scenarios, use_all_cores
-from jaxfdi.sim.plants import PLANTS, plant_kind
-from jaxfdi.sim.run import MAX_STEPS, cast_floats, validate_inputs
+from jaxfdi.sim.params import SimParams, default_params
+from jaxfdi.sim.run import MAX_STEPS, cast_floats, prepare_batch
 from jaxfdi.sim.scenarios import sample_scenarios
-from jaxfdi.sim.types import SimParams, default_params
 from jaxfdi.tuning.calibrate import calibrate_thresholds, fault_free_runs
-from jaxfdi.tuning.params import ALL_TRAINABLE, check_trainable, current_values, natural, residual_scale, to_log, with_tuned
+from jaxfdi.tuning.params import all_trainable, check_trainable, current_values, natural, residual_scale, to_log, with_tuned
 from jaxfdi.tuning.stability import loop_radii
 from jaxfdi.tuning.surrogate import SurrogateSettings, check_false_alarm_rate, make_settings, min_calibration_runs, objective
 
@@ -94,7 +94,7 @@ class TuneConfig:
         the servo model: the stability penalty is that of its linear loop).
       fault_free_fraction: share of each minibatch that is fault-free, in (0, 1).
       trainable: the parameters optimised (None: those of the residual generator,
-        ``GENERATOR_TRAINABLE``), a subset of that generator's.
+        ``trainable_of``), a subset of that generator's.
       recalibrate_every, recalibrate_runs: every ``recalibrate_every`` iterations (0: never)
         the current thresholds are calibrated on ``recalibrate_runs`` fresh fault-free runs,
         and the ratio of that quantile to the Gumbel estimate on the same runs scales the
@@ -145,8 +145,8 @@ class TuneConfig:
             raise ValueError(f"plant must be one of {', '.join(PLANTS)}, got {self.plant!r}")
         if self.trainable is not None:
             object.__setattr__(self, "trainable", tuple(self.trainable))
-            if not self.trainable or not set(self.trainable) <= set(ALL_TRAINABLE):
-                raise ValueError(f"trainable must be a non-empty subset of {ALL_TRAINABLE}, got {self.trainable}")
+            if not self.trainable or not set(self.trainable) <= set(all_trainable()):
+                raise ValueError(f"trainable must be a non-empty subset of {all_trainable()}, got {self.trainable}")
         if self.batch_size - self.n_fault_free < 1:
             raise ValueError(
                 f"batch_size must be at least {self.n_fault_free + 1} ({self.n_fault_free} fault-free runs for the thresholds and one faulty run), got {self.batch_size}"
@@ -176,8 +176,7 @@ def minibatch_sampler(config: TuneConfig, base: SimParams, arm: Arm, dtype):
     mesh = scenario_mesh(devices) if split_ok else None
 
     def prepare(sc):
-        validate_inputs(arm, base, sc, config.n_steps)
-        sc = cast_floats(dataclasses.replace(sc, seed=np.asarray(sc.seed).astype(np.uint32)), dtype)
+        _, sc, _, _ = prepare_batch(arm, base, sc, config.n_steps, dtype)
         return shard_scenarios(sc, mesh) if mesh is not None else sc
 
     def sample(i):
@@ -233,7 +232,7 @@ def train(base: SimParams, config: TuneConfig, settings: SurrogateSettings, arm:
     trainable = check_trainable(base, config.trainable)
     log_params = {k: jnp.asarray(v, dtype) for k, v in to_log(base).items() if k in trainable}
     fixed = current_values(base)
-    values = lambda lp: {k: np.asarray(v, np.float64) for k, v in (fixed | natural(jax.device_get(lp), float(base.dt))).items()}  # noqa: E731
+    values = lambda lp: {k: np.asarray(v, np.float64) for k, v in (fixed | natural(base, jax.device_get(lp))).items()}  # noqa: E731
     scale = residual_scale(base)  # the temperatures are in V of x_c1
     opt_state = opt.init(log_params)
     history, sim_steps, start = [], 0, time.perf_counter()
@@ -282,7 +281,7 @@ def pick_final(base: SimParams, history: list, last: dict, radius) -> dict:
     """The last iterate, unless it breaks the observer's loop bound (the penalty is soft):
     then the latest iterate that keeps it (at worst the start, when the start is inside it).
     Another generator's iterates are always inside their ranges (``tuning.params``)."""
-    if base.generator is not None:
+    if not base.generator.observer_loop:
         return last
     feasible = lambda r: bool(np.all(loop_radii(base, r["k_r"], r["k_i"]) < np.asarray(radius)))  # noqa: E731
     if feasible(last):
@@ -321,7 +320,7 @@ def tune(
         options["temperature_start"], options["temperature_end"] = options.pop("temperature")
     config = dataclasses.replace(config or TuneConfig(), **options)
     base = default_params() if base is None else base
-    observer = base.generator is None
+    observer = base.generator.observer_loop
     if observer and plant_kind(base.observer.model) != "servo":
         raise ValueError("tune needs the observer's servo model (default_params(model='servo')): its stability penalty is that of the linear observer loop")
     check_trainable(base, config.trainable)

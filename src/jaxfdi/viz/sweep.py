@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.colors import ListedColormap
 
-from jaxfdi.sweep.spec import PARAM_FACTORS, RECOVER_TOL, SCENARIO_FACTORS, SweepSpec
+from jaxfdi.sweep import RECOVER_TOL, SweepSpec, factor_rule
 from jaxfdi.viz.figures import new_figure, save_figure
 
 YLABELS = {
@@ -41,7 +41,7 @@ def _axis_info(spec, key):
     numeric = not f.per_joint
     vals = f.values[:, 0] if numeric else np.arange(len(f.values))
     labels = [f.label(i) for i in range(len(f.values))]
-    unit = (SCENARIO_FACTORS if f.section == "scenario" else PARAM_FACTORS)[f.name][5]
+    unit = factor_rule(f.section, f.name).unit
     return prefix, vals, labels, f"{key}" + (f" ({unit})" if unit else ""), numeric
 
 

@@ -14,11 +14,15 @@ import jax.numpy as jnp
 
 from jaxfdi.core.plant import JointModel, model_step, plant_step, split
 from jaxfdi.dynamics import RigidArm, rigid_step
+from jaxfdi.fusion import DIRECT, Layout
 
 PLANTS = ("servo", "rigid")
 
+# a plant or FDI model: the decoupled servos or the coupled arm
+PlantModel = JointModel | RigidArm
 
-def plant_kind(model) -> str:
+
+def plant_kind(model: PlantModel) -> str:
     """``"servo"`` for a ``JointModel``, ``"rigid"`` for a ``RigidArm``."""
     if isinstance(model, JointModel):
         return "servo"
@@ -27,18 +31,23 @@ def plant_kind(model) -> str:
     raise ValueError(f"a plant or model must be a JointModel (decoupled servos) or a RigidArm (coupled arm), got {type(model).__name__}")
 
 
-def state_order(model) -> int:
+def state_order(model: PlantModel) -> int:
     """Number of state components per joint (``x[0]`` the angle; 2 for the rigid arm)."""
     return model.order if isinstance(model, JointModel) else 2
 
 
-def step_consts(model):
+def is_servo(model: PlantModel, order: int | None = None) -> bool:
+    """Whether ``model`` is the decoupled servos (of state order ``order``, when given)."""
+    return isinstance(model, JointModel) and (order is None or model.order == order)
+
+
+def step_consts(model: PlantModel):
     """What the step needs of a plant or model, computed once per rollout outside the scan:
     the split ZOH coefficients of a ``JointModel``, the ``RigidArm`` itself."""
     return split(model) if isinstance(model, JointModel) else model
 
 
-def advance_plant(model, consts, x: tuple, u, k, dt) -> tuple:
+def advance_plant(model: PlantModel, consts, x: tuple, u, k, dt, layout: Layout = DIRECT) -> tuple:
     """The real joints over one sample with the fault ``k (J,)`` active (eq. 10-12).
 
     Servos: ``plant_step``. Rigid arm: a fully blocked joint (``k = 1``) is braked inside the
@@ -47,23 +56,24 @@ def advance_plant(model, consts, x: tuple, u, k, dt) -> tuple:
     the joint only a fraction ``1 - k`` of its free step, as ``plant_step`` does.
 
     Args:
-      x: ``(theta, omega, ...)`` components, each (J,); u: (J,) V; k: (J,) in [0, 1]; dt: s.
+      x: ``(theta, omega, ...)`` components, each (J,); u: (J,) V; k: (J,) in [0, 1]; dt: s;
+      layout: the program's static ``jaxfdi.fusion.Layout`` (the rigid arm's integration).
     """
     if isinstance(model, JointModel):
         return plant_step(consts, x, u, k)
-    theta, omega = rigid_step(model, x[0], x[1], u, dt, locked=k >= 1)
+    theta, omega = rigid_step(model, x[0], x[1], u, dt, locked=k >= 1, layout=layout)
     return ((1 - k) * theta + k * x[0], (1 - k) * omega)
 
 
-def advance_model(model, consts, xm: tuple, v, *, dt) -> tuple:
+def advance_model(model: PlantModel, consts, xm: tuple, v, *, dt, layout: Layout = DIRECT) -> tuple:
     """The healthy nominal model over one sample driven by ``v (J,)`` V (``u + x_c1`` in the
-    observer)."""
+    observer), laid out by ``layout``."""
     if isinstance(model, JointModel):
         return model_step(consts, xm, v)
-    return tuple(rigid_step(model, xm[0], xm[1], v, dt))
+    return tuple(rigid_step(model, xm[0], xm[1], v, dt, layout=layout))
 
 
-def initial_state(model, theta) -> tuple:
+def initial_state(model: PlantModel, theta) -> tuple:
     """At rest at ``theta (J,)``: ``(theta, 0, ...)``."""
     zeros = jnp.zeros_like(theta)
     return (theta,) + (zeros,) * (state_order(model) - 1)
