@@ -14,7 +14,7 @@ inertias, friction and motors, encoder noise 2e-4 rad, every joint moving >= 0.3
 10-80 % of the move; faulty runs cycle through the 7 non-zero fault matrices; fault-free runs
 half at re-plan speeds, ``tuning.fault_free_runs``), each from its own seed:
 
-- tuning: ``TUNE_FAULTY`` faulty + ``TUNE_FREE`` fault-free runs of 0.8-1.6 s moves, 2000
+- tuning: ``TUNE_FAULTY`` faulty + ``TUNE_FREE`` fault-free runs of 0.8-1.4 s moves, 1800
   samples: the one objective every method minimises, ``tuning.objective`` (the expected
   isolation delay at the Gumbel thresholds of the fault-free peaks for ``FA_TARGET`` false alarms
   per run: chance-constrained), at a fixed sigmoid temperature;
@@ -31,8 +31,8 @@ random search, uniform in a box of +-``BOX`` around the defaults in the tuner's 
 coordinates (``tuning.to_log``); a grid over one shared offset per parameter group (every joint
 moved together; ``n`` points per axis, the largest ``n^groups`` within the budget); CMA-ES
 (``cmaes``) from the defaults with step ``0.5`` inside the box; Optuna's TPE sampler in the box.
-Each method's best evaluated point on the tuning objective is its result. Two budgets,
-``SMALL`` and ten times it.
+Each method's best evaluated point on the tuning objective is its result. Two budgets, 20
+evaluations and ten times that.
 
 Outputs in ``experiments/results/coupled_tuning/``: ``results.json`` (every row, the budgets,
 the cost ratio, seconds, the CPU), ``table.md``, ``tuned_params.json`` (the gradient result of
@@ -69,8 +69,32 @@ BOX = 1.5  # half-width of the search box in unconstrained coordinates (log: a f
 TEMPERATURE = 0.02  # V of x_c1, scaled by tuning.residual_scale
 STUDIES = {"6": ("k_o", "smoothing"), "24": ("k_o", "smoothing", "alpha", "acc_margin", "vel_margin", "gravity_margin", "coulomb_margin", "effort_gain")}
 SIZES = dict(
-    full=dict(TUNE_FAULTY=112, TUNE_FREE=48, TUNE_STEPS=2000, CAL_RUNS=8192, HELD_FAULTY=2100, HELD_FREE=2048, STEPS=3000, SMALL=24),
-    quick=dict(TUNE_FAULTY=7, TUNE_FREE=4, TUNE_STEPS=300, CAL_RUNS=16, HELD_FAULTY=7, HELD_FREE=8, STEPS=600, SMALL=3),
+    full=dict(
+        TUNE_FAULTY=84,
+        TUNE_FREE=36,
+        TUNE_STEPS=1800,
+        TUNE_MOVES=(0.8, 1.4),
+        CAL_RUNS=8192,
+        HELD_FAULTY=2100,
+        HELD_FREE=2048,
+        STEPS=3000,
+        MOVES=(1.0, 2.0),
+        BUDGETS=(20, 200),
+        STUDIES=("6", "24"),
+    ),
+    quick=dict(
+        TUNE_FAULTY=7,
+        TUNE_FREE=4,
+        TUNE_STEPS=300,
+        TUNE_MOVES=(0.2, 0.3),
+        CAL_RUNS=16,
+        HELD_FAULTY=7,
+        HELD_FREE=8,
+        STEPS=600,
+        MOVES=(0.3, 0.5),
+        BUDGETS=(2,),
+        STUDIES=("24",),
+    ),
 )
 
 
@@ -281,7 +305,7 @@ def study(label: str, size: dict, data: dict, base) -> list:
     problem.cost_ratio = measure_cost(problem)
     print(f"study {label}: {problem.x0.size} numbers, a gradient evaluation costs {problem.cost_ratio:.2f} forward ones", flush=True)
     rows = []
-    for budget in (size["SMALL"], 10 * size["SMALL"]):
+    for budget in size["BUDGETS"]:
         for name in METHODS:
             t0 = time.perf_counter()
             res = run_method(name, problem, budget)
@@ -311,7 +335,7 @@ def study(label: str, size: dict, data: dict, base) -> list:
                 f"delay {s['isolation_delay_mean_ms']:.1f} / {s['isolation_delay_p95_ms']:.1f} ms, FA {s['false_alarms_fault_free']}/{s['n_fault_free']} ({seconds:.0f} s)",
                 flush=True,
             )
-    for budget in (size["SMALL"], 10 * size["SMALL"]):
+    for budget in size["BUDGETS"]:
         ref = next(r for r in rows if r["budget"] == budget and r["method"] == "gradient")
         for r in rows:
             if r["budget"] == budget:
@@ -343,12 +367,12 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     base = jaxfdi.default_params(generator="torque")
     data = dict(
-        tune=batch(size["TUNE_FAULTY"], size["TUNE_FREE"], SEEDS["tune"], (0.8, 1.6)),
-        calibration=batch(0, size["CAL_RUNS"], SEEDS["calibration"], (1.0, 2.0))[1],
-        heldout=batch(size["HELD_FAULTY"], size["HELD_FREE"], SEEDS["heldout"], (1.0, 2.0)),
+        tune=batch(size["TUNE_FAULTY"], size["TUNE_FREE"], SEEDS["tune"], size["TUNE_MOVES"]),
+        calibration=batch(0, size["CAL_RUNS"], SEEDS["calibration"], size["MOVES"])[1],
+        heldout=batch(size["HELD_FAULTY"], size["HELD_FREE"], SEEDS["heldout"], size["MOVES"]),
     )
-    rows = [r for label in STUDIES for r in study(label, size, data, base)]
-    best = next(r for r in rows if r["study"] == "24" and r["budget"] == 10 * size["SMALL"] and r["method"] == "gradient")
+    rows = [r for label in size["STUDIES"] for r in study(label, size, data, base)]
+    best = next(r for r in rows if r["study"] == "24" and r["budget"] == max(size["BUDGETS"]) and r["method"] == "gradient")
     jaxfdi.io.save_params(out / "tuned_params.json", best["sim_params"], source="experiments/coupled_tuning.py: study 24, gradient, large budget, calibrated")
     for r in rows:
         r.pop("delays"), r.pop("sim_params")

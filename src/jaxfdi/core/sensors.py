@@ -55,9 +55,9 @@ def _uniform(key, sample, channel, dtype):
 def _cos_sin_turn(u):
     """``(cos, sin)`` of ``2 pi (u - 1/2)`` for ``u`` in [0, 1), by polynomials.
 
-    XLA's CPU ``cos``/``sin`` cost ~13 ns each (general range reduction); here the argument
-    is bounded, so Taylor series of the half angle (|x| <= pi/2, error < 6e-8) and the
-    double-angle formulas do it in a few fused multiply-adds.
+    XLA's CPU ``cos``/``sin`` are costly scalar library calls (general range reduction;
+    docs/performance.md); here the argument is bounded, so Taylor series of the half angle
+    (|x| <= pi/2, error < 6e-8) and the double-angle formulas do it in a few fused multiply-adds.
     """
     x = (u - 0.5) * np.pi  # half of the angle in [-pi, pi)
     x2 = x * x

@@ -31,10 +31,13 @@ the dtype of the state).
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable, Iterable, Sequence
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from numpy.typing import ArrayLike, DTypeLike
 
 from jaxfdi.dynamics.rigid import RigidArm
 from jaxfdi.fastmath import cos_sin_small
@@ -59,13 +62,13 @@ class ChainCoefficients(NamedTuple):
     gravity: jax.Array
 
 
-def float_dtype(*xs):
+def float_dtype(*xs: ArrayLike) -> np.dtype:
     """The floating dtype of a computation on ``xs`` (arrays, numbers or sequences of them; at
     least float32, float64 if any is)."""
     return jnp.promote_types(jnp.result_type(*(x if hasattr(x, "dtype") else jnp.asarray(x) for x in xs)), jnp.float32)
 
 
-def components(name: str, x, n: int, dtype=None) -> tuple:
+def components(name: str, x: ArrayLike, n: int, dtype: DTypeLike | None = None) -> tuple:
     """``x (..., n)`` as a tuple of ``n`` arrays ``(...)``; the shape is checked (statically)."""
     x = jnp.asarray(x) if dtype is None else jnp.asarray(x, dtype)
     if x.ndim < 1 or x.shape[-1] != n:
@@ -73,13 +76,13 @@ def components(name: str, x, n: int, dtype=None) -> tuple:
     return tuple(x[..., i] for i in range(n))
 
 
-def stack(cs) -> jax.Array:
+def stack(cs: Sequence[ArrayLike]) -> jax.Array:
     """Inverse of ``components``: a tuple of (...)-arrays (0-d ones broadcast) -> (..., n)."""
     shape = jnp.broadcast_shapes(*(jnp.shape(c) for c in cs))
     return jnp.stack([jnp.broadcast_to(c, shape) for c in cs], axis=-1)
 
 
-def coefficients(rigid: RigidArm, dtype) -> ChainCoefficients:
+def coefficients(rigid: RigidArm, dtype: DTypeLike) -> ChainCoefficients:
     """The ``W``, ``G`` constants of ``rigid`` (module docstring), cast to ``dtype``."""
     n = rigid.n_joints
     cast = lambda v: tuple(jnp.asarray(v, dtype)[i] for i in range(n))
@@ -262,7 +265,7 @@ def solve_spd(m: tuple, rhs: tuple) -> tuple:
     return ldl_solve(ldl(m), rhs)
 
 
-def minus(start, terms):
+def minus(start: jax.Array, terms: Iterable[jax.Array]) -> jax.Array:
     """``start - sum(terms)``, without a leading ``0 +`` (an empty ``terms`` gives ``start``)."""
     for t in terms:
         start = start - t
@@ -270,7 +273,14 @@ def minus(start, terms):
 
 
 def accelerations(
-    coef: ChainCoefficients, theta: tuple, omega: tuple, tau, locked: tuple | None = None, geo: Geometry | None = None, layout: Layout = PLAIN, valid=True
+    coef: ChainCoefficients,
+    theta: tuple,
+    omega: tuple,
+    tau: tuple | Callable[[tuple], tuple],
+    locked: tuple | None = None,
+    geo: Geometry | None = None,
+    layout: Layout = PLAIN,
+    valid: ArrayLike = True,
 ) -> tuple:
     """Joint accelerations (rad/s^2) of ``M a = tau - h`` on components, locked joints held (0).
 
@@ -306,13 +316,13 @@ def friction_entries(viscous: tuple, coulomb: tuple, width: tuple, omega: tuple)
     return tuple(v * o + c * jnp.tanh(o / w) for v, c, w, o in zip(viscous, coulomb, width, omega))
 
 
-def joint_params(rigid: RigidArm, names, dtype) -> tuple:
+def joint_params(rigid: RigidArm, names: Sequence[str], dtype: DTypeLike) -> tuple:
     """Per-joint fields ``names`` of ``rigid`` as tuples of 0-d arrays of ``dtype``."""
     n = rigid.n_joints
     return tuple(tuple(jnp.asarray(getattr(rigid, name), dtype)[i] for i in range(n)) for name in names)
 
 
-def locked_components(locked, n: int) -> tuple | None:
+def locked_components(locked: ArrayLike | None, n: int) -> tuple | None:
     """``locked (..., J)`` bools as components (None stays None)."""
     if locked is None:
         return None
@@ -322,7 +332,7 @@ def locked_components(locked, n: int) -> tuple | None:
     return components("locked", locked, n)
 
 
-def mass_matrix(rigid: RigidArm, theta) -> jax.Array:
+def mass_matrix(rigid: RigidArm, theta: ArrayLike) -> jax.Array:
     """Joint-space mass matrix ``M(theta)`` with the armature on its diagonal.
 
     Args:
@@ -338,7 +348,7 @@ def mass_matrix(rigid: RigidArm, theta) -> jax.Array:
     return jnp.stack([stack(tuple(jnp.broadcast_to(e, shape) for e in row)) for row in m], axis=-2)
 
 
-def bias(rigid: RigidArm, theta, omega) -> jax.Array:
+def bias(rigid: RigidArm, theta: ArrayLike, omega: ArrayLike) -> jax.Array:
     """Bias torques ``h = C(theta, omega) omega + g(theta)`` (Coriolis, centrifugal, gravity;
     friction excluded).
 
@@ -353,7 +363,7 @@ def bias(rigid: RigidArm, theta, omega) -> jax.Array:
     return stack(bias_entries(coefficients(rigid, dtype), geometry(th), om))
 
 
-def friction(rigid: RigidArm, omega) -> jax.Array:
+def friction(rigid: RigidArm, omega: ArrayLike) -> jax.Array:
     """Joint friction ``viscous omega + coulomb tanh(omega / coulomb_width)``.
 
     Args:
@@ -367,7 +377,7 @@ def friction(rigid: RigidArm, omega) -> jax.Array:
     return stack(friction_entries(*joint_params(rigid, ("viscous", "coulomb", "coulomb_width"), dtype), om))
 
 
-def forward_dynamics(rigid: RigidArm, theta, omega, tau, locked=None) -> jax.Array:
+def forward_dynamics(rigid: RigidArm, theta: ArrayLike, omega: ArrayLike, tau: ArrayLike, locked: ArrayLike | None = None) -> jax.Array:
     """Joint accelerations of ``M(theta) a = tau - h(theta, omega)`` (friction excluded; pass
     ``tau - friction(rigid, omega)`` to include it).
 
@@ -384,7 +394,7 @@ def forward_dynamics(rigid: RigidArm, theta, omega, tau, locked=None) -> jax.Arr
     return stack(accelerations(coefficients(rigid, dtype), th, om, tq, locked_components(locked, n)))
 
 
-def brake_torque(rigid: RigidArm, theta, omega, tau, locked) -> jax.Array:
+def brake_torque(rigid: RigidArm, theta: ArrayLike, omega: ArrayLike, tau: ArrayLike, locked: ArrayLike) -> jax.Array:
     """Torque each brake supplies to hold its joint: ``M a + h - tau`` on the locked rows (with
     ``a`` from ``forward_dynamics``), 0 on free joints. Friction excluded, as there.
 
@@ -409,7 +419,7 @@ def brake_torque(rigid: RigidArm, theta, omega, tau, locked) -> jax.Array:
     return stack(out)
 
 
-def energy(rigid: RigidArm, theta, omega) -> jax.Array:
+def energy(rigid: RigidArm, theta: ArrayLike, omega: ArrayLike) -> jax.Array:
     """Total energy ``1/2 omega^T M omega + g sum_a G_a sin(phi_a)`` (J), potential 0 with
     every link horizontal; the rotor energy ``1/2 armature omega^2`` is included.
 

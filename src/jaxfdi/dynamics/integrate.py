@@ -28,11 +28,13 @@ loop. docs/performance.md has the measured costs.
 Sub-steps: ``DEFAULT_SUBSTEPS = 2`` at the default sample time ``dt = 1e-3`` s (``h = 0.5`` ms).
 The joint dynamics themselves are slow next to ``dt`` (time constants >= 30 ms), but the smoothed
 Coulomb friction switches over ``coulomb_width = 0.01`` rad/s, which a reversing joint crosses
-in about a millisecond. Measured on the default arm driven by 1.5-3 Hz voltage sines for 2 s
-(velocity reversals, gravity), against 64 sub-steps: max angle error 2e-6 rad with 1 sub-step,
-5e-8 with 2, 2e-8 with 4, 1e-9 with 8. Two keep the plant error 4000 times below the 2e-4 rad
-encoder noise of the default scenarios at half the cost of four (the simulator's step is
-dominated by the 4 x 2 dynamics evaluations); stiffer friction settings may want more
+in about a millisecond. Against many sub-steps on the default arm driven by voltage sines
+(velocity reversals, gravity), the angle error drops steeply from one sub-step to two
+(docs/performance.md has the errors of a past measurement): two keep the plant error far below
+the 2e-4 rad encoder noise of the default scenarios with half the dynamics evaluations of four
+(the simulator's step is dominated by the 4 x 2 dynamics evaluations;
+``tests/test_dynamics.py::test_motor_driven_step_matches_solve_ivp`` checks the default within
+1e-6 rad of ``solve_ivp`` under constant volts); stiffer friction settings may want more
 (``RigidArm.substeps``).
 Measured order of accuracy (error of a 0.5 s
 frictionless swing at ``dt = 0.02`` s: the differences between 1 and 2, 2 and 4, 4 and 8
@@ -42,13 +44,17 @@ sub-steps; ``tests/test_dynamics.py``): a fitted slope of 3.96, as RK4 should.
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike, DTypeLike
 
 from jaxfdi._validation import check_positive, check_positive_int, is_concrete
 from jaxfdi.dynamics.chain import (
+    ChainCoefficients,
+    Geometry,
     accelerations,
     coefficients,
     components,
@@ -68,7 +74,7 @@ from jaxfdi.dynamics.rigid import RigidArm, check_rigid
 from jaxfdi.fusion import DIRECT, Layout, check_layout, materialize, short_loop
 
 
-def motor_coefficients(rigid: RigidArm, dtype) -> tuple[tuple, tuple]:
+def motor_coefficients(rigid: RigidArm, dtype: DTypeLike) -> tuple[tuple, tuple]:
     """Per-joint ``(k_u, k_omega)`` of ``tau_m = k_u u - k_omega omega``: ``k_u = r kt / R``
     (N m/V) and ``k_omega = r^2 kt ke / R`` (N m s/rad), as tuples of 0-d arrays."""
     gear, kt, res, ke = joint_params(rigid, ("gear", "torque_constant", "resistance", "back_emf"), dtype)
@@ -76,7 +82,7 @@ def motor_coefficients(rigid: RigidArm, dtype) -> tuple[tuple, tuple]:
     return k_u, tuple(ku * e * g for ku, e, g in zip(k_u, ke, gear))
 
 
-def motor_torque(rigid: RigidArm, omega, u) -> jax.Array:
+def motor_torque(rigid: RigidArm, omega: ArrayLike, u: ArrayLike) -> jax.Array:
     """Joint torque of the geared DC motors, ``tau_m = r kt (u - ke r omega) / R``.
 
     Args:
@@ -91,7 +97,7 @@ def motor_torque(rigid: RigidArm, omega, u) -> jax.Array:
     return stack(tuple(a * v - b * o for a, b, v, o in zip(k_u, k_w, uu, om)))
 
 
-def servo_equivalent(rigid: RigidArm, theta) -> tuple[jax.Array, jax.Array]:
+def servo_equivalent(rigid: RigidArm, theta: ArrayLike) -> tuple[jax.Array, jax.Array]:
     """Small-signal first-order servo of each joint at configuration ``theta``.
 
     ``J_eff omega' = -(viscous + r^2 kt ke / R) omega + (r kt / R) u`` with ``J_eff = M_ii(theta)``
@@ -116,7 +122,17 @@ def servo_equivalent(rigid: RigidArm, theta) -> tuple[jax.Array, jax.Array]:
     return stack(tau), stack(gain)
 
 
-def substep(coef, fric: tuple, torque_of, theta: tuple, omega: tuple, h, locked: tuple | None, base, layout: Layout = DIRECT) -> tuple[tuple, tuple]:
+def substep(
+    coef: ChainCoefficients,
+    fric: tuple,
+    torque_of: Callable[[tuple], tuple],
+    theta: tuple,
+    omega: tuple,
+    h: jax.Array,
+    locked: tuple | None,
+    base: tuple[tuple, Geometry],
+    layout: Layout = DIRECT,
+) -> tuple[tuple, tuple]:
     """One RK4 sub-step of length ``h`` (s) of the full plant on components.
 
     Args:
@@ -169,7 +185,15 @@ def substep(coef, fric: tuple, torque_of, theta: tuple, omega: tuple, h, locked:
 
 
 def integrate_sample(
-    rigid: RigidArm, theta: tuple, omega: tuple, torque_of, dt, substeps: int, locked: tuple | None, dtype, layout: Layout = DIRECT
+    rigid: RigidArm,
+    theta: tuple,
+    omega: tuple,
+    torque_of: Callable[[tuple], tuple],
+    dt: ArrayLike,
+    substeps: int,
+    locked: tuple | None,
+    dtype: DTypeLike,
+    layout: Layout = DIRECT,
 ) -> tuple[tuple, tuple]:
     """``substeps`` RK4 sub-steps covering one sample ``dt`` (components in and out), laid out by ``layout``."""
     coef = coefficients(rigid, dtype)
@@ -186,7 +210,7 @@ def integrate_sample(
     return jax.lax.fori_loop(0, substeps, body, (theta, omega))
 
 
-def engage(coef, geo, omega: tuple, locked: tuple) -> tuple:
+def engage(coef: ChainCoefficients, geo: Geometry, omega: tuple, locked: tuple) -> tuple:
     """The velocities just after brakes engage on the ``locked`` joints (components in and out).
 
     A brake stops its joint by an impulse on that joint's coordinate alone, so the momenta of
@@ -205,7 +229,8 @@ def engage(coef, geo, omega: tuple, locked: tuple) -> tuple:
     return tuple(jnp.where(lk, zero, o + d) for lk, o, d in zip(locked, omega, delta))
 
 
-def check_step_args(rigid: RigidArm, dt, substeps) -> tuple[RigidArm, int]:
+def check_step_args(rigid: RigidArm, dt: ArrayLike, substeps: int | None) -> tuple[RigidArm, int]:
+    """The checked arm and sub-step count (``None``: ``rigid.substeps``); a concrete ``dt`` (s) must be > 0."""
     rigid = check_rigid(rigid)
     substeps = check_positive_int("substeps", rigid.substeps if substeps is None else substeps)
     if is_concrete(dt):
@@ -213,7 +238,16 @@ def check_step_args(rigid: RigidArm, dt, substeps) -> tuple[RigidArm, int]:
     return rigid, substeps
 
 
-def rigid_step(rigid: RigidArm, theta, omega, u, dt, substeps: int | None = None, locked=None, layout: Layout = DIRECT) -> tuple[jax.Array, jax.Array]:
+def rigid_step(
+    rigid: RigidArm,
+    theta: ArrayLike,
+    omega: ArrayLike,
+    u: ArrayLike,
+    dt: ArrayLike,
+    substeps: int | None = None,
+    locked: ArrayLike | None = None,
+    layout: Layout = DIRECT,
+) -> tuple[jax.Array, jax.Array]:
     """One sample of the coupled arm driven by motor voltages: the plant step of a simulator.
 
     The voltage ``u`` is held over the sample; the motor torque (with back-EMF) is re-evaluated
@@ -245,7 +279,15 @@ def rigid_step(rigid: RigidArm, theta, omega, u, dt, substeps: int | None = None
 
 
 def rollout(
-    rigid: RigidArm, theta0, omega0, tau, dt, n_steps: int, substeps: int | None = None, locked=None, layout: Layout = DIRECT
+    rigid: RigidArm,
+    theta0: ArrayLike,
+    omega0: ArrayLike,
+    tau: ArrayLike,
+    dt: ArrayLike,
+    n_steps: int,
+    substeps: int | None = None,
+    locked: ArrayLike | None = None,
+    layout: Layout = DIRECT,
 ) -> tuple[jax.Array, jax.Array]:
     """Trajectory of the coupled arm under joint torques held over each sample (``lax.scan``).
 
@@ -274,8 +316,10 @@ def rollout(
 
 
 @functools.partial(jax.jit, static_argnames=("substeps", "layout"))
-def scan_rollout(rigid: RigidArm, theta0, omega0, tau, dt, locked, *, substeps: int, layout: Layout = DIRECT):
-    """The compiled body of ``rollout`` (arguments already checked)."""
+def scan_rollout(
+    rigid: RigidArm, theta0: jax.Array, omega0: jax.Array, tau: jax.Array, dt: ArrayLike, locked: ArrayLike | None, *, substeps: int, layout: Layout = DIRECT
+) -> tuple[jax.Array, jax.Array]:
+    """The compiled body of ``rollout`` (arguments already checked): ``(theta, omega)``, each (n_steps + 1, J)."""
     n = rigid.n_joints
     dtype = float_dtype(theta0, omega0, tau)
     lk = locked_components(locked, n)

@@ -50,6 +50,7 @@ import dataclasses
 
 import jax
 import numpy as np
+from numpy.typing import ArrayLike
 
 from jaxfdi._validation import as_float_array, check_positive_int, check_range, is_concrete, numeric_array
 
@@ -137,6 +138,7 @@ class RigidArm:
 
     @property
     def n_joints(self) -> int:
+        """The joint count ``J``: the last axis of ``lengths`` (J,)."""
         return int(np.shape(self.lengths)[-1])
 
     @classmethod
@@ -164,7 +166,7 @@ DEFAULTS = {
 }
 
 
-def rigid_arm(**overrides) -> RigidArm:
+def rigid_arm(**overrides: ArrayLike) -> RigidArm:
     """The default ``RigidArm`` with ``overrides`` (field name -> value), checked.
 
     A per-joint field given as a scalar applies to every joint (``rigid_arm(coulomb=0.0)``).
@@ -230,7 +232,7 @@ def check_rigid(rigid: RigidArm, batch: tuple = ()) -> RigidArm:
     return RigidArm(**values, substeps=int(rigid.substeps))
 
 
-def with_payload(rigid: RigidArm, payload) -> RigidArm:
+def with_payload(rigid: RigidArm, payload: ArrayLike) -> RigidArm:
     """``rigid`` carrying a point mass ``payload`` (kg, >= 0; (...) for a batch of arms) at the
     tip: the last link's mass, centre of mass and inertia about it (parallel-axis theorem)."""
     payload = np.asarray(payload, np.float64)

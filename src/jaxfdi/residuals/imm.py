@@ -22,8 +22,11 @@ from typing import ClassVar
 import jax
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike
 
 from jaxfdi._validation import as_float_array, check_range, is_concrete
+from jaxfdi.core.observer import ObserverGains
+from jaxfdi.fusion import Layout
 from jaxfdi.plants import PlantModel
 from jaxfdi.residuals.base import ResidualGenerator
 from jaxfdi.residuals.kalman import LOG_TWO_PI, GaussianEstimate, check_initial, check_variances, correct, initial_estimate, predict_model
@@ -69,25 +72,27 @@ class ImmSettings(ResidualGenerator):
             q_omega_blocked=full(1e-5),
         )
 
-    def check(self, model: PlantModel, n_joints: int, dt, all_encoders: bool) -> None:
+    def check(self, model: PlantModel, n_joints: int, dt: ArrayLike, all_encoders: bool) -> None:
         """Shapes, positive variances, ``p_switch`` in (0, 1), the order-2 servo model and every encoder."""
         super().check(model, n_joints, dt, all_encoders)
         check_imm(self)
         self.needs_servo2(model)
         self.needs_every_encoder(all_encoders)
 
-    def init(self, model: PlantModel, consts, theta0: jax.Array):
+    def init(self, model: PlantModel, consts: tuple, theta0: jax.Array) -> tuple[ImmState, jax.Array]:
         """Both modes at rest and the last command (0)."""
         return imm_init(self, theta0), jnp.zeros_like(theta0)
 
-    def update(self, fdi, consts, state, y: jax.Array, u: jax.Array, dt, layout=None):
+    def update(
+        self, fdi: ObserverGains, consts: tuple, state: tuple[ImmState, jax.Array], y: jax.Array, u: jax.Array, dt: ArrayLike, layout: Layout | None = None
+    ) -> tuple[tuple[ImmState, jax.Array], jax.Array]:
         """The bank's cycle: ``-log P(healthy) = softplus(log-odds) >= 0``, the evidence for the
         blocked mode, smooth (a floor at even odds would make the fault-free peaks tie at 0, with
         no gradient)."""
         post, _, log_odds = imm_update(self, consts, state[0], y, state[1])
         return (post, u), jax.nn.softplus(log_odds)
 
-    def angle(self, state) -> jax.Array:
+    def angle(self, state: tuple[ImmState, jax.Array]) -> jax.Array:
         """The combined estimate's angle."""
         return imm_estimate(state[0]).theta
 
@@ -120,13 +125,15 @@ def check_imm(settings: ImmSettings) -> None:
     check_range("ImmSettings.p_switch", p, 0.0, 1.0, lo_open=True, hi_open=True, unit="per sample")
 
 
-def predict_blocked(est: GaussianEstimate, q_theta, q_omega) -> GaussianEstimate:
+def predict_blocked(est: GaussianEstimate, q_theta: jax.Array, q_omega: jax.Array) -> GaussianEstimate:
     """Blocked joint: ``x- = (theta, 0)``, ``P- = diag(P00 + q_theta, q_omega)``."""
     zero = jnp.zeros_like(est.omega)
     return GaussianEstimate(theta=est.theta, omega=zero, p00=est.p00 + q_theta, p01=zero, p11=zero + q_omega)
 
 
-def imm_init(settings: ImmSettings, theta0, var_theta=None, var_omega=None, p_blocked=None) -> ImmState:
+def imm_init(
+    settings: ImmSettings, theta0: ArrayLike, var_theta: ArrayLike | None = None, var_omega: ArrayLike | None = None, p_blocked: ArrayLike | None = None
+) -> ImmState:
     """Both modes at rest at ``theta0 (J,)`` rad with covariance ``diag(var_theta, var_omega)``
     (defaults: ``r`` and ``q_omega``); blocked-mode probability ``p_blocked`` (() or (J,),
     default ``p_switch``: healthy at the start)."""
@@ -141,7 +148,7 @@ def imm_init(settings: ImmSettings, theta0, var_theta=None, var_omega=None, p_bl
     return ImmState(healthy=est, blocked=est, mu_healthy=1 - mu_b, mu_blocked=mu_b)
 
 
-def mix(w0, e0: GaussianEstimate, w1, e1: GaussianEstimate) -> GaussianEstimate:
+def mix(w0: jax.Array, e0: GaussianEstimate, w1: jax.Array, e1: GaussianEstimate) -> GaussianEstimate:
     """Moment match of ``w0 N(e0) + w1 N(e1)`` (``w0 + w1 = 1``)."""
     theta = w0 * e0.theta + w1 * e1.theta
     omega = w0 * e0.omega + w1 * e1.omega
@@ -161,12 +168,12 @@ def imm_estimate(state: ImmState) -> GaussianEstimate:
     return mix(state.mu_healthy, state.healthy, state.mu_blocked, state.blocked)
 
 
-def log_likelihood(nu, s):
-    """``log N(nu; 0, s)`` per joint."""
+def log_likelihood(nu: jax.Array, s: jax.Array) -> jax.Array:
+    """``log N(nu; 0, s)`` per joint: ``nu`` (J,) rad, ``s`` (J,) rad^2."""
     return -0.5 * (LOG_TWO_PI + jnp.log(s) + nu * nu / s)
 
 
-def imm_update(settings: ImmSettings, coeffs, state: ImmState, y, u):
+def imm_update(settings: ImmSettings, coeffs: tuple, state: ImmState, y: jax.Array, u: jax.Array) -> tuple[ImmState, jax.Array, jax.Array]:
     """One sample of the per-joint IMM bank (interaction, mode-matched filters, mode
     probabilities, as ``filterpy``'s ``IMMEstimator.predict(u)`` then ``update(y)``).
 

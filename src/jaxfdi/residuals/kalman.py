@@ -30,8 +30,11 @@ from typing import ClassVar
 import jax
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike
 
 from jaxfdi._validation import as_float_array, check_range, is_concrete
+from jaxfdi.core.observer import ObserverGains
+from jaxfdi.fusion import Layout
 from jaxfdi.plants import PlantModel
 from jaxfdi.residuals.base import ResidualGenerator
 
@@ -70,7 +73,7 @@ class KalmanSettings(ResidualGenerator):
         full = lambda v: np.full(n_joints, v, np.float64)  # noqa: E731
         return cls(q_theta=full(1e-10), q_omega=full(1e-5), r=full(encoder_noise**2), forget=np.float64(0.98))
 
-    def check(self, model: PlantModel, n_joints: int, dt, all_encoders: bool) -> None:
+    def check(self, model: PlantModel, n_joints: int, dt: ArrayLike, all_encoders: bool) -> None:
         """Shapes, positive definite covariances, ``forget`` in (0, 1), the order-2 servo model
         and every encoder."""
         super().check(model, n_joints, dt, all_encoders)
@@ -78,16 +81,18 @@ class KalmanSettings(ResidualGenerator):
         self.needs_servo2(model)
         self.needs_every_encoder(all_encoders)
 
-    def init(self, model: PlantModel, consts, theta0: jax.Array):
+    def init(self, model: PlantModel, consts: tuple, theta0: jax.Array) -> tuple[KalmanState, jax.Array]:
         """The posterior at rest and the last command (0)."""
         return kalman_init(self, theta0), jnp.zeros_like(theta0)
 
-    def update(self, fdi, consts, state, y: jax.Array, u: jax.Array, dt, layout=None):
+    def update(
+        self, fdi: ObserverGains, consts: tuple, state: tuple[KalmanState, jax.Array], y: jax.Array, u: jax.Array, dt: ArrayLike, layout: Layout | None = None
+    ) -> tuple[tuple[KalmanState, jax.Array], jax.Array]:
         """The filter corrected with ``y_n`` after predicting with ``u_{n-1}``: the statistic ``s_n``."""
         post, _, stat = kalman_update(self, consts, state[0], y, state[1])
         return (post, u), stat
 
-    def angle(self, state) -> jax.Array:
+    def angle(self, state: tuple[KalmanState, jax.Array]) -> jax.Array:
         """The posterior angle."""
         return state[0].theta
 
@@ -156,7 +161,7 @@ def check_kalman(settings: KalmanSettings) -> None:
     check_range("KalmanSettings.forget", forget, 0.0, 1.0, lo_open=True, hi_open=True)
 
 
-def check_initial(var_theta, var_omega) -> None:
+def check_initial(var_theta: ArrayLike, var_omega: ArrayLike) -> None:
     """Concrete initial variances finite and > 0."""
     if is_concrete(var_theta, var_omega):
         check_variances("initial covariance", {"var_theta": var_theta, "var_omega": var_omega})
@@ -165,7 +170,7 @@ def check_initial(var_theta, var_omega) -> None:
 # ----------------------------------------------------------------------------- one filter
 
 
-def predict_model(coeffs, est: GaussianEstimate, u, q_theta, q_omega) -> GaussianEstimate:
+def predict_model(coeffs: tuple, est: GaussianEstimate, u: jax.Array, q_theta: jax.Array, q_omega: jax.Array) -> GaussianEstimate:
     """``x- = a x + b u``, ``P- = a P a' + diag(q_theta, q_omega)``, written out per joint."""
     (a00, a01), (a10, a11) = coeffs[0]
     b0, b1 = coeffs[1]
@@ -179,7 +184,7 @@ def predict_model(coeffs, est: GaussianEstimate, u, q_theta, q_omega) -> Gaussia
     )
 
 
-def correct(est: GaussianEstimate, y, r):
+def correct(est: GaussianEstimate, y: jax.Array, r: jax.Array) -> tuple[GaussianEstimate, jax.Array, jax.Array]:
     """Measurement update with ``y = theta + v`` (Joseph form): ``(posterior, nu, S)``."""
     nu = y - est.theta
     s = est.p00 + r
@@ -196,7 +201,7 @@ def correct(est: GaussianEstimate, y, r):
     return post, nu, s
 
 
-def initial_estimate(theta0, var_theta, var_omega, like) -> GaussianEstimate:
+def initial_estimate(theta0: ArrayLike, var_theta: ArrayLike, var_omega: ArrayLike, like: jax.Array) -> GaussianEstimate:
     """At rest at ``theta0 (J,)`` rad: mean ``(theta0, 0)``, covariance ``diag(var_theta, var_omega)``, in the dtype of ``like``."""
     theta0 = jnp.asarray(theta0, like.dtype)
     zero = jnp.zeros_like(theta0)
@@ -204,7 +209,7 @@ def initial_estimate(theta0, var_theta, var_omega, like) -> GaussianEstimate:
     return GaussianEstimate(theta=theta0, omega=zero, p00=zero + var_theta, p01=zero, p11=zero + var_omega)
 
 
-def kalman_init(settings: KalmanSettings, theta0, var_theta=None, var_omega=None) -> KalmanState:
+def kalman_init(settings: KalmanSettings, theta0: ArrayLike, var_theta: ArrayLike | None = None, var_omega: ArrayLike | None = None) -> KalmanState:
     """Filter at rest at the angles ``theta0 (J,)`` rad: mean ``(theta0, 0)``, covariance
     ``diag(var_theta, var_omega)`` (defaults: ``r`` and ``q_omega``), statistic 1 (its healthy mean)."""
     var_theta = settings.r if var_theta is None else var_theta
@@ -214,7 +219,7 @@ def kalman_init(settings: KalmanSettings, theta0, var_theta=None, var_omega=None
     return KalmanState(est.theta, est.omega, est.p00, est.p01, est.p11, jnp.ones_like(est.theta))
 
 
-def kalman_update(settings: KalmanSettings, coeffs, state: KalmanState, y, u):
+def kalman_update(settings: KalmanSettings, coeffs: tuple, state: KalmanState, y: jax.Array, u: jax.Array) -> tuple[KalmanState, jax.Array, jax.Array]:
     """One sample of the per-joint Kalman filter.
 
     Args:

@@ -43,16 +43,17 @@ the accumulated one-sample momentum prediction errors. Why this discretisation:
 
 - a rectangle rule (or any quadrature of ``momentum_rate`` along a path other than the one the
   plant integrated) leaves a momentum error per sample that ``K_O`` turns into a residual far
-  above the 1e-9 a fault-free run with an exact model should show: the rectangle rule gives
-  0.6 N m on the default arm (K_O = 50 /s, 1 ms, 2 s of 1.5-3 Hz voltage sines); even RK4 stages
-  of a different path leave the plant's own per-sample error (2e-8 N m s, 1e-5 at a friction
-  reversal). Here a model equal to the plant (``rigid_step`` itself) gives ``r = 0`` up to
-  rounding (measured 2e-13 N m over that run);
+  above the 1e-9 a fault-free run with an exact model should show; even RK4 stages of a
+  different path leave the plant's own per-sample error (docs/performance.md has the figures
+  of a past measurement on the default arm). Here a model equal to the plant (``rigid_step``
+  itself) gives ``r = 0`` up to rounding (below 1e-9 over 2 s of voltage sines,
+  ``tests/test_momentum.py::test_plant_is_rigid_step_too``);
 - holding ``r_n`` inside the prediction (rather than adding ``dt r_n`` to a prediction without
   it) makes a constant external torque an exact fixed point: at ``r = tau_ext`` the prediction
   is the plant, the error 0. Without it the fixed point is biased by the change of the other
-  forces (back-EMF, friction, coupling) along the deviated path: 4-7 % low on the default arm
-  (its joint time constants are 30-50 ms against the 1 ms sample);
+  forces (back-EMF, friction, coupling) along the deviated path: several per cent low on the
+  default arm (its joint time constants are 30-50 ms against the 1 ms sample;
+  docs/performance.md);
 - the discrete residual dynamics are ``r_{n+1} = r_n + K_O (dp_{ext} - dp(r_n))`` with the
   momentum increment of a held torque ``dp ~ dt tau (1 - O(dt / tau_joint))``: a first-order
   filter of pole ``1 - g`` with ``g ~ K_O dt``. It is stable for ``0 < K_O dt < 2``
@@ -88,8 +89,10 @@ from typing import ClassVar
 import jax
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike, DTypeLike
 
 from jaxfdi._validation import as_float_array, check_positive, check_range, is_concrete
+from jaxfdi.core.observer import ObserverGains
 from jaxfdi.dynamics import RigidArm, bias, friction, mass_matrix, motor_torque, rigid_step
 from jaxfdi.fusion import DIRECT, Layout
 from jaxfdi.plants import PlantModel, is_servo, plant_kind
@@ -126,7 +129,7 @@ class MomentumSettings(ResidualGenerator):
         """``K_O = 20 /s``: a 50 ms lag against the noise of the encoder difference."""
         return cls(k_o=np.full(n_joints, 20.0, np.float64))
 
-    def check(self, model: PlantModel, n_joints: int, dt, all_encoders: bool) -> None:
+    def check(self, model: PlantModel, n_joints: int, dt: ArrayLike, all_encoders: bool) -> None:
         """Shape, a stable residual (``0 < k_o dt < 2``), the order-2 servo or the rigid model, every encoder."""
         super().check(model, n_joints, dt, all_encoders)
         check_momentum(self, float(as_float_array("params.dt", dt, ())))
@@ -134,21 +137,30 @@ class MomentumSettings(ResidualGenerator):
             raise ValueError(f"generator {self.name!r} needs the nominal servo model of order 2 or the rigid model")
         self.needs_every_encoder(all_encoders)
 
-    def consts(self, model: PlantModel, model_consts, dt):
+    def consts(self, model: PlantModel, model_consts: tuple | RigidArm, dt: ArrayLike) -> tuple[jax.Array, jax.Array] | RigidArm:
         """The servos' ``(tau, gain)`` (from ``a11 = exp(-dt / tau)``, ``b1 = K (1 - a11)``) or the ``RigidArm``."""
         if is_servo(model):
             a11, b1 = model_consts[0][1][1], model_consts[1][1]
             return -dt / jnp.log(a11), b1 / (1 - a11)
         return model_consts
 
-    def init(self, model: PlantModel, consts, theta0: jax.Array):
+    def init(self, model: PlantModel, consts: tuple[jax.Array, jax.Array] | RigidArm, theta0: jax.Array) -> tuple[MomentumState, jax.Array]:
         """At rest: the observer's state and the first reading ``theta0``."""
         zeros = jnp.zeros_like(theta0)
         if is_servo(model):
             return servo_momentum_init(consts[0], consts[1], self, zeros), theta0
         return momentum_init(consts, self, theta0, zeros), theta0
 
-    def update(self, fdi, consts, state, y: jax.Array, u: jax.Array, dt, layout: Layout = DIRECT):
+    def update(
+        self,
+        fdi: ObserverGains,
+        consts: tuple[jax.Array, jax.Array] | RigidArm,
+        state: tuple[MomentumState, jax.Array],
+        y: jax.Array,
+        u: jax.Array,
+        dt: ArrayLike,
+        layout: Layout = DIRECT,
+    ) -> tuple[tuple[MomentumState, jax.Array], jax.Array]:
         """The residual from the encoder difference (the coupled arm's in V: divided by ``k_u``)."""
         omega = (y - state[1]) / dt  # the encoder difference: no velocity sensor
         if is_servo(fdi.model):
@@ -157,7 +169,7 @@ class MomentumSettings(ResidualGenerator):
         inner, r = momentum_update(consts, self, state[0], y, omega, u, dt, layout)
         return (inner, y), r / voltage_gain(consts, r.dtype)
 
-    def angle(self, state) -> jax.Array:
+    def angle(self, state: tuple[MomentumState, jax.Array]) -> jax.Array:
         """The last reading."""
         return state[1]
 
@@ -179,7 +191,7 @@ class MomentumState:
     r: jax.Array
 
 
-def check_momentum(settings: MomentumSettings, dt) -> MomentumSettings:
+def check_momentum(settings: MomentumSettings, dt: ArrayLike) -> MomentumSettings:
     """Checks ``k_o`` (concrete values only; traced ones pass through).
 
     Raises:
@@ -198,7 +210,7 @@ def check_momentum(settings: MomentumSettings, dt) -> MomentumSettings:
     return settings
 
 
-def momentum_settings(k_o, dt) -> MomentumSettings:
+def momentum_settings(k_o: ArrayLike, dt: ArrayLike) -> MomentumSettings:
     """Checked ``MomentumSettings``: ``k_o (J,)`` in 1/s for sample time ``dt`` in s."""
     k_o = as_float_array("momentum k_o", k_o)
     if k_o.ndim != 1:
@@ -206,12 +218,12 @@ def momentum_settings(k_o, dt) -> MomentumSettings:
     return check_momentum(MomentumSettings(k_o), dt)
 
 
-def momentum(rigid: RigidArm, theta, omega) -> jax.Array:
+def momentum(rigid: RigidArm, theta: ArrayLike, omega: ArrayLike) -> jax.Array:
     """Generalized momentum ``p = M(theta) omega`` (N m s), (J,) from (J,) rad and rad/s."""
     return jnp.einsum("...jk,...k->...j", mass_matrix(rigid, theta), omega)
 
 
-def momentum_rate(rigid: RigidArm, theta, omega, u) -> jax.Array:
+def momentum_rate(rigid: RigidArm, theta: ArrayLike, omega: ArrayLike, u: ArrayLike) -> jax.Array:
     """The observer's integrand ``tau + C^T(theta, omega) omega - g(theta) - friction(omega)``.
 
     ``tau = motor_torque(omega, u)``; ``C^T omega = M' omega - C omega`` with ``M' omega`` the
@@ -232,12 +244,12 @@ def momentum_rate(rigid: RigidArm, theta, omega, u) -> jax.Array:
     return motor_torque(rigid, omega, u) + mdot @ omega - c_omega - gravity - friction(rigid, omega)
 
 
-def voltage_gain(rigid: RigidArm, dtype) -> jax.Array:
+def voltage_gain(rigid: RigidArm, dtype: DTypeLike) -> jax.Array:
     """``k_u = r kt / R`` (N m/V) per joint: the joint torque of one volt at rest."""
     return jnp.asarray(rigid.gear, dtype) * jnp.asarray(rigid.torque_constant, dtype) / jnp.asarray(rigid.resistance, dtype)
 
 
-def momentum_init(rigid: RigidArm, settings: MomentumSettings, theta0, omega0) -> MomentumState:
+def momentum_init(rigid: RigidArm, settings: MomentumSettings, theta0: ArrayLike, omega0: ArrayLike) -> MomentumState:
     """Observer state at the first sample: ``p0 = M(theta0) omega0``, integral and residual 0.
 
     Args:
@@ -249,7 +261,7 @@ def momentum_init(rigid: RigidArm, settings: MomentumSettings, theta0, omega0) -
 
 
 def momentum_update(
-    rigid: RigidArm, settings: MomentumSettings, state: MomentumState, theta, omega, u, dt, layout: Layout = DIRECT
+    rigid: RigidArm, settings: MomentumSettings, state: MomentumState, theta: ArrayLike, omega: ArrayLike, u: ArrayLike, dt: ArrayLike, layout: Layout = DIRECT
 ) -> tuple[MomentumState, jax.Array]:
     """One sample of the momentum observer on the coupled arm.
 
@@ -278,7 +290,7 @@ def momentum_update(
     return MomentumState(integral, state.p0, r), r
 
 
-def servo_momentum_init(tau, gain, settings: MomentumSettings, omega0) -> MomentumState:
+def servo_momentum_init(tau: ArrayLike, gain: ArrayLike, settings: MomentumSettings, omega0: ArrayLike) -> MomentumState:
     """Servo observer state at the first sample: ``p0 = tau omega0 / gain`` (V s).
 
     Args:
@@ -290,7 +302,9 @@ def servo_momentum_init(tau, gain, settings: MomentumSettings, omega0) -> Moment
     return MomentumState(zero, p0, zero)
 
 
-def servo_momentum_update(tau, gain, settings: MomentumSettings, state: MomentumState, omega, u, dt) -> tuple[MomentumState, jax.Array]:
+def servo_momentum_update(
+    tau: ArrayLike, gain: ArrayLike, settings: MomentumSettings, state: MomentumState, omega: ArrayLike, u: ArrayLike, dt: ArrayLike
+) -> tuple[MomentumState, jax.Array]:
     """One sample of the momentum observer on the decoupled servos ``tau omega' + omega = K u``.
 
     ``p = tau omega / K``, ``p' = u - omega / K``; ``r_n = K_O (p_n - p0 - integral_n)``, then the

@@ -34,8 +34,11 @@ from typing import ClassVar
 import jax
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike
 
 from jaxfdi._validation import as_float_array, check_range, is_concrete
+from jaxfdi.core.observer import ObserverGains
+from jaxfdi.fusion import Layout
 from jaxfdi.plants import PlantModel
 from jaxfdi.residuals.base import ResidualGenerator
 
@@ -64,26 +67,28 @@ class ParitySettings(ResidualGenerator):
         """A window of about 100 samples (``forget = 0.99``)."""
         return cls(forget=np.float64(0.99))
 
-    def check(self, model: PlantModel, n_joints: int, dt, all_encoders: bool) -> None:
+    def check(self, model: PlantModel, n_joints: int, dt: ArrayLike, all_encoders: bool) -> None:
         """``forget`` in (0, 1), the order-2 servo model, every encoder."""
         super().check(model, n_joints, dt, all_encoders)
         check_parity(self)
         self.needs_servo2(model)
         self.needs_every_encoder(all_encoders)
 
-    def consts(self, model: PlantModel, model_consts, dt):
+    def consts(self, model: PlantModel, model_consts: tuple, dt: ArrayLike) -> tuple:
         """``parity_coefficients`` of the nominal servos."""
         return parity_coefficients(model_consts)
 
-    def init(self, model: PlantModel, consts, theta0: jax.Array) -> ParityState:
+    def init(self, model: PlantModel, consts: tuple, theta0: jax.Array) -> ParityState:
         """At rest at ``theta0``."""
         return parity_init(theta0)
 
-    def update(self, fdi, consts, state, y: jax.Array, u: jax.Array, dt, layout=None):
+    def update(
+        self, fdi: ObserverGains, consts: tuple, state: ParityState, y: jax.Array, u: jax.Array, dt: ArrayLike, layout: Layout | None = None
+    ) -> tuple[ParityState, jax.Array]:
         """``parity_update``: the windowed estimate ``e_n``."""
         return parity_update(self, consts, state, y, u)
 
-    def angle(self, state) -> jax.Array:
+    def angle(self, state: ParityState) -> jax.Array:
         """The last reading."""
         return state.y1
 
@@ -113,7 +118,7 @@ def check_parity(settings: ParitySettings) -> None:
         check_range("ParitySettings.forget", forget, 0.0, 1.0, lo_open=True, hi_open=True, unit="per sample")
 
 
-def parity_coefficients(coeffs) -> tuple:
+def parity_coefficients(coeffs: tuple) -> tuple:
     """``(tr, det, h1, h2, g)`` (each (J,)) of ``jaxfdi.core.plant.split(model)`` of an order-2 model."""
     (a00, a01), (a10, a11) = coeffs[0]
     b0, b1 = coeffs[1]
@@ -121,21 +126,21 @@ def parity_coefficients(coeffs) -> tuple:
     return a00 + a11, a00 * a11 - a01 * a10, b0, h2, b0 + h2
 
 
-def parity_init(theta0) -> ParityState:
+def parity_init(theta0: ArrayLike) -> ParityState:
     """At rest at ``theta0 (J,)`` rad: the past samples at ``theta0`` and zero commands."""
     theta0 = jnp.asarray(theta0)
     zero = jnp.zeros_like(theta0)
     return ParityState(theta0, theta0, zero, zero, zero)
 
 
-def parity_residual(pc: tuple, state: ParityState, y) -> jax.Array:
+def parity_residual(pc: tuple, state: ParityState, y: jax.Array) -> jax.Array:
     """The parity relation ``r_n (J,)`` in rad from ``y_n (J,)`` and the last two samples
     (``pc = parity_coefficients(coeffs)``)."""
     tr, det, h1, h2, _ = pc
     return y - tr * state.y1 + det * state.y2 - h1 * state.u1 - h2 * state.u2
 
 
-def parity_update(settings: ParitySettings, pc: tuple, state: ParityState, y, u) -> tuple[ParityState, jax.Array]:
+def parity_update(settings: ParitySettings, pc: tuple, state: ParityState, y: jax.Array, u: jax.Array) -> tuple[ParityState, jax.Array]:
     """One sample: ``(state_next, e_n)``.
 
     Args:

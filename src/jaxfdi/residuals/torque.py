@@ -8,11 +8,11 @@ an isolation needs (the model-following observer's ``x_c1`` fires on the other j
 dynamics the lock changes). What hides the brake is the healthy residual: with a relative
 mismatch ``delta`` of masses, centres of mass, inertias, friction and motors, a healthy joint
 reads about the filtered ``delta`` of the torques the model computes along the motion (the
-inertial ``M a``, the velocity terms ``C omega + viscous omega``, gravity ``g`` and Coulomb
-friction), plus the motor's ``delta k_u u``. A fixed threshold must cover the largest of these
+inertial ``M a``, the velocity terms ``C omega`` plus viscous friction and the motors' back-EMF
+damping ``k_w omega``, gravity ``g`` and Coulomb friction), plus the motor's ``delta k_u u``. A fixed threshold must cover the largest of these
 over every motion: gravity alone makes it large. This generator bounds them sample by sample:
 
-    b_n = c_a |(M(theta) a)_j| + c_v |(C(theta, omega) omega + viscous omega)_j|
+    b_n = c_a |(M(theta) a)_j| + c_v |(C(theta, omega) omega + (viscous + k_w) omega)_j|
           + c_g |g_j(theta)| + c_c coulomb_j |tanh(omega_j / width_j)|        (N m)
 
 at the filter's state, filtered by the residual's own first-order lag (pole ``1 - k_o dt``), in
@@ -84,7 +84,8 @@ class TorqueSettings(ResidualGenerator):
       smoothing: pole of the residual's first-order smoothing per sample, in [0, 1) (0: none).
       alpha: the tracking filter's position gain in (0, 1) (1: the raw encoder difference).
       acc_margin: ``c_a``, relative uncertainty of the inertial torque ``M a``, >= 0.
-      vel_margin: ``c_v``, of the velocity torques ``C omega + viscous omega``, >= 0.
+      vel_margin: ``c_v``, of the velocity torques ``C omega + (viscous + k_w) omega`` (``k_w``
+        the back-EMF damping), >= 0.
       gravity_margin: ``c_g``, of the gravity torque, >= 0.
       coulomb_margin: ``c_c``, of the Coulomb friction, >= 0.
     """
@@ -181,7 +182,10 @@ def torque_bound(settings: TorqueSettings, rigid: RigidArm, theta, omega, acc) -
     ``(theta, omega, acc)`` (rad, rad/s, rad/s^2; module docstring)."""
     dtype = theta.dtype
     gravity = bias(rigid, theta, jnp.zeros_like(omega))
-    velocity = bias(rigid, theta, omega) - gravity + jnp.asarray(rigid.viscous, dtype) * omega
+    # the velocity torques: Coriolis and centrifugal, viscous friction and the motors' back-EMF
+    # damping r^2 kt ke / R (5 % on each motor constant moves it by up to 15 %)
+    back_emf = voltage_gain(rigid, dtype) * jnp.asarray(rigid.back_emf, dtype) * jnp.asarray(rigid.gear, dtype)
+    velocity = bias(rigid, theta, omega) - gravity + (jnp.asarray(rigid.viscous, dtype) + back_emf) * omega
     inertial = jnp.sum(mass_matrix(rigid, theta) * acc[None, :], -1)  # element-wise: no tiny matrix product
     coulomb = jnp.asarray(rigid.coulomb, dtype) * jnp.abs(jnp.tanh(omega / jnp.asarray(rigid.coulomb_width, dtype)))
     return (

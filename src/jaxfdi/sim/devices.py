@@ -11,7 +11,9 @@ from __future__ import annotations
 import os
 import platform
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import jax
 import numpy as np
@@ -22,9 +24,9 @@ from jaxfdi.fusion import EMITTERS, SIMULATOR, Layout
 SCENARIO_AXIS = "scenario"
 
 
-# Single-threaded CPU kernels make the small per-sample kernels of the scan ~1.5x faster
+# Single-threaded CPU kernels make the small per-sample kernels of the scan faster
 # (benchmarks/bench_simulate.py: cores are used through one device each instead); the classic
-# fusion emitters compile ~25 % faster and run the kinematics solver 1.6x faster.
+# fusion emitters compile faster and run the kinematics solver faster (docs/performance.md).
 CPU_FLAGS = {"xla_cpu_multi_thread_eigen": "false", "xla_cpu_use_fusion_emitters": "false"}
 
 # The simulator's scan is compiled with XLA's fusion emitters instead (``Layout.emitters``): on
@@ -33,7 +35,7 @@ CPU_FLAGS = {"xla_cpu_multi_thread_eigen": "false", "xla_cpu_use_fusion_emitters
 # CPU only.
 
 
-def scan_options(devices, layout: Layout = SIMULATOR) -> dict:
+def scan_options(devices: Sequence[jax.Device], layout: Layout = SIMULATOR) -> dict:
     """The compiler options of the simulator's program on CPU ``devices`` (none elsewhere):
     the emitters of ``layout`` (``jaxfdi.fusion.Layout``). ``JAXFDI_KEEP_XLA_FLAGS`` (read
     here, on every call: the options are part of the compiled program's cache key) leaves
@@ -92,13 +94,13 @@ def use_all_cores() -> None:
     configure_cpu()
 
 
-def scenario_mesh(devices=None) -> Mesh:
+def scenario_mesh(devices: Sequence[jax.Device] | None = None) -> Mesh:
     """A 1-D mesh over ``devices`` (default: all local devices) along the scenario axis."""
     devices = jax.local_devices() if devices is None else devices
     return Mesh(np.asarray(devices), (SCENARIO_AXIS,))
 
 
-def shard_scenarios(tree, mesh: Mesh):
+def shard_scenarios(tree: Any, mesh: Mesh) -> Any:
     """Places a pytree with a leading scenario axis (divisible by the mesh size) on the mesh."""
     return jax.device_put(tree, NamedSharding(mesh, PartitionSpec(SCENARIO_AXIS)))
 

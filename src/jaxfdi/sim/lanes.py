@@ -14,34 +14,38 @@ Measured in ``docs/performance.md``.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 
+from jaxfdi.sim.params import SimParams
 
-def to_lanes(tree):
+
+def to_lanes(tree: Any) -> Any:
     """A batch pytree (leading scenario axis on every leaf) with the scenario axis moved last."""
     return jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, 0, -1), tree)
 
 
-def from_lanes(tree):
+def from_lanes(tree: Any) -> Any:
     """The inverse of ``to_lanes``: the scenario axis back in front."""
     return jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, -1, 0), tree)
 
 
-def lane_map(f, *args):
+def lane_map(f: Callable[..., Any], *args: Any) -> Any:
     """``f`` of one scenario over arguments in the lane layout (scenario axis last on every
     leaf); returns its outputs in the lane layout."""
     return jax.vmap(f, in_axes=-1, out_axes=-1)(*args)
 
 
-def columns(tree):
+def columns(tree: Any) -> Any:
     """Per-joint leaves of one scenario's shape (J,) as (J, 1) columns, which broadcast against
     (J, B) lanes."""
     return jax.tree_util.tree_map(lambda x: jnp.asarray(x)[:, None], tree)
 
 
-def lane_params(params):
+def lane_params(params: SimParams) -> SimParams:
     """``SimParams`` whose per-joint gains the step uses directly (controller, observer gains,
     detector thresholds and effort gains, each (J,)) as ``columns``."""
     obs, det = params.observer, params.detector

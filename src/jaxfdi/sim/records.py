@@ -63,6 +63,7 @@ class Scenario:
 
     @property
     def batch_shape(self) -> tuple:
+        """The leading batch axes: ``()`` for one scenario, ``(B,)`` for a batch of ``B``."""
         return tuple(np.shape(self.theta_start)[:-1])
 
 

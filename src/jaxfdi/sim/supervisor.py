@@ -10,10 +10,13 @@ re-planning only the scenarios whose isolated set changed, in fixed-size slots.
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import jax
 import jax.numpy as jnp
+from numpy.typing import ArrayLike
 
+from jaxfdi.core.arm import Arm
 from jaxfdi.core.control import quintic_coefficients, quintic_eval
 from jaxfdi.core.faults import Lock
 from jaxfdi.kinematics.reach import nearest_reachable
@@ -32,9 +35,9 @@ class Supervisor:
       min_duration: () shortest re-planned move in s.
       period: static, samples between supervisor ticks (10 = every 10 ms at Ts = 1 ms).
       slots: static, re-plans computed per tick and device (0: automatic, 1/64 of the local
-        batch and at least 16); scenarios beyond it wait for the next tick. Measured on the
-        demo batch (2 x 2048 scenarios): 32 slots cost 18 % per step and delay no recovery;
-        16 cost 12 % but queue re-plans (+0.27 s mean recovery); 128 cost 65 %.
+        batch and at least 16); scenarios beyond it wait for the next tick. More slots cost
+        more per step; too few queue re-plans and delay recoveries (docs/performance.md has a
+        past measurement on the demo batch).
     """
 
     speed: jax.Array = 2.5
@@ -66,8 +69,10 @@ class Plan:
     unreachable: jax.Array
 
 
-def initial_plan(scenario) -> Plan:
-    """The scenario's own move (unbatched scenario)."""
+# ``scenario`` is a ``jaxfdi.sim.records.Scenario``, not imported: records imports this module
+def initial_plan(scenario: Any) -> Plan:
+    """The scenario's own move (unbatched scenario: ``theta_start``, ``theta_goal`` (J,) rad,
+    ``move_start``, ``move_duration`` () s)."""
     zeros = jnp.zeros_like(scenario.theta_start)
     return Plan(
         coeffs=quintic_coefficients(scenario.theta_start, zeros, zeros, scenario.theta_goal, scenario.move_duration),
@@ -79,14 +84,14 @@ def initial_plan(scenario) -> Plan:
     )
 
 
-def setpoint(plan: Plan, t, derivatives: bool = False, joints_first: bool = False):
+def setpoint(plan: Plan, t: ArrayLike, derivatives: bool = False, joints_first: bool = False) -> jax.Array | tuple[jax.Array, jax.Array, jax.Array]:
     """Set points ``v (J,)`` in rad of a plan at time ``t`` s (with ``derivatives``, also
     their velocity and acceleration); ``joints_first`` for a plan in the lane layout
     (coefficients (J, B), times (B,))."""
     return quintic_eval(plan.coeffs, plan.t0, plan.duration, t, derivatives, joints_first)
 
 
-def replan(arm, sup: Supervisor, plan: Plan, isolated, theta0_hat, y, target, t) -> Plan:
+def replan(arm: Arm, sup: Supervisor, plan: Plan, isolated: jax.Array, theta0_hat: jax.Array, y: jax.Array, target: jax.Array, t: ArrayLike) -> Plan:
     """Steps 3-4 for one scenario: a new plan from the isolated set (J,) bool, the estimated
     blocking positions (J,), the measured angles ``y`` (J,) and the target tip (2,) at time ``t``.
 
@@ -112,7 +117,9 @@ def replan(arm, sup: Supervisor, plan: Plan, isolated, theta0_hat, y, target, t)
     )
 
 
-def supervise(arm, sup: Supervisor, plans: Plan, isolated, theta0_hat, y, targets, t):
+def supervise(
+    arm: Arm, sup: Supervisor, plans: Plan, isolated: jax.Array, theta0_hat: jax.Array, y: jax.Array, targets: jax.Array, t: ArrayLike
+) -> tuple[Plan, jax.Array]:
     """One supervisor tick over a local batch of ``b`` scenarios.
 
     Args:
@@ -174,8 +181,20 @@ class SupervisorOutcome:
     joint_motion: jax.Array
 
 
-def outcome(plan: Plan, *, final_theta, final_tip, goal_tip, optimal_error, onset_time, motion, unreachable_tol: float = 1e-4) -> SupervisorOutcome:
-    """One scenario's ``SupervisorOutcome`` from its final plan and pose (unbatched).
+def outcome(
+    plan: Plan,
+    *,
+    final_theta: jax.Array,
+    final_tip: jax.Array,
+    goal_tip: jax.Array,
+    optimal_error: jax.Array,
+    onset_time: jax.Array,
+    motion: jax.Array,
+    unreachable_tol: float = 1e-4,
+) -> SupervisorOutcome:
+    """One scenario's ``SupervisorOutcome`` from its final plan and pose (unbatched):
+    ``final_theta`` (J,) rad, ``final_tip`` and ``goal_tip`` (2,) m, ``optimal_error`` () m,
+    ``onset_time`` () s, ``motion`` (J,) rad of joint travel; ``unreachable_tol`` in m.
 
     ``optimal_error`` (m) may be nan: ``with_optimal_error`` fills it in for plain runs.
     """
