@@ -1,4 +1,5 @@
-"""The coupled rigid-body arm as the simulator's plant and as the observer's model (float64)."""
+"""``jaxfdi.plants``: the coupled rigid-body arm as the simulator's plant and as the observer's model
+(float64), beside the decoupled servos."""
 
 import dataclasses
 
@@ -8,7 +9,8 @@ import numpy as np
 import pytest
 
 import jaxfdi
-from jaxfdi.dynamics import rigid_arm, rigid_step, with_payload
+from jaxfdi import plants
+from jaxfdi.dynamics import rigid_arm, rigid_step
 
 STEPS = 1500
 
@@ -87,18 +89,6 @@ def test_rigid_model_sees_the_lock_first_and_the_coupling_after():
     assert bool(m.alarm[1]) and t[1] > t[2] and not bool(m.isolation_correct)
 
 
-def test_sampled_rigid_batch_is_mismatched_validated_and_batch_invariant():
-    sc = jaxfdi.sample_scenarios(8, seed=3, plant="rigid", payload=0.5)
-    base = with_payload(rigid_arm(), 0.5)
-    rel = np.asarray(sc.plant.masses) / np.asarray(base.masses)
-    assert np.all(np.abs(rel - 1) <= 0.05) and np.ptp(rel) > 0.01
-    np.testing.assert_array_equal(np.asarray(sc.plant.lengths), np.broadcast_to(base.lengths, (8, 3)))
-    whole = jaxfdi.simulate(sc, n_steps=400, dtype=jnp.float64)
-    half = jaxfdi.simulate(jax.tree_util.tree_map(lambda x: np.asarray(x)[4:], sc), n_steps=400, dtype=jnp.float64)
-    # two batch sizes are two programs: the same numbers to float64 rounding (measured: 1 ulp)
-    np.testing.assert_allclose(np.asarray(whole.final_theta)[4:], np.asarray(half.final_theta), rtol=1000 * np.finfo(np.float64).eps, atol=0)
-
-
 def test_simulator_with_unrolled_rk4_stages_gives_the_numbers_of_the_looped_one():
     # the default layout writes the coupled arm's RK4 stages out; the compile-lean one keeps
     # them a loop (and compiles with the classic emitters): the same trajectory to float64
@@ -115,16 +105,6 @@ def test_simulator_with_unrolled_rk4_stages_gives_the_numbers_of_the_looped_one(
     for name in ("detected", "detection_time", "alarm", "alarm_time", "isolation_correct", "false_alarm", "diagnosis"):
         np.testing.assert_array_equal(np.asarray(getattr(written_out, name)), np.asarray(getattr(looped, name)))
     np.testing.assert_allclose(np.asarray(traj_u.theta), np.asarray(traj.theta), rtol=0, atol=1e-12)
-
-
-def test_payload_moves_the_last_links_centre_of_mass_and_inertia():
-    arm = rigid_arm()
-    loaded = with_payload(arm, 2.0)
-    m, c, inertia, length = 1.0, 0.3, 0.03, 0.6
-    com = (m * c + 2.0 * length) / 3.0
-    assert np.isclose(loaded.masses[-1], 3.0) and np.isclose(loaded.com[-1], com)
-    assert np.isclose(loaded.inertia[-1], inertia + m * (c - com) ** 2 + 2.0 * (length - com) ** 2)
-    np.testing.assert_array_equal(loaded.masses[:2], arm.masses[:2])
 
 
 @pytest.mark.parametrize(
@@ -144,54 +124,42 @@ def test_bad_rigid_settings_are_refused(build, match):
         jaxfdi.simulate(build(), n_steps=10)
 
 
-def test_rigid_model_params_file_round_trip(tmp_path):
-    params = jaxfdi.default_params(model=rigid_arm(gravity=0.0, substeps=2))
-    path = jaxfdi.io.save_params(tmp_path / "p.json", params)
-    back = jaxfdi.io.load_params(path)
-    assert back.observer.model.substeps == 2 and float(back.observer.model.gravity) == 0.0
-    np.testing.assert_array_equal(back.observer.model.masses, params.observer.model.masses)
+# ----------------------------------------------------------------------------- the protocol
 
 
-def test_tuned_on_the_rigid_plant_then_swept_over_payload_and_gravity(tmp_path):
-    # the features together: tune the gains on the coupled plant, save them, sweep the
-    # coupled plant with them over payload and gravity, and check the sweep against simulate
-    result = jaxfdi.tune(iterations=2, batch_size=16, n_steps=300, calibration_runs=0, recalibrate_every=0, plant="rigid", dtype=jnp.float64)
-    assert len(result.history) == 2 and np.all(np.isfinite([h["objective"] for h in result.history]))
-    moved = np.asarray(result.params.observer.k_r) != np.asarray(jaxfdi.default_params().observer.k_r)
-    assert np.any(moved)  # the gradient through the coupled plant moved the gains
-    params_file = jaxfdi.io.save_params(tmp_path / "rigid_tuned.json", result.params)
-    spec = jaxfdi.sweep.load_sweep(
-        dict(
-            sweep=dict(name="rigid", plant="rigid", samples=4, steps=300, dtype="float64", params_file=str(params_file)),
-            scenario=dict(payload=[0.0, 2.0], gravity=[0.0, 9.81]),
-        )
-    )
-    jaxfdi.run_sweep(spec, tmp_path / "out")
-    res = jaxfdi.sweep.load_results(spec, tmp_path / "out")
-    assert sorted(set(res["payload"])) == [0.0, 2.0] and sorted(set(res["gravity"])) == [0.0, 9.81]
-    scen, params, _ = jaxfdi.sweep.chunk_scenarios(spec, 0)
-    assert isinstance(scen.plant, jaxfdi.dynamics.RigidArm)
-    heavy = np.asarray(scen.plant.masses)[:, -1] > 2.0
-    np.testing.assert_array_equal(heavy, np.asarray(res["payload"]) == 2.0)
-    direct = jaxfdi.simulate(scen, params=params, n_steps=300, dtype=jnp.float64)
-    np.testing.assert_array_equal(np.asarray(direct.final_theta)[:, 0], res["final_theta_1"])
-
-
-def test_rigid_only_sweep_factors_need_the_rigid_plant():
-    with pytest.raises(ValueError, match=r"scenario\.payload needs the coupled arm: set sweep\.plant = 'rigid'"):
-        jaxfdi.sweep.load_sweep(dict(sweep=dict(name="x"), scenario=dict(payload=1.0)))
-    with pytest.raises(ValueError, match=r"sweep\.plant must be one of 'servo', 'rigid'"):
-        jaxfdi.sweep.load_sweep(dict(sweep=dict(name="x", plant="lagrange")))
-
-
-def test_cli_refuses_bad_rigid_settings(tmp_path, capsys):
-    from jaxfdi.cli import main
-
-    bad = tmp_path / "bad.toml"
-    bad.write_text('[sweep]\nname = "b"\nplant = "rigid"\n[scenario]\npayload = -1.0\n')
-    assert main(["sweep", str(bad), "--out", str(tmp_path / "out")]) == 2
-    assert "error: scenario.payload" in capsys.readouterr().err
-    assert not (tmp_path / "out").exists()
-    with pytest.raises(SystemExit) as exc:  # argparse: an unknown plant
-        main(["tune", "--plant", "lagrange"])
-    assert exc.value.code == 2 and "invalid choice: 'lagrange'" in capsys.readouterr().err
+def test_the_protocol_names_each_kind_and_steps_it_like_its_own_module():
+    # host-level checks of the one place that asks which kind a plant or model is, against
+    # the matrices in numpy (servos) and the coupled arm's own step
+    servo = jaxfdi.servo_zoh(np.array([0.05, 0.04, 0.03]), np.array([1.0, 1.2, 1.5]), 1e-3)
+    rigid = rigid_arm()
+    assert plants.PLANTS == ("servo", "rigid")
+    assert (plants.plant_kind(servo), plants.plant_kind(rigid)) == ("servo", "rigid")
+    assert (plants.state_order(servo), plants.state_order(rigid)) == (2, 2)
+    assert plants.is_servo(servo) and plants.is_servo(servo, 2) and not plants.is_servo(servo, 3) and not plants.is_servo(rigid)
+    assert plants.step_consts(rigid) is rigid
+    with pytest.raises(ValueError, match="must be a JointModel .* or a RigidArm .*, got dict"):
+        plants.plant_kind({})
+    theta = jnp.asarray([0.3, 0.9, 0.5])
+    x0 = plants.initial_state(servo, theta)
+    assert len(x0) == 2 and np.array_equal(np.asarray(x0[0]), np.asarray(theta)) and not np.any(np.asarray(x0[1]))
+    # servos: x+ = a x + b u, and a blocked joint (k = 1) keeps its angle and stops
+    x = (theta, jnp.asarray([0.5, -0.2, 0.1]))
+    u = jnp.asarray([1.0, -2.0, 0.5])
+    consts = plants.step_consts(servo)
+    want = np.einsum("jkl,lj->kj", np.asarray(servo.a), np.stack([np.asarray(v) for v in x])) + np.asarray(servo.b).T * np.asarray(u)
+    for got in (plants.advance_model(servo, consts, x, u, dt=1e-3), plants.advance_plant(servo, consts, x, u, jnp.zeros(3), 1e-3)):
+        np.testing.assert_allclose(np.stack([np.asarray(v) for v in got]), want, rtol=1e-14, atol=1e-15)
+    blocked = plants.advance_plant(servo, consts, x, u, jnp.asarray([0.0, 1.0, 0.0]), 1e-3)
+    assert float(blocked[0][1]) == float(theta[1]) and float(blocked[1][1]) == 0.0
+    np.testing.assert_allclose(np.asarray(blocked[0])[[0, 2]], want[0, [0, 2]], rtol=1e-14)
+    # the coupled arm: rigid_step, with a fully blocked joint braked and a partial one scaled
+    om = jnp.asarray([0.4, -0.3, 0.2])
+    model = plants.advance_model(rigid, rigid, (theta, om), u, dt=1e-3)
+    step = rigid_step(rigid, theta, om, u, 1e-3)
+    for a, b in zip(model, step):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    k = jnp.asarray([0.0, 1.0, 0.5])
+    th1, om1 = plants.advance_plant(rigid, rigid, (theta, om), u, k, 1e-3)
+    braked = rigid_step(rigid, theta, om, u, 1e-3, locked=jnp.asarray([False, True, False]))
+    np.testing.assert_allclose(np.asarray(th1), 0.5 * np.asarray(braked[0]) * [2, 0, 1] + np.asarray(theta) * [0, 1, 0.5], rtol=1e-14)
+    np.testing.assert_allclose(np.asarray(om1), np.asarray(braked[1]) * [1, 0, 0.5], rtol=1e-14)

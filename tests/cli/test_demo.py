@@ -1,4 +1,4 @@
-"""`jaxfdi demo` as a user runs it (small sizes), and its error handling."""
+"""`jaxfdi demo` as a user runs it (small sizes), its error handling, and no silent overwrite."""
 
 import json
 import subprocess
@@ -104,36 +104,22 @@ def test_demo_short_horizon_says_why_rows_are_empty(tmp_path, capsys):
     assert all(r["detection_rate"] is None for r in summary["fdi"] if r["fault"] == "J1")
 
 
-def test_outcome_rows_count_faulty_isolated_and_late_false_alarms():
-    from types import SimpleNamespace
-
-    from jaxfdi import io, report
-
-    inf, nan = np.inf, np.nan
-    fault = np.array([[0, 0, 1]] * 4 + [[0, 0, 0]])
-    m = SimpleNamespace(
-        faulty=np.array([1, 1, 1, 0, 0], bool),
-        detected=np.array([1, 1, 1, 0, 0], bool),
-        isolation_correct=np.array([1, 0, 0, 0, 0], bool),
-        false_alarm=np.array([0, 1, 1, 0, 0], bool),
-        alarm=np.array([[0, 0, 1], [0, 1, 1], [1, 0, 1], [0, 0, 0], [0, 0, 0]], bool),
-        # run 1: J2 alarms after the J3 alarm (after the re-plan); run 2: J1 alarms first
-        alarm_time=np.array([[inf, inf, 0.5], [inf, 0.9, 0.5], [0.4, inf, 0.5], [inf] * 3, [inf] * 3]),
-        excess_error=np.array([0.0, 0.1, 0.1, nan, nan]),
-        alarm_unreachable=np.zeros(5, bool),
-        alarm_correct=np.ones(5, bool),
-        recovery_time=np.array([0.3, 0.3, 0.3, nan, nan]),
-        joint_motion=np.ones((5, 3)),
-    )
-    (row,) = report.outcome_by_fault(m, fault)
-    assert (row["fault"], row["n_faulty"], row["n_isolated"], row["false_alarms"], row["false_alarms_after_replan"]) == ("J3", 3, 1, 2, 1)
-    assert report.outcome_totals([row, row])["false_alarms"] == 4
-    assert io.jsonable({"a": [nan, 1.0, inf, np.float32(2)]}) == {"a": [None, 1.0, None, 2.0]}
-
-
 def test_demo_bad_input_exits_2_without_traceback(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "jaxfdi.cli", "demo", "--scenarios", "0", "--out", str(tmp_path)], capture_output=True, text=True)
     assert proc.returncode == 2
     assert proc.stderr.strip() == "error: --scenarios must be >= 1, got 0"
     proc = subprocess.run([sys.executable, "-m", "jaxfdi.cli", "demo", "--params", str(tmp_path / "missing.json")], capture_output=True, text=True)
     assert proc.returncode == 2 and "error: params file" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_demo_does_not_overwrite_earlier_results_without_force(tmp_path, capsys):
+    out = tmp_path / "demo"
+    argv = ["demo", "--scenarios", "8", "--steps", "100", "--chunks", "1", "--no-plots", "--no-supervisor", "--out", str(out)]
+    assert main(argv) == 0
+    before = (out / "summary.json").read_bytes()
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "already holds demo results" in err and "--force" in err
+    assert (out / "summary.json").read_bytes() == before  # untouched
+    assert main([*argv, "--force", "--seed", "3"]) == 0
+    assert (out / "summary.json").read_bytes() != before

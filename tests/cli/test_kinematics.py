@@ -1,4 +1,5 @@
-"""``jaxfdi reach`` / ``jaxfdi zones`` (in-process, so the compiled kernels are shared)."""
+"""``jaxfdi reach`` / ``jaxfdi zones`` (in-process, so the compiled kernels are shared): radians
+said plainly, tidy JSON, the zones figure."""
 
 import json
 
@@ -7,6 +8,7 @@ import pytest
 
 from jaxfdi import Arm, Lock, forward_kinematics
 from jaxfdi.cli import main
+from jaxfdi.cli.kinematics import tidy
 
 
 def run(capsys, *argv):
@@ -78,3 +80,47 @@ def test_zones_writes_png_and_lists_arcs(capsys, tmp_path):
     code, _, err = run(capsys, "zones", "--out", str(tmp_path / "z.jpg"))
     assert code == 2 and "must be a .png" in err
     assert Lock.from_joints({1: 0.0}).mask[0]
+
+
+def test_lock_angles_are_radians_and_degree_looking_ones_say_so(capsys):
+    code = main(["reach", "--target", "1", "1", "--lock", "3=30"])
+    err = capsys.readouterr().err
+    assert code == 2 and "30 degrees is inside" in err and "--degrees" in err
+    assert main(["reach", "--target", "1", "1", "--lock", "3=30", "--degrees", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["blocked"] == {"3": 30.0}
+    assert main(["reach", "--target", "1", "1", "--lock", "3=7"]) == 2  # 7 deg is in, 7 rad is not: still said
+    assert "degrees" in capsys.readouterr().err
+    assert main(["reach", "--target", "1", "1", "--lock", "3=200"]) == 2  # neither: the plain limit message
+    err = capsys.readouterr().err
+    assert "outside its limits" in err and "degrees is inside" not in err
+
+
+def test_json_floats_are_rounded_sensibly(capsys):
+    assert tidy({"a": 29.999999999999996, "b": [0.1 + 0.2, np.float64(1 / 3)], "c": "x", "d": None}) == {
+        "a": 30.0,
+        "b": [0.3, 0.333333333333],
+        "c": "x",
+        "d": None,
+    }
+    assert main(["reach", "--target", "1", "1", "--lock", "3=30", "--degrees", "--json"]) == 0
+    text = capsys.readouterr().out
+    assert "9999999" not in text and "0000000" not in text
+
+
+def test_zones_figure_has_a_title_a_legend_and_the_lock(tmp_path, monkeypatch, capsys):
+    from jaxfdi.cli import kinematics
+
+    seen = {}
+    save = kinematics.save_figure
+
+    def spy(fig, path, **kw):
+        ax = fig.axes[0]
+        seen.update(title=ax.get_title(), legend=[t.get_text() for t in ax.get_legend().get_texts()])
+        return save(fig, path, **kw)
+
+    monkeypatch.setattr(kinematics, "save_figure", spy)
+    assert main(["zones", "--lock", "3=0", "--grid", "40", "--out", str(tmp_path / "z.png")]) == 0
+    assert "J3 blocked at 0 rad" in seen["title"]
+    assert seen["legend"] == ["zone 0: no joint blocked", "fault zone: J3 blocked at 0 rad"]
+    assert main(["zones", "--lock", "2=45", "--degrees", "--grid", "40", "--out", str(tmp_path / "z2.png")]) == 0
+    assert "J2 blocked at 45 deg" in seen["title"]

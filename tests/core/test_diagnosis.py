@@ -1,88 +1,24 @@
-"""Paper section 5: the fuller fault model (per-joint starts, clearing, incipient ramps, the two
-readings of a partial fault, sensor faults), the gripper position in the FDI structure (fig. 6)
-and the diagnosis logic, against a plain-numpy reference and the structural facts."""
+"""Paper section 5, the diagnosis (``jaxfdi.core.diagnosis``): the gripper position in the FDI
+structure (fig. 6), the gripper parity residual, the decision rules, and the diagnosis of
+simulated batches with the encoders alone and with the gripper."""
 
 from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from reference_numpy import scenario_inputs, simulate_numpy
 
 import jaxfdi
 from jaxfdi.core.diagnosis import class_names, code_of, diagnose, gripper_init
 
 ARM = jaxfdi.Arm()
-PARAMS = jaxfdi.default_params(kp=30.0, ki=150.0, u_max=12.0, k_r=20.0, k_i=200.0, threshold=0.6, hold=5, effort_gain=0.1, effort_pole=0.98)
+
+
 ALL = ("theta1", "theta2", "theta3", "gripper")
 NAMES = class_names(3)
-
-
-def reference(sc, params, n_steps):
-    s = scenario_inputs(sc, extended=True)
-    p = params
-    args = (p.dt, p.controller.kp, p.controller.ki, p.controller.u_max, p.observer.k_r, p.observer.k_i, p.observer.model.a, p.observer.model.b)
-    return simulate_numpy(
-        s, ARM.lengths, *args, p.detector.threshold, int(p.detector.hold), n_steps, effort_gain=p.detector.effort_gain, effort_pole=p.detector.effort_pole
-    )
-
-
-def fault_kinds_batch():
-    """One scenario per new fault kind, noise-free; the same move for all."""
-    start, goal = [0.3, 0.4, 0.5], [1.2, 1.1, 1.3]
-    inf = np.inf
-    rows = [
-        dict(fault=[1, 0, 1], stagger=[0, 0, 0.3]),  # staggered blocks
-        dict(fault=[0, 1, 0], clear=[inf, 0.9, inf]),  # a jam that clears
-        dict(fault=[0.6, 0, 0], ramp=[0.4, 0, 0]),  # incipient, sticking
-        dict(fault=[0, 0.5, 0], partial="mix"),  # eq. 10 mix
-        dict(encoder_bias=[0.03, 0, 0], encoder_onset=[0.7, inf, inf]),
-        dict(encoder_stuck=[False, True, False], encoder_onset=[inf, 0.6, inf]),
-        dict(encoder_drift=[0, 0, 0.2], encoder_onset=[inf, inf, 0.5]),
-    ]
-    one = lambda sc: jax.tree_util.tree_map(lambda x: np.asarray(x)[None], sc)  # noqa: E731 (a batch of one)
-    return [one(jaxfdi.make_scenarios(start, goal, move_start=0.1, move_duration=1.5, onset=0.5, **r)) for r in rows]
-
-
-@pytest.fixture(scope="module")
-def kinds():
-    scs = fault_kinds_batch()
-    out = []
-    for sc in scs:
-        m, tr = jaxfdi.simulate(sc, params=PARAMS, n_steps=1500, record=True, dtype=jnp.float64)
-        out.append((sc, m, tr, reference(jaxfdi.sim.cast_floats(sc, jnp.float64), PARAMS, 1500)))
-    return out
-
-
-def test_each_fault_kind_equals_the_numpy_reference(kinds):
-    for i, (_, m, tr, ref) in enumerate(kinds):
-        for name in ("theta", "measured", "x_c1"):
-            np.testing.assert_allclose(np.asarray(getattr(tr, name)), ref[name], rtol=0, atol=1e-9, err_msg=f"row {i} {name}")
-        alarm = np.where(np.isfinite(m.alarm_time), np.round(np.asarray(m.alarm_time) / 1e-3), 1500)
-        np.testing.assert_array_equal(alarm, ref["alarm_step"], err_msg=f"row {i}")
-        np.testing.assert_allclose(np.asarray(m.final_theta), ref["final_theta"], atol=1e-9)
-        np.testing.assert_allclose(np.asarray(m.k_hat), ref["k_hat"], rtol=1e-9, atol=1e-12)
-        np.testing.assert_array_equal(np.asarray(m.excited), ref["excited"], err_msg=f"row {i}")
-    # the cases did what they say: a staggered joint blocks later, a cleared jam moves again,
-    # a stuck encoder holds its reading while the joint moves
-    theta = [np.asarray(k[2].theta)[0] for k in kinds]
-    assert np.ptp(theta[0][500:800, 2]) > 0.05 and np.ptp(theta[0][800:, 2]) == 0.0 and np.ptp(theta[0][500:, 0]) == 0.0
-    assert np.ptp(theta[1][500:900, 1]) == 0.0 and np.ptp(theta[1][900:, 1]) > 0.05
-    measured = np.asarray(kinds[5][2].measured)[0]
-    assert np.ptp(measured[600:, 1]) == 0.0 and np.ptp(theta[5][600:, 1]) > 0.1
-
-
-@pytest.mark.parametrize("k", [0.25, 0.5, 0.75])
-def test_k_hat_is_unbiased_for_the_reading_it_belongs_to(k):
-    sc = jaxfdi.make_scenarios([0.2, 0.3, 0.4], [1.2, 1.3, 1.4], fault=[k, k, k], onset=0.3, partial=[False, True])
-    m = jaxfdi.simulate(sc, n_steps=2000, dtype=jnp.float64)
-    sticking, mix = np.asarray(m.k_hat_sticking)[0], np.asarray(m.k_hat)[1]
-    assert np.max(np.abs(sticking - k)) < 0.02 and np.max(np.abs(mix - k)) < 0.02, (sticking, mix)
-    assert np.min(np.asarray(m.k_hat)[0]) > k + 0.15  # eq. 9 misreads the sticking joint (why both exist)
 
 
 def single_fault_batch(noise: bool, n_per_class: int, seed: int = 0, mismatch: float = 0.0):
@@ -189,21 +125,6 @@ def test_gripper_residual_is_the_kinematic_parity():
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        (dict(clear=[0.3, np.inf, np.inf]), "clear must come after"),
-        (dict(encoder_bias=[np.nan, 0, 0]), "encoder_bias"),
-        (dict(stagger=[-0.1, 0, 0]), "stagger"),
-        (dict(partial="glue"), "partial"),
-        (dict(gripper_bias=[0.01]), "gripper_bias"),
-    ],
-)
-def test_bad_fault_settings_are_refused(kwargs, match):
-    with pytest.raises(ValueError, match=match):
-        jaxfdi.make_scenarios([0.3, 0.4, 0.5], [1.0, 1.1, 1.2], onset=0.5, **kwargs)
-
-
-@pytest.mark.parametrize(
-    "kwargs, match",
-    [
         (dict(outputs=("theta1", "camera")), "unknown output 'camera'"),
         (dict(outputs=()), "at least one"),
         (dict(window=1), "window"),
@@ -215,18 +136,11 @@ def test_bad_diagnosis_settings_are_refused(kwargs, match):
         jaxfdi.default_params(**kwargs)
 
 
-def test_simulate_refuses_a_tampered_scenario():
-    sc = jaxfdi.make_scenarios([0.3, 0.4, 0.5], [1.0, 1.1, 1.2], onset=0.5)
-    bad = dataclasses.replace(sc, sensor=dataclasses.replace(sc.sensor, bias=np.array([0.0, np.nan, 0.0])))
-    with pytest.raises(ValueError, match="sensor.bias"):
-        jaxfdi.simulate(bad, n_steps=10)
-
-
 def test_tuned_gains_with_the_gripper_the_supervisor_and_the_coupled_arm(tmp_path):
     # features together: the shipped tuned gains from their params file, the gripper in the
     # detector (saved and read back), sensor and actuator faults, the supervisor; and the same
     # output set on the coupled arm
-    tuned = jaxfdi.io.load_params(Path(__file__).resolve().parents[1] / "experiments" / "results" / "gain_tuning" / "tuned_params.json")
+    tuned = jaxfdi.io.load_params(Path(__file__).resolve().parents[2] / "experiments" / "results" / "gain_tuning" / "tuned_params.json")
     params = dataclasses.replace(tuned, diagnosis=jaxfdi.default_params(outputs=ALL).diagnosis)
     jaxfdi.io.save_params(tmp_path / "p.json", params)
     params = jaxfdi.io.load_params(tmp_path / "p.json")

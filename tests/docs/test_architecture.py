@@ -8,7 +8,7 @@ from pathlib import Path
 
 import jaxfdi
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DOC = (ROOT / "docs" / "architecture.md").read_text()
 MODULES = {p.relative_to(ROOT / "src").as_posix() for p in (ROOT / "src" / "jaxfdi").rglob("*.py")}
 PACKAGES = {p.parent.relative_to(ROOT / "src").as_posix() + "/" for p in (ROOT / "src" / "jaxfdi").rglob("__init__.py")} - {"jaxfdi/"}
@@ -27,7 +27,7 @@ def test_every_package_has_its_paragraph():
 
 
 def test_the_layer_order_in_the_doc_is_the_one_the_layer_test_enforces():
-    from test_layers import LAYERS
+    from rules.test_layers import LAYERS
 
     for unit, layer in LAYERS.items():
         if unit == "__init__":

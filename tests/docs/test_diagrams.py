@@ -5,7 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "experiments" / "diagrams.py"
 FIGURES = ("overview.png", "arm.png", "fdi_structure.png", "fdi_structure_gripper.png", "fault_zones.png")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

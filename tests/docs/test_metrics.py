@@ -25,7 +25,7 @@ from jaxfdi.core.detection import FdiOutcome, detector_init, summarize
 from jaxfdi.sim.records import Metrics
 from jaxfdi.sim.supervisor import SupervisorOutcome, initial_plan, outcome
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DOC = (ROOT / "docs" / "metrics.md").read_text()
 CODE_SPANS = set(re.findall(r"`([^`\n]+)`", DOC))
 

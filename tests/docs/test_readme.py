@@ -66,7 +66,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 # the pages of docs/ in the order their blocks run (after README.md); docs/reference/ follows
 PAGES = (
     "docs/index.md",

@@ -1,5 +1,5 @@
-"""The coupled rigid-body arm (``jaxfdi.dynamics``) against pinocchio and a numpy Lagrangian,
-energy conservation, ``solve_ivp``, RK4's order, brakes, gradients, dtypes, vmap and checks."""
+"""``jaxfdi.dynamics.integrate``: ``rigid_step`` and ``rollout`` against ``solve_ivp``, energy
+conservation, RK4's order, brakes, gradients, dtypes, vmap and the checks of their arguments."""
 
 import dataclasses
 
@@ -8,88 +8,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import reference_lagrangian as ref
-from hypothesis import given, settings
-from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
-import jaxfdi
-from jaxfdi.core.plant import DEFAULT_GAIN, DEFAULT_TAU
-from jaxfdi.dynamics import (
-    DEFAULT_SUBSTEPS,
-    NOMINAL_THETA,
-    RigidArm,
-    bias,
-    brake_torque,
-    check_rigid,
-    energy,
-    forward_dynamics,
-    friction,
-    mass_matrix,
-    motor_torque,
-    rigid_arm,
-    rigid_step,
-    rollout,
-    servo_equivalent,
-)
+from dynamics.cases import random_arm
+from jaxfdi.dynamics import DEFAULT_SUBSTEPS, NOMINAL_THETA, RigidArm, brake_torque, energy, friction, mass_matrix, motor_torque, rigid_arm, rigid_step, rollout
 
 DT = 1e-3
-
-
-def random_arm(rng, n=3) -> RigidArm:
-    """An arm with random (valid) link parameters, friction and motors."""
-    lengths = rng.uniform(0.3, 1.2, n)
-    return rigid_arm(
-        lengths=lengths,
-        masses=rng.uniform(0.5, 4.0, n),
-        com=lengths * rng.uniform(0.0, 1.0, n),
-        inertia=rng.uniform(0.01, 0.5, n),
-        armature=rng.uniform(0.0, 0.3, n),
-        gravity=rng.uniform(0.0, 10.0),
-        viscous=rng.uniform(0.0, 0.5, n),
-        coulomb=rng.uniform(0.0, 0.5, n),
-        coulomb_width=rng.uniform(0.01, 0.1, n),
-        gear=rng.uniform(50.0, 150.0, n),
-        torque_constant=rng.uniform(0.005, 0.05, n),
-        resistance=rng.uniform(0.01, 1.0, n),
-        back_emf=rng.uniform(0.005, 0.05, n),
-    )
-
-
-def random_states(rng, n_states=12, n=3):
-    """``(arm, theta, omega, tau, locked)`` cases: the default arm, random arms, J = 2 and 4."""
-    cases = []
-    for s in range(n_states):
-        j = (2, 4)[s % 2] if s >= n_states - 4 else n
-        arm = rigid_arm() if s == 0 else random_arm(rng, j)
-        locked = rng.random(j) < 0.4
-        cases.append((arm, rng.uniform(-np.pi, np.pi, j), rng.normal(0, 2, j), rng.normal(0, 10, j), locked))
-    return cases
-
-
-CASES = random_states(np.random.default_rng(7))
-
-
-def close(a, b, tol=1e-9):
-    """Max error of ``a`` against ``b``, relative to the scale of ``b`` (at least 1)."""
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    err = float(np.max(np.abs(a - b)) / max(1.0, float(np.max(np.abs(b)))))
-    assert err < tol, err
-    return err
-
-
-# ---------------------------------------------------------------- defaults
-
-
-def test_default_lengths_are_the_arms():
-    assert np.array_equal(np.asarray(rigid_arm().lengths), np.asarray(jaxfdi.Arm().lengths))
-
-
-def test_defaults_reproduce_the_servo_at_the_nominal_configuration():
-    tau, gain = servo_equivalent(rigid_arm(), jnp.asarray(NOMINAL_THETA))
-    np.testing.assert_allclose(tau, DEFAULT_TAU, rtol=1e-2)
-    np.testing.assert_allclose(gain, DEFAULT_GAIN, rtol=1e-2)
-    default = RigidArm.default()
-    assert all(np.array_equal(getattr(default, f.name), getattr(rigid_arm(), f.name)) for f in dataclasses.fields(RigidArm))
 
 
 def test_default_step_of_a_joint_is_the_servos_first_order_response():
@@ -101,119 +25,6 @@ def test_default_step_of_a_joint_is_the_servos_first_order_response():
     for _ in range(30):  # one time constant of joint 3
         theta, omega = step(theta, omega)
     assert float(omega[2]) == pytest.approx(1.5 * (1 - np.exp(-1)), rel=1e-3)
-
-
-# ---------------------------------------------------------------- against pinocchio and numpy
-
-
-def pinocchio_model(pin, p, locked=None, theta=None):
-    """A chain of revolute-z joints with the arm's links, gravity along -y and the armature.
-
-    With ``locked`` (and ``theta``), the locked joints are frozen at their angles: the link
-    hangs on the last free joint through a fixed placement, so the model is the reduced one
-    (``pin.buildReducedModel`` crashes in pinocchio 4.1's Python bindings).
-    """
-    q = ref.params(p)
-    n = len(q["lengths"])
-    locked = np.zeros(n, bool) if locked is None else locked
-    model = pin.Model()
-    parent, above = 0, pin.SE3.Identity()  # placement of the current link frame in the parent joint's frame
-    for i in range(n):
-        place = above * pin.SE3(np.eye(3), np.array([q["lengths"][i - 1] if i else 0.0, 0.0, 0.0]))
-        if locked[i]:
-            above = place * pin.SE3(pin.utils.rotate("z", theta[i]), np.zeros(3))
-        else:
-            parent, above = model.addJoint(parent, pin.JointModelRZ(), place, f"joint{i + 1}"), pin.SE3.Identity()
-        inertia = np.diag([q["inertia"][i]] * 3)  # only zz acts in the plane
-        model.appendBodyToJoint(parent, pin.Inertia(q["masses"][i], np.array([q["com"][i], 0.0, 0.0]), inertia), above)
-    model.gravity.linear = np.array([0.0, -q["gravity"], 0.0])
-    model.armature = q["armature"][~locked]
-    return model
-
-
-def test_chain_matches_pinocchio():
-    pin = pytest.importorskip("pinocchio")
-    worst = {}
-    for arm, theta, omega, tau, locked in CASES:
-        model = pinocchio_model(pin, arm)
-        data = model.createData()
-        m = pin.crba(model, data, theta)
-        m = np.triu(m) + np.triu(m, 1).T
-        h = pin.rnea(model, data, theta, omega, 0 * omega)
-        free = ~locked
-        a_locked = np.zeros_like(theta)
-        a_locked[free] = np.linalg.solve(m[np.ix_(free, free)], (tau - h)[free])
-        brake = np.where(locked, pin.rnea(model, data, theta, omega, a_locked) - tau, 0.0)
-        checks = {
-            "mass_matrix": (mass_matrix(arm, theta), m),
-            "bias": (bias(arm, theta, omega), h),
-            "forward_dynamics": (forward_dynamics(arm, theta, omega, tau), pin.aba(model, data, theta, omega, tau)),
-            "forward_dynamics_locked": (forward_dynamics(arm, theta, omega, tau, locked), a_locked),
-            "brake_torque": (brake_torque(arm, theta, omega, tau, locked), brake),
-        }
-        for name, (ours, theirs) in checks.items():
-            worst[name] = max(worst.get(name, 0.0), close(ours, theirs))
-        if locked.any() and free.any():  # pinocchio's own reduced model, locked joints at rest
-            reduced = pinocchio_model(pin, arm, locked, theta)
-            om0 = np.where(locked, 0.0, omega)
-            a_red = pin.aba(reduced, reduced.createData(), theta[free], omega[free], tau[free])
-            worst["reduced_model"] = max(worst.get("reduced_model", 0.0), close(np.asarray(forward_dynamics(arm, theta, om0, tau, locked))[free], a_red))
-    print("max relative error against pinocchio:", worst)
-
-
-def test_reference_derivative_is_exact():
-    # the numpy reference's analytic dM/dtheta against complex-step differentiation
-    for arm, theta, *_ in CASES[:4]:
-        dm = ref.mass_matrix_derivative(arm, theta)
-        for k in range(len(theta)):
-            step = np.zeros(len(theta), complex)
-            step[k] = 1e-30j
-            np.testing.assert_allclose(ref.mass_matrix(arm, theta + step).imag / 1e-30, dm[k], atol=1e-13)
-
-
-def test_chain_matches_numpy_lagrangian():
-    worst = {}
-    for arm, theta, omega, tau, locked in CASES:
-        checks = {
-            "mass_matrix": (mass_matrix(arm, theta), ref.mass_matrix(arm, theta)),
-            "bias": (bias(arm, theta, omega), ref.bias(arm, theta, omega)),
-            "forward_dynamics": (forward_dynamics(arm, theta, omega, tau), ref.forward_dynamics(arm, theta, omega, tau)),
-            "forward_dynamics_locked": (forward_dynamics(arm, theta, omega, tau, locked), ref.forward_dynamics(arm, theta, omega, tau, locked)),
-            "brake_torque": (brake_torque(arm, theta, omega, tau, locked), ref.brake_torque(arm, theta, omega, tau, locked)),
-            "friction": (friction(arm, omega), ref.friction(arm, omega)),
-            "motor_torque": (motor_torque(arm, omega, tau), ref.motor_torque(arm, omega, tau)),
-            "energy": (energy(arm, theta, omega), ref.energy(arm, theta, omega)),
-        }
-        for name, (ours, theirs) in checks.items():
-            worst[name] = max(worst.get(name, 0.0), close(ours, theirs))
-    print("max relative error against the numpy Lagrangian:", worst)
-
-
-def test_all_locked_and_all_free():
-    arm, theta, omega, tau, _ = CASES[1]
-    np.testing.assert_array_equal(forward_dynamics(arm, theta, omega, tau, np.ones(3, bool)), np.zeros(3))
-    np.testing.assert_allclose(brake_torque(arm, theta, omega, tau, np.ones(3, bool)), bias(arm, theta, omega) - tau, atol=1e-12)
-    np.testing.assert_array_equal(brake_torque(arm, theta, omega, tau, np.zeros(3, bool)), np.zeros(3))
-    np.testing.assert_allclose(forward_dynamics(arm, theta, omega, tau, np.zeros(3, bool)), forward_dynamics(arm, theta, omega, tau), atol=1e-13)
-
-
-@settings(max_examples=40, deadline=None)
-@given(
-    theta=st.lists(st.floats(-10, 10), min_size=3, max_size=3),
-    omega=st.lists(st.floats(-5, 5), min_size=3, max_size=3),
-    seed=st.integers(0, 2**16),
-)
-def test_mass_matrix_spd_and_power_balance(theta, omega, seed):
-    arm = random_arm(np.random.default_rng(seed))
-    theta, omega = np.asarray(theta), np.asarray(omega)
-    m = np.asarray(mass_matrix(arm, theta))
-    np.testing.assert_allclose(m, m.T, atol=1e-14)
-    assert np.linalg.eigvalsh(m).min() > 0
-    # dE/dt = omega . tau along the frictionless dynamics: the bias is consistent with M and V
-    tau = np.random.default_rng(seed + 1).normal(0, 5, 3)
-    acc = forward_dynamics(arm, theta, omega, tau)
-    _, de_dt = jax.jvp(lambda th, om: energy(arm, th, om), (jnp.asarray(theta), jnp.asarray(omega)), (jnp.asarray(omega), acc))
-    assert float(de_dt) == pytest.approx(float(omega @ tau), abs=1e-9 * (1 + abs(float(omega @ tau))))
 
 
 # ---------------------------------------------------------------- integration
@@ -405,51 +216,6 @@ def test_generic_joint_count():
     assert th.shape == (2,) and np.isfinite(om).all()
 
 
-# ---------------------------------------------------------------- checks
-
-
-@pytest.mark.parametrize(
-    "overrides, match",
-    [
-        (dict(masses=(3.0, 0.0, 1.0)), r"rigid\.masses = 0 is outside its allowed range \(0, inf\) kg \(at index \(1,\)\)"),
-        (dict(masses=-1.0), r"rigid\.masses"),
-        (dict(lengths=(1.0, 0.0, 0.6)), r"rigid\.lengths .*\(0, inf\) m"),
-        (dict(inertia=(0.25, 0.1, 0.0)), r"rigid\.inertia .*\(0, inf\) kg m\^2"),
-        (dict(com=(0.5, 0.9, 0.3)), r"rigid\.com \(joint 2\) = 0\.9 .*\[0, 0\.8\] m"),
-        (dict(com=(-0.1, 0.4, 0.3)), r"rigid\.com \(joint 1\)"),
-        (dict(armature=(0.1, -0.1, 0.0)), r"rigid\.armature .*\[0, inf\)"),
-        (dict(viscous=-0.1), r"rigid\.viscous .*\[0, inf\) N m s/rad"),
-        (dict(coulomb=(0.0, -1.0, 0.0)), r"rigid\.coulomb .*\[0, inf\) N m"),
-        (dict(coulomb_width=0.0), r"rigid\.coulomb_width .*\(0, inf\) rad/s"),
-        (dict(gear=0.0), r"rigid\.gear"),
-        (dict(torque_constant=-1.0), r"rigid\.torque_constant"),
-        (dict(resistance=0.0), r"rigid\.resistance .*ohm"),
-        (dict(back_emf=-0.01), r"rigid\.back_emf"),
-        (dict(gravity=-9.81), r"rigid\.gravity .*\[0, inf\) m/s\^2"),
-        (dict(gravity=np.nan), r"rigid\.gravity must be finite"),
-        (dict(masses=(3.0, np.inf, 1.0)), r"rigid\.masses must be finite"),
-        (dict(masses=(3.0, 2.0)), r"rigid\.masses must have shape \(3,\)"),
-        (dict(gravity=(9.81, 9.81, 9.81)), r"rigid\.gravity must have shape \(\)"),
-        (dict(lengths=[[1.0, 0.8, 0.6]]), r"rigid\.lengths must have shape \(J,\)"),
-        (dict(masses="heavy"), r"rigid\.masses must be numeric"),
-        (dict(mass=1.0), r"unknown field.*'mass'"),
-    ],
-)
-def test_bad_parameters_are_refused(overrides, match):
-    with pytest.raises(ValueError, match=match):
-        rigid_arm(**overrides)
-
-
-def test_check_rigid_refuses_an_arm_built_by_hand():
-    bad = dataclasses.replace(rigid_arm(), com=np.array([0.5, 0.4, 0.7]))
-    with pytest.raises(ValueError, match=r"rigid\.com \(joint 3\)"):
-        check_rigid(bad)
-    with pytest.raises(ValueError, match=r"rigid\.com \(joint 3\)"):
-        rigid_step(bad, THETA0, OMEGA0, np.ones(3), DT)
-    checked = check_rigid(rigid_arm())
-    assert isinstance(checked.masses, np.ndarray) and checked.masses.dtype == np.float64
-
-
 @pytest.mark.parametrize(
     "kwargs, match",
     [
@@ -482,26 +248,3 @@ def test_bad_rollout_arguments_are_refused(kwargs, match):
     args = dict(theta0=THETA0, omega0=OMEGA0, tau=np.zeros((5, 3)), dt=DT, n_steps=5) | kwargs
     with pytest.raises(ValueError, match=match):
         rollout(rigid_arm(), **args)
-
-
-@pytest.mark.parametrize("dtype", [np.float32, np.float64])
-def test_small_angle_cosine_and_sine_are_exact_to_the_dtype(dtype):
-    from jaxfdi.dynamics.chain import cos_sin_small
-
-    d = np.linspace(-0.2, 0.2, 20001).astype(dtype)
-    c, s = cos_sin_small(jnp.asarray(d))
-    eps = np.finfo(dtype).eps  # the float32 polynomials are shorter (degree 6 and 7)
-    np.testing.assert_allclose(np.asarray(c, np.float64), np.cos(d.astype(np.float64)), rtol=0, atol=eps)
-    np.testing.assert_allclose(np.asarray(s, np.float64), np.sin(d.astype(np.float64)), rtol=0, atol=eps)
-
-
-@settings(max_examples=30, deadline=None)
-@given(st.lists(st.floats(-4.0, 4.0), min_size=3, max_size=3))
-def test_geometry_composed_from_joint_turns_equals_the_library_geometry(theta):
-    from jaxfdi.dynamics.chain import geometry, geometry_of_turns
-
-    th = tuple(jnp.asarray(t, jnp.float64) for t in theta)
-    direct = geometry(th, need_sin_abs=True)
-    composed = geometry_of_turns(tuple((jnp.cos(t), jnp.sin(t)) for t in th), need_sin_abs=True)
-    for a, b in zip(jax.tree_util.tree_leaves(direct), jax.tree_util.tree_leaves(composed)):
-        np.testing.assert_allclose(float(b), float(a), rtol=0, atol=8 * np.finfo(np.float64).eps)

@@ -12,7 +12,7 @@ from reference_numpy import simulate_numpy
 import jaxfdi
 
 pytest.importorskip("numba")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
 from numba_loop import bench_numba, numba_inputs, simulate_numba  # noqa: E402
 
 N_STEPS = 2000

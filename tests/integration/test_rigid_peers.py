@@ -13,7 +13,7 @@ import pytest
 
 import jaxfdi
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
 from rigid_peers import peer_inputs, simulate_numpy, simulate_pinocchio  # noqa: E402
 
 N_STEPS = 250

@@ -1,6 +1,5 @@
-"""Exact kinematics (workspace.py) against an independent brute force, properties, gradients."""
-
-import functools
+"""Exact kinematics (``jaxfdi.kinematics.reach``: ``nearest_reachable``, ``is_reachable``) against an
+independent brute force, properties, gradients and the checks of their inputs."""
 
 import jax
 import jax.numpy as jnp
@@ -12,27 +11,9 @@ from jax.test_util import check_grads
 from scipy.optimize import minimize
 
 jax.config.update("jax_enable_x64", True)
-
 import jaxfdi  # noqa: E402
 from jaxfdi import Arm, Lock  # noqa: E402
-from jaxfdi.kinematics.enumeration import nearest_enumerated  # noqa: E402
-from jaxfdi.kinematics.reach import prepare_query  # noqa: E402
-from jaxfdi.kinematics.zones import BLOCKED, MOVING, border_samples, describe_arc  # noqa: E402
-
-ARM = Arm()
-L = np.asarray(ARM.lengths)
-LO = np.asarray(ARM.lower)
-HI = np.asarray(ARM.upper)
-N = 12  # one batch size for most calls: each new shape is a fresh compile
-MASKS = [np.array([(code >> i) & 1 for i in range(3)], bool) for code in range(8)]
-
-
-# ----------------------------------------------------------------------------- brute force
-
-
-def fk_np(theta):
-    phi = np.cumsum(theta, axis=-1)
-    return np.stack([np.sum(L * np.cos(phi), -1), np.sum(L * np.sin(phi), -1)], -1)
+from kinematics.cases import ARM, HI, LO, MASKS, L, N, fk_np, random_lock  # noqa: E402
 
 
 def brute_nearest(mask, theta0, target, n_grid=41, n_refine=3):
@@ -72,10 +53,6 @@ def brute_nearest(mask, theta0, target, n_grid=41, n_refine=3):
         if dd < out_d:
             out_d, out_th = dd, theta_of(res.x)
     return out_d, out_th
-
-
-def random_lock(rng, mask):
-    return Lock(mask, np.where(mask, rng.uniform(LO, HI), 0.0))
 
 
 # ----------------------------------------------------------------------------- exactness
@@ -163,93 +140,6 @@ def test_nearest_theta_blocked_and_float_mask_and_batching():
     out = jaxfdi.nearest_reachable(ARM, Lock(masks[0], theta0[0]), grid)
     assert out.point.shape == (2, N // 2, 2) and out.theta.shape == (2, N // 2, 3) and out.distance.shape == (2, N // 2)
     np.testing.assert_allclose(out.distance.reshape(-1), jaxfdi.nearest_reachable(ARM, Lock(masks[0], theta0[0]), targets).distance, atol=1e-14)
-
-
-def _targets_for(arm, masks, theta0, rng):
-    """Random targets over the reach box, a third of them FK of configurations with some
-    joints at a limit (border points, singular ones), plus the origin and joint positions."""
-    L, lo, hi = (np.asarray(x) for x in (arm.lengths, arm.lower, arm.upper))
-    n = len(masks)
-    t = rng.uniform(-1.2 * L.sum(), 1.2 * L.sum(), (n, 2))
-    k = n // 3
-    th = rng.uniform(lo, hi, (k, 3))
-    at = rng.integers(0, 3, (k, 3))
-    th = np.where(masks[:k], theta0[:k], np.where(at == 0, lo, np.where(at == 1, hi, th)))
-    phi = np.cumsum(th, -1)
-    t[:k] = np.stack([np.sum(L * np.cos(phi), -1), np.sum(L * np.sin(phi), -1)], -1)
-    t[k] = 0.0
-    t[k + 1] = L[0] * np.array([np.cos(theta0[k + 1, 0]), np.sin(theta0[k + 1, 0])])
-    return t
-
-
-@functools.partial(jax.jit, static_argnums=2)
-def _enumerated(arm_arrays, args, tol, dtol):
-    return jax.vmap(lambda b, t0, p, r: nearest_enumerated(*arm_arrays, b, t0, p, r, tol, dtol))(*args)
-
-
-ARMS_3 = {
-    "default": ARM,
-    "l1 < l2": Arm(lengths=(1.0, 0.5, 0.8)),
-    "limits +-pi": Arm(lower=(-np.pi,) * 3, upper=(np.pi,) * 3),
-    "limits +-2pi": Arm(lower=(-2 * np.pi,) * 3, upper=(2 * np.pi,) * 3),
-    "asymmetric": Arm(lengths=(0.7, 0.9, 0.4), lower=(-0.5, -2.0, 0.3), upper=(2.5, 0.1, 2.9)),
-    "fixed joint 2": Arm(lower=(0.0, 0.5, 0.0), upper=(np.pi / 2, 0.5, np.pi / 2)),
-}
-
-
-@pytest.mark.parametrize("faults, n", [("mixed", 600), ("free", 300), ("mixed", N)])
-def test_three_joint_solver_matches_the_enumeration(faults, n):
-    """nearest_reachable's element-wise 3-joint solver against the generic enumeration of
-    every candidate family and IK sub-problem (enumeration.nearest_enumerated, one target per vmap
-    lane): same distances, flags and (up to ties and singular configurations) angles. 600
-    mixed targets take the path where the fault-free ones are gathered apart, 300 fault-free
-    ones the path where every lane is solved, N the small-batch path."""
-    rng = np.random.default_rng(31 + n)
-    for name, arm in ARMS_3.items():
-        lo, hi = np.asarray(arm.lower), np.asarray(arm.upper)
-        codes = rng.integers(0, 8, n) if faults == "mixed" else np.zeros(n, int)
-        masks = ((codes[:, None] >> np.arange(3)) & 1).astype(bool)
-        theta0 = rng.uniform(lo, hi, (n, 3))
-        current = rng.uniform(lo, hi, (n, 3))
-        targets = _targets_for(arm, masks, theta0, rng)
-        lock = Lock(masks, theta0)
-        fast = jaxfdi.nearest_reachable(arm, lock, targets, current)
-        arm_arrays, args, _, tol, dtol = prepare_query(arm, lock, targets, current)
-        ref = _enumerated(arm_arrays, args, float(tol), dtol)
-        np.testing.assert_allclose(fast.distance, ref.distance, atol=1e-12, err_msg=name)
-        np.testing.assert_array_equal(fast.reachable, ref.reachable, err_msg=name)
-        np.testing.assert_array_equal(jaxfdi.is_reachable(arm, lock, targets), fast.reachable, err_msg=name)
-        theta = np.asarray(fast.theta)
-        assert np.all((theta >= lo - 1e-12) & (theta <= hi + 1e-12)), name
-        np.testing.assert_array_equal(theta[masks], np.asarray(lock.theta0)[masks], err_msg=name)
-        phi = np.cumsum(theta, -1)
-        tip = np.stack([np.sum(np.asarray(arm.lengths) * np.cos(phi), -1), np.sum(np.asarray(arm.lengths) * np.sin(phi), -1)], -1)
-        np.testing.assert_allclose(tip, fast.point, atol=1e-12, err_msg=name)
-        # the same angles but for ties and singular targets (a few in a hundred here, all on
-        # the border or folded; both answers reach the same point)
-        same = np.max(np.abs(theta - np.asarray(ref.theta)), -1) < 1e-6
-        assert np.mean(same) > 0.97, (name, np.mean(same))
-
-
-def test_float32_agrees_with_float64_on_a_large_mixed_batch():
-    """The float32 solver (polynomial sine, cosine, arctangent, arccosine) against float64."""
-    rng = np.random.default_rng(41)
-    n = 2048
-    masks = rng.integers(0, 2, (n, 3)).astype(bool)
-    theta0 = rng.uniform(LO, HI, (n, 3))
-    targets = _targets_for(ARM, masks, theta0, rng)
-    r64 = jaxfdi.nearest_reachable(ARM, Lock(masks, theta0), targets)
-    r32 = jaxfdi.nearest_reachable(ARM, Lock(masks, theta0.astype(np.float32)), targets.astype(np.float32))
-    assert r32.distance.dtype == jnp.float32
-    d64 = np.asarray(r64.distance)
-    np.testing.assert_allclose(r32.distance, d64, atol=5e-5)  # the float32 headroom
-    reach32 = np.asarray(r32.reachable)
-    assert np.all(reach32[np.asarray(r64.reachable)])  # a wider headroom: reachable stays reachable
-    assert not np.any(reach32[d64 > 1e-4])
-    np.testing.assert_array_equal(jaxfdi.is_reachable(ARM, Lock(masks, theta0.astype(np.float32)), targets.astype(np.float32)), reach32)
-    theta = np.asarray(r32.theta)
-    assert np.all((theta >= LO.astype(np.float32)) & (theta <= HI.astype(np.float32)))
-    np.testing.assert_allclose(fk_np(theta.astype(float)), np.asarray(r32.point), atol=1e-5)
 
 
 def test_traced_lock_inside_jit_vmap_scan_and_float32():
@@ -365,81 +255,6 @@ def test_gradients_match_finite_differences_where_smooth():
     res = jaxfdi.nearest_reachable(ARM, Lock.from_joints({3: 0.0}), np.array([2.5, 1.5]))
     g = jax.grad(lambda t: _dist(t, np.zeros(3), np.array([False, False, True])))(np.array([2.5, 1.5]))
     np.testing.assert_allclose(g, (np.array([2.5, 1.5]) - res.point) / res.distance, atol=1e-10)
-
-
-# ----------------------------------------------------------------------------- zones
-
-
-def test_zone_arcs_paper_zones():
-    # zone III (J3 blocked at 0): quarter arcs around the base of radius l1+l2 and others
-    arcs = jaxfdi.zone_arcs(ARM, Lock.from_joints({3: 0.0}))
-    valid = np.asarray(arcs.valid)
-    radius = np.asarray(arcs.radius)[valid]
-    status = np.asarray(arcs.status)[valid]
-    assert np.all(status[:, 2] == BLOCKED)
-    assert np.any(np.isclose(radius, 2.4) & (status[:, 0] == MOVING))  # outer arc
-    np.testing.assert_allclose(np.asarray(arcs.span)[valid][radius > 0], np.pi / 2)
-    # every arc's points are reachable (arcs are images of the box)
-    pts, on, arcs = border_samples(ARM, Lock.from_joints({3: 0.0}), n_samples=9)
-    assert bool(jnp.all(jaxfdi.is_reachable(ARM, Lock.from_joints({3: 0.0}), pts[np.asarray(arcs.valid)])))
-    # two blocked joints: one arc of radius |w| around joint 1 = origin (J2, J3 blocked)
-    arcs2 = jaxfdi.zone_arcs(ARM, Lock.from_joints({2: 0.0, 3: 0.0}))
-    v2 = np.asarray(arcs2.valid) & (np.asarray(arcs2.radius) > 0)
-    assert v2.sum() == 1
-    np.testing.assert_allclose(np.asarray(arcs2.radius)[v2], 2.4)
-    np.testing.assert_allclose(np.asarray(arcs2.center)[v2], [[0.0, 0.0]], atol=1e-15)
-    # three blocked: a single valid point, the tip
-    arcs3 = jaxfdi.zone_arcs(ARM, Lock.from_joints({1: 0.1, 2: 0.2, 3: 0.3}))
-    v3 = np.asarray(arcs3.valid)
-    assert v3.sum() == 1 and float(np.asarray(arcs3.radius)[v3][0]) == 0.0
-    np.testing.assert_allclose(np.asarray(arcs3.center)[v3][0], fk_np(np.array([0.1, 0.2, 0.3])), atol=1e-14)
-    outer = np.flatnonzero(valid & np.isclose(np.asarray(arcs.radius), 2.4))[0]
-    assert describe_arc(np.asarray(arcs.status)[outer]) == "J1 moving; J2 at lower limit; J3 blocked"
-
-
-def test_border_samples_cover_the_nearest_points():
-    """Nearest points of unreachable targets lie on a valid border arc."""
-    lock = Lock.from_joints({1: 0.0})
-    pts, on, arcs = border_samples(ARM, lock, n_samples=33)
-    assert bool(jnp.any(on))
-    border = np.asarray(pts)[np.asarray(on)]
-    rng = np.random.default_rng(11)
-    res = jaxfdi.nearest_reachable(ARM, lock, rng.uniform(-1, 2.5, (N, 2)))
-    far = ~np.asarray(res.reachable)
-    # each nearest point is on one of the arcs (distance to the circle 0, angle in span)
-    c, r = np.asarray(arcs.center), np.asarray(arcs.radius)
-    ok = np.asarray(arcs.valid)
-    for p in np.asarray(res.point)[far]:
-        on_circle = np.abs(np.linalg.norm(p - c, axis=-1) - r) < 1e-9
-        assert np.any(on_circle & ok)
-    assert border.shape[0] > 0
-
-
-# ----------------------------------------------------------------------------- gradient route
-
-
-def test_optimal_reachable_matches_exact_distance():
-    rng = np.random.default_rng(12)
-    for code in (0, 1, 4, 6):
-        lock = random_lock(rng, MASKS[code])
-        targets = rng.uniform(-1, 2.5, (N, 2))
-        exact = jaxfdi.nearest_reachable(ARM, lock, targets)
-        opt = jaxfdi.optimal_reachable(ARM, lock, targets, n_starts=8, steps=300)
-        assert np.all(np.asarray(opt.distance) >= np.asarray(exact.distance) - 1e-9)
-        np.testing.assert_allclose(opt.distance, exact.distance, atol=1e-8)
-        th = np.asarray(opt.theta)
-        assert np.all(th >= LO) and np.all(th <= HI)
-        np.testing.assert_allclose(th[:, MASKS[code]], np.broadcast_to(lock.theta0[MASKS[code]], th[:, MASKS[code]].shape))
-
-
-def test_optimal_reachable_motion_criterion_moves_less():
-    lock = Lock.from_joints({3: 0.3})
-    current = np.array([0.2, 1.2, 0.3])
-    target = np.array([1.5, 1.2])
-    plain = jaxfdi.optimal_reachable(ARM, lock, target, n_starts=8, steps=300)
-    crit = jaxfdi.motion_criterion(0.05, current)
-    soft = jaxfdi.optimal_reachable(ARM, lock, target, crit, n_starts=8, steps=300)
-    assert np.sum((np.asarray(soft.theta) - current) ** 2) <= np.sum((np.asarray(plain.theta) - current) ** 2) + 1e-9
 
 
 # ----------------------------------------------------------------------------- bad input

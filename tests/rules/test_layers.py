@@ -13,7 +13,7 @@ import ast
 import re
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PACKAGE = ROOT / "src" / "jaxfdi"
 # every source but this file, whose negative cases plant violations on purpose
 SOURCES = sorted(p for d in ("src/jaxfdi", "tests", "benchmarks", "experiments") for p in (ROOT / d).rglob("*.py") if p != Path(__file__).resolve())

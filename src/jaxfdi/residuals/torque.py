@@ -103,7 +103,9 @@ class TorqueSettings(ResidualGenerator):
     offset_estimate: ClassVar[bool] = True
     has_margin: ClassVar[bool] = True
     default_model: ClassVar[str] = "rigid"
-    threshold: ClassVar[tuple] = (0.15, 0.15, 0.15)
+    # the largest healthy window peak of 8192 fault-free coupled-arm runs at the defaults
+    # (experiments/coupled_tuning.py, its calibration batch; checked on its held-out batch)
+    threshold: ClassVar[tuple] = (0.1002, 0.1826, 0.374)
     effort_gain: ClassVar[tuple] = (0.08, 0.08, 0.08)
     trainable: ClassVar[dict] = dict(
         k_o="logit_dt", smoothing="logit", alpha="logit", acc_margin="log", vel_margin="log", gravity_margin="log", coulomb_margin="log", effort_gain="logit"

@@ -74,7 +74,7 @@ class SimState:
     khat_den: jax.Array  # (J,)
     peak_healthy: jax.Array  # (J,)
     # y_n and v_n ride in the carry, computed at the end of the previous sample: XLA would
-    # otherwise recompute them inside every fusion that reads them (measured: 25 % slower).
+    # otherwise recompute them inside every fusion that reads them (slower; docs/performance.md).
     # Without noise and sensor faults y_n is the true angle: not carried (None), which saves
     # XLA two copies of it per sample.
     y: jax.Array | None  # (J,) encoder reading of this sample
@@ -275,6 +275,25 @@ def gripper_stage(c: Sample, state: SimState, arm: Arm, theta, y_fdi):
     return c.per_scenario(one, c.scenario, c.consts[0], theta, y_fdi, state.gripper)
 
 
+def sample_context(params: SimParams, scenario: Scenario, consts, n, n_steps: int, features: Features, lanes: bool, dtype) -> Sample:
+    """The ``Sample`` of sample ``n`` (lanes: a batch in the lane layout)."""
+    return Sample(
+        params=params,
+        lp=lane_params(params) if lanes else params,
+        scenario=scenario,
+        consts=consts,
+        n=n,
+        n_steps=n_steps,
+        t=n.astype(dtype) * params.dt,
+        features=features,
+        lanes=lanes,
+        per_scenario=lane_map if lanes else (lambda f, *args: f(*args)),
+        # the command, the generator's update and the plant step are each read by several of
+        # the sample's kernels: computed once (jaxfdi.fusion)
+        boundary=functools.partial(materialize, features.layout, params.dt > 0),
+    )
+
+
 def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_steps: int, features: Features = Features(), arm: Arm | None = None):
     """One sample of one scenario: returns ``(next_state, signals)`` (signals as a dict).
 
@@ -289,21 +308,7 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
     """
     theta = joint_output(state)
     lanes = theta.ndim > 1
-    # the command, the generator's update and the plant step are each read by several of the
-    # sample's kernels: computed once (jaxfdi.fusion)
-    c = Sample(
-        params=params,
-        lp=lane_params(params) if lanes else params,
-        scenario=scenario,
-        consts=consts,
-        n=n,
-        n_steps=n_steps,
-        t=n.astype(theta.dtype) * params.dt,
-        features=features,
-        lanes=lanes,
-        per_scenario=lane_map if lanes else (lambda f, *args: f(*args)),
-        boundary=functools.partial(materialize, features.layout, params.dt > 0),
-    )
+    c = sample_context(params, scenario, consts, n, n_steps, features, lanes, theta.dtype)
     u, z = control(c, state)
     g = generator_stage(c)
     y_fdi = g.fdi_angles(reading(state), state.gen)

@@ -141,6 +141,12 @@ def validate_inputs(arm: Arm, params: SimParams, scenarios: Scenario, n_steps) -
     if kind == "servo":
         as_float_array("scenario.plant.a", scenarios.plant.a)
         as_float_array("scenario.plant.b", scenarios.plant.b)
+    check_params_fit(params, scenarios.plant, n_joints)
+    return n_steps, batch
+
+
+def check_params_fit(params: SimParams, plant, n_joints: int) -> None:
+    """``params`` fit the arm's ``n_joints`` and the plant (the FDI model's state order)."""
     for name in ("kp", "ki", "u_max"):
         if np.shape(getattr(params.controller, name)) != (n_joints,):
             raise ValueError(f"params.controller.{name} must have shape ({n_joints},)")
@@ -148,11 +154,10 @@ def validate_inputs(arm: Arm, params: SimParams, scenarios: Scenario, n_steps) -
         if np.shape(getattr(params.observer, name)) != (n_joints,):
             raise ValueError(f"params.observer.{name} must have shape ({n_joints},)")
     model = params.observer.model
-    if state_order(model) != state_order(scenarios.plant):
-        raise ValueError(f"params.observer.model has {state_order(model)} states per joint but the plant has {state_order(scenarios.plant)}: they must match")
+    if state_order(model) != state_order(plant):
+        raise ValueError(f"params.observer.model has {state_order(model)} states per joint but the plant has {state_order(plant)}: they must match")
     if (np.shape(model.b)[:-1] if plant_kind(model) == "servo" else (model.n_joints,)) != (n_joints,):
         raise ValueError(f"params.observer.model must describe {n_joints} joints like the arm")
-    return n_steps, batch
 
 
 def prepare_batch(arm: Arm, params: SimParams, scenarios: Scenario, n_steps, dtype=None) -> tuple[SimParams, Scenario, int, tuple]:
@@ -267,7 +272,7 @@ def simulate(
       supervisor: the fault-tolerant supervisor (steps 1-4): a ``Supervisor``, ``True`` for
         the default one, or ``None``/``False`` (default) for plain FDI without re-planning.
       layout: the program's ``jaxfdi.fusion.Layout`` (static): ``fusion.SIMULATOR`` (default,
-        the fastest run), or ``fusion.LEAN`` (about 30 % less compile time for a slower loop,
+        the fastest run), or ``fusion.LEAN`` (less compile time for a slower loop,
         the numbers equal to rounding: for many small runs).
     Returns:
       ``Metrics`` with leading axis B, or ``(Metrics, Trajectory)`` when ``record``.

@@ -36,7 +36,8 @@ def test_torque_bound_is_the_margins_times_the_model_torques():
     s = TorqueSettings.default(3)
     th, om, acc = np.array([0.3, 0.8, 0.4]), np.array([0.5, -0.7, 1.1]), np.array([2.0, -1.0, 0.5])
     gravity = np.asarray(bias(arm, th, np.zeros(3)))
-    velocity = np.asarray(bias(arm, th, om)) - gravity + np.asarray(arm.viscous) * om
+    k_w = np.asarray(arm.gear) ** 2 * np.asarray(arm.torque_constant) * np.asarray(arm.back_emf) / np.asarray(arm.resistance)
+    velocity = np.asarray(bias(arm, th, om)) - gravity + (np.asarray(arm.viscous) + k_w) * om
     inertial = np.asarray(mass_matrix(arm, th)) @ acc
     coulomb = np.asarray(arm.coulomb) * np.abs(np.tanh(om / np.asarray(arm.coulomb_width)))
     want = 0.08 * (np.abs(inertial) + np.abs(velocity) + np.abs(gravity)) + 0.3 * coulomb
@@ -50,12 +51,13 @@ def test_brakes_keep_the_free_joints_momenta():
     th, om = jnp.array([0.3, 0.9, 0.5]), jnp.array([0.6, -0.4, 0.8])
     for locked in ([False, True, False], [True, False, True]):
         lk = np.asarray(locked)
-        th1, om1 = rigid_step(arm, th, om, jnp.zeros(3), 1e-6, substeps=1, locked=jnp.asarray(lk))
+        th1, om1 = rigid_step(arm, th, om, jnp.zeros(3), 1e-9, substeps=1, locked=jnp.asarray(lk))
         m = np.asarray(mass_matrix(arm, np.asarray(th)))
         free = ~lk
         want = np.zeros(3)
         want[free] = np.linalg.solve(m[np.ix_(free, free)], (m @ np.asarray(om))[free])
-        np.testing.assert_allclose(np.asarray(om1), want, rtol=1e-6, atol=1e-9)  # 1 us of free motion after the impulse
+        np.testing.assert_allclose(np.asarray(om1), want, rtol=1e-7, atol=1e-9)  # 1 ns of free motion after the impulse
+        assert np.max(np.abs(np.asarray(om1) - np.where(lk, 0.0, np.asarray(om)))) > 1e-2  # the free joints did change
         assert np.all(np.asarray(om1)[lk] == 0.0) and np.all(np.asarray(th1)[lk] == np.asarray(th)[lk])
     # no lock: nothing changes (the engagement is the identity)
     a = rigid_step(arm, th, om, jnp.ones(3), 1e-3, locked=jnp.zeros(3, bool))
@@ -72,17 +74,18 @@ def rigid_scenarios(noise=0.0):
 
 def test_torque_residual_shows_the_brake_on_its_own_joint_only():
     # the nominal model is the plant (no mismatch, no noise): the healthy run's residual is the
-    # momentum observer's discretisation only, the blocked joint's is its brake torque, and the
-    # other joints stay near zero: the structured residual an isolation needs
+    # encoder difference's error as a velocity only (mV), the blocked joint's is its brake
+    # torque (V), and the other joints stay under 1 % of it: the structured residual an
+    # isolation needs
     params = jaxfdi.default_params(generator="torque")
     m, traj = jaxfdi.simulate(rigid_scenarios(), params=params, n_steps=900, record=True, dtype=jnp.float64)
     r = np.asarray(traj.x_c1)
-    assert np.max(np.abs(r[0])) < 1e-6
+    assert np.max(np.abs(r[0])) < 0.01
     after = r[1, 510:]
-    assert np.max(np.abs(after[:, 1])) > 1.0  # V: the brake
-    assert np.max(np.abs(after[:, [0, 2]])) < 0.02 * np.max(np.abs(after[:, 1]))
+    assert np.max(np.abs(after[:, 1])) > 5.0  # V: the brake
+    assert np.max(np.abs(after[:, [0, 2]])) < 0.01 * np.max(np.abs(after[:, 1]))
     assert bool(m.isolation_correct[1]) and not bool(m.false_alarm[0])
-    np.testing.assert_allclose(float(m.k_hat[1]), 1.0, atol=0.3)
+    np.testing.assert_allclose(float(m.k_hat[1, 1]), 1.0, atol=0.3)
 
 
 def test_torque_generator_needs_the_rigid_model():

@@ -227,27 +227,6 @@ def test_bad_generator_settings_are_refused_before_tracing():
         jaxfdi.simulate(scenarios(), params=dataclasses.replace(jaxfdi.default_params(), generator=object()), n_steps=10)
 
 
-@pytest.mark.parametrize("name", GENERATORS)
-def test_params_files_carry_the_generator(tmp_path, name):
-    params = jaxfdi.default_params(generator=name)
-    path = jaxfdi.io.save_params(tmp_path / "p.json", params)
-    back = jaxfdi.io.load_params(path)
-    assert jax.tree_util.tree_structure(back) == jax.tree_util.tree_structure(params)
-    for a, b in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(back)):
-        np.testing.assert_array_equal(a, b)
-    if name == "observer":
-        return
-    data = jaxfdi.io.read_json(path, "params file")
-    data["params"]["generator"]["name"] = "luenberger"
-    jaxfdi.io.save_json(tmp_path / "bad.json", data)
-    with pytest.raises(ValueError, match="unknown residual generator 'luenberger'"):
-        jaxfdi.io.load_params(tmp_path / "bad.json")
-    data["params"]["generator"] = {"name": name}
-    jaxfdi.io.save_json(tmp_path / "bad.json", data)
-    with pytest.raises(ValueError, match="'generator' needs fields"):
-        jaxfdi.io.load_params(tmp_path / "bad.json")
-
-
 def short_batch(n, seed, faults):
     sc = jaxfdi.sample_scenarios(n, seed=seed, faults=faults, duration_range=(0.25, 0.35), onset_range=(0.2, 0.4))
     return jaxfdi.sim.run.cast_floats(sc, jnp.float64)
@@ -299,54 +278,6 @@ def test_tune_runs_on_a_generator_and_its_result_runs_with_the_supervisor(tmp_pa
     assert m.detected[1] and m.detected[2]
     with pytest.raises(ValueError, match="trainable must be a non-empty subset of \\('forget'"):
         jaxfdi.tuning.tune(jaxfdi.default_params(generator="parity"), trainable=("k_r",), iterations=1)
-
-
-def test_delay_curve_at_the_given_thresholds_is_the_hard_detector():
-    # the curve replays the alarm rule on the recorded statistic: at factor 1 it must give the
-    # simulator's own isolation and false alarms on the same runs
-    from jaxfdi.tuning.compare import CompareConfig, batches, delay_curve, fault_free_peaks
-
-    config = CompareConfig(n_faulty=21, n_fault_free=16, n_sensor=0, n_roc=21, n_steps=1500)
-    arm = jaxfdi.Arm()
-    data = batches(config, arm)
-    for name in ("observer", "imm"):
-        params = jaxfdi.default_params(generator=name, threshold=0.5 * np.asarray(jaxfdi.residuals.generator_class(name).threshold))
-        curve = delay_curve(params, data["faulty"], fault_free_peaks(params, data["fault_free"], config, arm), config, arm, factors=(1.0,))
-        m = jaxfdi.simulate(data["faulty"], params=params, n_steps=config.n_steps)
-        free = jaxfdi.simulate(data["fault_free"], params=params, n_steps=config.n_steps)
-        keep = np.asarray(m.excited).any(-1)
-        assert curve["isolated"][0] == pytest.approx(np.mean(np.asarray(m.isolation_correct)[keep]))
-        assert curve["false_alarm_rate"][0] == pytest.approx(np.mean(np.asarray(free.false_alarm)))
-        iso = np.where(
-            np.asarray(m.isolation_correct), np.asarray(m.isolation_delay), (config.n_steps - np.ceil(np.asarray(data["faulty"].onset) / 1e-3)) * 1e-3
-        )
-        assert curve["delay_ms"][0] == pytest.approx(1e3 * np.mean(iso[keep]), rel=1e-5)
-
-
-def test_compare_command_writes_the_table_the_numbers_and_the_figure(tmp_path, capsys):
-    import json
-
-    from jaxfdi.cli import main
-
-    out = tmp_path / "cmp"
-    args = ["compare", "--generators", "observer,parity", "--runs", "14", "--fault-free", "8", "--sensor-runs", "8", "--curve-runs", "7", "--steps", "900"]
-    assert main([*args, "--out", str(out), "--no-progress"]) == 0
-    printed = capsys.readouterr().out
-    data = json.loads((out / "compare.json").read_text())
-    assert set(data["candidates"]) == {"observer", "parity"} and (out / "compare.png").stat().st_size > 0
-    assert "| observer |" in printed and (out / "compare.md").read_text().strip() in printed
-    small = jaxfdi.simulate(jaxfdi.sample_scenarios(2, seed=0), n_steps=50)
-    assert set(data["candidates"]["observer"]) == set(jaxfdi.tuning.compare.COMPARE_COLUMNS) | set(jaxfdi.tuning.hard_statistics(small, small))
-    parity = data["candidates"]["parity"]
-    assert parity["generator"] == "parity" and len(parity["curve"]["factor"]) == 25 and parity["cost_vs_observer"] > 0
-    for bad, msg in (
-        (["--generators", "luenberger"], "unknown residual generator 'luenberger'"),
-        (["--params", "tuned"], "LABEL=FILE"),
-        (["--runs", "0"], "n_faulty"),
-        (["--params", f"x={tmp_path / 'missing.json'}"], "missing.json"),
-    ):
-        assert main(["compare", *bad, "--out", str(tmp_path / "bad"), "--no-progress"]) == 2
-        assert msg in capsys.readouterr().err
 
 
 def test_sweep_over_generators_equals_direct_simulation(tmp_path):

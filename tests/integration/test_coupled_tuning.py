@@ -1,0 +1,38 @@
+"""experiments/coupled_tuning.py end to end at a tiny size (``--quick``): every optimizer runs on
+the coupled arm's objective, every result is calibrated and evaluated on the held-out batches
+(plain and supervised), and the shipped params file format loads, so the study cannot rot.
+Its numbers at this size mean nothing; the full study's are in the README."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jaxfdi
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_the_coupled_tuning_study_runs_at_a_tiny_size(tmp_path):
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "experiments" / "coupled_tuning.py"), "--quick", "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=900,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads((tmp_path / "results.json").read_text())
+    rows = result["rows"]
+    assert [r["method"] for r in rows] == ["gradient", "random", "grid", "cmaes", "tpe"]
+    for r in rows:
+        assert r["evaluations"] >= 1 and r["budget_spent"] > 0 and r["scenario_steps"] > 0
+        assert 0.0 <= r["stats"]["isolated_all"] <= 1.0 and r["stats"]["n_fault_free"] == 8
+        assert "mean_ms" in r["paired_vs_gradient"]
+    # Adam is charged its measured cost: fewer evaluations than the budget
+    assert rows[0]["evaluations"] <= rows[1]["evaluations"]
+    tuned = jaxfdi.io.load_params(tmp_path / "tuned_params.json")
+    assert isinstance(tuned.generator, jaxfdi.residuals.TorqueSettings)
+    assert "| 24 | 2 | gradient |" in (tmp_path / "table.md").read_text()
