@@ -14,6 +14,7 @@ from helpers import assert_fields_close
 from reference_numpy import scenario_inputs, simulate_numpy
 
 import jaxfdi
+from jaxfdi.sim.devices import scan_options
 from jaxfdi.sim.loop import Features
 from jaxfdi.sim.run import compiled_runner
 from jaxfdi.sim.supervisor import Supervisor
@@ -174,7 +175,9 @@ def test_false_alarm_before_onset_is_counted():
 def test_changing_numbers_does_not_recompile():
     sc = jaxfdi.sample_scenarios(8, seed=0)
     jaxfdi.simulate(sc, n_steps=300)
-    fn = compiled_runner(tuple(jax.local_devices()), 300, False, False, Features(noise=True))
+    devices = tuple(jax.local_devices())
+    layout = jaxfdi.fusion.SIMULATOR  # simulate's default: the program of the call above
+    fn = compiled_runner(devices, 300, False, False, Features(noise=True, layout=layout), tuple(sorted(scan_options(devices, layout).items())))
     size = fn._cache_size()
     jaxfdi.simulate(jaxfdi.sample_scenarios(8, seed=9, mismatch=0.1), params=jaxfdi.default_params(k_r=35.0, threshold=0.4, hold=9), n_steps=300)
     assert fn._cache_size() == size >= 1  # other tests may have compiled other plants at this horizon

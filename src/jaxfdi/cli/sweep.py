@@ -28,7 +28,7 @@ def register(sub) -> None:
             "scenario), cells.npz/.csv (one row per grid cell) and the [[plot]] figures. A killed sweep "
             "continues with --resume. On several hosts run the same command once per host with "
             "--coordinator/--num-processes/--process-id (or --distributed under SLURM/MPI): chunk i goes to "
-            "process i % N; process 0 merges. See README.md, 'Parameter sweeps'."
+            "process i % N; process 0 merges. See docs/sweeps.md."
         ),
     )
     p.add_argument("file", type=Path, help="the sweep's TOML file (e.g. sweeps/delay_vs_onset.toml)")

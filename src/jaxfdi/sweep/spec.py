@@ -1,4 +1,4 @@
-"""The sweep spec: a TOML file (README, "Parameter sweeps") parsed and checked into a
+"""The sweep spec: a TOML file (docs/sweeps.md) parsed and checked into a
 ``SweepSpec`` of fixed, grid and random factors, before anything runs.
 
 The keys and factor tables are in ``jaxfdi.sweep.schema``, the factors' parsing in
