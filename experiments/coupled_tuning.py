@@ -286,6 +286,19 @@ def paired(delays: np.ndarray, ref: np.ndarray) -> dict:
 
 METHODS = ("gradient", "random", "grid", "cmaes", "tpe")
 
+# the statistics of a row beside hard_statistics' (docs/metrics.md, "The coupled-arm tuning study")
+ROW_COLUMNS = (
+    "objective_ms",
+    "evaluations",
+    "budget_spent",
+    "scenario_steps",
+    "isolated_all",
+    "supervised_false_alarm_rate",
+    "supervised_excess_le_1mm",
+    "supervised_reachable_isolated",
+    "paired_vs_gradient",
+)
+
 
 def run_method(name: str, problem: Problem, budget: int) -> dict:
     if name == "gradient":

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+import sys
 import types
 from pathlib import Path
 
@@ -24,6 +25,9 @@ from jaxfdi import report, sweep, tuning
 from jaxfdi.core.detection import FdiOutcome, detector_init, summarize
 from jaxfdi.sim.records import Metrics
 from jaxfdi.sim.supervisor import SupervisorOutcome, initial_plan, outcome
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "experiments"))
+import coupled_tuning  # noqa: E402  (the study's row columns)
 
 ROOT = Path(__file__).resolve().parents[2]
 DOC = (ROOT / "docs" / "metrics.md").read_text()
@@ -132,6 +136,7 @@ def documented_sets(produced) -> dict[str, set[str]]:
         "`SUMMARY_COLUMNS`": set(sweep.SUMMARY_COLUMNS),
         "`hard_statistics`": produced["hard_statistics"] | {"hard_score"},
         "`compare_generators`": set(tuning.compare.COMPARE_COLUMNS),
+        "`experiments/coupled_tuning.py`": set(coupled_tuning.ROW_COLUMNS),
     }
 
 

@@ -12,6 +12,8 @@ from pathlib import Path
 import jaxfdi
 
 ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "experiments"))
+import coupled_tuning  # noqa: E402
 
 
 def test_the_coupled_tuning_study_runs_at_a_tiny_size(tmp_path):
@@ -31,6 +33,7 @@ def test_the_coupled_tuning_study_runs_at_a_tiny_size(tmp_path):
         assert r["evaluations"] >= 1 and r["budget_spent"] > 0 and r["scenario_steps"] > 0
         assert 0.0 <= r["stats"]["isolated_all"] <= 1.0 and r["stats"]["n_fault_free"] == 8
         assert "mean_ms" in r["paired_vs_gradient"]
+        assert set(coupled_tuning.ROW_COLUMNS) <= set(r) | set(r["stats"])  # what docs/metrics.md documents
     # Adam is charged its measured cost: fewer evaluations than the budget
     assert rows[0]["evaluations"] <= rows[1]["evaluations"]
     tuned = jaxfdi.io.load_params(tmp_path / "tuned_params.json")
