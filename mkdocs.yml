@@ -79,6 +79,7 @@ nav:
       - Residual generators: residuals.md
       - Tuning the gains: tuning.md
       - Parameter sweeps: sweeps.md
+      - Recordings of a real arm: recordings.md
       - Speed, devices, many hosts: devices.md
       - Where the time goes: performance.md
       - The command line: cli.md
@@ -95,6 +96,7 @@ nav:
       - jaxfdi.sweep: reference/sweep.md
       - jaxfdi.plants: reference/plants.md
       - jaxfdi.io: reference/io.md
+      - jaxfdi.data: reference/data.md
       - jaxfdi.report: reference/report.md
       - jaxfdi.seeds: reference/seeds.md
       - jaxfdi.batching: reference/batching.md

@@ -4,7 +4,7 @@ The names below are the documented API; the subpackages (``core``, ``dynamics``,
 ``kinematics``, ``sim``, ``tuning``, ``sweep``) hold the rest. ``docs/architecture.md`` maps them.
 """
 
-from jaxfdi import dynamics, io, report, residuals, sweep, tuning
+from jaxfdi import data, dynamics, io, report, residuals, sweep, tuning
 from jaxfdi.core import (
     Arm,
     DetectorSettings,

@@ -80,6 +80,7 @@ PAGES = (
     "docs/residuals.md",
     "docs/tuning.md",
     "docs/sweeps.md",
+    "docs/recordings.md",
     "docs/devices.md",
     "docs/performance.md",
     "docs/cli.md",

@@ -33,6 +33,7 @@ LAYERS = {
     "sim": 5,
     "io": 6,
     "report": 6,
+    "data": 6,  # recordings in, replayed through the simulator's generator and detector
     "tuning": 7,
     "sweep": 7,
     "sensitivity": 7,
