@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import errno
 import hashlib
 import json
 import os
@@ -51,11 +52,24 @@ def _atomic(path: Path, write, mode: str, exclusive: bool = False) -> Path:
             os.unlink(tmp)
         else:
             os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and exc.errno in DISK_FULL:  # the write itself names no file: name the folder
+            raise OSError(exc.errno, f"{exc.strerror}: cannot write {path.name}", str(path.parent)) from exc
         raise
     return path
+
+
+# errno values of a full disk or quota: the folder is named, the finished files stay valid
+DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
+
+
+def probe_writable(path: Path) -> None:
+    """Creates and removes a temporary file in folder ``path`` (``OSError`` when it cannot)."""
+    fd, probe = tempfile.mkstemp(prefix=".write_test.", dir=path)
+    os.close(fd)
+    os.unlink(probe)
 
 
 def writable_folder(path, what: str) -> Path:
@@ -66,9 +80,7 @@ def writable_folder(path, what: str) -> Path:
         raise ValueError(f"{what} {path} is a file, not a folder; pick a folder")
     try:
         path.mkdir(parents=True, exist_ok=True)
-        fd, probe = tempfile.mkstemp(prefix=".write_test.", dir=path)
-        os.close(fd)
-        os.unlink(probe)
+        probe_writable(path)
     except OSError as exc:
         raise ValueError(f"{what} {path} is not writable: {exc.strerror or exc}; pick another folder") from exc
     return path

@@ -363,6 +363,51 @@ def test_unwritable_or_wrong_outputs_are_refused_before_the_work(tmp_path, capsy
         locked.chmod(0o700)
 
 
+def read_only_commands(tmp_path, ro) -> list:
+    """``(argv, pattern)`` of each long command writing into the read-only folder ``ro``."""
+    small = write_small(tmp_path)
+    quick = ["--iterations", "1", "--batch-size", "8", "--steps", "50", "--calibration-runs", "0", "--eval-scenarios", "0", "--no-progress"]
+    return [
+        (["sweep", small, "--out", ro / "s", "--no-progress"], r"the sweep output folder .*ro/s is not writable: Read-only file system"),
+        (["sweep", small, "--out", ro, "--resume", "--no-progress"], r"the sweep output folder .*ro is not writable"),
+        (["tune", *quick, "--out", ro / "t.json"], r"the folder of --out .*ro is not writable"),
+        (["tune", *quick, "--out", tmp_path / "t.json", "--checkpoint", ro / "c.npz"], r"the folder of --checkpoint .*ro is not writable"),
+        (["compare", "--generators", "observer", "--out", ro / "c", "--no-progress"], r"the --out folder .*ro/c is not writable"),
+    ]
+
+
+def test_a_read_only_output_folder_is_refused_before_any_work(tmp_path, capsys, monkeypatch):
+    """A read-only file system (EROFS, which stops root too) through the writability probe; and,
+    when not running as root, a folder without write permission for real."""
+    from jaxfdi.cli import compare, sweep, tune
+
+    for module, name in ((sweep.sw, "run_sweep"), (tune.tuning, "tune"), (compare, "compare_each")):
+        monkeypatch.setattr(module, name, lambda *a, **k: pytest.fail("work started in a read-only folder"))
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    real = io.probe_writable
+
+    def probe(path):
+        if Path(path).resolve().is_relative_to(ro.resolve()):
+            raise OSError(30, "Read-only file system", str(path))  # EROFS
+        real(path)
+
+    monkeypatch.setattr(io, "probe_writable", probe)
+    for argv, pattern in read_only_commands(tmp_path, ro):
+        cli_refused(capsys, *argv, pattern=pattern)
+    assert sorted(p.name for p in ro.rglob("*")) == ["c", "s"]  # the folders asked for, nothing in them
+    monkeypatch.setattr(io, "probe_writable", real)
+    if os.geteuid() != 0:  # root writes into a folder without write permission: the probe above covers it
+        locked = tmp_path / "locked"
+        locked.mkdir()
+        locked.chmod(0o500)
+        try:
+            for argv, _ in read_only_commands(tmp_path, locked):
+                cli_refused(capsys, *argv, pattern=r"is not writable: Permission denied")
+        finally:
+            locked.chmod(0o700)
+
+
 def test_zones_writes_into_a_new_folder_and_refuses_a_folder_as_file(tmp_path, capsys):
     code, text, err = cli(capsys, "zones", "--lock", "2=0.5", "--grid", 40, "--out", tmp_path / "new" / "sub" / "z.png")
     assert code == 0 and (tmp_path / "new" / "sub" / "z.png").exists(), err

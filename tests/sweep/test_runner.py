@@ -1,7 +1,8 @@
 """``jaxfdi.sweep.run_sweep``: a run equals direct simulation, sharded = single device, kill +
-resume is bitwise, process shares then merge, and the summaries of real runs (the fault model of
-section 5 included)."""
+resume is bitwise, a stop and a full disk leave whole chunks and resume bitwise, process shares
+then merge, and the summaries of real runs (the fault model of section 5 included)."""
 
+import errno
 import json
 import os
 import signal
@@ -298,3 +299,54 @@ def test_diagnosis_summaries_by_hand(fault_model_run):
     np.testing.assert_allclose(cells["diagnosis_accuracy"], [2 / 3, np.nan, 0.0, 2 / 3])
     np.testing.assert_allclose(cells["ambiguous_rate"], [1 / 3, 1 / 3, 0.0, 0.0])
     np.testing.assert_allclose(cells["diagnosis_time_mean_ms"], [200.0, np.nan, np.nan, 200.0], rtol=1e-6)
+
+
+def test_a_full_disk_stops_the_sweep_naming_the_folder_and_it_resumes_once_space_is_back(small_run, tmp_path, monkeypatch, capsys):
+    spec, cfg, ref, _ = small_run
+    real = np.savez
+    calls = []
+
+    def savez(fh, **arrays):  # the second chunk file finds the disk full half-way through
+        calls.append(1)
+        if len(calls) == 2:
+            fh.write(b"PK\x03\x04 half a chunk")
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real(fh, **arrays)
+
+    monkeypatch.setattr(np, "savez", savez)
+    out = tmp_path / "full"
+    with pytest.raises(OSError, match=r"No space left on device: cannot write chunk_0000001.npz") as info:
+        sw.run_sweep(spec, out)
+    assert info.value.errno == errno.ENOSPC and info.value.filename == str(out / "chunks")
+    assert sorted(p.name for p in (out / "chunks").iterdir()) == ["chunk_0000000.npz", "chunk_0000000.sha256"]  # no half-written file
+    assert not sw.store.bad_chunks(spec, out, [0]) and not sw.store.lock_path(out, 0).exists()
+    calls.clear()
+    cli_out = tmp_path / "full_cli"
+    assert main(["sweep", str(cfg), "--out", str(cli_out), "--no-plots", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(
+        f"error: No space left on device: cannot write chunk_0000001.npz ({cli_out / 'chunks'}); the 1 finished chunks in {cli_out}/chunks are kept"
+    )
+    assert err.strip().endswith(f"free space, then jaxfdi sweep {cfg} --out {cli_out} --no-plots --no-progress --resume"), err
+    monkeypatch.setattr(np, "savez", real)  # space is back
+    t = sw.run_sweep(spec, out, resume=True)
+    assert (t["chunks_skipped"], t["chunks_run"]) == (1, spec.n_chunks - 1)
+    sw.merge(spec, out)
+    assert main(["sweep", str(cfg), "--out", str(cli_out), "--no-plots", "--no-progress", "--resume"]) == 0
+    for folder in (out, cli_out):  # the same program on the same chunks as the reference: bitwise
+        assert_bitwise(load(folder), load(ref))
+
+
+def test_a_stop_finishes_the_chunk_in_flight_and_starts_no_other(small_run, tmp_path):
+    spec, _, ref, _ = small_run
+    out = tmp_path / "stopped"
+    done = []
+    t = sw.run_sweep(spec, out, progress=lambda d, total, info: done.append(d), stop=lambda: len(done) >= 1)
+    # chunk 1 was dispatched before chunk 0 was written (host work overlaps the devices): both written
+    assert t["stopped"] and t["chunks_run"] == 2 and t["chunks_left"] == 1 and sw.missing_chunks(spec, out) == [2]
+    leftover = out / "chunks" / ".chunk_0000002.npz.abc123.tmp"  # what a killed write leaves
+    leftover.write_bytes(b"half")
+    t = sw.run_sweep(spec, out, resume=True)
+    assert not t["stopped"] and t["chunks_run"] == 1 and not leftover.exists()
+    sw.merge(spec, out)
+    assert_bitwise(load(out), load(ref))

@@ -66,6 +66,7 @@ def enable_compilation_cache() -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parse(parser, argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # what a resume command repeats
     enable_compilation_cache()
     try:
         return int(args.func(args) or 0)

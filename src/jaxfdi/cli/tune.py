@@ -11,6 +11,7 @@ import numpy as np
 
 from jaxfdi import io, tuning
 from jaxfdi.cli.progress import Bar
+from jaxfdi.cli.stopping import GracefulStop, resume_command
 from jaxfdi.io import read_json
 from jaxfdi.plants import PLANTS
 from jaxfdi.residuals import generator_names
@@ -73,6 +74,14 @@ def register(sub) -> None:
     )
     p.add_argument("--config", type=Path, default=None, help="JSON file with any of the options above (command-line values win)")
     p.add_argument("--out", type=Path, default=Path("jaxfdi_tuned.json"), help="params file to write (default ./jaxfdi_tuned.json)")
+    p.add_argument(
+        "--checkpoint",
+        type=Path,
+        default=None,
+        help="file of the run's state, written atomically (default: --out with .checkpoint.npz; removed once --out is written)",
+    )
+    p.add_argument("--checkpoint-every", dest="checkpoint_every", type=int, default=10, help="iterations between checkpoints (default 10)")
+    p.add_argument("--resume", action="store_true", help="continue the run saved in --checkpoint (killed or stopped); refused for another configuration")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -112,21 +121,69 @@ def resolve_options(args: argparse.Namespace) -> tuple[TuneConfig, int]:
         raise ValueError(flags[field] + msg[len(field) :] if field else msg) from exc
 
 
+def checkpoint_of(args: argparse.Namespace) -> Path:
+    """The checkpoint file, checked before any work: writable, and an earlier run's file kept
+    unless ``--resume`` continues it."""
+    path = Path(args.checkpoint) if args.checkpoint is not None else Path(args.out).with_suffix(".checkpoint.npz")
+    io.writable_folder(path.resolve().parent, "the folder of --checkpoint")
+    if args.checkpoint_every < 1:
+        raise ValueError(f"--checkpoint-every must be >= 1, got {args.checkpoint_every}")
+    if path.exists() and not args.resume:
+        raise ValueError(f"{path} holds the checkpoint of an earlier run: continue it with --resume, or remove it to start over")
+    if args.resume and not path.exists():
+        print(f"no checkpoint {path} yet: starting from the first iteration")
+    return path
+
+
 def run(args: argparse.Namespace) -> int:
 
     if not backends_started():  # in-process callers (tests, notebooks) keep their layout
         configure_cpu()
     config, n_eval = resolve_options(args)
     io.writable_folder(Path(args.out).resolve().parent, "the folder of --out")
+    checkpoint = checkpoint_of(args)
     base = io.load_params(args.start) if args.start else default_params(generator=args.generator) if args.generator else default_params()
     if args.start and args.generator and base.generator.name != args.generator:
         raise ValueError(f"--generator {args.generator} but the --start file holds the {base.generator.name!r} generator")
     print(
         f"jaxfdi tune: minibatches of {config.batch_size} scenarios x {config.n_steps} steps ({config.plant} plant) on {len(jax.devices())} {jax.default_backend()} device(s), "
-        f"at most {config.iterations} iterations / {config.budget:g} s"
+        f"at most {config.iterations} iterations / {config.budget:g} s; checkpoint {checkpoint} every {args.checkpoint_every} iterations"
     )
-    with Bar("tune", enabled=not args.no_progress) as bar, Bar("calibrate", "chunk", enabled=not args.no_progress) as cal_bar:
-        result = tuning.tune(base, config, progress=bar, calibration_progress=cal_bar)
+    with GracefulStop("iteration") as stop:
+        try:
+            with Bar("tune", enabled=not args.no_progress) as bar, Bar("calibrate", "chunk", enabled=not args.no_progress) as cal_bar:
+                kw = dict(checkpoint=checkpoint, checkpoint_every=args.checkpoint_every, resume=args.resume, stop=stop)
+                result = tuning.tune(base, config, progress=bar, calibration_progress=cal_bar, **kw)
+            evaluation = held_out_check(result, base, config, n_eval, stop)
+        except tuning.TuneStopped as exc:
+            print(f"\nstopped by {stop.name} after {exc.iterations_done} of {config.iterations} iterations; the state is in {checkpoint}")
+            print(f"continue with: {resume_command(getattr(args, 'argv', []))}")
+            return stop.exit_status
+        except OSError as exc:
+            if exc.errno not in io.DISK_FULL:
+                raise
+            raise ValueError(
+                f"{exc.strerror} ({exc.filename}); the last checkpoint {checkpoint} is kept: free space, then {resume_command(getattr(args, 'argv', []))}"
+            ) from exc
+    io.save_params(
+        args.out,
+        result.params,
+        history=result.history,
+        options=dict(dataclasses.asdict(config), eval_scenarios=n_eval),
+        spectral_radius=result.spectral_radius,
+        seconds=result.seconds,
+        evaluation=evaluation,
+        calibration=result.calibration,
+    )
+    checkpoint.unlink(missing_ok=True)  # the params file holds the result now
+    print(f"params written to {args.out} (use: jaxfdi demo --params {args.out})")
+    return 0
+
+
+def held_out_check(result, base, config: TuneConfig, n_eval: int, stop) -> dict | None:
+    """Prints the tuned numbers and the hard-threshold check on ``n_eval`` held-out runs of
+    the start and the tuned parameters; returns the check (None when ``n_eval`` is 0).
+    A stop asked for by then raises ``TuneStopped`` (the finished loop is in the checkpoint)."""
     p = result.params
     fmt = lambda v: "(" + ", ".join(f"{x:.4g}" for x in np.asarray(v)) + ")"  # noqa: E731
     print(f"\n{len(result.history)} iterations in {result.seconds:.1f} s")
@@ -142,31 +199,20 @@ def run(args: argparse.Namespace) -> int:
             f"thresholds calibrated on {cal['n_runs']} fault-free runs for {cal['false_alarm_rate']:.3g} false alarms per run "
             f"({cal['false_alarm_rate_calibration']:.3g} on the calibration runs; Gumbel estimate of the last step {fmt(cal['gumbel_threshold'])} V) in {cal['seconds']:.1f} s"
         )
-    evaluation = None
-    if n_eval:
-        faulty, free = tuning.evaluation_batches(
-            n_eval, n_eval, seed=config.seed, mismatch=config.mismatch, encoder_noise=config.encoder_noise, plant=config.plant
+    if not n_eval:
+        return None
+    faulty, free = tuning.evaluation_batches(n_eval, n_eval, seed=config.seed, mismatch=config.mismatch, encoder_noise=config.encoder_noise, plant=config.plant)
+    evaluation = {}
+    for name, params in (("start", base), ("tuned", p)):
+        if stop():
+            raise tuning.TuneStopped(len(result.history), None)
+        m_f = jax.device_get(simulate(faulty, params=params, n_steps=config.n_steps))
+        m_0 = jax.device_get(simulate(free, params=params, n_steps=config.n_steps))
+        evaluation[name] = tuning.hard_statistics(m_f, m_0)
+    print(f"\nheld-out check, hard thresholds ({n_eval} faulty + {n_eval} fault-free runs):")
+    for name, s in evaluation.items():
+        print(
+            f"  {name:5s}: isolation delay mean {s['isolation_delay_mean_ms']:.1f} ms, p95 {s['isolation_delay_p95_ms']:.1f} ms; "
+            f"false alarms {s['false_alarms_fault_free']}/{s['n_fault_free']} fault-free; missed {s['missed']}; isolated {s['isolation_accuracy']:.1%}"
         )
-        evaluation = {}
-        for name, params in (("start", base), ("tuned", p)):
-            m_f = jax.device_get(simulate(faulty, params=params, n_steps=config.n_steps))
-            m_0 = jax.device_get(simulate(free, params=params, n_steps=config.n_steps))
-            evaluation[name] = tuning.hard_statistics(m_f, m_0)
-        print(f"\nheld-out check, hard thresholds ({n_eval} faulty + {n_eval} fault-free runs):")
-        for name, s in evaluation.items():
-            print(
-                f"  {name:5s}: isolation delay mean {s['isolation_delay_mean_ms']:.1f} ms, p95 {s['isolation_delay_p95_ms']:.1f} ms; "
-                f"false alarms {s['false_alarms_fault_free']}/{s['n_fault_free']} fault-free; missed {s['missed']}; isolated {s['isolation_accuracy']:.1%}"
-            )
-    io.save_params(
-        args.out,
-        p,
-        history=result.history,
-        options=dict(dataclasses.asdict(config), eval_scenarios=n_eval),
-        spectral_radius=result.spectral_radius,
-        seconds=result.seconds,
-        evaluation=evaluation,
-        calibration=cal,
-    )
-    print(f"params written to {args.out} (use: jaxfdi demo --params {args.out})")
-    return 0
+    return evaluation

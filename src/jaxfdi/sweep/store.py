@@ -4,6 +4,9 @@ other processes, and reading the finished chunks back in order.
 
 from __future__ import annotations
 
+import os
+import socket
+import threading
 import time
 from pathlib import Path
 
@@ -60,6 +63,20 @@ def read_chunk(spec: SweepSpec, out, chunk: int) -> tuple[dict | None, str | Non
     return cols, None
 
 
+def remove_temporaries(out, chunks) -> list[Path]:
+    """Removes the temporary files that a run killed while writing ``chunks`` left behind
+    (``.chunk_N.npz.*.tmp``: never read, the atomic rename did not happen). Only a process's
+    own chunks: another process may be writing its own. Returns the removed paths."""
+    folder = Path(out) / "chunks"
+    found = []
+    for c in chunks:
+        for name in (chunk_path(out, c).name, checksum_path(out, c).name):
+            found += folder.glob(f".{name}.*.tmp")
+    for p in found:
+        p.unlink(missing_ok=True)
+    return found
+
+
 def bad_chunks(spec: SweepSpec, out, chunks) -> dict:
     """``{chunk: problem}`` for the chunks of ``chunks`` that are not complete and valid."""
     found = {c: read_chunk(spec, out, c)[1] for c in chunks}
@@ -106,7 +123,7 @@ def prepare_out(spec: SweepSpec, out, resume: bool) -> Path:
         if not resume:
             raise ValueError(f"the output folder {out} already holds this sweep; resume it to continue (finished chunks are kept)")
         return out
-    if resume and out.exists() and any(p for p in out.iterdir() if not p.name.startswith(".lock-process-")):
+    if resume and out.exists() and any(p for p in out.iterdir() if not p.name.startswith((".lock-process-", ".alive-process-"))):
         raise ValueError(f"cannot resume: {out} has no manifest.json, so it holds no sweep to resume")
     try:
         io.save_json(mpath, manifest(spec), exclusive=True)
@@ -133,20 +150,91 @@ def missing_chunks(spec: SweepSpec, out) -> list[int]:
     return [c for c in range(spec.n_chunks) if not checksum_path(out, c).exists()]
 
 
-def wait_for_chunks(spec, out, timeout: float, poll: float = 1.0, progress: Progress | None = None) -> None:
-    """Waits until every chunk is finished (``progress(done, total, {})`` on each poll)."""
+def alive_path(out: Path, process_id: int) -> Path:
+    """A process's sign of life in a run with several processes: touched while it runs."""
+    return Path(out) / f".alive-process-{process_id}"
+
+
+class Heartbeat:
+    """Touches ``alive_path(out, process_id)`` every ``interval`` s from a thread while the
+    context is open, so process 0 can tell a slow process (compiling, a long chunk) from a dead
+    one. Use as a context manager; the file stays (its age says since when the process is gone)."""
+
+    def __init__(self, out, process_id: int, interval: float):
+        self.path = alive_path(out, process_id)
+        self.interval = interval
+        self.done = threading.Event()
+
+    def __enter__(self) -> Heartbeat:
+        io.save_text(self.path, f"{os.getpid()} {socket.gethostname()}\n")
+        self.thread = threading.Thread(target=self.beat, name="jaxfdi-heartbeat", daemon=True)
+        self.thread.start()
+        return self
+
+    def beat(self) -> None:
+        while not self.done.wait(self.interval):
+            try:
+                os.utime(self.path)
+            except OSError:  # a full or flaky disk: the next beat tries again
+                pass
+
+    def __exit__(self, *exc) -> None:
+        self.done.set()
+        self.thread.join()
+
+
+class ProcessesSilent(ValueError):
+    """Processes that own missing chunks gave no sign of life (``Heartbeat``) for ``timeout`` s:
+    ``owners`` ``{process: [missing chunk, ...]}``."""
+
+    def __init__(self, out, timeout: float, owners: dict):
+        listed = "; ".join(f"process {p}: chunks {', '.join(map(str, cs[:5]))}{' ...' if len(cs) > 5 else ''}" for p, cs in owners.items())
+        super().__init__(f"no sign of life for {timeout:g} s from the process(es) writing the missing chunks of {out} ({listed}): they have died or hang")
+        self.owners = owners
+
+
+def silent_owners(out, missing: list[int], num_processes: int, timeout: float, waited: float) -> dict:
+    """``{process: chunks}`` of the owners of ``missing`` whose heartbeat is older than
+    ``timeout`` s (or absent after ``waited`` > ``timeout`` s)."""
+    owners = {}
+    for c in missing:
+        owners.setdefault(c % num_processes, []).append(c)
+    now = time.time()
+    silent = {}
+    for p, chunks in sorted(owners.items()):
+        try:
+            age = now - alive_path(out, p).stat().st_mtime
+        except FileNotFoundError:
+            age = waited
+        if age > timeout:
+            silent[p] = chunks
+    return silent
+
+
+def wait_for_chunks(
+    spec, out, timeout: float, poll: float = 1.0, progress: Progress | None = None, stop=None, host_timeout: float | None = None, num_processes: int = 1
+) -> bool:
+    """Waits until every chunk is finished (``progress(done, total, {})`` on each poll);
+    True then, False as soon as ``stop()`` is True. ``ValueError`` after ``timeout`` s in all;
+    with ``host_timeout``, ``ProcessesSilent`` once a process that owns missing chunks (chunk
+    ``i`` is process ``i % num_processes``'s) gave no sign of life (``Heartbeat``) for that long."""
     t0 = time.time()
     while True:
         missing = missing_chunks(spec, out)
         if progress is not None:
             progress(spec.n_chunks - len(missing), spec.n_chunks, {})
         if not missing:
-            return
+            return True
+        if stop is not None and stop():
+            return False
         if time.time() - t0 > timeout:
             raise ValueError(
                 f"{len(missing)} of {spec.n_chunks} chunks still missing after {timeout:g} s (first: {missing[0]}); "
                 "run the other processes, then merge the folder"
             )
+        silent = silent_owners(out, missing, num_processes, host_timeout, time.time() - t0) if host_timeout is not None else {}
+        if silent:
+            raise ProcessesSilent(out, host_timeout, silent)
         time.sleep(poll)
 
 

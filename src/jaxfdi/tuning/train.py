@@ -23,6 +23,7 @@ from jaxfdi.sim.params import SimParams, default_params
 from jaxfdi.sim.run import MAX_STEPS, cast_floats, prepare_batch
 from jaxfdi.sim.scenarios import sample_scenarios
 from jaxfdi.tuning.calibrate import calibrate_thresholds, fault_free_runs
+from jaxfdi.tuning.checkpoint import Checkpoints, TrainState, TuneStopped, open_checkpoint, restore_optimiser, run_identity, stoppable
 from jaxfdi.tuning.params import all_trainable, check_trainable, current_values, natural, residual_scale, to_log, with_tuned
 from jaxfdi.tuning.stability import loop_radii
 from jaxfdi.tuning.surrogate import SurrogateSettings, check_false_alarm_rate, make_settings, min_calibration_runs, objective
@@ -196,7 +197,9 @@ def schedules(config: TuneConfig):
     return lambda frac: (float(lr(round(frac * resolution))), float(temp(round(frac * resolution))))
 
 
-def recalibrated(settings: SurrogateSettings, config: TuneConfig, params: SimParams, i: int, arm: Arm, dtype) -> SurrogateSettings:
+def recalibrated(
+    settings: SurrogateSettings, config: TuneConfig, params: SimParams, i: int, arm: Arm, dtype, progress: Progress | None = None
+) -> SurrogateSettings:
     """``settings`` with ``threshold_scale`` = empirical / Gumbel thresholds of ``params``."""
     cal = calibrate_thresholds(
         params,
@@ -209,17 +212,13 @@ def recalibrated(settings: SurrogateSettings, config: TuneConfig, params: SimPar
         encoder_noise=config.encoder_noise,
         dtype=dtype,
         plant=config.plant,
+        progress=progress,
     )
     return dataclasses.replace(settings, threshold_scale=np.asarray(cal["threshold"] / cal["pool_gumbel_threshold"], np.float64))
 
 
-def train(base: SimParams, config: TuneConfig, settings: SurrogateSettings, arm: Arm, dtype, progress: Progress | None = None) -> tuple[list, dict]:
-    """The Adam loop on the log gains. Returns ``(history, final natural values)`` and the
-    settings' last threshold scale inside each history record."""
-    sample = minibatch_sampler(config, base, arm, dtype)
-    schedule = schedules(config)
-    hold = int(np.asarray(base.detector.hold))
-    grad_fn = jax.jit(objective_and_grad, static_argnums=(4, 5, 6))
+def optimiser(config: TuneConfig):
+    """``(optax transformation, jitted step (grads, state, log_params, lr_scale) -> (log_params, state))``."""
     opt = optax.apply_if_finite(optax.chain(optax.clip_by_global_norm(1.0), optax.adam(config.learning_rate)), max_consecutive_errors=5)
 
     @jax.jit  # one dispatch instead of dozens of small eager optax ops per step
@@ -228,6 +227,55 @@ def train(base: SimParams, config: TuneConfig, settings: SurrogateSettings, arm:
         updates = jax.tree_util.tree_map(lambda u: u * lr_scale, updates)
         return optax.apply_updates(log_params, updates), opt_state
 
+    return opt, opt_step
+
+
+def iteration_record(i, seconds, temp, lr, terms, current, settings, sim_steps) -> dict:
+    """One history entry (see ``TuneResult``)."""
+    terms = jax.device_get(terms)
+    return dict(
+        iteration=i,
+        seconds=seconds,
+        temperature=temp,
+        learning_rate=lr,
+        **{k: float(v) for k, v in terms.items() if k != "threshold"},
+        **{k: v.tolist() for k, v in current.items()},
+        threshold=np.asarray(terms["threshold"], np.float64).tolist(),
+        threshold_scale=np.asarray(settings.threshold_scale).tolist(),
+        scenario_steps=sim_steps,
+    )
+
+
+def report(progress: Progress | None, rec: dict, total: int) -> None:
+    if progress is not None:
+        info = dict(obj=f"{rec['objective']:.4g}", delay=f"{rec['delay_ms']:.1f}ms", h=f"{max(rec['threshold']):.3g}V", T=f"{rec['temperature']:.3g}")
+        progress(rec["iteration"] + 1, total, info)
+
+
+def train(
+    base: SimParams,
+    config: TuneConfig,
+    settings: SurrogateSettings,
+    arm: Arm,
+    dtype,
+    progress: Progress | None = None,
+    *,
+    resume_from: TrainState | None = None,
+    checkpoints: Checkpoints | None = None,
+    stop=None,
+) -> tuple[list, dict]:
+    """The Adam loop on the log gains. Returns ``(history, final natural values)`` and the
+    settings' last threshold scale inside each history record.
+
+    ``resume_from`` continues a saved state (the same iterates as a run never stopped, bitwise
+    on the same machine and program); ``checkpoints`` saves it; ``stop()`` (True: stop) is
+    asked before each iteration and during re-calibrations: the loop then saves its state
+    and raises ``TuneStopped``."""
+    sample = minibatch_sampler(config, base, arm, dtype)
+    schedule = schedules(config)
+    hold = int(np.asarray(base.detector.hold))
+    grad_fn = jax.jit(objective_and_grad, static_argnums=(4, 5, 6))
+    opt, opt_step = optimiser(config)
     base_c = cast_floats(base, dtype)
     trainable = check_trainable(base, config.trainable)
     log_params = {k: jnp.asarray(v, dtype) for k, v in to_log(base).items() if k in trainable}
@@ -235,43 +283,47 @@ def train(base: SimParams, config: TuneConfig, settings: SurrogateSettings, arm:
     values = lambda lp: {k: np.asarray(v, np.float64) for k, v in (fixed | natural(base, jax.device_get(lp))).items()}  # noqa: E731
     scale = residual_scale(base)  # the temperatures are in V of x_c1
     opt_state = opt.init(log_params)
-    history, sim_steps, start = [], 0, time.perf_counter()
-    for i in range(config.iterations):
+    r = resume_from or TrainState(0, {}, [], settings.threshold_scale, 0, 0.0, [])
+    if resume_from is not None:
+        log_params, opt_state = restore_optimiser(resume_from, log_params, opt_state)
+        settings = dataclasses.replace(settings, threshold_scale=np.asarray(r.threshold_scale, np.float64))
+    history, sim_steps, start, i = list(r.history), r.scenario_steps, time.perf_counter() - r.seconds, r.next_iteration
+
+    def snapshot(finished=False) -> TrainState:
+        leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(jax.device_get(opt_state))]
+        lp = {k: np.asarray(v) for k, v in jax.device_get(log_params).items()}
+        return TrainState(i, lp, leaves, np.asarray(settings.threshold_scale, np.float64), sim_steps, time.perf_counter() - start, list(history), finished)
+
+    def check_stop(*_):  # between iterations and the re-calibration's chunks: the state is that before iteration i
+        if stop is not None and stop():
+            if checkpoints is not None:
+                checkpoints.save(snapshot())
+            raise TuneStopped(i, checkpoints.path if checkpoints is not None else None)
+
+    while not r.finished and i < config.iterations:
+        check_stop()
         frac = i / max(config.iterations - 1, 1)
         if config.budget is not None:
             frac = min(1.0, max(frac, (time.perf_counter() - start) / config.budget))
         lr_scale, temp = schedule(frac)
         current = values(log_params)
         if config.recalibrate_every and i % config.recalibrate_every == 0:
-            now = with_tuned(base, current, base.detector.threshold)
-            settings = recalibrated(settings, config, now, i, arm, dtype)
+            settings = recalibrated(settings, config, with_tuned(base, current, base.detector.threshold), i, arm, dtype, check_stop)
             sim_steps += config.recalibrate_runs * config.n_steps
         faulty, free = sample(i)
         sim_steps += config.batch_size * config.n_steps
         sett = cast_floats(dataclasses.replace(settings, temperature=np.float64(temp * scale)), dtype)
         (_, terms), grads = grad_fn(base_c, faulty, free, sett, config.n_steps, hold, config.block, log_params)
         log_params, opt_state = opt_step(grads, opt_state, log_params, jnp.asarray(lr_scale, dtype))
-        terms = jax.device_get(terms)
-        rec = dict(
-            iteration=i,
-            seconds=time.perf_counter() - start,
-            temperature=temp,
-            learning_rate=config.learning_rate * lr_scale,
-            **{k: float(v) for k, v in terms.items() if k != "threshold"},
-            **{k: v.tolist() for k, v in current.items()},
-            threshold=np.asarray(terms["threshold"], np.float64).tolist(),
-            threshold_scale=np.asarray(settings.threshold_scale).tolist(),
-            scenario_steps=sim_steps,
-        )
-        history.append(rec)
-        if progress is not None:
-            progress(
-                i + 1,
-                config.iterations,
-                dict(obj=f"{rec['objective']:.4g}", delay=f"{rec['delay_ms']:.1f}ms", h=f"{max(rec['threshold']):.3g}V", T=f"{temp:.3g}"),
-            )
-        if config.budget is not None and rec["seconds"] >= config.budget:
+        history.append(iteration_record(i, time.perf_counter() - start, temp, config.learning_rate * lr_scale, terms, current, settings, sim_steps))
+        report(progress, history[-1], config.iterations)
+        i += 1
+        if config.budget is not None and history[-1]["seconds"] >= config.budget:
             break
+        if checkpoints is not None and i % checkpoints.every == 0:
+            checkpoints.save(snapshot())
+    if checkpoints is not None and not r.finished:
+        checkpoints.save(snapshot(finished=True))
     # the last iterate's Gumbel thresholds were never computed: it takes the previous step's,
     # which the calibration replaces anyway
     return history, values(log_params) | {"threshold": np.asarray(history[-1]["threshold"])}
@@ -297,6 +349,10 @@ def tune(
     dtype=jnp.float32,
     progress: Progress | None = None,
     calibration_progress: Progress | None = None,
+    checkpoint=None,
+    checkpoint_every: int = 10,
+    resume: bool = False,
+    stop=None,
     **options,
 ) -> TuneResult:
     """Adam on the log gains, one fresh minibatch of scenarios per iteration, then the
@@ -310,6 +366,16 @@ def tune(
       arm: the arm (default ``Arm()``); dtype: float32 (default, fast) or float64.
       progress: ``progress(done, total, info)`` after every iteration;
         calibration_progress: the same for the chunks of the final calibration.
+      checkpoint: a file (``.npz``) that holds the loop's whole state (``tuning.checkpoint``),
+        written atomically every ``checkpoint_every`` iterations, on a stop and when the loop
+        ends; a file already there is refused unless ``resume``. None: no checkpoint.
+      resume: continue from ``checkpoint`` (when it exists; else start afresh). A checkpoint
+        of another run (config, start, arm or dtype differ) is refused with a ``ValueError``
+        that names the differences. The resumed run ends with the parameters of a run never
+        stopped, bitwise on the same machine and program (not with a ``budget``: its
+        progress is wall-clock time).
+      stop: ``stop() -> bool`` asked before each iteration and after each chunk of a
+        calibration; once True the run saves its state and raises ``TuneStopped``.
     Returns:
       ``TuneResult``; ``params`` (float64 numpy leaves) holds the last iterate, or, if that
       breaks the loop bound, the latest iterate that keeps it, with calibrated thresholds.
@@ -340,8 +406,9 @@ def tune(
     )
     if observer:
         check_start(base, settings)
+    checkpoints, state = open_checkpoint(checkpoint, checkpoint_every, resume, run_identity(config, base, arm, dtype))
     start = time.perf_counter()
-    history, last = train(base, config, settings, arm, dtype, progress)
+    history, last = train(base, config, settings, arm, dtype, progress, resume_from=state, checkpoints=checkpoints, stop=stop)
     final = pick_final(base, history, last, settings.radius)
     tuned = {k: v for k, v in final.items() if k != "threshold"}
     params = with_tuned(base, tuned, final["threshold"])
@@ -357,7 +424,7 @@ def tune(
             mismatch=config.mismatch,
             encoder_noise=config.encoder_noise,
             dtype=dtype,
-            progress=calibration_progress,
+            progress=stoppable(calibration_progress, stop, len(history), checkpoint),
             plant=config.plant,
         )
         calibration["gumbel_threshold"] = np.asarray(final["threshold"], np.float64)
