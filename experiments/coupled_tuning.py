@@ -15,21 +15,25 @@ inertias, friction and motors, encoder noise 2e-4 rad, every joint moving >= 0.3
 half at re-plan speeds, ``tuning.fault_free_runs``), each from its own seed:
 
 - tuning: ``TUNE_FAULTY`` faulty + ``TUNE_FREE`` fault-free runs of 0.8-1.4 s moves, 1800
-  samples: the one objective every method minimises, ``tuning.objective`` (the expected
-  isolation delay at the Gumbel thresholds of the fault-free peaks for ``FA_TARGET`` false alarms
-  per run: chance-constrained), at a fixed sigmoid temperature;
+  samples: the one objective every method minimises, ``tuning.objective`` with the ``"max"``
+  rule (the expected isolation delay at each joint's largest healthy peak of the fault-free
+  runs: the calibration's own rule on a smaller pool), at a fixed sigmoid temperature. The first
+  study (36 fault-free runs, Gumbel thresholds for ``FA_TARGET`` false alarms per run) let every
+  tuner shrink margins in directions those runs did not see and lose to the defaults on held-out
+  runs; the max over 256 runs sees the tail events at rates down to about 1/256;
 - calibration: ``CAL_RUNS`` fault-free runs of 1-2 s moves, 3000 samples: every method's result
   gets the same thresholds rule, the largest healthy window peak of these runs per joint;
 - held-out: ``HELD_FAULTY`` faulty and ``HELD_FREE`` fault-free runs like the calibration's,
   used for nothing else: the table, plain FDI and with the supervisor.
 
 Equal budget. A budget is a number of objective evaluations on the tuning batch (each simulates
-its ``(TUNE_FAULTY + TUNE_FREE) x 2000`` scenario-steps). A gradient evaluation costs more than a
+its ``(TUNE_FAULTY + TUNE_FREE) x TUNE_STEPS`` scenario-steps). A gradient evaluation costs more than a
 forward one: it is charged the measured wall-clock ratio of ``value_and_grad`` to ``value`` on
 this machine, so Adam gets ``budget / ratio`` steps. Methods: Adam (optax) from the defaults;
 random search, uniform in a box of +-``BOX`` around the defaults in the tuner's unconstrained
 coordinates (``tuning.to_log``); a grid over one shared offset per parameter group (every joint
-moved together; ``n`` points per axis, the largest ``n^groups`` within the budget); CMA-ES
+moved together; ``n`` points per axis, the largest ``n^groups`` within the budget: with the
+8 groups of study "24" both budgets allow one point per axis, so its grid is the defaults); CMA-ES
 (``cmaes``) from the defaults with step ``0.5`` inside the box; Optuna's TPE sampler in the box.
 Each method's best evaluated point on the tuning objective is its result. Two budgets, 20
 evaluations and ten times that.
@@ -57,6 +61,7 @@ from jax.flatten_util import ravel_pytree
 import jaxfdi
 from jaxfdi import tuning
 from jaxfdi.seeds import stream_seed
+from jaxfdi.sim.devices import scan_options, scenario_mesh, shard_scenarios
 from jaxfdi.sim.run import cast_floats
 from jaxfdi.tuning.baselines import hard_statistics
 
@@ -71,7 +76,7 @@ STUDIES = {"6": ("k_o", "smoothing"), "24": ("k_o", "smoothing", "alpha", "acc_m
 SIZES = dict(
     full=dict(
         TUNE_FAULTY=84,
-        TUNE_FREE=36,
+        TUNE_FREE=256,
         TUNE_STEPS=1800,
         TUNE_MOVES=(0.8, 1.4),
         CAL_RUNS=8192,
@@ -83,7 +88,7 @@ SIZES = dict(
         STUDIES=("6", "24"),
     ),
     quick=dict(
-        TUNE_FAULTY=7,
+        TUNE_FAULTY=8,
         TUNE_FREE=4,
         TUNE_STEPS=300,
         TUNE_MOVES=(0.2, 0.3),
@@ -129,22 +134,53 @@ class Problem:
         return v if np.isfinite(v) else float("inf")
 
 
+def spread(sc):
+    """A prepared batch split over the local devices (``jaxfdi.configure_cpu``: one per core) when
+    its size allows, so the objective's programs use every core as ``simulate`` does."""
+    devices = jax.local_devices()
+    if len(devices) == 1 or sc.theta_start.shape[0] % len(devices):
+        return sc
+    return shard_scenarios(sc, scenario_mesh(devices))
+
+
+def options(features) -> dict:
+    """The simulator's XLA options for a program of ``features``' layout."""
+    return scan_options(jax.local_devices(), features.layout)
+
+
+def rows_of(sc, idx):
+    """Rows ``idx`` of a prepared scenario batch."""
+    n = sc.theta_start.shape[0]
+    return jax.tree_util.tree_map(lambda a: a[idx] if np.ndim(a) and np.shape(a)[0] == n else a, sc)
+
+
 def make_problem(base, trainable, faulty, free, n_steps: int) -> Problem:
+    """The objective: ``tuning.objective`` with the ``"max"`` threshold rule on the fault-free
+    pool. A value is one forward pass over the faulty runs and the pool (the simulator's layout);
+    a gradient first finds the pool's tail runs forward (``tuning.tail_runs``, each joint's 2
+    largest peaks) and then differentiates through the faulty runs and those alone: the same
+    value, and the exact gradient of the max, at the cost of ``TUNE_FAULTY + 2 J`` runs."""
     lp0 = {k: v for k, v in tuning.to_log(base).items() if k in trainable}
     x0, unravel = ravel_pytree({k: np.asarray(v, np.float64) for k, v in lp0.items()})
     base32 = cast_floats(base, jnp.float32)
     settings = cast_floats(tuning.make_settings(base, temperature=TEMPERATURE * tuning.residual_scale(base), false_alarm_rate=FA_TARGET), jnp.float32)
     hold = int(base.detector.hold)
-    faulty, free = lanes_ready(faulty), lanes_ready(free)
+    faulty, free = spread(lanes_ready(faulty)), spread(lanes_ready(free))
 
-    def f(x, base_, faulty_, free_, settings_):
-        lp = jax.tree_util.tree_map(lambda v: v.astype(jnp.float32), unravel(x))
-        return tuning.objective(lp, base_, faulty_, free_, settings_, n_steps, hold, 64)[0]
+    def log_params(x):
+        return jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float32), unravel(x))
 
-    value = jax.jit(f)
-    vg = jax.jit(jax.value_and_grad(f))
-    args = (base32, faulty, free, settings)
-    return Problem(base, trainable, np.asarray(x0), unravel, lambda x: value(x, *args), lambda x: vg(x, *args))
+    def f(x, free_, features):
+        return tuning.objective(log_params(x), base32, faulty, free_, settings, n_steps, hold, 64, "max", features)[0]
+
+    value = jax.jit(lambda x: f(x, free, tuning.FORWARD), compiler_options=options(tuning.FORWARD))
+    vg = jax.jit(jax.value_and_grad(lambda x, tail: f(x, tail, tuning.GRADIENT)), compiler_options=options(tuning.GRADIENT))
+
+    def value_and_grad(x):
+        peaks = tuning.window_peaks(tuning.from_log(base32, log_params(x)), free, n_steps)
+        return vg(x, spread(rows_of(free, tuning.tail_runs(peaks, 2))))
+
+    return Problem(base, trainable, np.asarray(x0), unravel, value, value_and_grad)
 
 
 def measure_cost(problem: Problem, repeats: int = 3) -> float:
@@ -374,6 +410,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(OUT), help="results folder")
     ap.add_argument("--quick", action="store_true", help="every step at a tiny size (a check that the path runs)")
     args = ap.parse_args(argv)
+    jaxfdi.configure_cpu()  # one JAX device per core (before JAX starts): every program uses them all
     size = SIZES["quick" if args.quick else "full"]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -32,15 +32,17 @@ def test_tracking_filter_is_the_alpha_beta_recursion():
 
 
 def test_torque_bound_is_the_margins_times_the_model_torques():
+    # each torque term bounded on its own (triangle inequality): independent mismatches do not
+    # cancel, e.g. a link's centrifugal torque against its motor's back-EMF damping
     arm = rigid_arm()
     s = TorqueSettings.default(3)
     th, om, acc = np.array([0.3, 0.8, 0.4]), np.array([0.5, -0.7, 1.1]), np.array([2.0, -1.0, 0.5])
     gravity = np.asarray(bias(arm, th, np.zeros(3)))
     k_w = np.asarray(arm.gear) ** 2 * np.asarray(arm.torque_constant) * np.asarray(arm.back_emf) / np.asarray(arm.resistance)
-    velocity = np.asarray(bias(arm, th, om)) - gravity + (np.asarray(arm.viscous) + k_w) * om
-    inertial = np.asarray(mass_matrix(arm, th)) @ acc
+    velocity = np.abs(np.asarray(bias(arm, th, om)) - gravity) + np.abs((np.asarray(arm.viscous) + k_w) * om)
+    inertial = np.abs(np.asarray(mass_matrix(arm, th)) * acc[None, :]).sum(1)
     coulomb = np.asarray(arm.coulomb) * np.abs(np.tanh(om / np.asarray(arm.coulomb_width)))
-    want = 0.08 * (np.abs(inertial) + np.abs(velocity) + np.abs(gravity)) + 0.3 * coulomb
+    want = 0.08 * (inertial + velocity + np.abs(gravity)) + 0.3 * coulomb
     np.testing.assert_allclose(np.asarray(torque_bound(s, arm, jnp.asarray(th), jnp.asarray(om), jnp.asarray(acc))), want, rtol=1e-12)
 
 

@@ -16,11 +16,11 @@ def settings(temperature):
     return cast_floats(tuning.make_settings(PARAMS, temperature=temperature), jnp.float64)
 
 
-_terms = jax.jit(tuning.objective_terms, static_argnums=(4, 5, 6))
+_terms = jax.jit(tuning.objective_terms, static_argnums=(4, 5, 6, 7, 8))
 
 
-def terms_of_log(log_params, base, sett, block=50):
-    return _terms(tuning.from_log(base, log_params), FAULTY, FREE, sett, N_STEPS, HOLD, block)
+def terms_of_log(log_params, base, sett, block=50, rule="gumbel", free=FREE, features=tuning.GRADIENT):
+    return _terms(tuning.from_log(base, log_params), FAULTY, free, sett, N_STEPS, HOLD, block, rule, features)
 
 
 def test_cold_surrogate_is_the_hard_alarm_delay_and_false_alarm():
@@ -68,22 +68,23 @@ def term_value(terms, term):
     return jnp.sum(terms["threshold"]) if term == "threshold" else terms[term]
 
 
-@pytest.mark.parametrize("term", ["delay_ms", "threshold", "stability"])
-def test_gradients_match_central_differences(term):
-    # delay_ms depends on the gains directly and through the Gumbel thresholds h(K_R, K_I)
+@pytest.mark.parametrize("term, rule", [("delay_ms", "gumbel"), ("threshold", "gumbel"), ("stability", "gumbel"), ("delay_ms", "max")])
+def test_gradients_match_central_differences(term, rule):
+    # delay_ms depends on the gains directly and through the thresholds h(K_R, K_I) (Gumbel, or
+    # each joint's largest fault-free peak: its argmax run does not change within eps here)
     sett = settings(0.05)
     base = cast_floats(POINT, jnp.float64)
     lp = tuning.to_log(base)
-    grad = jax.jit(jax.grad(lambda lp: term_value(terms_of_log(lp, base, sett), term)))(lp)
-    value = float(term_value(terms_of_log(lp, base, sett), term))
+    grad = jax.jit(jax.grad(lambda lp: term_value(terms_of_log(lp, base, sett, rule=rule), term)))(lp)
+    value = float(term_value(terms_of_log(lp, base, sett, rule=rule), term))
     assert value > 1e-6  # the term is active at this point
     eps = 1e-5
     nonzero = 0
     for k in tuning.TRAINABLE:
         for j in range(3):
             d = jnp.zeros(3).at[j].set(eps)
-            fp = float(term_value(terms_of_log({**lp, k: lp[k] + d}, base, sett), term))
-            fm = float(term_value(terms_of_log({**lp, k: lp[k] - d}, base, sett), term))
+            fp = float(term_value(terms_of_log({**lp, k: lp[k] + d}, base, sett, rule=rule), term))
+            fm = float(term_value(terms_of_log({**lp, k: lp[k] - d}, base, sett, rule=rule), term))
             fd = (fp - fm) / (2 * eps)
             g = float(grad[k][j])
             assert g == pytest.approx(fd, rel=1e-4, abs=1e-9 * max(abs(value), 1.0)), (term, k, j, g, fd)
@@ -98,6 +99,31 @@ def test_thresholds_are_the_gumbel_tail_of_the_fault_free_peaks():
     peaks = np.asarray(run(cast_floats(POINT, jnp.float64), FREE, 0.02, N_STEPS, HOLD, 50).peak)
     z = tuning.tail_factor(2.5e-4, 3)
     np.testing.assert_allclose(t["threshold"], peaks.mean(0) + z * peaks.std(0, ddof=1), rtol=1e-12)
+
+
+def test_max_rule_on_the_tail_runs_is_the_pool_max_in_value_and_gradient():
+    # the thresholds are each joint's largest peak; the runs tail_runs picks from a forward pass
+    # carry the whole pool's value and gradient, and the simulator's layout the same value
+    sett = settings(0.05)
+    base = cast_floats(POINT, jnp.float64)
+    lp = tuning.to_log(base)
+    peaks = np.asarray(tuning.window_peaks(base, FREE, N_STEPS))
+    idx = tuning.tail_runs(peaks, 2)
+    assert idx.shape == (6,) and set(np.argmax(peaks, 0)) <= set(idx)
+    sub = jax.tree_util.tree_map(lambda a: a[idx] if np.ndim(a) and np.shape(a)[0] == np.shape(FREE.theta_start)[0] else a, FREE)
+    full = terms_of_log(lp, base, sett, rule="max")
+    np.testing.assert_allclose(full["threshold"], peaks.max(0), rtol=1e-9)
+    part = terms_of_log(lp, base, sett, rule="max", free=sub)
+    fwd = terms_of_log(lp, base, sett, rule="max", features=tuning.FORWARD)
+    for k in ("threshold", "delay_ms"):
+        np.testing.assert_allclose(part[k], full[k], rtol=1e-12)
+        np.testing.assert_allclose(fwd[k], full[k], rtol=1e-9)
+    grad = jax.jit(jax.grad(lambda lp, free: terms_of_log(lp, base, sett, rule="max", free=free)["delay_ms"]))
+    g_full, g_part = grad(lp, FREE), grad(lp, sub)
+    for k in g_full:
+        np.testing.assert_allclose(g_part[k], g_full[k], rtol=1e-9, atol=1e-12)
+    with pytest.raises(ValueError, match="threshold rule must be one of gumbel, max"):
+        tuning.check_rule("median")
 
 
 @pytest.mark.parametrize("alpha", [1e-3, 2.5e-4, 0.05])

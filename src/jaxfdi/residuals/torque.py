@@ -12,10 +12,13 @@ inertial ``M a``, the velocity terms ``C omega`` plus viscous friction and the m
 damping ``k_w omega``, gravity ``g`` and Coulomb friction), plus the motor's ``delta k_u u``. A fixed threshold must cover the largest of these
 over every motion: gravity alone makes it large. This generator bounds them sample by sample:
 
-    b_n = c_a |(M(theta) a)_j| + c_v |(C(theta, omega) omega + (viscous + k_w) omega)_j|
+    b_n = c_a sum_k |M_jk(theta) a_k| + c_v (|(C(theta, omega) omega)_j| + |(viscous_j + k_w,j) omega_j|)
           + c_g |g_j(theta)| + c_c coulomb_j |tanh(omega_j / width_j)|        (N m)
 
-at the filter's state, filtered by the residual's own first-order lag (pole ``1 - k_o dt``), in
+at the filter's state (every term on its own: the mismatches of the links and of the motors are
+independent, and a signed sum such as a link's centrifugal torque against its motor's back-EMF
+damping would cancel where their errors do not; the triangle bound cut the largest healthy peak
+of joint 3 in 1024 fault-free runs from 0.33 to 0.19 V), filtered by the residual's own first-order lag (pole ``1 - k_o dt``), in
 V (divided by ``k_u``); the detector's statistic is ``|r| - a e - bound`` (``a e``: the command
 term, ``DetectorSettings.effort_gain``). The coefficients ``c`` (per joint, dimensionless:
 the relative model uncertainty of each torque) are tuned with the rest.
@@ -105,7 +108,7 @@ class TorqueSettings(ResidualGenerator):
     default_model: ClassVar[str] = "rigid"
     # the largest healthy window peak of 8192 fault-free coupled-arm runs at the defaults
     # (experiments/coupled_tuning.py, its calibration batch; checked on its held-out batch)
-    threshold: ClassVar[tuple] = (0.1002, 0.1826, 0.374)
+    threshold: ClassVar[tuple] = (0.099, 0.1441, 0.3023)
     effort_gain: ClassVar[tuple] = (0.08, 0.08, 0.08)
     trainable: ClassVar[dict] = dict(
         k_o="logit_dt", smoothing="logit", alpha="logit", acc_margin="log", vel_margin="log", gravity_margin="log", coulomb_margin="log", effort_gain="logit"
@@ -187,12 +190,7 @@ def torque_bound(settings: TorqueSettings, rigid: RigidArm, theta, omega, acc) -
     # the velocity torques: Coriolis and centrifugal, viscous friction and the motors' back-EMF
     # damping r^2 kt ke / R (5 % on each motor constant moves it by up to 15 %)
     back_emf = voltage_gain(rigid, dtype) * jnp.asarray(rigid.back_emf, dtype) * jnp.asarray(rigid.gear, dtype)
-    velocity = bias(rigid, theta, omega) - gravity + (jnp.asarray(rigid.viscous, dtype) + back_emf) * omega
-    inertial = jnp.sum(mass_matrix(rigid, theta) * acc[None, :], -1)  # element-wise: no tiny matrix product
+    velocity = jnp.abs(bias(rigid, theta, omega) - gravity) + jnp.abs((jnp.asarray(rigid.viscous, dtype) + back_emf) * omega)
+    inertial = jnp.sum(jnp.abs(mass_matrix(rigid, theta) * acc[None, :]), -1)  # element-wise: no tiny matrix product
     coulomb = jnp.asarray(rigid.coulomb, dtype) * jnp.abs(jnp.tanh(omega / jnp.asarray(rigid.coulomb_width, dtype)))
-    return (
-        settings.acc_margin * jnp.abs(inertial)
-        + settings.vel_margin * jnp.abs(velocity)
-        + settings.gravity_margin * jnp.abs(gravity)
-        + settings.coulomb_margin * coulomb
-    )
+    return settings.acc_margin * inertial + settings.vel_margin * velocity + settings.gravity_margin * jnp.abs(gravity) + settings.coulomb_margin * coulomb

@@ -2,6 +2,7 @@
 
 from jaxfdi.tuning.baselines import evaluation_batches, grid_candidates, hard_score, hard_statistics, random_candidates, search
 from jaxfdi.tuning.calibrate import REPLAN_MIN_DURATION, REPLAN_SPEEDS, calibrate_thresholds, fault_free_runs, window_peaks
+from jaxfdi.tuning.checkpoint import Checkpoints, TrainState, TuneStopped, load_checkpoint, run_identity, save_checkpoint
 from jaxfdi.tuning.compare import CompareConfig, compare_generators, delay_curve, format_comparison
 from jaxfdi.tuning.params import (
     EFFORT_FLOOR,
@@ -23,10 +24,14 @@ from jaxfdi.tuning.params import (
 )
 from jaxfdi.tuning.stability import char_poly, controller_radius, default_radius, loop_radii, n_feasible, schur_cohn, stability_margins
 from jaxfdi.tuning.surrogate import (
+    FORWARD,
+    GRADIENT,
+    THRESHOLD_RULES,
     SurrogateSettings,
     SurrogateTerms,
     batched_surrogate,
     check_false_alarm_rate,
+    check_rule,
     make_settings,
     min_calibration_runs,
     objective,
@@ -35,6 +40,7 @@ from jaxfdi.tuning.surrogate import (
     stability_penalty,
     surrogate_rollout,
     tail_factor,
+    tail_runs,
     tail_threshold,
 )
-from jaxfdi.tuning.train import TuneConfig, TuneResult, check_start, objective_and_grad, pick_final, train, tune
+from jaxfdi.tuning.train import TuneConfig, TuneResult, check_start, objective_and_grad, optimiser, pick_final, train, tune

@@ -16,12 +16,12 @@ from jaxfdi._validation import check_positive_int
 from jaxfdi.batching import Progress, map_chunks, n_rows, pad_batch
 from jaxfdi.core.arm import Arm
 from jaxfdi.seeds import stream
-from jaxfdi.sim.devices import scenario_mesh, shard_scenarios
+from jaxfdi.sim.devices import scan_options, scenario_mesh, shard_scenarios
 from jaxfdi.sim.params import SimParams
 from jaxfdi.sim.records import Scenario
 from jaxfdi.sim.run import prepare_batch
 from jaxfdi.sim.scenarios import sample_scenarios
-from jaxfdi.tuning.surrogate import batched_surrogate, check_false_alarm_rate, min_calibration_runs, per_joint_rate, tail_factor, tail_threshold
+from jaxfdi.tuning.surrogate import FORWARD, check_false_alarm_rate, min_calibration_runs, per_joint_rate, surrogate_rollout, tail_factor, tail_threshold
 
 # fault-free runs for the thresholds: half move like ``sample_scenarios`` (1-2 s moves),
 # half like the supervisor's re-plans (the longest joint move at a mean speed up to
@@ -56,14 +56,16 @@ def window_peaks(params: SimParams, scenarios: Scenario, n_steps: int, *, chunk:
     padded, n = pad_batch(scenarios, len(devices))  # every chunk splits evenly over the devices
     size = min(-(-chunk // len(devices)) * len(devices), n_rows(padded))
     mesh = scenario_mesh(devices) if len(devices) > 1 else None
-    fn = _peaks_fn(n_steps, hold)
+    fn = _peaks_fn(n_steps, hold, tuple(sorted(scan_options(devices, FORWARD.layout).items())))
     peaks = map_chunks(lambda part: fn(params, shard_scenarios(part, mesh) if mesh is not None else part), padded, size, progress=progress)
     return peaks[:n]
 
 
 @functools.lru_cache(maxsize=8)
-def _peaks_fn(n_steps: int, hold: int):
-    return jax.jit(lambda p, sc: batched_surrogate(p, sc, jnp.asarray(1.0, sc.theta_start.dtype), n_steps, hold, n_steps).peak)
+def _peaks_fn(n_steps: int, hold: int, options: tuple):
+    one = functools.partial(surrogate_rollout, n_steps=n_steps, hold=hold, block=n_steps, features=FORWARD)
+    run = jax.vmap(lambda p, sc: one(p, sc, jnp.asarray(1.0, sc.theta_start.dtype)).peak, in_axes=(None, 0))
+    return jax.jit(run, compiler_options=dict(options))
 
 
 def calibrate_thresholds(

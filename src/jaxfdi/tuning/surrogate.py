@@ -13,7 +13,7 @@ import numpy as np
 
 from jaxfdi._validation import check_positive, check_range
 from jaxfdi.core.detection import excitation
-from jaxfdi.fusion import PLAIN
+from jaxfdi.fusion import PLAIN, SIMULATOR
 from jaxfdi.sim.loop import Features, init_state, rollout_consts, step
 from jaxfdi.sim.params import SimParams
 from jaxfdi.sim.records import Scenario
@@ -22,6 +22,9 @@ from jaxfdi.tuning.stability import default_radius, stability_margins
 
 # the gradient program: noisy scenarios, no kernel boundaries (they only add compile time there)
 GRADIENT = Features(layout=PLAIN)
+# forward-only passes (calibration peaks, objective values without gradients): the simulator's
+# layout, several times faster when nothing is differentiated
+FORWARD = Features(layout=SIMULATOR)
 
 
 @jax.tree_util.register_dataclass
@@ -66,6 +69,13 @@ def tail_threshold(peaks: jax.Array, z) -> jax.Array:
     """Gumbel moment estimate of the threshold from per-run peaks ``(R, J)`` (V), ``R >= 2``
     fault-free runs: ``mean + z std`` over runs, (J,). Differentiable in the peaks."""
     return jnp.mean(peaks, 0) + z * jnp.std(peaks, 0, ddof=1)
+
+
+def tail_runs(peaks: np.ndarray, k: int = 2) -> np.ndarray:
+    """Indices (k J,) of each joint's ``k`` largest healthy peaks in ``peaks`` (R, J), joint by
+    joint (a run may appear twice): the runs that carry the ``"max"`` rule's value and gradient,
+    in a fixed count so the program that takes them compiles once."""
+    return np.argsort(-np.asarray(peaks), axis=0, kind="stable")[:k].T.ravel()
 
 
 def min_calibration_runs(false_alarm_rate: float, n_joints: int) -> int:
@@ -123,7 +133,7 @@ class SurrogateTerms:
     peak: jax.Array
 
 
-def surrogate_rollout(params: SimParams, scenario: Scenario, temperature, n_steps: int, hold: int, block: int) -> SurrogateTerms:
+def surrogate_rollout(params: SimParams, scenario: Scenario, temperature, n_steps: int, hold: int, block: int, features: Features = GRADIENT) -> SurrogateTerms:
     """One (unbatched) scenario through ``jaxfdi.sim.loop.step``, accumulating the surrogate.
 
     Args:
@@ -131,9 +141,11 @@ def surrogate_rollout(params: SimParams, scenario: Scenario, temperature, n_step
       scenario: one scenario (no batch axis).
       temperature: () sigmoid temperature ``T`` in V.
       n_steps: horizon (static); hold: ``m`` (static); block: checkpoint block length (static).
+      features: the step's static switches (``GRADIENT``; forward-only callers such as the
+        calibration pass the simulator's layout, which runs faster without gradients).
     """
     consts = rollout_consts(params, scenario)
-    state = init_state(params, scenario, consts[0], n_steps, GRADIENT)
+    state = init_state(params, scenario, consts[0], n_steps, features)
     n_joints = scenario.theta_start.shape[-1]
     dtype = scenario.theta_start.dtype
     h = params.detector.threshold
@@ -142,7 +154,7 @@ def surrogate_rollout(params: SimParams, scenario: Scenario, temperature, n_step
 
     def one(carry, _):
         state, acc, n = carry
-        state, sig = step(params, scenario, consts, state, n, n_steps, GRADIENT)
+        state, sig = step(params, scenario, consts, state, n, n_steps, features)
         s = sig["stat"]
         win = acc["window"]
         w = jnp.minimum(s, jnp.min(win, 0)) if hold > 1 else s
@@ -176,23 +188,57 @@ def surrogate_rollout(params: SimParams, scenario: Scenario, temperature, n_step
     return SurrogateTerms(run_delay=jnp.where(run_mask, acc["run_delay"], 0.0), run_mask=run_mask, peak=acc["peak"])
 
 
-batched_surrogate = jax.vmap(surrogate_rollout, in_axes=(None, 0, None, None, None, None))
+def batched_surrogate(
+    params: SimParams, scenarios: Scenario, temperature, n_steps: int, hold: int, block: int, features: Features = GRADIENT
+) -> SurrogateTerms:
+    """``surrogate_rollout`` over a (B, ...) batch of scenarios (terms with a leading B axis)."""
+    one = functools.partial(surrogate_rollout, features=features)
+    return jax.vmap(one, in_axes=(None, 0, None, None, None, None))(params, scenarios, temperature, n_steps, hold, block)
 
 
-def objective_terms(params: SimParams, faulty: Scenario, fault_free: Scenario, settings: SurrogateSettings, n_steps: int, hold: int, block: int = 64) -> dict:
+# how the objective sets each joint's threshold from the fault-free runs' healthy peaks (R, J)
+THRESHOLD_RULES = ("gumbel", "max")
+
+
+def check_rule(rule: str) -> str:
+    """``rule`` must be one of ``THRESHOLD_RULES``."""
+    if rule not in THRESHOLD_RULES:
+        raise ValueError(f"threshold rule must be one of {', '.join(THRESHOLD_RULES)}, got {rule!r}")
+    return rule
+
+
+def objective_terms(
+    params: SimParams,
+    faulty: Scenario,
+    fault_free: Scenario,
+    settings: SurrogateSettings,
+    n_steps: int,
+    hold: int,
+    block: int = 64,
+    rule: str = "gumbel",
+    features: Features = GRADIENT,
+) -> dict:
     """The surrogate over a (B, ...) batch of faulty runs and an (R, ...) batch of fault-free
     runs (``R >= 2``): dict of terms. Traceable (jit it).
 
-    ``threshold`` (J,) the Gumbel thresholds ``h(K_R, K_I)`` from the fault-free peaks (V);
+    ``rule`` (static) sets the thresholds from the fault-free peaks: ``"gumbel"`` the Gumbel
+    moment estimate at the false-alarm rate of ``settings`` (``tail_threshold``; smooth in every
+    run), ``"max"`` each joint's largest peak, the calibration's own rule at ``R`` runs (its
+    gradient flows through the argmax runs alone, so a caller may pass just the runs
+    ``tail_runs`` picks from a large pool and get the pool's value and gradient). ``features``
+    (static): the step's switches (``GRADIENT``; a forward-only caller may pass the simulator's).
+
+    ``threshold`` (J,) the thresholds ``h(K_R, K_I)`` from the fault-free peaks (V);
     ``delay_ms`` () mean expected isolation delay of the runs (``SurrogateTerms.run_mask``)
     at those thresholds (ms); ``stability`` () the loop penalty; ``objective`` () their weighted sum;
     ``peak_max`` () largest healthy window minimum over both batches (V) and
     ``fa_faulty`` () the fraction of faulty runs with a healthy joint or a pre-onset sample
     over ``h`` (hard count, a diagnostic: no gradient).
     """
-    free = batched_surrogate(params, fault_free, settings.temperature, n_steps, hold, block)
-    h = tail_threshold(free.peak, settings.tail_z) * settings.threshold_scale
-    terms = batched_surrogate(with_threshold(params, h), faulty, settings.temperature, n_steps, hold, block)
+    free = batched_surrogate(params, fault_free, settings.temperature, n_steps, hold, block, features)
+    base = tail_threshold(free.peak, settings.tail_z) if check_rule(rule) == "gumbel" else jnp.max(free.peak, 0)
+    h = base * settings.threshold_scale
+    terms = batched_surrogate(with_threshold(params, h), faulty, settings.temperature, n_steps, hold, block, features)
     count = jnp.maximum(jnp.sum(terms.run_mask), 1)
     delay_ms = jnp.sum(terms.run_delay) / count * params.dt * 1e3
     stab = stability_penalty(params, settings)
@@ -202,8 +248,19 @@ def objective_terms(params: SimParams, faulty: Scenario, fault_free: Scenario, s
     return dict(objective=total, delay_ms=delay_ms, stability=stab, threshold=h, peak_max=peak_max, fa_faulty=fa_faulty)
 
 
-def objective(log_params: dict, base: SimParams, faulty: Scenario, fault_free: Scenario, settings: SurrogateSettings, n_steps: int, hold: int, block: int = 64):
+def objective(
+    log_params: dict,
+    base: SimParams,
+    faulty: Scenario,
+    fault_free: Scenario,
+    settings: SurrogateSettings,
+    n_steps: int,
+    hold: int,
+    block: int = 64,
+    rule: str = "gumbel",
+    features: Features = GRADIENT,
+):
     """``(objective (), terms dict)`` as a function of the log gains (see ``to_log``);
-    ``jax.value_and_grad(objective, has_aux=True)`` differentiates it."""
-    terms = objective_terms(from_log(base, log_params), faulty, fault_free, settings, n_steps, hold, block)
+    ``jax.value_and_grad(objective, has_aux=True)`` differentiates it (``objective_terms``)."""
+    terms = objective_terms(from_log(base, log_params), faulty, fault_free, settings, n_steps, hold, block, rule, features)
     return terms["objective"], terms
