@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 
 import jaxfdi
+from jaxfdi.dynamics import rigid_arm
+from jaxfdi.sim.supervisor import Supervisor, for_plant
 
 ARM = jaxfdi.Arm()
 
@@ -125,6 +127,8 @@ def test_tip_targets_and_bad_input():
         jaxfdi.make_scenarios([0.1, 0.1, 0.1], [0.1, 0.2, 0.1], goal_tip=[1.0, 1.0])
     with pytest.raises(ValueError, match="supervisor.speed"):
         jaxfdi.simulate(hand_batch(), n_steps=10, supervisor=jaxfdi.Supervisor(speed=-1.0))
+    with pytest.raises(ValueError, match="supervisor.rigid_min_duration"):
+        jaxfdi.simulate(hand_batch(), n_steps=10, supervisor=jaxfdi.Supervisor(rigid_min_duration=0.0))
 
 
 def test_replanned_set_point_is_smooth_and_healthy_joints_raise_no_alarm():
@@ -141,3 +145,33 @@ def test_replanned_set_point_is_smooth_and_healthy_joints_raise_no_alarm():
     # (jerk * dt), not a jump: a restart from rest would change the velocity by ~1 rad/s at once
     assert np.max(np.abs(np.diff(vel, axis=0))) < 0.05
     assert np.max(np.abs(np.diff(acc, axis=0))) < 2.0
+
+
+def test_coupled_arm_replans_last_long_enough_to_settle():
+    # the coupled arm (nominal, gravity on) moves into a stretched pose; J3 blocks mid-move and
+    # J1, J2 re-plan a short move. The PI loops' J1-J2 mode is lightly damped there (damping
+    # ratio ~0.15): a 0.25 s re-plan (the servos' floor) rings it, still > 2 mm at the tip 1 s
+    # later; the coupled arm's floor (0.6 s) leaves it below 1 mm. Four rows in float64, as
+    # hand_batch: the optimal-error pass compiled for the fixture serves here too
+    sc = jaxfdi.make_scenarios(
+        [1.3, 1.29, 0.66], [0.1, 0.21, 0.0], move_duration=1.0, fault=[0, 0, 1], onset=0.7, plant=rigid_arm(), encoder_noise=2e-4, seed=[1, 2, 3, 4]
+    )
+    params = jaxfdi.default_params(generator="torque")
+    new = jaxfdi.simulate(sc, params=params, n_steps=2000, dtype=jnp.float64, supervisor=True)
+    old = jaxfdi.simulate(sc, params=params, n_steps=2000, dtype=jnp.float64, supervisor=Supervisor(rigid_min_duration=0.25))
+    for m in (new, old):
+        assert np.all(np.asarray(m.isolation_correct)) and not np.any(np.asarray(m.truly_unreachable))
+    np.testing.assert_array_equal(np.asarray(new.alarm_time), np.asarray(old.alarm_time))  # the same FDI up to the re-plan
+    assert np.all(np.asarray(old.recovery_time) < 0.3) and np.all(np.asarray(old.excess_error) > 2e-3)
+    assert np.all(np.asarray(new.recovery_time) >= 0.6) and np.all(np.asarray(new.excess_error) < 1e-3)
+
+
+def test_rigid_floor_leaves_the_servos_alone(runs):
+    sup = Supervisor(min_duration=0.3)
+    assert for_plant(sup, servo=True) is sup
+    assert float(for_plant(sup, servo=False).min_duration) == pytest.approx(0.6)
+    assert float(for_plant(Supervisor(min_duration=0.9), servo=False).min_duration) == pytest.approx(0.9)  # the longer floor
+    sc, m, _ = runs
+    slow = jaxfdi.simulate(sc, n_steps=3000, dtype=jnp.float64, supervisor=Supervisor(rigid_min_duration=5.0))
+    for name in ("final_theta", "recovery_time", "excess_error"):
+        np.testing.assert_array_equal(np.asarray(getattr(slow, name)), np.asarray(getattr(m, name)), err_msg=name)

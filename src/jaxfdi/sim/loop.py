@@ -31,7 +31,7 @@ from jaxfdi.plants import advance_plant, initial_state, is_servo, step_consts
 from jaxfdi.sim.lanes import columns, from_lanes, lane_map, lane_params, to_lanes
 from jaxfdi.sim.params import SimParams
 from jaxfdi.sim.records import Metrics, Scenario
-from jaxfdi.sim.supervisor import Plan, Supervisor, initial_plan, outcome, setpoint, supervise
+from jaxfdi.sim.supervisor import Plan, Supervisor, for_plant, initial_plan, outcome, setpoint, supervise
 
 
 class Features(NamedTuple):
@@ -411,6 +411,7 @@ def rollout(
     lane_consts = (to_lanes(consts[0]), to_lanes(consts[1]), consts[2], to_lanes(consts[3]), consts[4])
     n_joints = arm.n_joints
     measured = jnp.asarray(measured_joints(params.diagnosis, n_joints))[:, None]
+    plant_sup = None if supervisor is None else for_plant(supervisor, is_servo(scenarios.plant))  # the re-plans' durations
 
     def tick(state, n):
         """Supervisor after sample n: re-plan, restart the move at sample n + 1 (at batch
@@ -418,7 +419,7 @@ def rollout(
         t_next = (n + 1).astype(state.z.dtype) * params.dt
         plan, y, z, v, det = from_lanes((state.plan, reading(state), state.z, state.v, state.det))
         isolated = det.alarm_step < n_steps
-        plans, done = supervise(arm, supervisor, plan, isolated, det.theta0_hat, y, targets, t_next)
+        plans, done = supervise(arm, plant_sup, plan, isolated, det.theta0_hat, y, targets, t_next)
         v_next = jax.vmap(setpoint, in_axes=(0, None))(plans, t_next)
         # a blocked joint's controller is switched off: no integral wind-up against the stop
         z = jnp.where(done[:, None] & plans.mask, 0.0, z)

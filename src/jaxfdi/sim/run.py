@@ -301,6 +301,7 @@ def simulate(
     if supervisor is not None:
         check_positive("supervisor.speed", np.asarray(supervisor.speed))
         check_positive("supervisor.min_duration", np.asarray(supervisor.min_duration))
+        check_positive("supervisor.rigid_min_duration", np.asarray(supervisor.rigid_min_duration))
         check_positive_int("supervisor.period", supervisor.period)
     metrics, signals = run_batch(arm, params, scen, n_steps, record, dtype, supervisor=supervisor, layout=check_layout(layout))
     if supervisor is not None:

@@ -33,6 +33,13 @@ class Supervisor:
       speed: () mean joint speed of a re-planned move in rad/s (the slowest joint sets the
         duration ``max_i |delta theta_i| / speed``).
       min_duration: () shortest re-planned move in s.
+      rigid_min_duration: () shortest re-planned move on the coupled rigid arm in s (the longer
+        of it and ``min_duration`` applies there; ``for_plant``). The PI loops of the coupled
+        arm are lightly damped (with J3 blocked, a J1-J2 mode near 17 rad/s whose damping
+        ratio falls to 0.14 in stretched poses, against 0.31-0.38 for the servos): a 0.25 s
+        quintic excites it (tracking errors 0.18 rad at the 90th percentile) and it decays at
+        only 2.5-3 /s: still over 1 mm at the tip 1.5 s after the move. At 0.6 s the errors
+        are 0.05 rad and the arm is settled (0.15 mrad) at the end of a 3 s horizon.
       period: static, samples between supervisor ticks (10 = every 10 ms at Ts = 1 ms).
       slots: static, re-plans computed per tick and device (0: automatic, 1/64 of the local
         batch and at least 16); scenarios beyond it wait for the next tick. More slots cost
@@ -42,6 +49,7 @@ class Supervisor:
 
     speed: jax.Array = 2.5
     min_duration: jax.Array = 0.25
+    rigid_min_duration: jax.Array = 0.6
     period: int = dataclasses.field(default=10, metadata=dict(static=True))
     slots: int = dataclasses.field(default=0, metadata=dict(static=True))
 
@@ -82,6 +90,14 @@ def initial_plan(scenario: Any) -> Plan:
         count=jnp.asarray(0, jnp.int32),
         unreachable=jnp.asarray(False),
     )
+
+
+def for_plant(sup: Supervisor, servo: bool) -> Supervisor:
+    """The settings the re-plans use on a plant (``servo`` static: the decoupled servos, else
+    the coupled rigid arm, whose moves last at least ``rigid_min_duration`` too)."""
+    if servo:
+        return sup
+    return dataclasses.replace(sup, min_duration=jnp.maximum(sup.min_duration, sup.rigid_min_duration))
 
 
 def setpoint(plan: Plan, t: ArrayLike, derivatives: bool = False, joints_first: bool = False) -> jax.Array | tuple[jax.Array, jax.Array, jax.Array]:
