@@ -35,10 +35,13 @@ coordinates (``tuning.to_log``); a grid over one shared offset per parameter gro
 moved together; ``n`` points per axis, the largest ``n^groups`` within the budget: with the
 8 groups of study "24" both budgets allow one point per axis, so its grid is the defaults); CMA-ES
 (``cmaes``) from the defaults with step ``0.5`` inside the box; Optuna's TPE sampler in the box.
-Each method's best evaluated point on the tuning objective is its result. Two budgets, 20
+Each method's best evaluated point on the tuning objective is its result. Two budgets, 10
 evaluations and ten times that.
 
-Outputs in ``experiments/results/coupled_tuning/``: ``results.json`` (every row, the budgets,
+Outputs in ``experiments/results/coupled_tuning/``: ``defaults.json`` (the calibrated defaults'
+row: the start every method shares; ``--defaults-only`` writes it alone), ``gap.json`` (each joint's
+largest healthy peak of the objective's fault-free pool against the calibration's, for the
+defaults and the shipped result; ``--gap-only``), ``results.json`` (every row, the budgets,
 the cost ratio, seconds, the CPU), ``table.md``, ``tuned_params.json`` (the gradient result of
 study "24" at the large budget, calibrated: ``jaxfdi.io.load_params``). ``--quick`` runs every
 step at a tiny size (the test suite's check that the path works; its numbers mean nothing).
@@ -84,19 +87,19 @@ SIZES = dict(
         HELD_FREE=2048,
         STEPS=3000,
         MOVES=(1.0, 2.0),
-        BUDGETS=(20, 200),
-        STUDIES=("6", "24"),
+        BUDGETS=(10, 100),
+        STUDIES=("24", "6"),
     ),
-    quick=dict(
+    quick=dict(  # one shape for every batch and horizon: each program compiles once
         TUNE_FAULTY=8,
-        TUNE_FREE=4,
-        TUNE_STEPS=300,
+        TUNE_FREE=8,
+        TUNE_STEPS=400,
         TUNE_MOVES=(0.2, 0.3),
-        CAL_RUNS=16,
-        HELD_FAULTY=7,
+        CAL_RUNS=8,
+        HELD_FAULTY=8,
         HELD_FREE=8,
-        STEPS=600,
-        MOVES=(0.3, 0.5),
+        STEPS=400,
+        MOVES=(0.2, 0.3),
         BUDGETS=(2,),
         STUDIES=("24",),
     ),
@@ -392,9 +395,15 @@ def study(label: str, size: dict, data: dict, base) -> list:
     return rows
 
 
-def table(rows: list) -> str:
+def table(rows: list, start: dict | None = None) -> str:
     head = "| study | budget | method | objective (ms) | held-out isolated | delay mean / p95 (ms) | false alarms (fault-free) | minus gradient, 95 % CI (ms) | seconds |"
     lines = [head, "|" + "---|" * 9]
+    if start is not None:
+        s = start["stats"]
+        lines.append(
+            f"| - | 0 | defaults | - | {100 * s['isolated_all']:.2f} % | {s['isolation_delay_mean_ms']:.1f} / {s['isolation_delay_p95_ms']:.1f} | "
+            f"{s['false_alarms_fault_free']} / {s['n_fault_free']} | - | - |"
+        )
     for r in rows:
         s, p = r["stats"], r["paired_vs_gradient"]
         ci = "-" if r["method"] == "gradient" else f"{p['mean_ms']:+.2f} [{p['ci95_ms'][0]:+.2f}, {p['ci95_ms'][1]:+.2f}]"
@@ -405,10 +414,37 @@ def table(rows: list) -> str:
     return "\n".join(lines) + "\n"
 
 
+def defaults_row(size: dict, data: dict, base) -> dict:
+    """The untuned start of every method (the defaults of ``generator="torque"``), calibrated by
+    the same rule and judged on the same held-out batch: the baseline a tuner must beat."""
+    params = calibrated(base, data["calibration"], size["STEPS"])
+    return dict(method="defaults", params=jaxfdi.io.params_to_dict(params), stats=held_out(params, *data["heldout"], size["STEPS"])["stats"])
+
+
+def threshold_gap(size: dict, data: dict, params_by_name: dict) -> dict:
+    """Why the objective and the held-out batch disagree: per parameter set, each joint's largest
+    healthy peak in the objective's fault-free pool (its thresholds) against the calibration's
+    (the thresholds the held-out runs get), and the calibration runs above the pool's maximum."""
+    out = {}
+    for name, params in params_by_name.items():
+        p32 = cast_floats(params, jnp.float32)
+        pool = np.asarray(tuning.window_peaks(p32, lanes_ready(data["tune"][1]), size["TUNE_STEPS"]), np.float64)
+        cal = np.asarray(tuning.window_peaks(p32, lanes_ready(data["calibration"]), size["STEPS"]), np.float64)
+        out[name] = dict(
+            pool_max=pool.max(0).tolist(),
+            calibration_max=cal.max(0).tolist(),
+            ratio=(cal.max(0) / pool.max(0)).tolist(),
+            calibration_runs_above_pool_max=(cal > pool.max(0)).sum(0).tolist(),
+        )
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default=str(OUT), help="results folder")
     ap.add_argument("--quick", action="store_true", help="every step at a tiny size (a check that the path runs)")
+    ap.add_argument("--defaults-only", action="store_true", help="only the calibrated defaults' row (defaults.json)")
+    ap.add_argument("--gap-only", action="store_true", help="only the threshold gap of the defaults and tuned_params.json (gap.json)")
     args = ap.parse_args(argv)
     jaxfdi.configure_cpu()  # one JAX device per core (before JAX starts): every program uses them all
     size = SIZES["quick" if args.quick else "full"]
@@ -421,16 +457,30 @@ def main(argv=None) -> int:
         calibration=batch(0, size["CAL_RUNS"], SEEDS["calibration"], size["MOVES"])[1],
         heldout=batch(size["HELD_FAULTY"], size["HELD_FREE"], SEEDS["heldout"], size["MOVES"]),
     )
+    if args.gap_only:
+        tuned = jaxfdi.io.load_params(out / "tuned_params.json")
+        jaxfdi.io.save_json(out / "gap.json", threshold_gap(size, data, dict(defaults=base, tuned=tuned)))
+        return 0
+    start = defaults_row(size, data, base)
+    jaxfdi.io.save_json(out / "defaults.json", start)
+    s = start["stats"]
+    print(
+        f"defaults: held-out isolated {s['isolated_all']:.4f}, delay {s['isolation_delay_mean_ms']:.1f} / {s['isolation_delay_p95_ms']:.1f} ms, FA {s['false_alarms_fault_free']}/{s['n_fault_free']}",
+        flush=True,
+    )
+    if args.defaults_only:
+        return 0
     rows = [r for label in size["STUDIES"] for r in study(label, size, data, base)]
     best = next(r for r in rows if r["study"] == "24" and r["budget"] == max(size["BUDGETS"]) and r["method"] == "gradient")
     jaxfdi.io.save_params(out / "tuned_params.json", best["sim_params"], source="experiments/coupled_tuning.py: study 24, gradient, large budget, calibrated")
+    jaxfdi.io.save_json(out / "gap.json", threshold_gap(size, data, dict(defaults=base, tuned=best["sim_params"])))
     for r in rows:
         r.pop("delays"), r.pop("sim_params")
     result = dict(cpu=platform.processor() or platform.machine(), sizes=size, batch=BATCH, seeds=SEEDS, fa_target=FA_TARGET, box=BOX, rows=rows)
     result["seconds"] = time.perf_counter() - t0
     jaxfdi.io.save_json(out / "results.json", result)
-    jaxfdi.io.save_text(out / "table.md", table(rows))
-    print(table(rows))
+    jaxfdi.io.save_text(out / "table.md", table(rows, start))
+    print(table(rows, start))
     print(f"done in {result['seconds']:.0f} s; {out}")
     return 0
 

@@ -38,4 +38,7 @@ def test_the_coupled_tuning_study_runs_at_a_tiny_size(tmp_path):
     assert rows[0]["evaluations"] <= rows[1]["evaluations"]
     tuned = jaxfdi.io.load_params(tmp_path / "tuned_params.json")
     assert isinstance(tuned.generator, jaxfdi.residuals.TorqueSettings)
-    assert "| 24 | 2 | gradient |" in (tmp_path / "table.md").read_text()
+    table = (tmp_path / "table.md").read_text()
+    assert "| 24 | 2 | gradient |" in table and "| - | 0 | defaults |" in table
+    start = json.loads((tmp_path / "defaults.json").read_text())
+    assert start["method"] == "defaults" and start["stats"]["n_fault_free"] == 8

@@ -104,7 +104,8 @@ def test_gradient_of_the_coupled_arm_objective_matches_central_differences():
     free = tuning.fault_free_runs(3, seed=6, **kw)
     prep = lambda sc: jaxfdi.sim.prepare_batch(jaxfdi.Arm(), base, sc, 350, jnp.float64)[1]  # noqa: E731
     sett = jaxfdi.sim.cast_floats(tuning.make_settings(base, temperature=0.05 * tuning.residual_scale(base)), jnp.float64)
-    fn = jax.jit(lambda lp: tuning.objective(lp, base, prep(faulty), prep(free), sett, 350, int(base.detector.hold), 50)[0])
+    # the study's objective: thresholds at each joint's largest fault-free peak (the "max" rule)
+    fn = jax.jit(lambda lp: tuning.objective(lp, base, prep(faulty), prep(free), sett, 350, int(base.detector.hold), 50, "max")[0])
     lp = tuning.to_log(base)
     assert len(lp) == 8 and sum(np.size(v) for v in lp.values()) == 24
     grad = jax.jit(jax.grad(fn))(lp)

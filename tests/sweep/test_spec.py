@@ -47,6 +47,7 @@ BAD = [
     ("[scenario]\nonset = [0.2, 0.4]\n[[plot]]\nx = 'onset'\ny = 'delay'\n", "plot[0].y = 'delay' is not a summary column"),
     ("[supervisor]\nperiod = 0\n", "supervisor.period must be an integer >= 1"),
     ("[supervisor]\nspeeed = 1\n", "unknown key 'supervisor.speeed'"),
+    ("[supervisor]\nrigid_min_duration = 0\n", "supervisor.rigid_min_duration = 0 is outside its allowed range (0, inf) s"),
     ("[sweep]\nkind = 'zone_area'\n[zone_area]\njoints = [4]\n", "zone_area.joints must be a list of joint numbers in [1, 3]"),
     ("[sweep]\nkind = 'reach_map'\n[reach_map]\nangle = 3.0\n", "reach_map.angle = 3 is outside its allowed range [0, 1.5708]"),
     # the fault model of section 5

@@ -252,7 +252,7 @@ def _parse_supervisor(sup) -> dict:
     """``[supervisor]``: ``Supervisor`` fields."""
     check_keys("supervisor", sup, SUPERVISOR_KEYS)
     out = {}
-    for k, unit in (("speed", "rad/s"), ("min_duration", "s")):
+    for k, unit in (("speed", "rad/s"), ("min_duration", "s"), ("rigid_min_duration", "s")):
         if k in sup:
             check_range(f"supervisor.{k}", numbers(f"supervisor.{k}", sup[k], 1)[0], 0.0, None, lo_open=True, unit=unit)
             out[k] = float(sup[k])
