@@ -92,6 +92,7 @@ nav:
       - jaxfdi.sim: reference/sim.md
       - jaxfdi.residuals: reference/residuals.md
       - jaxfdi.sensitivity: reference/sensitivity.md
+      - jaxfdi.identify: reference/identify.md
       - jaxfdi.tuning: reference/tuning.md
       - jaxfdi.sweep: reference/sweep.md
       - jaxfdi.plants: reference/plants.md
@@ -102,6 +103,7 @@ nav:
       - jaxfdi.batching: reference/batching.md
       - jaxfdi.fusion: reference/fusion.md
       - jaxfdi.fastmath: reference/fastmath.md
+      - jaxfdi.cores: reference/cores.md
       - jaxfdi.viz: reference/viz.md
       - jaxfdi.cli: reference/cli.md
   - Changes: changelog.md

@@ -6,6 +6,11 @@ share in chunks (``lax.map``). The per-core figure comes from the same run in a 
 pinned to one core (one device). Targets are drawn with all 8 fault matrices mixed (the
 headline) and, as the slowest case, with every joint free.
 
+The "plain call" rows are what a user's script gets without asking: a fresh process with no
+``configure_cpu`` and no ``XLA_FLAGS`` calls ``nearest_reachable`` / ``is_reachable`` on numpy
+inputs (the call applies ``use_all_cores`` and splits the targets over the devices itself;
+host-to-device copies counted), and the same with ``JAXFDI_CPU=keep`` (XLA's one device).
+
 The least-squares baseline is what ikpy does: ``scipy.optimize.least_squares`` on the tip
 residual with the joint limits as bounds (trf), one target at a time from the middle of the
 limits. It runs on a subsample in the same process; its distance is measured from FK of its
@@ -14,7 +19,7 @@ answer and compared with the exact distance of the same targets (recomputed in f
 Timings are the best of ``--repeats`` runs (the machine may be shared); the JSON keeps every
 run. Writes benchmarks/results/nearest.json (nearest_quick.json with --quick).
 
-    python benchmarks/bench_nearest.py [--n 1000000] [--n-ls 1000] [--chunk 4096] [--repeats 5] [--quick]
+    python benchmarks/bench_nearest.py [--n 1000000] [--n-ls 1000] [--chunk 4096] [--repeats 5] [--no-plain] [--quick]
 """
 
 from __future__ import annotations
@@ -114,6 +119,44 @@ def one_core(args) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+def plain_rates(n: int, seed: int, repeats: int) -> dict:
+    """targets/s of plain ``nearest_reachable`` / ``is_reachable`` calls on numpy inputs (mixed faults)."""
+    import jax  # importing starts nothing: the first call still chooses the devices
+
+    from jaxfdi import Arm, Lock, is_reachable, nearest_reachable
+
+    arm = Arm()
+    masks, theta0, targets = draw(n, seed, "mixed", arm)
+    calls = {
+        "nearest_reachable": lambda: nearest_reachable(arm, Lock(masks, theta0), targets),
+        "is_reachable": lambda: is_reachable(arm, Lock(masks, theta0), targets),
+    }
+    out = {"n": n, "faults": "mixed"}
+    for name, call in calls.items():
+        t = time.perf_counter()
+        first = jax.block_until_ready(call())
+        compile_s = time.perf_counter() - t
+        runs = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            jax.block_until_ready(call())
+            runs.append(time.perf_counter() - t)
+        out[name] = {"first_call_s": compile_s, "runs_s": runs, "best_s": min(runs), "targets_per_s": n / min(runs)}
+        if name == "nearest_reachable":
+            out["reachable_fraction"] = float(first.reachable.mean())
+            out["result_devices"] = len(first.distance.sharding.device_set)
+    out["devices"] = len(jax.local_devices())
+    return out
+
+
+def plain_call(args, n: int, extra: dict) -> dict:
+    """:func:`plain_rates` in a fresh process: no ``configure_cpu``, no ``XLA_FLAGS``, ``extra`` in its environment."""
+    code = f"import json, sys\nsys.path.insert(0, {str(Path(__file__).parent)!r})\nimport bench_nearest as b\nprint(json.dumps(b.plain_rates({n}, {args.seed}, {args.repeats})))\n"
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXFDI_CPU", "JAXFDI_KEEP_XLA_FLAGS")} | extra
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
 def least_squares_baseline(arm, masks, theta0, targets, idx):
     """Bounded trf least squares per target (float64); returns (seconds, distances)."""
     import numpy as np
@@ -146,7 +189,7 @@ def least_squares_baseline(arm, masks, theta0, targets, idx):
     return time.perf_counter() - t, ls_d
 
 
-def main() -> None:
+def parse_args():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=1_000_000, help="targets for the exact methods")
     ap.add_argument("--n-ls", type=int, default=1000, help="targets for least_squares (a subsample)")
@@ -154,46 +197,28 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--repeats", type=int, default=5, help="timed runs of each exact method (the best counts)")
     ap.add_argument("--no-one-core", action="store_true", help="skip the per-core subprocess")
+    ap.add_argument("--no-plain", action="store_true", help="skip the plain-call subprocesses")
     ap.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
     ap.add_argument("--out", default=None, help="JSON path (default benchmarks/results/nearest.json)")
     args = ap.parse_args()
     if args.quick:
         args.n, args.n_ls, args.repeats = min(args.n, 131_072), min(args.n_ls, 100), min(args.repeats, 3)
-    out_path = Path(args.out) if args.out else RESULTS / ("nearest_quick.json" if args.quick else "nearest.json")
+    return args
 
-    jaxfdi.configure_cpu()  # one device per core, before JAX starts
-    import jax
+
+def rates(r, name):
+    return r[name]["targets_per_s"]
+
+
+def record(args, machine, mixed, free, single, plain, plain_keep, ls_s, ls_d, d64, d32) -> dict:
+    """The JSON record: every run, the headline rates under their historical keys, the comparison."""
     import numpy as np
 
-    from jaxfdi import Arm, Lock, nearest_reachable
-    from jaxfdi.sim.devices import cpu_name
-
-    arm = Arm()
-    cores = len(os.sched_getaffinity(0))
-    mixed, (masks, theta0, targets, d_exact) = exact_rates(args.n, args.chunk, args.seed, args.repeats, "mixed")
-    free, _ = exact_rates(args.n, args.chunk, args.seed + 1, args.repeats, "free")
-    single = None if args.no_one_core else one_core(args)
-    n = mixed["n"]
-
-    # baseline on a subsample, in float64 (its best case)
-    rng = np.random.default_rng(args.seed + 2)
-    idx = rng.choice(n, size=min(args.n_ls, n), replace=False)
-    ls_s, ls_d = least_squares_baseline(arm, masks, theta0, targets, idx)
-    ls_rate = len(idx) / ls_s
-
-    # the exact answers of the subsample, recomputed in float64 for the comparison
-    jax.config.update("jax_enable_x64", True)
-    ex64 = nearest_reachable(arm, Lock(masks[idx], theta0[idx].astype(np.float64)), targets[idx].astype(np.float64))
-    d64 = np.asarray(ex64.distance)
-    d32 = np.asarray(d_exact)[idx]
-    worse = ls_d - d64
-
-    def rates(r, name):
-        return r[name]["targets_per_s"]
-
-    n_dev = mixed["devices"]
-    res = {
-        "machine": {"cpu": cpu_name(), "cores": cores, "platform": platform.platform(), "jax": jax.__version__, "n_devices": n_dev},
+    n_dev, n, worse = mixed["devices"], mixed["n"], ls_d - d64
+    ls_rate = len(ls_d) / ls_s
+    plain_rate = lambda r, name: None if r is None else rates(r, name)  # noqa: E731
+    return {
+        "machine": machine,
         "n_exact": n,
         "chunk": args.chunk,
         "repeats": args.repeats,
@@ -206,13 +231,18 @@ def main() -> None:
         "mixed_faults": mixed,
         "fault_free": free,
         "one_core": single,
+        "plain_call": plain,
+        "plain_call_keep": plain_keep,
+        "nearest_targets_per_s_plain_call": plain_rate(plain, "nearest_reachable"),
+        "nearest_first_call_s_plain_call": None if plain is None else plain["nearest_reachable"]["first_call_s"],
+        "nearest_targets_per_s_plain_call_keep": plain_rate(plain_keep, "nearest_reachable"),
         "nearest_targets_per_s_all_cores": rates(mixed, "nearest_reachable"),
         "nearest_targets_per_s_per_core": rates(mixed, "nearest_reachable") / n_dev,
-        "nearest_targets_per_s_one_core_run": None if single is None else rates(single, "nearest_reachable"),
+        "nearest_targets_per_s_one_core_run": plain_rate(single, "nearest_reachable"),
         "reachable_targets_per_s_all_cores": rates(mixed, "is_reachable"),
         "reachable_targets_per_s_per_core": rates(mixed, "is_reachable") / n_dev,
-        "reachable_targets_per_s_one_core_run": None if single is None else rates(single, "is_reachable"),
-        "n_least_squares": int(len(idx)),
+        "reachable_targets_per_s_one_core_run": plain_rate(single, "is_reachable"),
+        "n_least_squares": int(len(ls_d)),
         "least_squares_s": ls_s,
         "least_squares_targets_per_s": ls_rate,
         "throughput_ratio": rates(mixed, "nearest_reachable") / ls_rate,
@@ -224,16 +254,23 @@ def main() -> None:
         "ls_max_excess_m": float(np.max(worse)),
         "float32_vs_float64_max_abs_m": float(np.max(np.abs(d32 - d64))),
     }
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    out_path.write_text(json.dumps(res, indent=2))
 
-    print(f"{cpu_name()}, {cores} cores ({n_dev} devices); float32; best of {args.repeats} runs; {n:,} targets")
-    rows = [("method", "faults", "all cores", "per core", "one-core run")]
-    for title, key in (("nearest_reachable", "nearest_reachable"), ("is_reachable", "is_reachable")):
+
+def report(res: dict) -> None:
+    """The table and the comparison lines of ``res`` (:func:`record`)."""
+    mixed, free, single, n_dev = res["mixed_faults"], res["fault_free"], res["one_core"], res["mixed_faults"]["devices"]
+    m = res["machine"]
+    print(f"{m['cpu']}, {m['cores']} cores ({n_dev} devices); float32; best of {res['repeats']} runs; {res['n_exact']:,} targets")
+    rows = [("method (sharded by hand unless plain)", "faults", "all cores", "per core", "one-core run")]
+    for key in ("nearest_reachable", "is_reachable"):
         for tag, r in (("mixed", mixed), ("all free", free)):
             one = single[key]["targets_per_s"] if (single is not None and tag == "mixed") else None
-            rows.append((title, tag, f"{r[key]['targets_per_s']:,.0f}", f"{r[key]['targets_per_s'] / n_dev:,.0f}", "-" if one is None else f"{one:,.0f}"))
-    rows.append(("scipy least_squares trf + bounds", "mixed", "-", f"{ls_rate:,.0f}", "-"))
+            rows.append((key, tag, f"{rates(r, key):,.0f}", f"{rates(r, key) / n_dev:,.0f}", "-" if one is None else f"{one:,.0f}"))
+    for tag, r in (("plain call, all cores without asking", res["plain_call"]), ("plain call, JAXFDI_CPU=keep (one device)", res["plain_call_keep"])):
+        for key in ("nearest_reachable", "is_reachable") if r is not None else ():
+            per_core = f"{rates(r, key) / r['devices']:,.0f}" if r["devices"] > 1 else "-"
+            rows.append((f"{key}, {tag}", "mixed", f"{rates(r, key):,.0f}", per_core, "-"))
+    rows.append(("scipy least_squares trf + bounds", "mixed", "-", f"{res['least_squares_targets_per_s']:,.0f}", "-"))
     w = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     for r in rows:
         print("  ".join(c.ljust(w[i]) for i, c in enumerate(r)))
@@ -247,6 +284,43 @@ def main() -> None:
         f"{100 * res['ls_nonoptimal_fraction_1e-3']:.1f}% by > 1e-3 m (worst {res['ls_max_excess_m']:.3f} m)"
     )
     print(f"float32 vs float64 exact distance: max |diff| = {res['float32_vs_float64_max_abs_m']:.2e} m")
+    if res["plain_call"] is not None:
+        p = res["plain_call"]
+        print(f"plain call: {p['devices']} devices, result on {p['result_devices']}, first call {p['nearest_reachable']['first_call_s']:.1f} s")
+
+
+def main() -> None:
+    args = parse_args()
+    out_path = Path(args.out) if args.out else RESULTS / ("nearest_quick.json" if args.quick else "nearest.json")
+
+    jaxfdi.configure_cpu()  # one device per core, before JAX starts
+    import jax
+    import numpy as np
+
+    from jaxfdi import Arm, Lock, nearest_reachable
+    from jaxfdi.sim.devices import cpu_name
+
+    arm = Arm()
+    mixed, (masks, theta0, targets, d_exact) = exact_rates(args.n, args.chunk, args.seed, args.repeats, "mixed")
+    free, _ = exact_rates(args.n, args.chunk, args.seed + 1, args.repeats, "free")
+    single = None if args.no_one_core else one_core(args)
+    n = mixed["n"]
+    plain = None if args.no_plain else plain_call(args, n, {})
+    plain_keep = None if args.no_plain else plain_call(args, n, {"JAXFDI_CPU": "keep"})
+
+    # baseline on a subsample, in float64 (its best case)
+    rng = np.random.default_rng(args.seed + 2)
+    idx = rng.choice(n, size=min(args.n_ls, n), replace=False)
+    ls_s, ls_d = least_squares_baseline(arm, masks, theta0, targets, idx)
+
+    # the exact answers of the subsample, recomputed in float64 for the comparison
+    jax.config.update("jax_enable_x64", True)
+    ex64 = nearest_reachable(arm, Lock(masks[idx], theta0[idx].astype(np.float64)), targets[idx].astype(np.float64))
+    machine = {"cpu": cpu_name(), "cores": len(os.sched_getaffinity(0)), "platform": platform.platform(), "jax": jax.__version__, "n_devices": mixed["devices"]}
+    res = record(args, machine, mixed, free, single, plain, plain_keep, ls_s, ls_d, np.asarray(ex64.distance), np.asarray(d_exact)[idx])
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    out_path.write_text(json.dumps(res, indent=2))
+    report(res)
     print(f"wrote {out_path}")
 
 

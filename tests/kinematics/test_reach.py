@@ -288,3 +288,91 @@ def test_bad_joint_index_and_arm_size():
         jaxfdi.nearest_reachable(Arm(lengths=(1.0, 1, 1, 1), lower=0.0, upper=1.0), Lock.free(4), [1.0, 0.0])
     with pytest.raises(ValueError, match=r"lock.mask and lock.theta0 must have shape \(\.\.\., 3\)"):
         jaxfdi.is_reachable(ARM, Lock.free(2), [1.0, 0.0])
+
+
+# ----------------------------------------------------------------------------- every core
+
+# a user's script: numpy inputs, a plain call (float32), then the chunked version at the same
+# row count (one compiled program); affinity pinned to 2 cores so the split is the same anywhere
+CORES_SCRIPT = """
+import os, sys
+os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[:2])
+import numpy as np
+import jaxfdi
+arm, n = jaxfdi.Arm(), 4500  # > 2 devices x 2 blocks of 1024, not a multiple: padded
+rng = np.random.default_rng(0)
+mask = rng.integers(0, 2, (n, 3)).astype(bool)
+theta0 = rng.uniform(arm.lower, arm.upper, (n, 3)).astype(np.float32)
+target = rng.uniform([-1.5, -1.0], [2.6, 2.6], (n, 2)).astype(np.float32)
+current = rng.uniform(arm.lower, arm.upper, (n, 3)).astype(np.float32)
+r = jaxfdi.nearest_reachable(arm, jaxfdi.Lock(mask, theta0), target, current)
+import jax
+theta, reach, dist = jaxfdi.kinematics.nearest_chunked(arm, mask, theta0, target, current, size=n // jax.local_device_count())
+np.savez(sys.argv[1], devices=len(jax.local_devices()), spread=len(r.distance.sharding.device_set), point=r.point, theta=r.theta, distance=r.distance, reachable=r.reachable,
+         chunked_theta=theta, chunked_reachable=reach, chunked_distance=dist)
+"""
+
+
+def test_plain_call_uses_every_core_with_the_same_numbers(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("needs 2 cores")
+    from jaxfdi.cores import CPU_FLAGS
+
+    drop = ("XLA_FLAGS", "JAXFDI_KEEP_XLA_FLAGS", "JAXFDI_CPU", "JAX_ENABLE_X64")
+    env = {k: v for k, v in os.environ.items() if k not in drop} | {"JAX_PLATFORMS": "cpu"}
+    # the opt-out with jaxfdi's kernel flags, so only the device split differs (XLA's default
+    # emitters alone move float32 results by an ulp: 2.4e-7 m in the points here)
+    same_kernels = " ".join(f"--{k}={v}" for k, v in CPU_FLAGS.items())
+    runs = {"all": {}, "keep": {"JAXFDI_CPU": "keep", "XLA_FLAGS": same_kernels}}
+    procs = {
+        k: subprocess.Popen([sys.executable, "-c", CORES_SCRIPT, str(tmp_path / f"{k}.npz")], env=env | extra, stderr=subprocess.PIPE, text=True)
+        for k, extra in runs.items()
+    }
+    try:
+        for k, p in procs.items():  # both at once: each compiles on one thread
+            _, err = p.communicate(timeout=300)
+            assert p.returncode == 0, (k, err)
+    finally:  # none left running after a failure
+        for p in procs.values():
+            p.kill()
+            p.wait()
+    split, keep = (np.load(tmp_path / f"{k}.npz") for k in runs)
+    assert int(split["devices"]) == 2 and int(keep["devices"]) == 1  # JAXFDI_CPU=keep: XLA's one device
+    assert int(split["spread"]) == 2  # the targets were split over both
+    for name in ("point", "theta", "distance", "reachable"):  # the same element-wise solver: bitwise
+        np.testing.assert_array_equal(split[name], keep[name], err_msg=name)
+    for name in ("theta", "distance", "reachable"):
+        np.testing.assert_array_equal(split["chunked_" + name], keep[name], err_msg=name)
+        np.testing.assert_array_equal(keep["chunked_" + name], keep[name], err_msg=name)
+    assert 0.05 < keep["reachable"].mean() < 0.95  # a mixed batch: both kinds of answer compared
+
+
+def test_split_only_for_several_devices_and_large_batches():
+    from jaxfdi.kinematics.reach import BLOCK, SPLIT_BLOCKS, chunk_rows, split_devices
+
+    two = ("cpu:0", "cpu:1")  # any hashable stand-ins: only the count matters
+    assert split_devices(SPLIT_BLOCKS * BLOCK * 2, two) == two
+    assert split_devices(SPLIT_BLOCKS * BLOCK * 2 - 1, two) == ()
+    assert split_devices(10**7, two[:1]) == ()
+    assert chunk_rows(4096) == 4096 * jax.local_device_count()  # size rows per device
+
+
+def test_all_cores_only_for_concrete_inputs(monkeypatch):
+    from jaxfdi.kinematics import reach
+
+    calls = []
+    monkeypatch.setattr(reach, "use_all_cores", lambda: calls.append(1))
+    assert reach.all_cores(ARM, Lock.free(), np.zeros(2), np.zeros(3)) and calls == [1]
+    seen = []
+
+    def traced(t, theta0):  # under a user's trace: the caller's program decides the devices
+        seen.append(reach.all_cores(ARM, Lock(np.zeros(3, bool), np.zeros(3)), t))
+        seen.append(reach.all_cores(ARM, Lock(np.zeros(3, bool), theta0), np.zeros(2)))
+        return t
+
+    jax.jit(traced)(jnp.zeros(2), jnp.zeros(3))
+    assert seen == [False, False] and calls == [1]

@@ -25,6 +25,7 @@ LAYERS = {
     "seeds": 1,
     "fusion": 1,
     "fastmath": 1,
+    "cores": 1,  # the CPU device split, for kinematics and sim alike
     "core": 2,
     "dynamics": 2,
     "kinematics": 3,
@@ -37,6 +38,7 @@ LAYERS = {
     "tuning": 7,
     "sweep": 7,
     "sensitivity": 7,
+    "identify": 7,  # the nominal model fitted to recordings
     "__init__": 8,  # the public namespace: everything but viz and cli
     "viz": 9,
     "cli": 10,

@@ -16,9 +16,9 @@ import traceback
 
 import jax
 
-from jaxfdi.cli import compare, demo, kinematics, sensitivity, sweep, tune
+from jaxfdi.cli import compare, demo, identify, kinematics, replay, sensitivity, sweep, tune
 
-COMMAND_MODULES = (demo, kinematics, tune, sweep, sensitivity, compare)
+COMMAND_MODULES = (demo, kinematics, tune, sweep, sensitivity, compare, identify, replay)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,5 +1,10 @@
 """Exact reachability and the exact nearest reachable point for a lock (step 4), on any
 batch shape, plus fixed-size chunked versions for long lists of points.
+
+Called with concrete inputs (not under a user's trace) they use every core as ``simulate``
+does: ``jaxfdi.cores.use_all_cores()`` before any JAX work (one device per core unless
+someone chose a layout; ``JAXFDI_CPU=keep`` opts out), and a large batch is split over the
+local devices with the same numbers, bitwise. Under a trace the caller's program decides.
 """
 
 from __future__ import annotations
@@ -9,11 +14,13 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxfdi._validation import as_float_array, is_concrete
 from jaxfdi.batching import map_chunks
 from jaxfdi.core.arm import Arm
 from jaxfdi.core.faults import Lock, validate_lock
+from jaxfdi.cores import use_all_cores
 from jaxfdi.kinematics.arm3 import nearest_arm3
 from jaxfdi.kinematics.enumeration import nearest_enumerated
 from jaxfdi.kinematics.geometry import MAX_JOINTS, NearestResult, tolerances, with_fixed_joints
@@ -73,20 +80,18 @@ def _solve3(arm_arrays, b, t0, p, r, tol, dtol, reachable_only):
     return reach if reachable_only else NearestResult(point, theta, dist, reach)
 
 
-@functools.partial(jax.jit, static_argnums=(3, 4, 5))
-def _batched_jit(arm_arrays, args, dtol, batch, tol, reachable_only):
+def _solve_flat(arm_arrays, flat, dtol, tol, reachable_only):
+    """The solver on flat target-major arrays ``flat = (blocked, theta0, target, ref)`` of
+    shapes ``(size, J), (size, J), (size, 2), (size, J)`` (rad, rad, m, rad): outputs with
+    leading axis ``size``. Element-wise per target, so a split of the rows into whole blocks
+    of ``BLOCK`` gives the same numbers."""
     n = arm_arrays[0].shape[0]
     if n != 3:  # the generic enumeration, one target per vmap lane
-        one = lambda b, t0, p, r: nearest_enumerated(*arm_arrays, b, t0, p, r, tol, dtol)  # noqa: E731
-        if batch == ():
-            out = one(*args)
-        else:
-            flat = [a.reshape((-1,) + a.shape[len(batch) :]) for a in args]
-            out = jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), jax.vmap(one)(*flat))
+        out = jax.vmap(lambda b, t0, p, r: nearest_enumerated(*arm_arrays, b, t0, p, r, tol, dtol))(*flat)
         return out.reachable if reachable_only else out
     # 3 joints: element-wise over the targets, laid out joint-major (the batch innermost)
-    size = int(np.prod(batch, dtype=np.int64))
-    cols = [jnp.moveaxis(a.reshape((size, a.shape[-1])), 0, -1) for a in args]  # (k, size)
+    size = flat[0].shape[0]
+    cols = [jnp.moveaxis(a, 0, -1) for a in flat]  # (k, size)
     if size <= BLOCK:
         out = _solve3(arm_arrays, *cols, tol, dtol, reachable_only)
     else:  # blocks of BLOCK targets in a loop: the working set of one block fits the cache
@@ -95,15 +100,87 @@ def _batched_jit(arm_arrays, args, dtol, batch, tol, reachable_only):
         cols = [jnp.pad(c, ((0, 0), (0, pad)), mode="edge").reshape(c.shape[0], n_blocks, BLOCK).swapaxes(0, 1) for c in cols]
         out = jax.lax.map(lambda x: _solve3(arm_arrays, *x, tol, dtol, reachable_only), tuple(cols))
         out = jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, 0, -2).reshape(x.shape[1:-1] + (-1,))[..., :size], out)
-    # back to target-major: (..., k)
-    out = jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, 0, -1).reshape(batch + x.shape[:1]) if x.ndim == 2 else x.reshape(batch), out)
-    return out
+    # back to target-major: (size, k)
+    return jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, 0, -1) if x.ndim == 2 else x, out)
 
 
-def _batched(arm_arrays, args, batch, tol, dtol, reachable_only=False):
+def _flatten(args, batch):
+    """``batch + (k,)`` arrays to ``(size, k)``."""
+    size = int(np.prod(batch, dtype=np.int64))
+    return [a.reshape((size, a.shape[-1])) for a in args]
+
+
+def _unflatten(out, batch):
+    """Outputs with leading axis ``size`` back to ``batch + (...)``."""
+    return jax.tree_util.tree_map(lambda x: x.reshape(batch + x.shape[1:]), out)
+
+
+@functools.partial(jax.jit, static_argnums=(3, 4, 5))
+def _batched_jit(arm_arrays, args, dtol, batch, tol, reachable_only):
+    if batch == () and arm_arrays[0].shape[0] != 3:  # one target: the enumeration unbatched
+        out = nearest_enumerated(*arm_arrays, *args, tol, dtol)
+        return out.reachable if reachable_only else out
+    return _unflatten(_solve_flat(arm_arrays, _flatten(args, batch), dtol, tol, reachable_only), batch)
+
+
+# The split over devices pays from 2 blocks of BLOCK targets per device: below that a device's
+# share is one block or less, whose time is of the order of the extra dispatch, transfer and
+# padding (at most one block per device) the split costs.
+SPLIT_BLOCKS = 2
+TARGET_AXIS = "target"
+
+
+@functools.partial(jax.jit, static_argnums=(3, 4, 5, 6))
+def _split_jit(arm_arrays, args, dtol, batch, tol, reachable_only, mesh):
+    """:func:`_batched_jit` with the flat targets split over ``mesh`` (``shard_map``).
+
+    The rows are padded (repeating the last one) to whole blocks of BLOCK on every device,
+    so each device solves the blocks the one-device path solves: the same numbers, bitwise.
+    """
+    flat = _flatten(args, batch)
+    size = flat[0].shape[0]
+    per_device = -(-size // (mesh.size * BLOCK)) * BLOCK
+    flat = [jnp.pad(a, ((0, mesh.size * per_device - size), (0, 0)), mode="edge") for a in flat]
+    rows, rep = PartitionSpec(TARGET_AXIS), PartitionSpec()
+    local = lambda arrays, d, *f: _solve_flat(arrays, f, d, tol, reachable_only)  # noqa: E731
+    out = jax.shard_map(local, mesh=mesh, in_specs=(rep, rep) + (rows,) * len(flat), out_specs=rows, check_vma=False)(arm_arrays, dtol, *flat)
+    return _unflatten(jax.tree_util.tree_map(lambda x: x[:size], out), batch)
+
+
+@functools.cache
+def _target_mesh(devices: tuple) -> Mesh:
+    return Mesh(np.asarray(devices), (TARGET_AXIS,))
+
+
+def split_devices(size: int, devices: tuple | None = None) -> tuple:
+    """The devices (default: the local ones) to split ``size`` targets over: all of them when
+    there are several and each gets at least ``SPLIT_BLOCKS`` blocks of ``BLOCK`` targets,
+    else ``()`` (one device). Starts JAX's backend: call after :func:`jaxfdi.cores.use_all_cores`."""
+    devices = tuple(jax.local_devices()) if devices is None else tuple(devices)
+    return devices if len(devices) > 1 and size >= SPLIT_BLOCKS * BLOCK * len(devices) else ()
+
+
+def _batched(arm_arrays, args, batch, tol, dtol, reachable_only=False, split=False):
     # jit here so eager calls do not dispatch hundreds of tiny ops; nested in a user's jit
-    # this is inlined
+    # this is inlined (``split`` is False there: the user's program decides the devices)
+    devices = split_devices(int(np.prod(batch, dtype=np.int64))) if split else ()
+    if devices:
+        mesh = _target_mesh(devices)
+        # inputs on one device (committed, e.g. a jit's output) would clash with the mesh
+        arm_arrays, args, dtol = jax.device_put((arm_arrays, args, dtol), NamedSharding(mesh, PartitionSpec()))
+        return _split_jit(arm_arrays, args, dtol, tuple(batch), float(tol), bool(reachable_only), mesh)
     return _batched_jit(arm_arrays, args, dtol, tuple(batch), float(tol), bool(reachable_only))
+
+
+def all_cores(arm: Arm, lock: Lock, target, current=None) -> bool:
+    """Whether a call on these inputs may use every core: True when they are concrete (not
+    under a user's trace), after applying :func:`jaxfdi.cores.use_all_cores` (call it before
+    any JAX work); False under a trace, where nothing changes."""
+    values = (arm.lengths, arm.lower, arm.upper, lock.mask, lock.theta0, target) + (() if current is None else (current,))
+    if not is_concrete(*values):
+        return False
+    use_all_cores()
+    return True
 
 
 def is_reachable(arm: Arm, lock: Lock, target: jax.Array) -> jax.Array:
@@ -117,10 +194,13 @@ def is_reachable(arm: Arm, lock: Lock, target: jax.Array) -> jax.Array:
     Returns:
       (...,) bool. Points within rounding headroom (about 1e-10 m in float64, 5e-5 m in
       float32) of the border count as reachable.
+
+    Called with concrete inputs it uses every core as :func:`nearest_reachable` does.
     """
+    split = all_cores(arm, lock, target)
     arm_arrays, args, batch, tol, dtol = prepare_query(arm, lock, target, None)
     # nearest_reachable's solver, compiled for the flag alone (no selection of the angles)
-    return _batched(arm_arrays, args, batch, tol, dtol, reachable_only=True)
+    return _batched(arm_arrays, args, batch, tol, dtol, reachable_only=True, split=split)
 
 
 def nearest_reachable(arm: Arm, lock: Lock, target: jax.Array, current: jax.Array | None = None) -> NearestResult:
@@ -141,30 +221,46 @@ def nearest_reachable(arm: Arm, lock: Lock, target: jax.Array, current: jax.Arra
     Returns:
       :class:`NearestResult` with ``point (..., 2)``, ``theta (..., J)``, ``distance (...)``,
       ``reachable (...)``, broadcast over the leading axes of the inputs.
+
+    Called with concrete inputs (not under a trace) it applies
+    :func:`jaxfdi.cores.use_all_cores` first (``JAXFDI_CPU=keep`` opts out) and, with several
+    local devices and at least ``SPLIT_BLOCKS * BLOCK`` targets per device, splits the targets
+    over the devices: the same numbers, bitwise, and results sharded like ``simulate``'s.
     """
+    split = all_cores(arm, lock, target, current)
     arm_arrays, args, batch, tol, dtol = prepare_query(arm, lock, target, current)
-    return _batched(arm_arrays, args, batch, tol, dtol)
+    return _batched(arm_arrays, args, batch, tol, dtol, split=split)
+
+
+def chunk_rows(size: int) -> int:
+    """Rows per call of the chunked versions: ``size`` per local device (after
+    :func:`jaxfdi.cores.use_all_cores`), so each call's split gives every device ``size`` rows."""
+    use_all_cores()
+    return max(1, int(size)) * jax.local_device_count()
 
 
 def nearest_chunked(arm, mask, theta0, points, current=None, size: int = 4096):
-    """``nearest_reachable`` row by row in blocks of ``size`` rows: one compiled shape for
-    any number of rows (``is_reachable`` is the same compiled function).
+    """``nearest_reachable`` row by row in blocks of ``size`` rows per local device: one
+    compiled shape for any number of rows (``is_reachable`` is the same compiled function).
+    Uses every core as ``nearest_reachable`` does (``JAXFDI_CPU=keep`` opts out).
 
     Args: mask (M, J) bool, theta0 (M, J) rad, points (M, 2) m, current (M, J) rad or None
     (the middle of the limits). Returns numpy ``theta (M, J)``, ``reachable (M,)``,
     ``distance (M,)``."""
+    rows = chunk_rows(size)  # before any JAX work
     M, J = len(points), np.shape(mask)[-1]
     if current is None:
         current = np.broadcast_to(0.5 * (np.asarray(arm.lower) + np.asarray(arm.upper)), (M, J))
     dt = np.float64 if jax.config.jax_enable_x64 else np.float32
     args = (np.asarray(mask, bool), np.asarray(theta0, dt), np.asarray(points, dt), np.asarray(current, dt))
-    r = map_chunks(lambda a: nearest_reachable(arm, Lock(a[0], a[1]), a[2], a[3]), args, size)
+    r = map_chunks(lambda a: nearest_reachable(arm, Lock(a[0], a[1]), a[2], a[3]), args, rows)
     return r.theta, r.reachable, r.distance
 
 
 def reachable_chunked(arm, mask, theta0, points):
     """Exact reachability of ``points (M, 2)`` for locks ``mask, theta0 (M, J)``: (M,) bool
-    (:func:`is_reachable` in blocks of 4096 rows)."""
+    (:func:`is_reachable` in blocks of 4096 rows per local device)."""
+    rows = chunk_rows(4096)
     dt = np.float64 if jax.config.jax_enable_x64 else np.float32
     args = (np.asarray(mask, bool), np.asarray(theta0, dt), np.asarray(points, dt))
-    return map_chunks(lambda a: is_reachable(arm, Lock(a[0], a[1]), a[2]), args, 4096)
+    return map_chunks(lambda a: is_reachable(arm, Lock(a[0], a[1]), a[2]), args, rows)

@@ -2,15 +2,15 @@
 
 On CPU the fast set-up is one host device per core, single-threaded kernels, and the scenario
 axis sharded over the devices; ``configure_cpu()`` sets it up and must run before JAX starts
-its backend (importing jaxfdi changes nothing). On accelerators the same sharding spreads the
-batch over all local devices; ``init_distributed`` joins several hosts.
+its backend (importing jaxfdi changes nothing). That set-up lives in ``jaxfdi.cores`` (layer 1,
+so the kinematics can use it too); its names are re-exported here. On accelerators the same
+sharding spreads the batch over all local devices; ``init_distributed`` joins several hosts.
 """
 
 from __future__ import annotations
 
 import os
 import platform
-import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -19,20 +19,20 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from jaxfdi.cores import CPU_FLAGS as CPU_FLAGS  # re-exported: the CPU set-up lives in jaxfdi.cores
+from jaxfdi.cores import backends_started as backends_started
+from jaxfdi.cores import configure_cpu as configure_cpu
+from jaxfdi.cores import cpu_configured as cpu_configured
+from jaxfdi.cores import use_all_cores as use_all_cores
 from jaxfdi.fusion import EMITTERS, SIMULATOR, Layout
 
 SCENARIO_AXIS = "scenario"
 
 
-# Single-threaded CPU kernels make the small per-sample kernels of the scan faster
-# (benchmarks/bench_simulate.py: cores are used through one device each instead); the classic
-# fusion emitters compile faster and run the kinematics solver faster (docs/performance.md).
-CPU_FLAGS = {"xla_cpu_multi_thread_eigen": "false", "xla_cpu_use_fusion_emitters": "false"}
-
-# The simulator's scan is compiled with XLA's fusion emitters instead (``Layout.emitters``): on
-# its lanes they run faster, as the classic ones let LLVM fall back to scalar code wherever a
-# kernel updates a carry array in place (docs/performance.md). Compiler options of one program,
-# CPU only.
+# ``CPU_FLAGS`` picks the classic fusion emitters for every program; the simulator's scan is
+# compiled with XLA's fusion emitters instead (``Layout.emitters``): on its lanes they run
+# faster, as the classic ones let LLVM fall back to scalar code wherever a kernel updates a
+# carry array in place (docs/performance.md). Compiler options of one program, CPU only.
 
 
 def scan_options(devices: Sequence[jax.Device], layout: Layout = SIMULATOR) -> dict:
@@ -43,55 +43,6 @@ def scan_options(devices: Sequence[jax.Device], layout: Layout = SIMULATOR) -> d
     if os.environ.get("JAXFDI_KEEP_XLA_FLAGS") or not all(d.platform == "cpu" for d in devices):
         return {}
     return {"xla_cpu_use_fusion_emitters": EMITTERS[layout.emitters]}
-
-
-def backends_started() -> bool:
-    """True once JAX has started a backend (from then on XLA flags and device counts are fixed)."""
-    try:
-        from jax._src import xla_bridge  # noqa: PLC0415 (JAX has no public query; guarded)
-
-        return bool(xla_bridge.backends_are_initialized())
-    except (ImportError, AttributeError):  # private API moved: assume started, stay safe
-        return True
-
-
-def configure_cpu(n_devices: int | None = None) -> bool:
-    """Splits the host CPU into ``n_devices`` JAX devices (default: one per core) with
-    single-threaded kernels (``CPU_FLAGS`` appended to ``XLA_FLAGS``, unless
-    ``JAXFDI_KEEP_XLA_FLAGS`` is set). Call before any JAX computation.
-
-    Returns True when the configuration was applied, False when JAX had already started
-    (a warning says so and nothing changes). Does nothing to GPU or TPU backends.
-    """
-    if backends_started():
-        warnings.warn("jaxfdi.configure_cpu() called after JAX started; CPU layout left unchanged", stacklevel=2)
-        return False
-    n = n_devices if n_devices is not None else (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
-    if int(n) < 1:
-        raise ValueError(f"n_devices must be >= 1, got {n_devices}")
-    flags = os.environ.get("XLA_FLAGS", "")
-    if not os.environ.get("JAXFDI_KEEP_XLA_FLAGS"):
-        flags += "".join(f" --{k}={v}" for k, v in CPU_FLAGS.items() if k not in flags)
-        os.environ["XLA_FLAGS"] = flags.strip()
-    if "xla_force_host_platform_device_count" not in flags:
-        jax.config.update("jax_num_cpu_devices", int(n))
-    return True
-
-
-def cpu_configured() -> bool:
-    """True when the CPU device count was chosen (by ``configure_cpu``, the user's
-    ``jax_num_cpu_devices`` or XLA's host platform device count flag in ``XLA_FLAGS``)."""
-    return jax.config.jax_num_cpu_devices != -1 or "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", "")
-
-
-def use_all_cores() -> None:
-    """Called by ``simulate``, ``tune`` and ``run_sweep`` before their first JAX work: applies
-    ``configure_cpu()`` when JAX has not started yet and nobody chose a CPU layout, so a script
-    that just calls ``jaxfdi.simulate`` uses every core. ``JAXFDI_CPU=keep`` leaves XLA's
-    default set-up (one device, threaded kernels). Once JAX has started nothing changes."""
-    if os.environ.get("JAXFDI_CPU", "").lower() == "keep" or cpu_configured() or backends_started():
-        return
-    configure_cpu()
 
 
 def scenario_mesh(devices: Sequence[jax.Device] | None = None) -> Mesh:
