@@ -105,8 +105,8 @@ def test_jittery_stamps_are_resampled(tmp_path):
     rec = load_bag(bag)
     stamps = T0 + np.arange(N) * DT_NS + jitter.astype(np.int64)
     t = (stamps - stamps[0]) * 1e-9
-    step = np.median(np.diff(t))
-    assert rec.dt == pytest.approx(step)
+    step = (t[-1] - t[0]) / (N - 1)  # the mean step
+    assert rec.dt == pytest.approx(step, rel=1e-12)
     grid = np.arange(len(rec.t)) * step
     np.testing.assert_allclose(rec.y[:, 0], np.interp(grid, t, 0.01 * np.arange(N)), atol=1e-12)
 

@@ -55,15 +55,27 @@ def test_small_jitter_is_resampled_commands_held_angles_interpolated():
     t = np.arange(n) * DT + rng.uniform(-0.04, 0.04, n) * DT  # |dt_i - median| <= 8 % < 10 %
     cols = columns(t=t)
     rec = from_columns(cols, "jittery")
-    step = float(np.median(np.diff(t)))
-    assert rec.dt == pytest.approx(step)
+    step = float(t[-1] - t[0]) / (n - 1)  # the mean step: the recording's average rate
+    assert rec.dt == pytest.approx(step, rel=1e-12)
     grid = t[0] + np.arange(len(rec.t)) * step
     assert grid[-1] <= t[-1] + 1e-12 and grid[-1] + step > t[-1]
     # angles linear in t: interpolation reproduces them exactly
     np.testing.assert_allclose(rec.y[:, 1], 0.2 + 2.0 * grid, rtol=0, atol=1e-12)
     # commands: the latest sample at or before each grid time (u1 = 1 + sample index)
-    latest = np.array([max(i for i in range(n) if t[i] <= g + 1e-12) for g in grid])
+    latest = np.array([max(i for i in range(n) if t[i] <= g + 1e-3 * step) for g in grid])
     np.testing.assert_array_equal(rec.u[:, 0], 1.0 + latest)
+
+
+@pytest.mark.parametrize("dt", [None, DT])
+def test_float32_times_shift_no_command(dt):
+    # a logger's float32 clock: 3 s at 1 ms, steps of 0.99993 or 1.00017 ms; every command and
+    # label stays at its own sample (before: 2999 of 3000 one sample late)
+    n = 3000
+    t = (np.arange(n) * DT).astype(np.float32).astype(np.float64)
+    rec = from_columns(columns(n=n, t=t, k1=(np.arange(n) >= 1500).astype(float), k2=np.zeros(n)), "float32.csv", dt=dt)
+    assert len(rec.t) == n and rec.dt == pytest.approx(DT, rel=1e-6)
+    np.testing.assert_array_equal(rec.u[:, 0], 1.0 + np.arange(n))
+    np.testing.assert_array_equal(rec.fault[:, 0], (np.arange(n) >= 1500).astype(float))
 
 
 def test_a_given_dt_must_be_the_recordings_own_rate():

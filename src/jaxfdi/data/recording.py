@@ -34,6 +34,10 @@ PER_JOINT = ("u", "tau", "y", "k")
 JITTER = 0.10  # largest |dt_i - median| / median that is resampled onto the uniform grid
 GAP = 1.5  # a step longer than this many median sample times is a gap (refused)
 UNIFORM = 1e-6  # below this relative jitter the samples already lie on the grid: kept as they are
+# a sample this fraction of a step after a grid time is taken as at it by the zero-order hold:
+# a float32 clock rounds times by up to 2.4e-4 of a 1 ms step at 4 s, which must not shift a
+# command to the next grid time (true jitter is refused or resampled at up to JITTER)
+HOLD_TOLERANCE = 1e-3
 COLUMN = re.compile(r"^\s*([A-Za-z_]+?)(\d*)\s*(?:\[([^\]]*)\])?\s*$")
 
 
@@ -137,7 +141,7 @@ def group_columns(columns: dict, source: str) -> dict:
 
 def from_columns(columns: dict, source: str, dt: float | None = None) -> Recording:
     """A ``Recording`` from named 1-D columns ``{name: (N,) array}`` (names and units as in the
-    module docstring), on a uniform grid of step ``dt`` s (default: the median sample time).
+    module docstring), on a uniform grid of step ``dt`` s (default: the mean sample time).
 
     Every check runs before anything is returned; each failure is a ``ValueError`` naming
     ``source`` and what is wrong (unknown or missing columns and units, NaN or inf, times not
@@ -183,7 +187,8 @@ def time_grid(t: np.ndarray, source: str, dt: float | None = None) -> tuple[np.n
     no step longer than ``GAP`` median steps (a gap: refused, with where it is) and every step
     within ``JITTER`` of the median (else refused: too irregular to resample). Times already
     uniform to ``UNIFORM`` are kept; others become the grid ``t_0 + n dt`` over the recording.
-    ``dt`` (s) must lie within ``JITTER`` of the median step: the recording's own rate."""
+    ``dt`` (s, default: the mean step) must lie within ``JITTER`` of the median step: the
+    recording's own rate."""
     if t.shape[0] < 2:
         raise ValueError(f"{source}: {t.shape[0]} sample(s); a recording needs at least 2 to have a sample time")
     d = np.diff(t)
@@ -211,7 +216,9 @@ def time_grid(t: np.ndarray, source: str, dt: float | None = None) -> tuple[np.n
         raise ValueError(f"{source}: recorded every {med:.6g} s; dt = {float(dt):.6g} s is not its sample time (within {100 * JITTER:g} %)")
     mean = float(t[-1] - t[0]) / (t.shape[0] - 1)
     uniform = np.max(jitter) <= UNIFORM
-    step = float(dt) if dt is not None else (mean if uniform else med)
+    # the mean step is the recording's average rate; the median of rounded times is biased
+    # (float32 times at 1 ms have steps of 0.99993 or 1.00017 ms, their median 0.999987 ms)
+    step = float(dt) if dt is not None else mean
     if uniform and abs(step - mean) <= UNIFORM * mean:
         return t, step  # already on the grid: the samples as they are
     count = int(np.floor((t[-1] - t[0]) / step + UNIFORM)) + 1
@@ -223,7 +230,7 @@ def hold(t: np.ndarray, grid: np.ndarray, values: np.ndarray | None) -> np.ndarr
     or before each grid time (a command holds until the next one)."""
     if values is None or grid is t:
         return values
-    tol = UNIFORM * (grid[1] - grid[0])  # a grid time equal to a sample time up to rounding takes that sample
+    tol = HOLD_TOLERANCE * (grid[1] - grid[0])  # a grid time equal to a sample time up to rounding takes that sample
     idx = np.clip(np.searchsorted(t, grid + tol, side="right") - 1, 0, t.shape[0] - 1)
     return values[idx]
 
