@@ -13,3 +13,11 @@ jaxfdi.configure_cpu(1)
 jax.config.update("jax_enable_x64", True)
 # implicit rank promotion hides shape bugs (a (J,) vector meeting a (B, J) batch): an error here
 jax.config.update("jax_numpy_rank_promotion", "raise")
+
+# The command line keeps compiled programs in XLA's persistent cache; called in-process here it
+# would switch that cache on for every later test of the worker, which then reads executables
+# that other processes (other device layouts and flags: the CLI and docs subprocesses) wrote:
+# a warm cache aborted a worker in XLA's deserialisation. The subprocess tests keep the cache.
+import jaxfdi.cli.main  # noqa: E402
+
+jaxfdi.cli.main.enable_compilation_cache = lambda: None
