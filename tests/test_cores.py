@@ -51,3 +51,22 @@ def test_use_all_cores_in_a_fresh_interpreter():
         got = json.loads(out.stdout.strip().splitlines()[-1])
         assert got["devices"] == devices_, extra
         assert ("--xla_cpu_multi_thread_eigen=false" in got["flags"]) == flagged, extra
+
+
+def test_ynn_fusions_are_off_where_they_crash():
+    # jax-ml/jax#39257: jaxlib 0.10.2 and 0.11.0 kill the process in YNNPACK fusions on some
+    # x86-64 CPUs; there the CPU set-up turns them off, elsewhere it leaves XLA's flag alone
+    # (a jaxlib that does not know a flag refuses to start)
+    import jax
+    import jax.numpy as jnp
+    import jaxlib
+
+    assert cores.ynn_fusion_crashes("0.10.2") and cores.ynn_fusion_crashes("0.11.0") and cores.ynn_fusion_crashes("0.11.3.dev1")
+    assert not cores.ynn_fusion_crashes("0.10.1") and not cores.ynn_fusion_crashes("0.12.0") and not cores.ynn_fusion_crashes("0.4.30")
+    assert not cores.ynn_fusion_crashes("nightly")
+    crashes = cores.ynn_fusion_crashes(jaxlib.__version__)
+    assert ("xla_cpu_experimental_ynn_fusion_type" in cores.CPU_FLAGS) == crashes
+    if crashes:  # the suite runs under configure_cpu: a broadcast-multiply-reduce gets no YNNPACK fusion
+        assert "--xla_cpu_experimental_ynn_fusion_type=" in os.environ["XLA_FLAGS"]
+        text = jax.jit(lambda x: jnp.sum(x[..., None] * x[None], axis=1)).lower(jnp.ones((64, 64))).compile().as_text()
+        assert "__ynn_fusion" not in text

@@ -13,11 +13,32 @@ import os
 import warnings
 
 import jax
+import jaxlib
+
+
+def ynn_fusion_crashes(version: str) -> bool:
+    """True for the jaxlib releases whose CPU backend hands reductions and dots to YNNPACK
+    fusions that kill the process on some x86-64 CPUs and not on others (jax-ml/jax#39257,
+    "XLA:CPU __ynn_fusion crashes or hangs", reported for 0.10.2 and 0.11.0; openxla/xla#47374
+    is another abort there). On the machine we checked, the simulator's scan, the exact
+    kinematics and the tuning gradient contain no such fusion, but a broadcast-multiply-reduce
+    or a dot (the identification's normal equations) gets one, and which ones do depends on
+    the CPU."""
+    try:
+        release = tuple(int(p) for p in version.split(".")[:3])
+    except ValueError:
+        return False
+    return (0, 10, 2) <= release < (0, 12, 0)
+
 
 # Single-threaded CPU kernels make the small per-sample kernels of the scan faster
 # (benchmarks/bench_simulate.py: cores are used through one device each instead); the classic
-# fusion emitters compile faster and run the kinematics solver faster (docs/performance.md).
-CPU_FLAGS = {"xla_cpu_multi_thread_eigen": "false", "xla_cpu_use_fusion_emitters": "false"}
+# fusion emitters compile faster and run the kinematics solver faster (docs/performance.md);
+# where YNNPACK fusions crash, an empty list of them turns them off (older and newer jaxlibs
+# may not know the flag, and XLA refuses unknown flags: it is set only where needed).
+CPU_FLAGS = {"xla_cpu_multi_thread_eigen": "false", "xla_cpu_use_fusion_emitters": "false"} | (
+    {"xla_cpu_experimental_ynn_fusion_type": ""} if ynn_fusion_crashes(jaxlib.__version__) else {}
+)
 
 
 def backends_started() -> bool:
