@@ -162,9 +162,10 @@ def test_every_generator_with_the_supervisor_on_both_plants(name):
     # one compiled program per generator and plant. Servos: the blocked joints are isolated at
     # the shipped thresholds, their angles estimated and the supervisor re-plans with the
     # healthy joints. Coupled arm (gravity and coupling are mismatch to the servo model): at
-    # thresholds calibrated there, the blocks are detected, the healthy run raises nothing
+    # thresholds calibrated there, the blocks are detected, the healthy run raises nothing.
+    # float32, the users' default: the tuning test below runs the same servo program
     sc = scenarios()
-    m = jaxfdi.simulate(sc, params=jaxfdi.default_params(generator=name), n_steps=STEPS, supervisor=True, dtype=jnp.float64)
+    m = jaxfdi.simulate(sc, params=jaxfdi.default_params(generator=name), n_steps=STEPS, supervisor=True)
     assert bool(m.isolation_correct[1]) and bool(m.isolation_correct[2]) and not bool(m.false_alarm[0])
     np.testing.assert_allclose(m.theta0_hat[1, 1], m.theta0_true[1, 1], atol=0.01)
     assert bool(m.replanned[1]) and bool(m.replanned[2])
