@@ -18,6 +18,10 @@ jax.config.update("jax_numpy_rank_promotion", "raise")
 # would switch that cache on for every later test of the worker, which then reads executables
 # that other processes (other device layouts and flags: the CLI and docs subprocesses) wrote:
 # a warm cache aborted a worker in XLA's deserialisation. The subprocess tests keep the cache.
-import jaxfdi.cli.main  # noqa: E402
+# (``jaxfdi.cli.main`` is the command's function, re-exported by ``jaxfdi.cli``; the module is
+# patched through ``sys.modules``: an attribute set on the function would change nothing)
+import sys  # noqa: E402
 
-jaxfdi.cli.main.enable_compilation_cache = lambda: None
+import jaxfdi.cli  # noqa: E402, F401
+
+sys.modules["jaxfdi.cli.main"].enable_compilation_cache = lambda *args, **kwargs: None

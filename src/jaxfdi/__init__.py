@@ -5,6 +5,7 @@ The names below are the documented API; the subpackages (``core``, ``dynamics``,
 """
 
 from jaxfdi import data, dynamics, io, report, residuals, sweep, tuning
+from jaxfdi.compilecache import enable_compilation_cache
 from jaxfdi.core import (
     Arm,
     DetectorSettings,

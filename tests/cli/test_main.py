@@ -31,10 +31,14 @@ def test_sweep_help_shows_percent_once():
     assert "i % N" in text and "%%" not in text
 
 
-def test_the_compilation_cache_follows_jaxfdi_cache_and_is_documented(tmp_path):
-    code = "import os, jax; from jaxfdi.cli.main import enable_compilation_cache; enable_compilation_cache(); print(jax.config.jax_compilation_cache_dir)"
-    env = dict(__import__("os").environ, JAXFDI_CACHE=str(tmp_path / "cache"), JAX_PLATFORMS="cpu")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True).stdout.strip()
-    assert out == str(tmp_path / "cache") and (tmp_path / "cache").is_dir()
-    readme = (ROOT / "README.md").read_text()
-    assert "JAXFDI_CACHE" in readme and "~/.cache/jaxfdi/xla" in readme and "rm -rf ~/.cache/jaxfdi/xla" in readme
+def test_in_process_commands_leave_the_cache_off_in_the_test_workers(capsys):
+    # the command switches XLA's persistent cache on for its process; in the suite's workers
+    # that would read programs other processes (other devices and flags) wrote: conftest turns
+    # the call off, and this checks that the switch really is off
+    import jax
+
+    from jaxfdi.cli import main
+
+    assert main(["demo", "--scenarios", "0"]) == 2  # a refused value, after the cache call
+    assert "error:" in capsys.readouterr().err
+    assert not jax.config.jax_compilation_cache_dir

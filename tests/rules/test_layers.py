@@ -26,6 +26,7 @@ LAYERS = {
     "fusion": 1,
     "fastmath": 1,
     "cores": 1,  # the CPU device split, for kinematics and sim alike
+    "compilecache": 1,  # compiled programs on disk, for the CLI and scripts
     "core": 2,
     "dynamics": 2,
     "kinematics": 3,

@@ -9,14 +9,12 @@ from __future__ import annotations
 
 import argparse
 import difflib
-import os
 import re
 import sys
 import traceback
 
-import jax
-
 from jaxfdi.cli import compare, demo, identify, kinematics, replay, sensitivity, sweep, tune
+from jaxfdi.compilecache import enable_compilation_cache
 
 COMMAND_MODULES = (demo, kinematics, tune, sweep, sensitivity, compare, identify, replay)
 
@@ -48,19 +46,6 @@ def parse(parser: argparse.ArgumentParser, argv) -> argparse.Namespace:
             hints.append(f"{token} (did you mean {close[0]}?)" if close else token)
         command.error(f"unrecognized arguments: {' '.join(hints)}")
     return args
-
-
-def enable_compilation_cache() -> None:
-    """Keeps compiled programs on disk (``$JAXFDI_CACHE`` or ``~/.cache/jaxfdi/xla``), so a
-    second run of a command skips most of XLA's compile time."""
-
-    path = os.environ.get("JAXFDI_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "jaxfdi", "xla")
-    try:
-        os.makedirs(path, exist_ok=True)
-        jax.config.update("jax_compilation_cache_dir", path)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    except (OSError, AttributeError):  # read-only home or an older jax: run without the cache
-        pass
 
 
 def main(argv: list[str] | None = None) -> int:
