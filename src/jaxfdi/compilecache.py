@@ -26,8 +26,10 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> str | Non
     None where it cannot be used (a read-only home, a JAX without the cache): the run goes on
     without it.
 
-    XLA keys each entry by the program, the devices and the compiler flags, so processes with
-    other flags or device counts do not share entries. Several processes may use one folder.
+    JAX keys each entry by the program, its compile options and the XLA flags. One worker of
+    this project's test suite, which read a folder that processes with other device counts
+    and flags were writing at the same time, aborted in XLA's deserialisation: give such
+    set-ups folders of their own (``path`` or ``$JAXFDI_CACHE``).
     """
     folder = os.fspath(path) if path is not None else cache_dir()
     try:
