@@ -104,6 +104,7 @@ nav:
       - jaxfdi.fusion: reference/fusion.md
       - jaxfdi.fastmath: reference/fastmath.md
       - jaxfdi.cores: reference/cores.md
+      - jaxfdi.compilecache: reference/compilecache.md
       - jaxfdi.viz: reference/viz.md
       - jaxfdi.cli: reference/cli.md
   - Changes: changelog.md
