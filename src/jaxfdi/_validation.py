@@ -11,6 +11,7 @@ import numbers
 import os
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -276,3 +277,13 @@ def param_rule(field: dataclasses.Field) -> ParamRule | None:
 def param_rules_of(cls) -> dict[str, ParamRule]:
     """Field name -> ``ParamRule`` of the fields of dataclass ``cls`` that have one, in field order."""
     return {f.name: rule for f in dataclasses.fields(cls) if (rule := param_rule(f)) is not None}
+
+
+def check_dtype(dtype) -> jnp.dtype:
+    """float32, or float64 with ``jax_enable_x64`` on (``ValueError`` naming ``dtype``)."""
+    dtype = jnp.dtype(dtype)
+    if dtype not in (jnp.float32, jnp.float64):
+        raise ValueError(f"dtype must be float32 or float64, got {dtype}")
+    if dtype == jnp.float64 and not jax.config.jax_enable_x64:
+        raise ValueError("dtype float64 needs jax.config.update('jax_enable_x64', True) before any JAX work")
+    return dtype

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxfdi._validation import as_float_array
+from jaxfdi._validation import as_float_array, check_dtype
 from jaxfdi.core.detection import detector_init, detector_update
 from jaxfdi.core.diagnosis import measured_joints
 from jaxfdi.data.recording import UNIFORM, Recording, pad_recordings
@@ -119,11 +119,7 @@ def replay(recordings, params: SimParams | None = None, *, theta0=None, dtype=jn
     dt = float(params.dt)
     if abs(rec.dt - dt) > UNIFORM * dt:
         raise ValueError(f"{where}: sampled every {rec.dt:.9g} s, but params.dt = {dt:.9g} s; load it with dt=params.dt (or use params of its rate)")
-    dtype = jnp.dtype(dtype)
-    if dtype not in (jnp.float32, jnp.float64):
-        raise ValueError(f"dtype must be float32 or float64, got {dtype}")
-    if dtype == jnp.float64 and not jax.config.jax_enable_x64:
-        raise ValueError("dtype float64 needs jax.config.update('jax_enable_x64', True) before any JAX work")
+    dtype = check_dtype(dtype)
     y = np.asarray(rec.y)
     if theta0 is not None and np.shape(theta0) not in ((n_joints,), y[:, 0].shape):
         raise ValueError(f"theta0 must have shape ({n_joints},) or ({y.shape[0]}, {n_joints}) rad, got {np.shape(theta0)}")

@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxfdi._validation import as_float_array, check_positive, check_range
+from jaxfdi._validation import as_float_array, check_dtype, check_positive, check_range
 from jaxfdi.batching import Progress
 from jaxfdi.core.plant import DEFAULT_GAIN, DEFAULT_TAU, JointModel, model_step, servo_zoh
 from jaxfdi.data.recording import Recording, pad_recordings
@@ -202,12 +202,7 @@ def pick_dtype(dtype):
     """``dtype`` checked; None: float64 where jax has it enabled, else float32."""
     if dtype is None:
         return jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
-    dtype = jnp.dtype(dtype)
-    if dtype not in (jnp.float32, jnp.float64):
-        raise ValueError(f"dtype must be float32 or float64, got {dtype}")
-    if dtype == jnp.float64 and not jax.config.jax_enable_x64:
-        raise ValueError("dtype float64 needs jax.config.update('jax_enable_x64', True) before any JAX work")
-    return dtype
+    return check_dtype(dtype)
 
 
 def fit_servo(

@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from numpy.typing import ArrayLike, DTypeLike
 
+from jaxfdi._validation import check_dtype
 from jaxfdi.core.arm import Arm, forward_kinematics, jacobian
 from jaxfdi.core.diagnosis import GRIPPER, output_names
 from jaxfdi.core.plant import JointModel
@@ -208,16 +209,6 @@ class Prepared(NamedTuple):
     batched: bool  # whether the caller gave a batch (else B = 1, dropped from the results)
     features: Features  # noise off, sensors on, no partial faults
     dtype: jnp.dtype
-
-
-def check_dtype(dtype: DTypeLike) -> jnp.dtype:
-    """float32, or float64 with ``jax_enable_x64`` on (``ValueError`` naming ``dtype``)."""
-    dtype = jnp.dtype(dtype)
-    if dtype not in (jnp.float32, jnp.float64):
-        raise ValueError(f"dtype must be float32 or float64, got {dtype}")
-    if dtype == jnp.float64 and not jax.config.jax_enable_x64:
-        raise ValueError("dtype float64 needs jax.config.update('jax_enable_x64', True) before any JAX work")
-    return dtype
 
 
 def prepare(scenario: Scenario | None, arm: Arm | None, params: SimParams | None, n_steps: int, onset: float | None, dtype: DTypeLike) -> Prepared:

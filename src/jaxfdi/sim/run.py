@@ -13,7 +13,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxfdi._validation import as_float_array, check_memory, check_positive, check_positive_int, check_range, check_seed, check_within_limits, numeric_array
+from jaxfdi._validation import (
+    as_float_array,
+    check_dtype,
+    check_memory,
+    check_positive,
+    check_positive_int,
+    check_range,
+    check_seed,
+    check_within_limits,
+    numeric_array,
+)
 from jaxfdi.batching import Progress, map_chunks, n_rows, pad_batch
 from jaxfdi.core.arm import Arm, forward_kinematics
 from jaxfdi.core.diagnosis import uses_gripper
@@ -286,11 +296,7 @@ def simulate(
     arm = Arm() if arm is None else arm
     params = default_params() if params is None else params
     _, scen, n_steps, batch = prepare_batch(arm, params, scenarios, n_steps)
-    dtype = jnp.dtype(dtype)
-    if dtype == jnp.float64 and not jax.config.jax_enable_x64:
-        raise ValueError("dtype float64 needs jax.config.update('jax_enable_x64', True) before any JAX work")
-    if dtype not in (jnp.float32, jnp.float64):
-        raise ValueError(f"dtype must be float32 or float64, got {dtype}")
+    dtype = check_dtype(dtype)
     size = int(np.prod(batch, dtype=np.int64)) if batch else 1
     advice = "record fewer scenarios or steps (metrics without record= are streamed)" if record else "simulate the batch in chunks (run_chunked)"
     check_memory(f"simulate({size} scenarios x {n_steps} steps, record={record})", memory_needed(size, n_steps, arm.n_joints, record, dtype.itemsize), advice)
