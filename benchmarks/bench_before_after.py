@@ -1,5 +1,6 @@
 """Performance before and after a change: bench_simulate.py and bench_nearest.py of two
-checkouts, run alternately on this machine, with the ratios of their key figures.
+checkouts, and this checkout's bench_supervisor.py (public API only) on each checkout's
+sources, run alternately on this machine, with the ratios of their key figures.
 
     git worktree add /tmp/old <commit>
     python benchmarks/bench_before_after.py --old /tmp/old [--rounds 2]
@@ -24,8 +25,16 @@ from pathlib import Path
 from jaxfdi.sim.devices import cpu_name
 
 NEW = Path(__file__).resolve().parents[1]
-# (label, benchmark, path into its JSON, higher is better)
+# (label, benchmark, path into its JSON, higher is better); a pair of paths: (old, new)
 FIGURES = (
+    ("supervised, default (scen-steps/s)", "supervisor", ("runs", "supervisor on", "steps_per_s"), True),
+    ("supervised, first call (s)", "supervisor", ("runs", "supervisor on", "first_call_s"), False),
+    (
+        "supervised, inline solver (scen-steps/s)",
+        "supervisor",
+        (("runs", "supervisor on", "steps_per_s"), ("runs", "supervisor on, inline", "steps_per_s")),
+        True,
+    ),
     ("simulate, configure_cpu (scen-steps/s)", "simulate", ("jax", "steps_per_s"), True),
     ("simulate, XLA defaults (scen-steps/s)", "simulate", ("jax_xla_defaults", "steps_per_s"), True),
     ("simulate, first call (s)", "simulate", ("jax", "first_call_s"), False),
@@ -46,10 +55,15 @@ def run_tree(tree: Path, work: Path) -> dict:
     path = work / f"nearest_{tree.name}.json"
     subprocess.run([sys.executable, str(tree / "benchmarks" / "bench_nearest.py"), "--out", str(path)], cwd=tree, env=env, check=True, capture_output=True)
     out["nearest"] = json.loads(path.read_text())
+    path = work / f"supervisor_{tree.name}.json"
+    subprocess.run([sys.executable, str(NEW / "benchmarks" / "bench_supervisor.py"), "--out", str(path)], cwd=tree, env=env, check=True, capture_output=True)
+    out["supervisor"] = json.loads(path.read_text())
     return out
 
 
-def pick(result: dict, bench: str, keys: tuple) -> float:
+def pick(result: dict, bench: str, keys: tuple, which: str) -> float:
+    if isinstance(keys[0], tuple):
+        keys = keys[which == "new"]
     v = result[bench]
     for k in keys:
         v = v[k]
@@ -71,8 +85,8 @@ def main():
                 runs[name].append(run_tree(tree, Path(work)))
     rows = []
     for label, bench, keys, higher in FIGURES:
-        o = statistics.median(pick(x, bench, keys) for x in runs["old"])
-        n = statistics.median(pick(x, bench, keys) for x in runs["new"])
+        o = statistics.median(pick(x, bench, keys, "old") for x in runs["old"])
+        n = statistics.median(pick(x, bench, keys, "new") for x in runs["new"])
         rows.append(dict(figure=label, old=o, new=n, new_over_old=n / o, higher_is_better=higher))
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=old, capture_output=True, text=True).stdout.strip()
     result = dict(cpu=cpu_name(), cores=os.cpu_count(), rounds=args.rounds, old_commit=commit, rows=rows, runs=runs)

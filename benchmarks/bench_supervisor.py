@@ -1,35 +1,42 @@
-"""Per-step cost of the fault-tolerant supervisor, side by side in one run (issue 4).
+"""Cost of the fault-tolerant supervisor, side by side in one run (issues 4 and 32).
 
-Runs the demo's default batch (4096 scenarios x 3000 steps, all 8 fault matrices) with the
-supervisor off and on, streamed metrics, float32, after compiling both; reports the
-scenario-steps per second and the overhead of the re-plans. Writes
-benchmarks/results/supervisor.json.
+Runs the demo's default batch (4096 scenarios x 3000 steps, all 8 fault matrices) through
+``simulate`` with the supervisor off, on (the default: the exact solver as a program of its
+own between segments of the scan) and on with ``Supervisor(inline=True)`` (the solver inside
+the scan, one program), streamed metrics, float32. Each figure is the best of ``--repeats``
+calls after a first one, whose time (compilation included, in this order) is reported too;
+``simulate`` includes the exact optimal-error pass. Only public API is used, so
+``bench_before_after.py`` runs this script on an older tree as well (without ``inline`` there).
+Writes benchmarks/results/supervisor.json (or ``--out``).
 
-    python benchmarks/bench_supervisor.py [--scenarios 4096] [--steps 3000]
+    python benchmarks/bench_supervisor.py [--scenarios 4096] [--steps 3000] [--out FILE]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
 import time
 from pathlib import Path
 
+import numpy as np
+
 import jaxfdi
-import jaxfdi.io
 
 
 def timed(fn, repeats):
     import jax
 
     t0 = time.perf_counter()
-    jax.block_until_ready(fn())
+    out = jax.block_until_ready(fn())
     first = time.perf_counter() - t0
     best = float("inf")
     for _ in range(repeats):
         t0 = time.perf_counter()
         jax.block_until_ready(fn())
         best = min(best, time.perf_counter() - t0)
-    return first, best
+    return first, best, out
 
 
 def main():
@@ -37,36 +44,32 @@ def main():
     ap.add_argument("--scenarios", type=int, default=4096)
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "supervisor.json")
     args = ap.parse_args()
     jaxfdi.configure_cpu()
-    from jaxfdi.sim.run import run_batch
+    from jaxfdi.sim.devices import cpu_name
     from jaxfdi.sim.supervisor import Supervisor
 
     sc = jaxfdi.sample_scenarios(args.scenarios, seed=0)
-    arm, params = jaxfdi.Arm(), jaxfdi.default_params()
-    import jax.numpy as jnp
-
-    # run_batch: the simulation alone (simulate() adds the exact optimal-error pass, timed apart)
-    plain = timed(lambda: run_batch(arm, params, sc, args.steps, False, jnp.float32)[0], args.repeats)
-    sup = timed(lambda: run_batch(arm, params, sc, args.steps, False, jnp.float32, supervisor=Supervisor())[0], args.repeats)
-    metrics = run_batch(arm, params, sc, args.steps, False, jnp.float32, supervisor=Supervisor())[0]
-    opt = timed(lambda: jaxfdi.with_optimal_error(metrics, sc, arm).optimal_tip_error, args.repeats)
     n = args.scenarios * args.steps
-    res = dict(
-        scenarios=args.scenarios,
-        steps=args.steps,
-        plain=dict(first_call_s=plain[0], seconds=plain[1], steps_per_s=n / plain[1]),
-        supervised=dict(first_call_s=sup[0], seconds=sup[1], steps_per_s=n / sup[1], replanned=int(metrics.replanned.sum())),
-        optimal_error_pass=dict(first_call_s=opt[0], seconds=opt[1]),
-        overhead=sup[1] / plain[1] - 1,
-    )
-    print(f"{args.scenarios} scenarios x {args.steps} steps, float32, metrics streamed")
-    print(f"supervisor off: {res['plain']['steps_per_s']:.3g} scenario-steps/s (first call {plain[0]:.1f} s)")
-    print(
-        f"supervisor on:  {res['supervised']['steps_per_s']:.3g} scenario-steps/s (first call {sup[0]:.1f} s), {res['supervised']['replanned']} scenarios re-planned"
-    )
-    print(f"re-plan overhead per step: {100 * res['overhead']:.1f} %; exact optimal-error pass {opt[1]:.3f} s (first call {opt[0]:.1f} s)")
-    jaxfdi.io.save_json(Path(__file__).parent / "results" / "supervisor.json", res)
+    variants = [("supervisor off", None), ("supervisor on", Supervisor())]
+    if "inline" in {f.name for f in dataclasses.fields(Supervisor)}:
+        variants.append(("supervisor on, inline", Supervisor(inline=True)))
+    res = dict(cpu=cpu_name(), scenarios=args.scenarios, steps=args.steps, runs={})
+    print(f"{args.scenarios} scenarios x {args.steps} steps, float32, metrics streamed, {res['cpu']}")
+    for label, sup in variants:
+        first, best, m = timed(lambda sup=sup: jaxfdi.simulate(sc, n_steps=args.steps, supervisor=sup), args.repeats)
+
+        row = dict(first_call_s=first, seconds=best, steps_per_s=n / best)
+        if sup is not None:
+            row.update(replanned=int(np.sum(np.asarray(m.replanned))), mean_final_tip_error_m=float(np.mean(np.asarray(m.final_tip_error))))
+        res["runs"][label] = row
+        print(f"{label:22s} {n / best:.3g} scenario-steps/s ({best:.3f} s; first call {first:.1f} s)")
+    off, on = res["runs"]["supervisor off"]["seconds"], res["runs"]["supervisor on"]["seconds"]
+    res["overhead"] = on / off - 1
+    print(f"supervisor on: {100 * res['overhead']:.0f} % over the plain run")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(res, indent=2) + "\n")
 
 
 if __name__ == "__main__":

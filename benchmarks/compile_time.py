@@ -6,7 +6,9 @@ compile, each in a fresh process with no persistent compilation cache (issue 32)
 Programs (one process each, so no program reuses another's work):
 
 - ``plain``: ``simulate``'s scan, servo plant, supervisor off;
-- ``supervised``: the same with the supervisor (its exact re-plans inlined at the ticks);
+- ``supervised``: the supervised run's segment program (``jaxfdi.sim.segments``: the scan up to
+  the next tick that asks for re-plans), and ``supervised_inline`` the same with the exact
+  solver inside it (``Supervisor(inline=True)``: one program for the horizon);
 - ``solver``: ``nearest_reachable`` alone, vmapped over the supervisor's 16 re-plan slots, once
   with XLA's classic emitters (what a plain ``jax.jit`` gets under ``configure_cpu``) and once
   with the fusion emitters the simulator's scan is compiled with;
@@ -16,7 +18,8 @@ Programs (one process each, so no program reuses another's work):
   and at ``--xla_backend_optimization_level=0`` (the level the test suite compiles at), with
   one run of each.
 
-Also the first calls as a user meets them (import, ``simulate`` plain and supervised,
+Also the first calls as a user meets them (import, ``simulate`` plain and supervised, by
+default and, in another process, with the inline solver,
 ``nearest_reachable`` on 1000 mixed-lock targets). Names the CPU; writes
 benchmarks/results/compile_time.json.
 """
@@ -50,11 +53,15 @@ def phases(lowerable, *args) -> dict:
 def simulator_program(name: str, n: int, steps: int) -> dict:
     import jax
     import jax.numpy as jnp
+    import numpy as np
+    from jax.sharding import NamedSharding
 
     import jaxfdi
     from jaxfdi.batching import pad_batch
-    from jaxfdi.sim import run
+    from jaxfdi.plants import is_servo
+    from jaxfdi.sim import run, segments
     from jaxfdi.sim.devices import scan_options, scenario_mesh, shard_scenarios
+    from jaxfdi.sim.lanes import pack, packing
     from jaxfdi.sim.supervisor import Supervisor
 
     jaxfdi.configure_cpu()
@@ -63,13 +70,24 @@ def simulator_program(name: str, n: int, steps: int) -> dict:
     params = jaxfdi.default_params(generator="torque") if rigid else jaxfdi.default_params()
     sc = jaxfdi.sample_scenarios(n, seed=0, plant="rigid" if rigid else "servo")
     _, scen, steps, _ = run.prepare_batch(arm, params, sc, steps)
-    devices = jax.local_devices()
+    devices = tuple(jax.local_devices())
     features = run.batch_features(params, scen, False)
     scen, _ = pad_batch(scen, len(devices))
-    scen = shard_scenarios(run.cast_floats(scen, jnp.float32), scenario_mesh(devices))
+    mesh = scenario_mesh(devices)
+    scen = shard_scenarios(run.cast_floats(scen, jnp.float32), mesh)
     options = tuple(sorted(scan_options(devices, features.layout).items()))
-    fn = run.compiled_runner(tuple(devices), steps, False, name == "supervised", features, options)
-    args = (run.cast_floats(arm, jnp.float32), run.cast_floats(params, jnp.float32), scen, run.cast_floats(Supervisor(), jnp.float32))
+    arm, params = run.cast_floats(arm, jnp.float32), run.cast_floats(params, jnp.float32)
+    if name in ("plain", "rigid"):
+        fn, args = run.compiled_runner(devices, steps, False, features, options), (arm, params, scen)
+    else:  # the supervised run's segment program (with the solver inside it when inline)
+        sup = run.cast_floats(Supervisor(inline=name == "supervised_inline"), jnp.float32)
+        layout = packing((arm, params, sup), lanes=False)
+        shapes = segments.carry_shapes(arm, params, scen, steps, False, features)
+        p = segments.programs(devices, steps, False, features, options, sup.period, sup.inline, is_servo(scen.plant), n // len(devices), shapes, layout)
+        const = jax.device_put(pack((arm, params, sup), layout), NamedSharding(mesh, segments.REP))
+        fixed, carry, (req, ans) = p["setup"](const, scen)
+        n0 = jax.device_put(np.zeros(len(devices), np.int32), NamedSharding(mesh, segments.ROWS))
+        fn, args = p["segment"], (const, fixed, carry, n0, req, ans)
     out, compiled = phases(fn, *args)
     t0 = time.perf_counter()
     jax.block_until_ready(compiled(*args))
@@ -123,7 +141,7 @@ def gradient_program() -> dict:
     return out
 
 
-def first_calls(n: int, steps: int) -> dict:
+def first_calls(n: int, steps: int, inline: bool = False) -> dict:
     t0 = time.perf_counter()
     import jax
     import numpy as np
@@ -133,7 +151,7 @@ def first_calls(n: int, steps: int) -> dict:
 
     out = dict(import_s=time.perf_counter() - t0)
     sc = jaxfdi.sample_scenarios(n, seed=0)
-    for label, sup in (("plain_s", False), ("supervised_s", True)):
+    for label, sup in (("plain_s", False), ("supervised_s", jaxfdi.Supervisor(inline=inline))):
         t0 = time.perf_counter()
         jax.block_until_ready(jaxfdi.simulate(sc, n_steps=steps, supervisor=sup))
         out[label] = time.perf_counter() - t0
@@ -148,13 +166,13 @@ def first_calls(n: int, steps: int) -> dict:
 
 
 def child(which: str, n: int, steps: int) -> dict:
-    if which in ("plain", "supervised", "rigid"):
+    if which in ("plain", "supervised", "supervised_inline", "rigid"):
         return simulator_program(which, n, steps)
     if which.startswith("solver"):
         return solver_program(which == "solver_fusion")
     if which.startswith("gradient"):
         return gradient_program()
-    return first_calls(n, steps)
+    return first_calls(n, steps, inline=which == "first_inline")
 
 
 def in_fresh_process(which: str, n: int, steps: int, xla_flags: str = "") -> dict:
@@ -181,13 +199,15 @@ def main() -> int:
 
     jobs = [
         ("plain", "plain", ""),
-        ("supervised", "supervised", ""),
+        ("supervised segment", "supervised", ""),
+        ("supervised, inline solver", "supervised_inline", ""),
         ("solver, classic emitters", "solver_classic", ""),
         ("solver, fusion emitters", "solver_fusion", ""),
         ("rigid", "rigid", ""),
         ("gradient", "gradient", ""),
         ("gradient, O0", "gradient_o0", "--xla_backend_optimization_level=0"),
         ("first calls", "first", ""),
+        ("first calls, inline solver", "first_inline", ""),
     ]
     results = dict(cpu=cpu_name(), cores=os.cpu_count(), scenarios=args.scenarios, steps=args.steps, programs={})
     for label, which, flags in jobs:

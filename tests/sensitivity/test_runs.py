@@ -31,7 +31,7 @@ def subsets():
 
 @functools.partial(jax.jit, static_argnames="n_steps")
 def recorded(arm, params, scen, n_steps):
-    _, sig = rollout(arm, params, scen, n_steps, True, None, Features(noise=False, sensors=True))
+    _, sig = rollout(arm, params, scen, n_steps, True, Features(noise=False, sensors=True))
     return sig
 
 

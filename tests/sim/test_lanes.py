@@ -11,7 +11,6 @@ import numpy as np
 import jaxfdi
 from jaxfdi.sim.loop import Features
 from jaxfdi.sim.run import compiled_runner
-from jaxfdi.sim.supervisor import Supervisor
 
 ARM = jaxfdi.Arm()
 
@@ -21,9 +20,9 @@ def test_the_scan_keeps_scenarios_in_the_vector_lanes():
     scenario axis minor (jaxfdi.sim.lanes), and moves no data between layouts inside it."""
     sc = jaxfdi.sample_scenarios(8, seed=0, encoder_noise=0.0, gripper_noise=0.0)
     params = jaxfdi.default_params()
-    fn = compiled_runner(tuple(jax.local_devices()[:1]), 50, False, False, Features(noise=False))
+    fn = compiled_runner(tuple(jax.local_devices()[:1]), 50, False, Features(noise=False))
     sc = dataclasses.replace(sc, seed=np.asarray(sc.seed).astype(np.uint32))
-    text = fn.lower(ARM, params, jax.tree_util.tree_map(jnp.asarray, sc), Supervisor()).compile().as_text()
+    text = fn.lower(ARM, params, jax.tree_util.tree_map(jnp.asarray, sc)).compile().as_text()
     loop = next(line for line in text.splitlines() if " while(" in line)
     assert "[3,8]" in loop and "[8,3]" not in loop
     name = re.search(r"body=%([\w.\-]+)", loop).group(1)

@@ -9,7 +9,7 @@ import numpy as np
 
 import jaxfdi
 from jaxfdi.sim.loop import Features
-from jaxfdi.sim.run import compiled_runner
+from jaxfdi.sim.segments import run_supervised
 from jaxfdi.sim.supervisor import Supervisor
 
 # the reference comparisons use explicit parameters, not the defaults (which may be re-tuned)
@@ -28,7 +28,7 @@ def test_program_without_noise_equals_the_noisy_program_at_zero_noise():
     args = (jaxfdi.Arm(), PARAMS, dataclasses.replace(sc, seed=np.asarray(sc.seed, np.uint32)), Supervisor())
     assert np.any(np.isfinite(np.asarray(fast.alarm_time)))  # alarms fired: the comparison sees them
     for features, rtol in ((Features(noise=True), 1e-13), (Features(noise=True, timing=True, sensors=True, partial=True), 1e-13)):
-        ref, signals = compiled_runner(devices, 1500, True, True, features)(*jaxfdi.sim.cast_floats(args, jnp.float64))
+        ref, signals = run_supervised(*jaxfdi.sim.cast_floats(args, jnp.float64), 1500, True, devices, features, ())
         ref = jaxfdi.with_optimal_error(ref, sc)
         for name in ("alarm_time", "final_theta", "k_hat", "signature_peak", "noise_peak", "theta0_hat", "joint_motion", "final_tip_error", "diagnosis"):
             np.testing.assert_allclose(np.asarray(getattr(fast, name)), np.asarray(getattr(ref, name)), rtol=rtol, atol=100 * rtol, err_msg=name)

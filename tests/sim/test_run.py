@@ -17,7 +17,6 @@ import jaxfdi
 from jaxfdi.sim.devices import scan_options
 from jaxfdi.sim.loop import Features
 from jaxfdi.sim.run import compiled_runner
-from jaxfdi.sim.supervisor import Supervisor
 
 ARM = jaxfdi.Arm()
 # the reference comparisons use explicit parameters, not the defaults (which may be re-tuned)
@@ -177,7 +176,7 @@ def test_changing_numbers_does_not_recompile():
     jaxfdi.simulate(sc, n_steps=300)
     devices = tuple(jax.local_devices())
     layout = jaxfdi.fusion.SIMULATOR  # simulate's default: the program of the call above
-    fn = compiled_runner(devices, 300, False, False, Features(noise=True, layout=layout), tuple(sorted(scan_options(devices, layout).items())))
+    fn = compiled_runner(devices, 300, False, Features(noise=True, layout=layout), tuple(sorted(scan_options(devices, layout).items())))
     size = fn._cache_size()
     jaxfdi.simulate(jaxfdi.sample_scenarios(8, seed=9, mismatch=0.1), params=jaxfdi.default_params(k_r=35.0, threshold=0.4, hold=9), n_steps=300)
     assert fn._cache_size() == size >= 1  # other tests may have compiled other plants at this horizon
@@ -185,9 +184,9 @@ def test_changing_numbers_does_not_recompile():
 
 def test_streamed_memory_does_not_grow_with_horizon():
     sc = jaxfdi.sample_scenarios(64, seed=0)
-    args = (jaxfdi.Arm(), PARAMS, dataclasses.replace(sc, seed=np.asarray(sc.seed, np.uint32)), Supervisor())
+    args = (jaxfdi.Arm(), PARAMS, dataclasses.replace(sc, seed=np.asarray(sc.seed, np.uint32)))
     devices = tuple(jax.local_devices())
-    temps = [compiled_runner(devices, n, False, False, Features(noise=True)).lower(*args).compile().memory_analysis().temp_size_in_bytes for n in (100, 20000)]
+    temps = [compiled_runner(devices, n, False, Features(noise=True)).lower(*args).compile().memory_analysis().temp_size_in_bytes for n in (100, 20000)]
     assert temps[0] == temps[1]
 
 

@@ -128,7 +128,7 @@ def tangent_run(arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, 
     dtype = scenarios.theta_start.dtype
 
     def signals(p):
-        _, sig = rollout(arm, params, perturbed(scenarios, p, n_joints), n_steps, True, None, features)
+        _, sig = rollout(arm, params, perturbed(scenarios, p, n_joints), n_steps, True, features)
         return {k: sig[k] for k in SIGNALS}
 
     p0 = jnp.zeros((batch, n_par), dtype)

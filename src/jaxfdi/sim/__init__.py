@@ -16,4 +16,4 @@ from jaxfdi.sim.params import SimParams, default_params
 from jaxfdi.sim.records import Metrics, Scenario, Trajectory
 from jaxfdi.sim.run import cast_floats, compiled_runner, prepare_batch, run_batch, run_chunked, simulate, validate_inputs, with_optimal_error
 from jaxfdi.sim.scenarios import joints_for_tip, make_scenarios, sample_scenarios
-from jaxfdi.sim.supervisor import CANT_REACH, Plan, Supervisor, initial_plan, replan, setpoint, supervise
+from jaxfdi.sim.supervisor import CANT_REACH, Plan, Supervisor, initial_plan, replan, setpoint

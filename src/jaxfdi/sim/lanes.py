@@ -15,10 +15,11 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxfdi.sim.params import SimParams
 
@@ -56,3 +57,47 @@ def lane_params(params: SimParams) -> SimParams:
         observer=dataclasses.replace(obs, k_r=k_r, k_i=k_i),
         detector=dataclasses.replace(det, threshold=threshold, effort_gain=effort_gain),
     )
+
+
+class Packing(NamedTuple):
+    """Where each leaf of a pytree lies in its packed arrays (``pack``): static, hashable.
+    ``places`` holds ``(array index, first row, leaf shape without the scenario axis)`` per
+    leaf; ``dtypes`` the packed arrays' dtypes; ``lanes``: the leaves end with the scenario
+    axis (the lane layout), else they are packed whole."""
+
+    treedef: Any
+    places: tuple
+    dtypes: tuple
+    lanes: bool
+
+
+def packing(tree: Any, lanes: bool = True) -> Packing:
+    """The ``Packing`` of a pytree of arrays or shape structs (``lanes``: the scenario axis
+    last on every leaf)."""
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    dtypes = tuple(sorted({str(x.dtype) for x in leaves}))
+    rows = dict.fromkeys(dtypes, 0)
+    places = []
+    for x in leaves:
+        d, shape = str(x.dtype), tuple(x.shape[:-1] if lanes else x.shape)
+        places.append((dtypes.index(d), rows[d], shape))
+        rows[d] += int(np.prod(shape, dtype=np.int64))
+    return Packing(treedef, tuple(places), dtypes, lanes)
+
+
+def pack(tree: Any, layout: Packing) -> tuple:
+    """A pytree as one array per dtype, (rows, B) in the lane layout, else (rows,): a program
+    called many times takes a few arguments instead of every leaf (each leaf costs a call a
+    few microseconds on the host, more while the devices keep the cores busy)."""
+    leaves = jax.tree_util.tree_leaves(tree)
+    flat = [x.reshape((-1, x.shape[-1]) if layout.lanes else -1) for x in leaves]
+    return tuple(jnp.concatenate([x for x, p in zip(flat, layout.places) if p[0] == i], axis=0) for i in range(len(layout.dtypes)))
+
+
+def unpack(arrays: tuple, layout: Packing) -> Any:
+    """The inverse of ``pack``."""
+    leaves = []
+    for i, start, shape in layout.places:
+        size = int(np.prod(shape, dtype=np.int64))
+        leaves.append(arrays[i][start : start + size].reshape(shape + arrays[i].shape[1:]))
+    return jax.tree_util.tree_unflatten(layout.treedef, leaves)

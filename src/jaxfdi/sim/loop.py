@@ -31,7 +31,7 @@ from jaxfdi.plants import advance_plant, initial_state, is_servo, step_consts
 from jaxfdi.sim.lanes import columns, from_lanes, lane_map, lane_params, to_lanes
 from jaxfdi.sim.params import SimParams
 from jaxfdi.sim.records import Metrics, Scenario
-from jaxfdi.sim.supervisor import Plan, Supervisor, for_plant, initial_plan, outcome, setpoint, supervise
+from jaxfdi.sim.supervisor import Plan, initial_plan, outcome, setpoint
 
 
 class Features(NamedTuple):
@@ -392,45 +392,46 @@ def rollout_consts(params: SimParams, scenario: Scenario):
     return stream_key(scenario.seed), step_consts(scenario.plant), model, scenario.onset + scenario.stagger, gen
 
 
-def rollout(
-    arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, record: bool, supervisor: Supervisor | None = None, features: Features = Features()
-):
-    """Runs a local batch of ``b`` scenarios (leading axis) for ``n_steps`` samples (``features``
-    static, see ``step``).
-
-    The time loop is outside the ``vmap`` of the per-scenario ``step``, so the supervisor
-    can act at batch level on its own ticks. Returns ``Metrics`` (b, ...) and, if ``record``,
-    the per-sample signals of ``Trajectory`` as (b, N, ...) arrays.
-    """
-    # the model's and the generator's constants do not depend on the scenario: not batched
+def rollout_setup(arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, features: Features = Features()):
+    """What a local batch of ``b`` scenarios (leading axis) starts from: ``(consts, targets,
+    state0)``, the scenario-dependent ``rollout_consts`` (key, plant constants, fault start),
+    the target tips (b, 2) m and the initial carry (b, ...)."""
     consts = jax.vmap(rollout_consts, in_axes=(None, 0), out_axes=(0, 0, None, 0, None))(params, scenarios)
     targets = jax.vmap(forward_kinematics, in_axes=(None, 0))(arm, scenarios.theta_goal)
     state0 = jax.vmap(functools.partial(init_state, features=features), in_axes=(None, 0, 0, None))(params, scenarios, consts[0], n_steps)
-    # inside the scan every batched array has the scenario axis last (jaxfdi.sim.lanes)
-    lane_scen = to_lanes(scenarios)
-    lane_consts = (to_lanes(consts[0]), to_lanes(consts[1]), consts[2], to_lanes(consts[3]), consts[4])
-    n_joints = arm.n_joints
-    measured = jnp.asarray(measured_joints(params.diagnosis, n_joints))[:, None]
-    plant_sup = None if supervisor is None else for_plant(supervisor, is_servo(scenarios.plant))  # the re-plans' durations
+    return (consts[0], consts[1], consts[3]), targets, state0
 
-    def tick(state, n):
-        """Supervisor after sample n: re-plan, restart the move at sample n + 1 (at batch
-        level, in the (B, ...) layout)."""
-        t_next = (n + 1).astype(state.z.dtype) * params.dt
-        plan, y, z, v, det = from_lanes((state.plan, reading(state), state.z, state.v, state.det))
-        isolated = det.alarm_step < n_steps
-        plans, done = supervise(arm, plant_sup, plan, isolated, det.theta0_hat, y, targets, t_next)
-        v_next = jax.vmap(setpoint, in_axes=(0, None))(plans, t_next)
-        # a blocked joint's controller is switched off: no integral wind-up against the stop
-        z = jnp.where(done[:, None] & plans.mask, 0.0, z)
-        plan, v, z = to_lanes((plans, jnp.where(done[:, None], v_next, v), z))
-        return dataclasses.replace(state, plan=plan, v=v, z=z)
+
+def lane_inputs(params: SimParams, scenarios: Scenario, consts: tuple):
+    """``(scenarios, constants)`` of a local batch in the lane layout the scan reads
+    (``jaxfdi.sim.lanes``: scenario axis last), from ``rollout_setup``'s batched constants;
+    the model's and the generator's constants do not depend on the scenario: not batched."""
+    model = step_consts(params.observer.model)
+    gen_consts = params.generator.consts(params.observer.model, model, params.dt)
+    return to_lanes(scenarios), (to_lanes(consts[0]), to_lanes(consts[1]), model, to_lanes(consts[2]), gen_consts)
+
+
+def scan_samples(
+    arm: Arm,
+    params: SimParams,
+    lane_scen: Scenario,
+    lane_consts: tuple,
+    state: SimState,
+    n0,
+    length: int,
+    n_steps: int,
+    record: bool,
+    features: Features = Features(),
+):
+    """``length`` samples (static) from sample ``n0`` (() int32) of a local batch in the lane
+    layout (``lane_inputs``; ``state`` too): the scan over time, outside the ``vmap`` of the
+    per-scenario ``step``. Returns the carry after the last sample and, if ``record``, the
+    per-sample signals of ``Trajectory`` as (length, ..., b) arrays."""
+    measured = jnp.asarray(measured_joints(params.diagnosis, arm.n_joints))[:, None]
 
     def body(carry, _):
-        state, n = carry  # the sample counter rides in the carry: no (n_steps,) input array
+        state, n = carry  # the sample counter rides in the carry: no (length,) input array
         state, signals = step(params, lane_scen, lane_consts, state, n, n_steps, features, arm)
-        if supervisor is not None:
-            state = jax.lax.cond(n % supervisor.period == supervisor.period - 1, tick, lambda s, _: s, state, n)
         if not record:
             return (state, n + 1), None
         tip = functools.partial(forward_kinematics, arm)
@@ -443,11 +444,25 @@ def rollout(
 
     # the lanes broadcast per-scenario scalars (B,) against (J, B) on purpose
     with jax.numpy_rank_promotion("allow"):
-        (final, _), signals = jax.lax.scan(body, (to_lanes(state0), jnp.asarray(0, jnp.int32)), None, length=n_steps)
+        (final, _), signals = jax.lax.scan(body, (state, jnp.asarray(n0, jnp.int32)), None, length=length)
+    return final, signals
+
+
+def batch_signals(signals: dict) -> dict:
+    """Recorded signals from the scan's (N, ..., b) to the batch's (b, N, ...)."""
+    return jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, -1, 0), signals)
+
+
+def rollout(arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, record: bool, features: Features = Features()):
+    """Runs a local batch of ``b`` scenarios (leading axis) for ``n_steps`` samples without the
+    supervisor (``features`` static, see ``step``; ``jaxfdi.sim.segments`` runs it with one).
+    Returns ``Metrics`` (b, ...) and, if ``record``, the per-sample signals of ``Trajectory``
+    as (b, N, ...) arrays."""
+    consts, targets, state0 = rollout_setup(arm, params, scenarios, n_steps, features)
+    lane_scen, lane_consts = lane_inputs(params, scenarios, consts)
+    final, signals = scan_samples(arm, params, lane_scen, lane_consts, to_lanes(state0), 0, n_steps, n_steps, record, features)
     metrics = jax.vmap(finish, in_axes=(None, None, 0, 0, 0, None))(arm, params, scenarios, from_lanes(final), targets, n_steps)
-    if record:
-        signals = jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, -1, 0), signals)  # (N, ..., B) -> (B, N, ...)
-    return metrics, signals
+    return metrics, (batch_signals(signals) if record else None)
 
 
 def finish(arm: Arm, params: SimParams, scenario: Scenario, final: SimState, target, n_steps: int) -> Metrics:

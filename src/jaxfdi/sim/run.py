@@ -25,54 +25,56 @@ from jaxfdi._validation import (
     numeric_array,
 )
 from jaxfdi.batching import Progress, map_chunks, n_rows, pad_batch
-from jaxfdi.core.arm import Arm, forward_kinematics
+from jaxfdi.core.arm import Arm
 from jaxfdi.core.diagnosis import uses_gripper
-from jaxfdi.core.faults import Lock
 from jaxfdi.core.sensors import sensor_fault_active
 from jaxfdi.dynamics import check_rigid
 from jaxfdi.fusion import SIMULATOR, Layout, check_layout
-from jaxfdi.kinematics.reach import nearest_reachable
 from jaxfdi.plants import is_servo, plant_kind, state_order
 from jaxfdi.sim.devices import SCENARIO_AXIS, scan_options, scenario_mesh, shard_scenarios, use_all_cores
 from jaxfdi.sim.loop import Features, rollout
 from jaxfdi.sim.params import SimParams, check_params, default_params
 from jaxfdi.sim.records import Metrics, Scenario, Trajectory, check_faults
-from jaxfdi.sim.supervisor import Supervisor
+from jaxfdi.sim.segments import optimal_errors, run_supervised
+from jaxfdi.sim.supervisor import Supervisor, n_slots
 
 
-@jax.jit
-def _optimal_error(arm, fault, theta0_true, final_theta, theta_goal):
-    blocked = (fault >= 1) & jnp.isfinite(theta0_true)
-    lock = Lock(blocked, jnp.where(blocked, theta0_true, jnp.asarray(arm.lower, final_theta.dtype)))
-    target = forward_kinematics(arm, theta_goal)
-    return nearest_reachable(arm, lock, target, final_theta).distance
-
-
-def with_optimal_error(metrics: Metrics, scenarios: Scenario, arm: Arm | None = None, unreachable_tol: float = 1e-4) -> Metrics:
+def with_optimal_error(metrics: Metrics, scenarios: Scenario, arm: Arm | None = None, unreachable_tol: float = 1e-4, devices=None, slots: int = 0) -> Metrics:
     """Fills ``optimal_tip_error`` (exact nearest distance to the target with the truly
     blocked joints, ``k = 1``, at their true blocking positions), ``excess_error``,
     ``truly_unreachable`` (optimal error above ``unreachable_tol`` m) and ``alarm_correct``.
 
     ``simulate`` does this itself when the supervisor is on; call it for plain runs.
+    ``devices`` (default: the local ones) share the rows; ``slots`` per device and call
+    (0: as many as a default ``Supervisor`` has on this batch, whose program it reuses).
     """
+    use_all_cores()
     arm = Arm() if arm is None else arm
-    dtype = jnp.asarray(metrics.final_theta).dtype
-    opt = _optimal_error(
-        cast_floats(arm, dtype), *(cast_floats(x, dtype) for x in (scenarios.fault, metrics.theta0_true, metrics.final_theta, scenarios.theta_goal))
-    )
+    devices = tuple(jax.local_devices() if devices is None else devices)
+    dtype = np.dtype(jnp.asarray(metrics.final_theta).dtype)
+    a = lambda x: np.asarray(x, dtype)  # noqa: E731
+    fault, theta0_true, final_theta, goal = (a(x) for x in (scenarios.fault, metrics.theta0_true, metrics.final_theta, scenarios.theta_goal))
+    blocked = (fault >= 1) & np.isfinite(theta0_true)
+    lower, lengths = a(arm.lower), a(arm.lengths)
+    theta0 = np.where(blocked, theta0_true, np.broadcast_to(lower, blocked.shape))
+    phi = np.cumsum(goal, axis=-1)  # forward_kinematics, on the host
+    target = np.stack([np.sum(lengths * np.cos(phi), -1), np.sum(lengths * np.sin(phi), -1)], -1).astype(dtype)
+    slots = slots or n_slots(Supervisor(), -(-len(fault) // len(devices)))
+    opt = optimal_errors(cast_floats(arm, dtype), blocked, theta0, target, final_theta, devices, slots)
     truly = opt > unreachable_tol
     return dataclasses.replace(
         metrics,
-        optimal_tip_error=opt,
-        excess_error=metrics.final_tip_error - opt,
-        truly_unreachable=truly,
-        alarm_correct=metrics.alarm_unreachable == truly,
+        optimal_tip_error=jnp.asarray(opt),
+        excess_error=jnp.asarray(metrics.final_tip_error) - opt,
+        truly_unreachable=jnp.asarray(truly),
+        alarm_correct=jnp.asarray(metrics.alarm_unreachable) == truly,
     )
 
 
 @functools.cache
-def compiled_runner(devices: tuple, n_steps: int, record: bool, supervised: bool, features: Features = Features(), options: tuple = ()):
-    """The jitted batch run for a device set; the scenario axis is split with ``shard_map``
+def compiled_runner(devices: tuple, n_steps: int, record: bool, features: Features = Features(), options: tuple = ()):
+    """The jitted batch run without the supervisor (``jaxfdi.sim.segments`` runs it with one)
+    for a device set; the scenario axis is split with ``shard_map``
     so each device steps its own scenarios with no communication inside the loop.
     ``features`` (``jaxfdi.sim.loop.Features``, its ``layout`` included) compile only what the
     batch uses; ``options`` are the XLA compiler options as ``(name, value)`` pairs
@@ -81,19 +83,11 @@ def compiled_runner(devices: tuple, n_steps: int, record: bool, supervised: bool
     spec = jax.sharding.PartitionSpec(SCENARIO_AXIS)
     rep = jax.sharding.PartitionSpec()
 
-    def local(arm, params, scenarios, supervisor):
-        return rollout(arm, params, scenarios, n_steps, record, supervisor if supervised else None, features)
+    def local(arm, params, scenarios):
+        return rollout(arm, params, scenarios, n_steps, record, features)
 
     # check_vma=False: the carry starts from replicated zeros and becomes per-device data
-    return jax.jit(jax.shard_map(local, mesh=mesh, in_specs=(rep, rep, spec, rep), out_specs=spec, check_vma=False), compiler_options=dict(options))
-
-
-def _simulate_batch(arm, params, scenarios, n_steps: int, record: bool, supervisor: Supervisor | None = None, devices=None, features: Features = Features()):
-    """Runs a (B, ...) batch whose size is a multiple of the number of ``devices``."""
-    devices = tuple(jax.local_devices() if devices is None else devices)
-    options = tuple(sorted(scan_options(devices, features.layout).items()))
-    fn = compiled_runner(devices, n_steps, record, supervisor is not None, features, options)
-    return fn(arm, params, scenarios, Supervisor() if supervisor is None else supervisor)
+    return jax.jit(jax.shard_map(local, mesh=mesh, in_specs=(rep, rep, spec), out_specs=spec, check_vma=False), compiler_options=dict(options))
 
 
 MAX_STEPS = 2**31 - 1  # sample counters are int32
@@ -253,10 +247,19 @@ def run_batch(
     scen = dataclasses.replace(scenarios, seed=np.asarray(scenarios.seed).astype(np.uint32))
     scen, size = pad_batch(scen, len(devices))
     scen = shard_scenarios(cast_floats(scen, dtype), scenario_mesh(devices))
-    sup = None if supervisor is None else cast_floats(supervisor, dtype)
-    metrics, signals = _simulate_batch(cast_floats(arm, dtype), cast_floats(params, dtype), scen, n_steps, record, sup, tuple(devices), features)
+    devices = tuple(devices)
+    options = tuple(sorted(scan_options(devices, features.layout).items()))
+    arm, params = cast_floats(arm, dtype), cast_floats(params, dtype)
+    if supervisor is None:
+        metrics, signals = compiled_runner(devices, n_steps, record, features, options)(arm, params, scen)
+    else:
+        sup = cast_floats(supervisor, dtype)
+        metrics, signals = run_supervised(arm, params, scen, sup, n_steps, record, devices, features, options)
     trim = lambda x: x[:size]  # noqa: E731
-    return jax.tree_util.tree_map(trim, metrics), (jax.tree_util.tree_map(trim, signals) if record else None)
+    metrics, signals = jax.tree_util.tree_map(trim, metrics), (jax.tree_util.tree_map(trim, signals) if record else None)
+    if supervisor is not None:  # the exact optimum, through the solver program of the ticks
+        metrics = with_optimal_error(metrics, scenarios, arm, devices=devices, slots=n_slots(supervisor, len(scen.fault) // len(devices)))
+    return metrics, signals
 
 
 def simulate(
@@ -309,9 +312,11 @@ def simulate(
         check_positive("supervisor.min_duration", np.asarray(supervisor.min_duration))
         check_positive("supervisor.rigid_min_duration", np.asarray(supervisor.rigid_min_duration))
         check_positive_int("supervisor.period", supervisor.period)
+        if not isinstance(supervisor.slots, int) or isinstance(supervisor.slots, bool) or supervisor.slots < 0:
+            raise ValueError(f"supervisor.slots must be an integer >= 0 (0: automatic), got {supervisor.slots!r}")
+        if not isinstance(supervisor.inline, bool):
+            raise ValueError(f"supervisor.inline must be True or False, got {supervisor.inline!r}")
     metrics, signals = run_batch(arm, params, scen, n_steps, record, dtype, supervisor=supervisor, layout=check_layout(layout))
-    if supervisor is not None:
-        metrics = with_optimal_error(metrics, scen, arm)
     if not batch:
         metrics = jax.tree_util.tree_map(lambda x: x[0], metrics)
     if not record:

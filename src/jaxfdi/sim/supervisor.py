@@ -45,6 +45,12 @@ class Supervisor:
         batch and at least 16); scenarios beyond it wait for the next tick. More slots cost
         more per step; too few queue re-plans and delay recoveries (docs/performance.md has a
         past measurement on the demo batch).
+      inline: static. False (default): the exact solver is a program of its own, run between
+        segments of the scan that end at the ticks asking for re-plans
+        (``jaxfdi.sim.segments``): the first call compiles about 2.5 times faster, and each
+        such tick costs a return to the host. True: the solver inside the scan, one program
+        for the whole horizon: slower to compile, faster per step when many ticks re-plan
+        (long sweeps; docs/performance.md has both measured).
     """
 
     speed: jax.Array = 2.5
@@ -52,6 +58,7 @@ class Supervisor:
     rigid_min_duration: jax.Array = 0.6
     period: int = dataclasses.field(default=10, metadata=dict(static=True))
     slots: int = dataclasses.field(default=0, metadata=dict(static=True))
+    inline: bool = dataclasses.field(default=False, metadata=dict(static=True))
 
 
 @jax.tree_util.register_dataclass
@@ -107,59 +114,122 @@ def setpoint(plan: Plan, t: ArrayLike, derivatives: bool = False, joints_first: 
     return quintic_eval(plan.coeffs, plan.t0, plan.duration, t, derivatives, joints_first)
 
 
-def replan(arm: Arm, sup: Supervisor, plan: Plan, isolated: jax.Array, theta0_hat: jax.Array, y: jax.Array, target: jax.Array, t: ArrayLike) -> Plan:
-    """Steps 3-4 for one scenario: a new plan from the isolated set (J,) bool, the estimated
-    blocking positions (J,), the measured angles ``y`` (J,) and the target tip (2,) at time ``t``.
-
-    The IK solution nearest the measured configuration is the goal; the healthy joints'
-    move starts from the old plan's set point, velocity and acceleration at ``t``, the
-    isolated joints are held at their estimated blocking positions."""
+def replan_query(arm: Arm, isolated: jax.Array, theta0_hat: jax.Array, y: jax.Array) -> tuple[Lock, jax.Array]:
+    """Step 3's question for one scenario: the lock (the isolated set (J,) bool at its
+    estimated blocking positions ``theta0_hat`` (J,) rad) and the configuration the nearest
+    solution should stay close to (the measured angles ``y`` (J,) rad), both inside the limits."""
     lo = jnp.asarray(arm.lower, y.dtype)
     hi = jnp.asarray(arm.upper, y.dtype)
     current = jnp.clip(y, lo, hi)
-    theta0 = jnp.clip(jnp.where(isolated, theta0_hat, current), lo, hi)
-    best = nearest_reachable(arm, Lock(isolated, theta0), target, current)
-    goal = jnp.where(isolated, theta0, best.theta)
+    return Lock(isolated, jnp.clip(jnp.where(isolated, theta0_hat, current), lo, hi)), current
+
+
+def replan_from(sup: Supervisor, plan: Plan, lock: Lock, theta: jax.Array, reachable: jax.Array, t: ArrayLike) -> Plan:
+    """Step 4 for one scenario: the new plan from the exact nearest solution ``theta`` (J,) rad
+    and its ``reachable`` flag for ``lock`` (``replan_query``), at time ``t`` s.
+
+    The solution is the goal; the healthy joints' move starts from the old plan's set point,
+    velocity and acceleration at ``t``, the isolated joints are held at their estimated
+    blocking positions."""
+    isolated, theta0 = lock.mask, lock.theta0
+    goal = jnp.where(isolated, theta0, theta)
     pos, vel, acc = setpoint(plan, t, derivatives=True)
     start = jnp.where(isolated, theta0, pos)
-    duration = jnp.maximum(sup.min_duration, jnp.max(jnp.abs(goal - start)) / sup.speed).astype(y.dtype)
+    duration = jnp.maximum(sup.min_duration, jnp.max(jnp.abs(goal - start)) / sup.speed).astype(theta.dtype)
     return Plan(
         coeffs=quintic_coefficients(start, jnp.where(isolated, 0.0, vel), jnp.where(isolated, 0.0, acc), goal, duration),
-        t0=jnp.asarray(t, y.dtype),
+        t0=jnp.asarray(t, theta.dtype),
         duration=duration,
         mask=isolated,
         count=plan.count + 1,
-        unreachable=~best.reachable,
+        unreachable=~reachable,
     )
 
 
-def supervise(
-    arm: Arm, sup: Supervisor, plans: Plan, isolated: jax.Array, theta0_hat: jax.Array, y: jax.Array, targets: jax.Array, t: ArrayLike
-) -> tuple[Plan, jax.Array]:
-    """One supervisor tick over a local batch of ``b`` scenarios.
+def replan(arm: Arm, sup: Supervisor, plan: Plan, isolated: jax.Array, theta0_hat: jax.Array, y: jax.Array, target: jax.Array, t: ArrayLike) -> Plan:
+    """Steps 3-4 for one scenario: a new plan from the isolated set (J,) bool, the estimated
+    blocking positions (J,), the measured angles ``y`` (J,) and the target tip (2,) at time
+    ``t``: ``replan_query``, the exact ``nearest_reachable``, ``replan_from``."""
+    lock, current = replan_query(arm, isolated, theta0_hat, y)
+    best = nearest_reachable(arm, lock, target, current)
+    return replan_from(sup, plan, lock, best.theta, best.reachable, t)
 
-    Args:
-      plans: batched ``Plan`` (b, ...); isolated: (b, J) joints in alarm; theta0_hat: (b, J);
-      y: (b, J) measured angles; targets: (b, 2) target tips in m; t: () time of the next sample.
-    Returns:
-      ``(plans, replanned (b,) bool)``.
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Requests:
+    """The re-plans one supervisor tick asks for, in ``S`` fixed slots (one device's batch of
+    ``b`` scenarios; (D * S, ...) over D devices).
+
+    Attributes:
+      rows: (S,) int32 scenario of each slot, -1 for an empty one.
+      mask, theta0: (S, J) the slots' ``Lock`` (bool; rad). Plain arrays, not a ``Lock``,
+        which checks concrete values on the host whenever one is built (each program's output).
+      target: (S, 2) target tips, m.
+      current: (S, J) configurations to stay near, rad.
     """
+
+    rows: jax.Array
+    mask: jax.Array
+    theta0: jax.Array
+    target: jax.Array
+    current: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Answers:
+    """The exact solver's answers to ``Requests``: ``theta`` (S, J) rad, ``reachable`` (S,),
+    ``distance`` (S,) m from the target."""
+
+    theta: jax.Array
+    reachable: jax.Array
+    distance: jax.Array
+
+
+def n_slots(sup: Supervisor, b: int) -> int:
+    """Re-plan slots per tick for a local batch of ``b`` scenarios (``Supervisor.slots``)."""
+    return sup.slots if sup.slots > 0 else min(b, max(16, b // 64))
+
+
+def requests(arm: Arm, sup: Supervisor, plan_mask: jax.Array, isolated: jax.Array, theta0_hat: jax.Array, y: jax.Array, targets: jax.Array) -> Requests:
+    """A tick's ``Requests`` over a local batch of ``b`` scenarios: the first ``S`` of those
+    whose isolated set (b, J) differs from the one their plan was made for (``plan_mask``), with their
+    estimated blocking positions ``theta0_hat`` (b, J), measured angles ``y`` (b, J) rad and
+    target tips (b, 2) m; scenarios beyond the slots wait for the next tick."""
     b = y.shape[0]
-    needs = jnp.any(isolated != plans.mask, axis=-1)
-    slots = sup.slots if sup.slots > 0 else min(b, max(16, b // 64))
+    needs = jnp.any(isolated != plan_mask, axis=-1)
+    idx = jnp.nonzero(needs, size=n_slots(sup, b), fill_value=-1)[0].astype(jnp.int32)
+    rows = jnp.maximum(idx, 0)  # an empty slot asks its question of the first scenario
+    lock, current = jax.vmap(replan_query, in_axes=(None, 0, 0, 0))(arm, isolated[rows], theta0_hat[rows], y[rows])
+    return Requests(rows=idx, mask=lock.mask, theta0=lock.theta0, target=targets[rows], current=current)
 
-    def tick(plans):
-        idx = jnp.nonzero(needs, size=slots, fill_value=b)[0]
-        rows = jnp.minimum(idx, b - 1)
-        take = lambda x: x[rows]  # noqa: E731
-        new = jax.vmap(replan, in_axes=(None, None, 0, 0, 0, 0, 0, None))(
-            arm, sup, jax.tree_util.tree_map(take, plans), isolated[rows], theta0_hat[rows], y[rows], targets[rows], t
-        )
-        put = lambda old, upd: old.at[idx].set(upd, mode="drop")  # noqa: E731  (idx == b: no row)
-        done = jnp.zeros(b, bool).at[idx].set(True, mode="drop")
-        return jax.tree_util.tree_map(put, plans, new), done
 
-    return jax.lax.cond(jnp.any(needs), tick, lambda p: (p, jnp.zeros(b, bool)), plans)
+def answer(arm: Arm, req: Requests) -> Answers:
+    """The exact nearest solutions for ``Requests`` (S rows); nothing is computed when every
+    slot is empty."""
+
+    def solve(req):
+        best = nearest_reachable(arm, Lock(req.mask, req.theta0), req.target, req.current)
+        return Answers(best.theta, best.reachable, best.distance)
+
+    def idle(req):
+        return Answers(req.current, jnp.ones(req.rows.shape, bool), jnp.zeros(req.rows.shape, req.current.dtype))
+
+    return jax.lax.cond(jnp.any(req.rows >= 0), solve, idle, req)
+
+
+def apply_answers(sup: Supervisor, plans: Plan, req: Requests, ans: Answers, t: ArrayLike) -> tuple[Plan, jax.Array]:
+    """The new plans of the answered slots (``replan_from`` at time ``t`` s, that of the sample
+    after the tick) put into the batch ``plans`` (b, ...); returns ``(plans, replanned (b,)
+    bool)``. Empty slots change nothing."""
+    b = plans.count.shape[0]
+    old = jax.tree_util.tree_map(lambda x: x[jnp.maximum(req.rows, 0)], plans)
+    new = jax.vmap(replan_from, in_axes=(None, 0, 0, 0, 0, None))(sup, old, Lock(req.mask, req.theta0), ans.theta, ans.reachable, t)
+    rows = jnp.where(req.rows < 0, b, req.rows)  # out of range: an empty slot writes nothing
+    put = lambda o, u: o.at[rows].set(u, mode="drop")  # noqa: E731
+    done = jnp.zeros(b, bool).at[rows].set(True, mode="drop")
+    return jax.tree_util.tree_map(put, plans, new), done
 
 
 @jax.tree_util.register_dataclass

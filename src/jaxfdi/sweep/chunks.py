@@ -21,6 +21,9 @@ from jaxfdi.sim.supervisor import Supervisor
 from jaxfdi.sweep.schema import SCENARIO_FACTORS
 from jaxfdi.sweep.spec import SweepSpec, cell_params
 
+# from this many chunks a sweep runs the supervisor's solver inside the scan (Supervisor.inline)
+INLINE_CHUNKS = 16
+
 
 def chunk_rows(spec: SweepSpec, chunk: int) -> tuple[int, int, int]:
     """``(param_cell, first, stop)``: chunk ``chunk`` covers scenarios ``first:stop`` of its
@@ -237,7 +240,8 @@ def start_chunk(spec: SweepSpec, chunk: int, generated=None):
     padded = pad_to(scen, spec.chunk_size)
     sup = None
     if spec.supervisor is not None:
-        sup = Supervisor(**spec.supervisor)
+        # a long sweep repeats one program: the solver inside the scan pays its compile back
+        sup = Supervisor(**({"inline": spec.n_chunks >= INLINE_CHUNKS} | spec.supervisor))
     metrics = simulate(padded, arm=spec.arm, params=params, n_steps=spec.steps, dtype=jnp.dtype(spec.dtype), supervisor=sup)
     return metrics, cols, size
 

@@ -262,6 +262,10 @@ def _parse_supervisor(sup) -> dict:
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise ValueError(f"supervisor.{k} must be an integer >= {lo}, got {v!r}")
             out[k] = v
+    if "inline" in sup:
+        if not isinstance(sup["inline"], bool):
+            raise ValueError(f"supervisor.inline must be true or false, got {sup['inline']!r}")
+        out["inline"] = sup["inline"]
     return out
 
 

@@ -1,0 +1,273 @@
+"""The supervised run: the scan in segments between the supervisor's ticks, with the exact
+solver as a program of its own.
+
+Inlined at the ticks of one scan, the exact ``nearest_reachable`` made the supervised program
+about six times longer to compile than the plain one (docs/performance.md, "Time to a first
+result"). Here the run is a sequence of programs, all dispatched without waiting for one
+another (the carry stays on the devices):
+
+- ``setup``: the constants, the target tips and the initial carry;
+- ``segment``: the previous tick's answers applied at its first sample, ``Supervisor.period``
+  samples of the plain scan, then the tick's ``Requests`` (the re-plans it needs, in fixed
+  slots); a shorter segment, without a tick, ends a horizon that is not a multiple of it;
+- ``solver``: the exact answers to a tick's requests (compiled with XLA's classic emitters,
+  in a thread of its own while the segment compiles; ``optimal_errors`` reuses it);
+- ``finish``: the last tick's answers applied, then the metrics.
+
+Each program is compiled once per device set, horizon, switches and slot count, and every
+device steps its own scenarios (``shard_map``), as in the plain run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import threading
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import NamedSharding, PartitionSpec
+
+from jaxfdi.core.arm import Arm
+from jaxfdi.plants import is_servo, step_consts
+from jaxfdi.sim.devices import SCENARIO_AXIS, scenario_mesh
+from jaxfdi.sim.lanes import from_lanes, pack, packing, to_lanes, unpack
+from jaxfdi.sim.loop import Features, SimState, batch_signals, finish, lane_inputs, reading, rollout_setup, scan_samples
+from jaxfdi.sim.params import SimParams
+from jaxfdi.sim.records import Scenario
+from jaxfdi.sim.supervisor import Answers, Requests, Supervisor, answer, apply_answers, for_plant, n_slots, requests, setpoint
+
+ROWS = PartitionSpec(SCENARIO_AXIS)
+REP = PartitionSpec()
+
+
+def _sharded(devices: tuple, fn, in_specs: tuple, out_specs, options: tuple = (), donate: tuple = ()):
+    mesh = scenario_mesh(list(devices))
+    # check_vma=False: the carry starts from replicated zeros and becomes per-device data
+    body = jax.shard_map(fn, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False)
+    return jax.jit(body, compiler_options=dict(options), donate_argnums=donate)
+
+
+def lane_specs(tree):
+    """Shardings of a pytree in the lane layout (``jaxfdi.sim.lanes``): the scenario axis,
+    the last of every leaf, split over the devices."""
+    return jax.tree_util.tree_map(lambda x: PartitionSpec(*(None,) * (len(x.shape) - 1), SCENARIO_AXIS), tree)
+
+
+def tick_applied(sup: Supervisor, servo: bool, params: SimParams, state: SimState, req: Requests, ans: Answers, n) -> SimState:
+    """The carry (lane layout) at sample ``n``, the one after a tick, with the tick's answers
+    in: the new plans, their set points from sample ``n`` on, and no integral wind-up of a
+    joint held at its stop (its integrator zeroed once; its set point stays at the estimated
+    blocking angle)."""
+    plan, v, z = from_lanes((state.plan, state.v, state.z))
+    t = jnp.asarray(n).astype(z.dtype) * params.dt
+    plans, done = apply_answers(for_plant(sup, servo), plan, req, ans, t)
+    v_next = jax.vmap(setpoint, in_axes=(0, None))(plans, t)
+    z = jnp.where(done[:, None] & plans.mask, 0.0, z)
+    plan, v, z = to_lanes((plans, jnp.where(done[:, None], v_next, v), z))
+    return dataclasses.replace(state, plan=plan, v=v, z=z)
+
+
+def tick_requests(arm: Arm, sup: Supervisor, state: SimState, lane_targets, n_steps: int) -> Requests:
+    """The re-plans a tick asks for (``requests``) from a carry in the lane layout."""
+    plan_mask, alarm_step, theta0_hat, y, targets = from_lanes((state.plan.mask, state.det.alarm_step, state.det.theta0_hat, reading(state), lane_targets))
+    return requests(arm, sup, plan_mask, alarm_step < n_steps, theta0_hat, y, targets)
+
+
+def empty_requests(sup: Supervisor, b: int, n_joints: int, dtype) -> tuple[Requests, Answers]:
+    """Requests and answers of a tick that asks nothing, for a local batch of ``b``."""
+    s = n_slots(sup, b)
+    zeros = jnp.zeros((s, n_joints), dtype)
+    req = Requests(rows=jnp.full(s, -1, jnp.int32), mask=jnp.zeros((s, n_joints), bool), theta0=zeros, target=jnp.zeros((s, 2), dtype), current=zeros)
+    return req, Answers(zeros, jnp.ones(s, bool), jnp.zeros(s, dtype))
+
+
+@functools.cache
+def solver_program(devices: tuple):
+    """The exact solver over ``Requests`` of D * S rows split over ``devices`` (jitted: one
+    compiled program per row count and dtype), giving ``Answers``."""
+    return _sharded(devices, answer, (REP, ROWS), ROWS)
+
+
+def optimal_errors(arm: Arm, mask, theta0, target, current, devices: Sequence[jax.Device], slots: int, max_calls: int = 64) -> np.ndarray:
+    """Exact nearest distances (M,) m of ``target`` (M, 2) m for the locks ``mask, theta0``
+    (M, J), ties broken near ``current`` (M, J) rad, through ``solver_program`` in blocks of
+    ``slots`` rows per device (the supervised run's program, no new compile) or, where that
+    would take more than ``max_calls`` calls, of 1024."""
+    devices = tuple(devices)
+    m, n_joints = np.shape(mask)
+    per = slots if m <= max_calls * slots * len(devices) else 1024
+    size = per * len(devices)
+    sharding = NamedSharding(scenario_mesh(list(devices)), ROWS)
+    solve = solver_program(devices)
+    out = []
+    for start in range(0, m, size):
+        rows = min(size, m - start)
+        block = [
+            np.concatenate([x[start : start + rows], np.repeat(x[start + rows - 1 : start + rows], size - rows, 0)]) for x in (mask, theta0, target, current)
+        ]
+        req = Requests(np.zeros(size, np.int32), *block)  # every slot asked: the last row repeated as padding
+        out.append(solve(arm, jax.device_put(req, sharding)).distance[:rows])
+    return np.concatenate([np.asarray(d) for d in out]) if out else np.zeros(0)
+
+
+@functools.cache
+def programs(
+    devices: tuple, n_steps: int, record: bool, features: Features, options: tuple, period: int, inline: bool, servo: bool, local_b: int, shapes, const_layout
+):
+    """The jitted programs of a supervised run (module docstring) for a device set, horizon,
+    switches, ``options`` (the scan's XLA options, ``(name, value)`` pairs), the supervisor's
+    ``period`` and ``inline`` (the solver inside the segment: one segment runs the horizon), the local batch size ``local_b``, ``shapes`` (``carry_shapes``) and the
+    ``Packing`` of ``(arm, params, supervisor)`` (which holds the static settings).
+
+    Every program takes the arm, the parameters and the supervisor packed into one array per
+    dtype, and the batch's fixed inputs and its carry packed likewise (``jaxfdi.sim.lanes.pack``):
+    called once per tick, a program's host-side cost grows with its number of arguments."""
+    fixed_layout, carry_layout = packing(shapes.tree[0]), packing(shapes.tree[1:])
+    full = n_steps // period * period  # samples up to the last tick
+    rest = n_steps - full
+
+    def unpacked(const, packed, carry):
+        """Arm, parameters, supervisor; the scenarios, the scan's constants and the target
+        tips; the carry and the buffers, in the lane layout."""
+        arm, params, sup = unpack(const, const_layout)
+        lane_scen, batched, targets = unpack(packed, fixed_layout)
+        model = step_consts(params.observer.model)
+        lane_consts = (batched[0], batched[1], model, batched[2], params.generator.consts(params.observer.model, model, params.dt))
+        return (arm, params, sup), (lane_scen, lane_consts, targets), unpack(carry, carry_layout)
+
+    def setup(const, scen):
+        arm, params, sup = unpack(const, const_layout)
+        fixed, state, buf = lane_carry(arm, params, scen, n_steps, record, features)
+        return pack(fixed, fixed_layout), pack((state, buf), carry_layout), empty_requests(sup, local_b, arm.n_joints, state.z.dtype)
+
+    def samples(arm, params, lane_scen, lane_consts, state, buf, n, length):
+        state, signals = scan_samples(arm, params, lane_scen, lane_consts, state, n, length, n_steps, record, features)
+        if record:
+            buf = jax.tree_util.tree_map(lambda b, x: jax.lax.dynamic_update_slice_in_dim(b, x, n, 0), buf, signals)
+        return state, buf
+
+    def segment(const, packed, carry, n, req, ans):
+        """From sample ``n`` (one per device) up to the next tick that asks for re-plans, or
+        the last tick."""
+        (arm, params, sup), (lane_scen, lane_consts, targets), (state, buf) = unpacked(const, packed, carry)
+        state = tick_applied(sup, servo, params, state, req, ans, n[0])
+        nothing, _ = empty_requests(sup, local_b, arm.n_joints, state.z.dtype)
+
+        def go_on(loop):  # each device on its own: no collective, the program waits for the slower
+            n, req = loop[2], loop[3]
+            return (n[0] < full) & ~jnp.any(req.rows >= 0)
+
+        def tick(loop):
+            state, buf, n, _ = loop
+            state, buf = samples(arm, params, lane_scen, lane_consts, state, buf, n[0], period)
+            req = tick_requests(arm, sup, state, targets, n_steps)
+            if not inline:
+                return state, buf, n + period, req
+            state = tick_applied(sup, servo, params, state, req, answer(arm, req), n[0] + period)
+            return state, buf, n + period, nothing
+
+        state, buf, n, req = jax.lax.while_loop(go_on, tick, (state, buf, n, nothing))
+        return pack((state, buf), carry_layout), n, req
+
+    def tail(const, packed, carry, n, req, ans):
+        """The samples after the last tick."""
+        (arm, params, sup), (lane_scen, lane_consts, _), (state, buf) = unpacked(const, packed, carry)
+        state = tick_applied(sup, servo, params, state, req, ans, n[0])
+        state, buf = samples(arm, params, lane_scen, lane_consts, state, buf, n[0], rest)
+        return pack((state, buf), carry_layout), n + rest
+
+    def end(const, packed, carry, n, req, ans):
+        (arm, params, sup), (lane_scen, _, targets), (state, buf) = unpacked(const, packed, carry)
+        state = tick_applied(sup, servo, params, state, req, ans, n[0])
+        metrics = jax.vmap(finish, in_axes=(None, None, 0, 0, 0, None))(arm, params, from_lanes(lane_scen), from_lanes(state), from_lanes(targets), n_steps)
+        return metrics, (batch_signals(buf) if record else None)
+
+    lanes = lambda layout: tuple(PartitionSpec(None, SCENARIO_AXIS) for _ in layout.dtypes)  # noqa: E731
+    fixed, carry = lanes(fixed_layout), lanes(carry_layout)
+    ins = (REP, fixed, carry, ROWS, ROWS, ROWS)
+    return dict(
+        setup=_sharded(devices, setup, (REP, ROWS), (fixed, carry, ROWS)),
+        segment=_sharded(devices, segment, ins, (carry, ROWS, ROWS), options, donate=(2,)),
+        tail=_sharded(devices, tail, ins, (carry, ROWS), options, donate=(2,)) if rest else None,
+        solver=solver_program(devices),
+        finish=_sharded(devices, end, ins, ROWS),
+        full=full,
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class Shapes:
+    """A hashable stand-in for ``lane_carry``'s output structure (its leaves' shapes)."""
+
+    tree: object
+    key: tuple
+
+    def __hash__(self):
+        return hash(self.key)
+
+    def __eq__(self, other):
+        return isinstance(other, Shapes) and self.key == other.key
+
+
+def lane_carry(arm: Arm, params: SimParams, scen: Scenario, n_steps: int, record: bool, features: Features):
+    """What the segments read and carry for a local batch, in the lane layout: ``(fixed,
+    state, buffers)``, ``fixed = (scenarios, their batched constants, target tips)``, the
+    initial carry and, with ``record``, zeroed buffers (N, ..., b) for the recorded signals."""
+    consts, targets, state = rollout_setup(arm, params, scen, n_steps, features)
+    lane_scen, lane_consts = lane_inputs(params, scen, consts)
+    buf = None
+    if record:
+        one = jax.eval_shape(lambda: scan_samples(arm, params, lane_scen, lane_consts, to_lanes(state), 0, 1, n_steps, True, features)[1])
+        buf = jax.tree_util.tree_map(lambda x: jnp.zeros((n_steps,) + x.shape[1:], x.dtype), one)
+    return (lane_scen, (lane_consts[0], lane_consts[1], lane_consts[3]), to_lanes(targets)), to_lanes(state), buf
+
+
+def carry_shapes(arm: Arm, params: SimParams, scen: Scenario, n_steps: int, record: bool, features: Features) -> Shapes:
+    """The structure of ``lane_carry`` for a batch (traced abstractly, not run)."""
+    tree = jax.eval_shape(lambda a, p, s: lane_carry(a, p, s, n_steps, record, features), arm, params, scen)
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    return Shapes(tree, (treedef, tuple((x.shape, str(x.dtype)) for x in leaves)))
+
+
+def run_supervised(
+    arm: Arm, params: SimParams, scen: Scenario, sup: Supervisor, n_steps: int, record: bool, devices: Sequence[jax.Device], features: Features, options: tuple
+):
+    """Runs a padded batch ``scen`` (B, ...) already placed on ``devices`` with the
+    supervisor ``sup``; returns ``(Metrics (B, ...), signals as (B, N, ...) arrays or None)``.
+    The solver compiles in a thread while the segment compiles."""
+    devices = tuple(devices)
+    mesh = scenario_mesh(list(devices))
+    local_b = int(np.shape(scen.theta_start)[0]) // len(devices)
+    shapes = carry_shapes(arm, params, scen, n_steps, record, features)
+    const_layout = packing((arm, params, sup), lanes=False)
+    p = programs(devices, n_steps, record, features, options, sup.period, sup.inline, is_servo(scen.plant), local_b, shapes, const_layout)
+    # placed once: an argument on another sharding would be copied at every call (2 ms each)
+    arm, const = jax.device_put((arm, pack((arm, params, sup), const_layout)), NamedSharding(mesh, REP))
+    fixed, carry, (req, ans) = p["setup"](const, scen)
+    nothing = (req, ans)  # a tick that asks nothing (not donated: reused at the end)
+    warm = threading.Thread(target=lambda: jax.block_until_ready(p["solver"](arm, req)), daemon=True)
+    warm.start()  # XLA compiles single-threaded: the solver on the other core meanwhile
+    n = jax.device_put(np.zeros(len(devices), np.int32), NamedSharding(mesh, ROWS))  # each device's next sample
+    try:
+        if p["full"]:
+            seen = []
+            # a segment runs up to the next tick that asks for re-plans; the host learns where
+            # the run is from the segment before the last one dispatched, so the devices always
+            # have the next one queued (at the end one or two segments that do nothing)
+            while not (len(seen) > 1 and int(np.min(seen[-2])) >= p["full"]):
+                carry, n, req = p["segment"](const, fixed, carry, n, req, ans)
+                if warm is not None:
+                    warm.join()
+                    warm = None
+                ans = p["solver"](arm, req)
+                seen.append(n)
+        if p["tail"] is not None:
+            carry, n = p["tail"](const, fixed, carry, n, req, ans)
+            req, ans = nothing  # the tail has no tick: its start applied the last answers
+    finally:
+        if warm is not None:
+            warm.join()
+    return p["finish"](const, fixed, carry, n, req, ans)
