@@ -35,11 +35,12 @@ FIGURES = (
         (("runs", "supervisor on", "steps_per_s"), ("runs", "supervisor on, inline", "steps_per_s")),
         True,
     ),
-    ("simulate, configure_cpu (scen-steps/s)", "simulate", ("jax", "steps_per_s"), True),
-    ("simulate, XLA defaults (scen-steps/s)", "simulate", ("jax_xla_defaults", "steps_per_s"), True),
-    ("simulate, first call (s)", "simulate", ("jax", "first_call_s"), False),
+    ("plain, in the supervisor's run (scen-steps/s)", "supervisor", ("runs", "supervisor off", "steps_per_s"), True),
+    ("coupled arm, plain (scen-steps/s)", "supervisor", ("runs", "coupled arm, supervisor off", "steps_per_s"), True),
+    ("simulate, core model, noise off (scen-steps/s)", "simulate", ("noise_off", "jax", "steps_per_s"), True),
+    ("simulate, full model, noise on (scen-steps/s)", "simulate", ("noise_on", "jax", "steps_per_s"), True),
+    ("simulate, first call (s)", "simulate", ("noise_on", "jax", "first_call_s"), False),
     ("simulate, 65,536-run peak RSS (MB)", "simulate", ("memory", "peak_rss_mb"), False),
-    ("numpy batch, control (scen-steps/s)", "simulate", ("numpy_batch", "steps_per_s"), True),
     ("nearest, exact (targets/s)", "nearest", ("exact_targets_per_s",), True),
     ("nearest, compile (s)", "nearest", ("exact_compile_s",), False),
 )
@@ -83,6 +84,8 @@ def main():
             for name, tree in (("old", old), ("new", NEW)):
                 print(f"round {r + 1}/{args.rounds}: {name} ({tree})", flush=True)
                 runs[name].append(run_tree(tree, Path(work)))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(dict(runs=runs), indent=2))  # the raw runs first: kept if a figure fails
     rows = []
     for label, bench, keys, higher in FIGURES:
         o = statistics.median(pick(x, bench, keys, "old") for x in runs["old"])

@@ -3,7 +3,8 @@
 Runs the demo's default batch (4096 scenarios x 3000 steps, all 8 fault matrices) through
 ``simulate`` with the supervisor off, on (the default: the exact solver as a program of its
 own between segments of the scan) and on with ``Supervisor(inline=True)`` (the solver inside
-the scan, one program), streamed metrics, float32. Each figure is the best of ``--repeats``
+the scan, one program), and the coupled arm's batch (``plant="rigid"``) with the supervisor
+off, streamed metrics, float32. Each figure is the best of ``--repeats``
 calls after a first one, whose time (compilation included, in this order) is reported too;
 ``simulate`` includes the exact optimal-error pass. Only public API is used, so
 ``bench_before_after.py`` runs this script on an older tree as well (without ``inline`` there).
@@ -55,10 +56,13 @@ def main():
     variants = [("supervisor off", None), ("supervisor on", Supervisor())]
     if "inline" in {f.name for f in dataclasses.fields(Supervisor)}:
         variants.append(("supervisor on, inline", Supervisor(inline=True)))
+    rigid = jaxfdi.sample_scenarios(args.scenarios, seed=0, plant="rigid")
+    variants.append(("coupled arm, supervisor off", None))  # the plain program of the coupled arm, for comparison
     res = dict(cpu=cpu_name(), scenarios=args.scenarios, steps=args.steps, runs={})
     print(f"{args.scenarios} scenarios x {args.steps} steps, float32, metrics streamed, {res['cpu']}")
     for label, sup in variants:
-        first, best, m = timed(lambda sup=sup: jaxfdi.simulate(sc, n_steps=args.steps, supervisor=sup), args.repeats)
+        batch = rigid if label.startswith("coupled") else sc
+        first, best, m = timed(lambda sup=sup, batch=batch: jaxfdi.simulate(batch, n_steps=args.steps, supervisor=sup), args.repeats)
 
         row = dict(first_call_s=first, seconds=best, steps_per_s=n / best)
         if sup is not None:

@@ -35,7 +35,7 @@ from jaxfdi.sim.devices import SCENARIO_AXIS, scan_options, scenario_mesh, shard
 from jaxfdi.sim.loop import Features, rollout
 from jaxfdi.sim.params import SimParams, check_params, default_params
 from jaxfdi.sim.records import Metrics, Scenario, Trajectory, check_faults
-from jaxfdi.sim.segments import optimal_errors, run_supervised
+from jaxfdi.sim.segments import optimal_errors, optimal_rows, run_supervised
 from jaxfdi.sim.supervisor import Supervisor, n_slots
 
 
@@ -258,7 +258,7 @@ def run_batch(
     trim = lambda x: x[:size]  # noqa: E731
     metrics, signals = jax.tree_util.tree_map(trim, metrics), (jax.tree_util.tree_map(trim, signals) if record else None)
     if supervisor is not None:  # the exact optimum, through the solver program of the ticks
-        metrics = with_optimal_error(metrics, scenarios, arm, devices=devices, slots=n_slots(supervisor, len(scen.fault) // len(devices)))
+        metrics = with_optimal_error(metrics, scenarios, arm, devices=devices, slots=optimal_rows(supervisor, len(scen.fault) // len(devices)))
     return metrics, signals
 
 

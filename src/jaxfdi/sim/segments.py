@@ -61,13 +61,17 @@ def tick_applied(sup: Supervisor, servo: bool, params: SimParams, state: SimStat
     in: the new plans, their set points from sample ``n`` on, and no integral wind-up of a
     joint held at its stop (its integrator zeroed once; its set point stays at the estimated
     blocking angle)."""
-    plan, v, z = from_lanes((state.plan, state.v, state.z))
-    t = jnp.asarray(n).astype(z.dtype) * params.dt
-    plans, done = apply_answers(for_plant(sup, servo), plan, req, ans, t)
-    v_next = jax.vmap(setpoint, in_axes=(0, None))(plans, t)
-    z = jnp.where(done[:, None] & plans.mask, 0.0, z)
-    plan, v, z = to_lanes((plans, jnp.where(done[:, None], v_next, v), z))
-    return dataclasses.replace(state, plan=plan, v=v, z=z)
+
+    def apply(state):
+        plan, v, z = from_lanes((state.plan, state.v, state.z))
+        t = jnp.asarray(n).astype(z.dtype) * params.dt
+        plans, done = apply_answers(for_plant(sup, servo), plan, req, ans, t)
+        v_next = jax.vmap(setpoint, in_axes=(0, None))(plans, t)
+        z = jnp.where(done[:, None] & plans.mask, 0.0, z)
+        plan, v, z = to_lanes((plans, jnp.where(done[:, None], v_next, v), z))
+        return dataclasses.replace(state, plan=plan, v=v, z=z)
+
+    return jax.lax.cond(jnp.any(req.rows >= 0), apply, lambda s: s, state)
 
 
 def tick_requests(arm: Arm, sup: Supervisor, state: SimState, lane_targets, n_steps: int) -> Requests:
@@ -76,9 +80,8 @@ def tick_requests(arm: Arm, sup: Supervisor, state: SimState, lane_targets, n_st
     return requests(arm, sup, plan_mask, alarm_step < n_steps, theta0_hat, y, targets)
 
 
-def empty_requests(sup: Supervisor, b: int, n_joints: int, dtype) -> tuple[Requests, Answers]:
-    """Requests and answers of a tick that asks nothing, for a local batch of ``b``."""
-    s = n_slots(sup, b)
+def empty_requests(s: int, n_joints: int, dtype) -> tuple[Requests, Answers]:
+    """Requests and answers in ``s`` slots that ask nothing."""
     zeros = jnp.zeros((s, n_joints), dtype)
     req = Requests(rows=jnp.full(s, -1, jnp.int32), mask=jnp.zeros((s, n_joints), bool), theta0=zeros, target=jnp.zeros((s, 2), dtype), current=zeros)
     return req, Answers(zeros, jnp.ones(s, bool), jnp.zeros(s, dtype))
@@ -89,6 +92,13 @@ def solver_program(devices: tuple):
     """The exact solver over ``Requests`` of D * S rows split over ``devices`` (jitted: one
     compiled program per row count and dtype), giving ``Answers``."""
     return _sharded(devices, answer, (REP, ROWS), ROWS)
+
+
+def optimal_rows(sup: Supervisor, b: int) -> int:
+    """Rows per device of the solver program for a local batch of ``b``: the tick's slots, or
+    with ``sup.inline`` (no slot-sized program to share) blocks of up to 1024 for the
+    optimal-error pass."""
+    return min(1024, b) if sup.inline else n_slots(sup, b)
 
 
 def optimal_errors(arm: Arm, mask, theta0, target, current, devices: Sequence[jax.Device], slots: int, max_calls: int = 64) -> np.ndarray:
@@ -141,7 +151,7 @@ def programs(
     def setup(const, scen):
         arm, params, sup = unpack(const, const_layout)
         fixed, state, buf = lane_carry(arm, params, scen, n_steps, record, features)
-        return pack(fixed, fixed_layout), pack((state, buf), carry_layout), empty_requests(sup, local_b, arm.n_joints, state.z.dtype)
+        return pack(fixed, fixed_layout), pack((state, buf), carry_layout), empty_requests(n_slots(sup, local_b), arm.n_joints, state.z.dtype)
 
     def samples(arm, params, lane_scen, lane_consts, state, buf, n, length):
         state, signals = scan_samples(arm, params, lane_scen, lane_consts, state, n, length, n_steps, record, features)
@@ -154,7 +164,7 @@ def programs(
         the last tick."""
         (arm, params, sup), (lane_scen, lane_consts, targets), (state, buf) = unpacked(const, packed, carry)
         state = tick_applied(sup, servo, params, state, req, ans, n[0])
-        nothing, _ = empty_requests(sup, local_b, arm.n_joints, state.z.dtype)
+        nothing, _ = empty_requests(n_slots(sup, local_b), arm.n_joints, state.z.dtype)
 
         def go_on(loop):  # each device on its own: no collective, the program waits for the slower
             n, req = loop[2], loop[3]
@@ -248,7 +258,13 @@ def run_supervised(
     arm, const = jax.device_put((arm, pack((arm, params, sup), const_layout)), NamedSharding(mesh, REP))
     fixed, carry, (req, ans) = p["setup"](const, scen)
     nothing = (req, ans)  # a tick that asks nothing (not donated: reused at the end)
-    warm = threading.Thread(target=lambda: jax.block_until_ready(p["solver"](arm, req)), daemon=True)
+    rows = optimal_rows(sup, local_b)
+    ask = (
+        req
+        if rows == len(req.rows) // len(devices)
+        else jax.device_put(empty_requests(rows * len(devices), arm.n_joints, req.current.dtype)[0], NamedSharding(mesh, ROWS))
+    )
+    warm = threading.Thread(target=lambda: jax.block_until_ready(p["solver"](arm, ask)), daemon=True)
     warm.start()  # XLA compiles single-threaded: the solver on the other core meanwhile
     n = jax.device_put(np.zeros(len(devices), np.int32), NamedSharding(mesh, ROWS))  # each device's next sample
     try:
