@@ -7,15 +7,19 @@ result"). Here the run is a sequence of programs, all dispatched without waiting
 another (the carry stays on the devices):
 
 - ``setup``: the constants, the target tips and the initial carry;
-- ``segment``: the previous tick's answers applied at its first sample, ``Supervisor.period``
-  samples of the plain scan, then the tick's ``Requests`` (the re-plans it needs, in fixed
-  slots); a shorter segment, without a tick, ends a horizon that is not a multiple of it;
+- ``segment``: the previous tick's answers applied at its first sample, then the plain scan
+  tick after tick (``Supervisor.period`` samples each) up to the first tick that asks for
+  re-plans, whose ``Requests`` (in fixed slots) it returns; each device stops at its own;
+- ``tail``: the samples after the last tick, when the horizon is not a multiple of the period;
 - ``solver``: the exact answers to a tick's requests (compiled with XLA's classic emitters,
   in a thread of its own while the segment compiles; ``optimal_errors`` reuses it);
 - ``finish``: the last tick's answers applied, then the metrics.
 
-Each program is compiled once per device set, horizon, switches and slot count, and every
-device steps its own scenarios (``shard_map``), as in the plain run.
+With ``Supervisor.inline`` the segment answers and applies every tick itself: one segment runs
+the horizon. Each program is compiled once per device set, horizon, switches and slot count,
+and every device steps its own scenarios (``shard_map``), as in the plain run. The arguments
+are packed one array per dtype (``jaxfdi.sim.lanes.pack``): the host pays per argument at
+every call.
 """
 
 from __future__ import annotations
@@ -278,7 +282,7 @@ def run_supervised(
                 if warm is not None:
                     warm.join()
                     warm = None
-                ans = p["solver"](arm, req)
+                ans = nothing[1] if sup.inline else p["solver"](arm, req)  # inline: answered inside
                 seen.append(n)
         if p["tail"] is not None:
             carry, n = p["tail"](const, fixed, carry, n, req, ans)
