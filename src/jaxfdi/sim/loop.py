@@ -402,13 +402,12 @@ def rollout_setup(arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int
     return (consts[0], consts[1], consts[3]), targets, state0
 
 
-def lane_inputs(params: SimParams, scenarios: Scenario, consts: tuple):
-    """``(scenarios, constants)`` of a local batch in the lane layout the scan reads
-    (``jaxfdi.sim.lanes``: scenario axis last), from ``rollout_setup``'s batched constants;
-    the model's and the generator's constants do not depend on the scenario: not batched."""
+def lane_consts(params: SimParams, batched: tuple) -> tuple:
+    """The scan's constants (``rollout_consts``' order) from ``rollout_setup``'s batched ones
+    already in the lane layout; the model's and the generator's constants do not depend on the
+    scenario: not batched."""
     model = step_consts(params.observer.model)
-    gen_consts = params.generator.consts(params.observer.model, model, params.dt)
-    return to_lanes(scenarios), (to_lanes(consts[0]), to_lanes(consts[1]), model, to_lanes(consts[2]), gen_consts)
+    return batched[0], batched[1], model, batched[2], params.generator.consts(params.observer.model, model, params.dt)
 
 
 def scan_samples(
@@ -424,7 +423,7 @@ def scan_samples(
     features: Features = Features(),
 ):
     """``length`` samples (static) from sample ``n0`` (() int32) of a local batch in the lane
-    layout (``lane_inputs``; ``state`` too): the scan over time, outside the ``vmap`` of the
+    layout (``to_lanes``, ``lane_consts``; ``state`` too): the scan over time, outside the ``vmap`` of the
     per-scenario ``step``. Returns the carry after the last sample and, if ``record``, the
     per-sample signals of ``Trajectory`` as (length, ..., b) arrays."""
     measured = jnp.asarray(measured_joints(params.diagnosis, arm.n_joints))[:, None]
@@ -459,8 +458,8 @@ def rollout(arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, reco
     Returns ``Metrics`` (b, ...) and, if ``record``, the per-sample signals of ``Trajectory``
     as (b, N, ...) arrays."""
     consts, targets, state0 = rollout_setup(arm, params, scenarios, n_steps, features)
-    lane_scen, lane_consts = lane_inputs(params, scenarios, consts)
-    final, signals = scan_samples(arm, params, lane_scen, lane_consts, to_lanes(state0), 0, n_steps, n_steps, record, features)
+    lane_scen, batched = to_lanes((scenarios, consts))
+    final, signals = scan_samples(arm, params, lane_scen, lane_consts(params, batched), to_lanes(state0), 0, n_steps, n_steps, record, features)
     metrics = jax.vmap(finish, in_axes=(None, None, 0, 0, 0, None))(arm, params, scenarios, from_lanes(final), targets, n_steps)
     return metrics, (batch_signals(signals) if record else None)
 

@@ -17,6 +17,7 @@ from jaxfdi._validation import (
     as_float_array,
     check_dtype,
     check_memory,
+    check_nonnegative_int,
     check_positive,
     check_positive_int,
     check_range,
@@ -25,7 +26,7 @@ from jaxfdi._validation import (
     numeric_array,
 )
 from jaxfdi.batching import Progress, map_chunks, n_rows, pad_batch
-from jaxfdi.core.arm import Arm
+from jaxfdi.core.arm import Arm, forward_kinematics
 from jaxfdi.core.diagnosis import uses_gripper
 from jaxfdi.core.sensors import sensor_fault_active
 from jaxfdi.dynamics import check_rigid
@@ -37,6 +38,8 @@ from jaxfdi.sim.params import SimParams, check_params, default_params
 from jaxfdi.sim.records import Metrics, Scenario, Trajectory, check_faults
 from jaxfdi.sim.segments import optimal_errors, optimal_rows, run_supervised
 from jaxfdi.sim.supervisor import Supervisor, n_slots
+
+_tips = jax.jit(forward_kinematics)  # the targets of the optimal-error pass, one small program
 
 
 def with_optimal_error(metrics: Metrics, scenarios: Scenario, arm: Arm | None = None, unreachable_tol: float = 1e-4, devices=None, slots: int = 0) -> Metrics:
@@ -55,12 +58,11 @@ def with_optimal_error(metrics: Metrics, scenarios: Scenario, arm: Arm | None = 
     a = lambda x: np.asarray(x, dtype)  # noqa: E731
     fault, theta0_true, final_theta, goal = (a(x) for x in (scenarios.fault, metrics.theta0_true, metrics.final_theta, scenarios.theta_goal))
     blocked = (fault >= 1) & np.isfinite(theta0_true)
-    lower, lengths = a(arm.lower), a(arm.lengths)
-    theta0 = np.where(blocked, theta0_true, np.broadcast_to(lower, blocked.shape))
-    phi = np.cumsum(goal, axis=-1)  # forward_kinematics, on the host
-    target = np.stack([np.sum(lengths * np.cos(phi), -1), np.sum(lengths * np.sin(phi), -1)], -1).astype(dtype)
+    arm = cast_floats(arm, dtype)
+    theta0 = np.where(blocked, theta0_true, np.broadcast_to(a(arm.lower), blocked.shape))
+    target = np.asarray(_tips(arm, goal))
     slots = slots or n_slots(Supervisor(), -(-len(fault) // len(devices)))
-    opt = optimal_errors(cast_floats(arm, dtype), blocked, theta0, target, final_theta, devices, slots)
+    opt = optimal_errors(arm, blocked, theta0, target, final_theta, devices, slots)
     truly = opt > unreachable_tol
     return dataclasses.replace(
         metrics,
@@ -312,8 +314,7 @@ def simulate(
         check_positive("supervisor.min_duration", np.asarray(supervisor.min_duration))
         check_positive("supervisor.rigid_min_duration", np.asarray(supervisor.rigid_min_duration))
         check_positive_int("supervisor.period", supervisor.period)
-        if not isinstance(supervisor.slots, int) or isinstance(supervisor.slots, bool) or supervisor.slots < 0:
-            raise ValueError(f"supervisor.slots must be an integer >= 0 (0: automatic), got {supervisor.slots!r}")
+        check_nonnegative_int("supervisor.slots", supervisor.slots)
         if not isinstance(supervisor.inline, bool):
             raise ValueError(f"supervisor.inline must be True or False, got {supervisor.inline!r}")
     metrics, signals = run_batch(arm, params, scen, n_steps, record, dtype, supervisor=supervisor, layout=check_layout(layout))

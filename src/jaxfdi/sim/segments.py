@@ -35,10 +35,10 @@ import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 
 from jaxfdi.core.arm import Arm
-from jaxfdi.plants import is_servo, step_consts
+from jaxfdi.plants import is_servo
 from jaxfdi.sim.devices import SCENARIO_AXIS, scenario_mesh
-from jaxfdi.sim.lanes import from_lanes, pack, packing, to_lanes, unpack
-from jaxfdi.sim.loop import Features, SimState, batch_signals, finish, lane_inputs, reading, rollout_setup, scan_samples
+from jaxfdi.sim.lanes import Packing, from_lanes, pack, packing, to_lanes, unpack
+from jaxfdi.sim.loop import Features, SimState, batch_signals, finish, lane_consts, reading, rollout_setup, scan_samples
 from jaxfdi.sim.params import SimParams
 from jaxfdi.sim.records import Scenario
 from jaxfdi.sim.supervisor import Answers, Requests, Supervisor, answer, apply_answers, for_plant, n_slots, requests, setpoint
@@ -52,12 +52,6 @@ def _sharded(devices: tuple, fn, in_specs: tuple, out_specs, options: tuple = ()
     # check_vma=False: the carry starts from replicated zeros and becomes per-device data
     body = jax.shard_map(fn, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False)
     return jax.jit(body, compiler_options=dict(options), donate_argnums=donate)
-
-
-def lane_specs(tree):
-    """Shardings of a pytree in the lane layout (``jaxfdi.sim.lanes``): the scenario axis,
-    the last of every leaf, split over the devices."""
-    return jax.tree_util.tree_map(lambda x: PartitionSpec(*(None,) * (len(x.shape) - 1), SCENARIO_AXIS), tree)
 
 
 def tick_applied(sup: Supervisor, servo: bool, params: SimParams, state: SimState, req: Requests, ans: Answers, n) -> SimState:
@@ -78,9 +72,10 @@ def tick_applied(sup: Supervisor, servo: bool, params: SimParams, state: SimStat
     return jax.lax.cond(jnp.any(req.rows >= 0), apply, lambda s: s, state)
 
 
-def tick_requests(arm: Arm, sup: Supervisor, state: SimState, lane_targets, n_steps: int) -> Requests:
-    """The re-plans a tick asks for (``requests``) from a carry in the lane layout."""
-    plan_mask, alarm_step, theta0_hat, y, targets = from_lanes((state.plan.mask, state.det.alarm_step, state.det.theta0_hat, reading(state), lane_targets))
+def tick_requests(arm: Arm, sup: Supervisor, state: SimState, targets, n_steps: int) -> Requests:
+    """The re-plans a tick asks for (``requests``) from a carry in the lane layout and the
+    target tips (b, 2) m."""
+    plan_mask, alarm_step, theta0_hat, y = from_lanes((state.plan.mask, state.det.alarm_step, state.det.theta0_hat, reading(state)))
     return requests(arm, sup, plan_mask, alarm_step < n_steps, theta0_hat, y, targets)
 
 
@@ -129,17 +124,28 @@ def optimal_errors(arm: Arm, mask, theta0, target, current, devices: Sequence[ja
 
 @functools.cache
 def programs(
-    devices: tuple, n_steps: int, record: bool, features: Features, options: tuple, period: int, inline: bool, servo: bool, local_b: int, shapes, const_layout
+    devices: tuple,
+    n_steps: int,
+    record: bool,
+    features: Features,
+    options: tuple,
+    period: int,
+    inline: bool,
+    servo: bool,
+    local_b: int,
+    const_layout: Packing,
+    fixed_layout: Packing,
+    carry_layout: Packing,
 ):
     """The jitted programs of a supervised run (module docstring) for a device set, horizon,
     switches, ``options`` (the scan's XLA options, ``(name, value)`` pairs), the supervisor's
-    ``period`` and ``inline`` (the solver inside the segment: one segment runs the horizon), the local batch size ``local_b``, ``shapes`` (``carry_shapes``) and the
-    ``Packing`` of ``(arm, params, supervisor)`` (which holds the static settings).
+    ``period`` and ``inline`` (the solver inside the segment: one segment runs the horizon), the
+    local batch size ``local_b`` and the ``Packing`` of ``(arm, params, supervisor)`` (which
+    holds the static settings), of the fixed inputs and of the carry (``layouts``).
 
     Every program takes the arm, the parameters and the supervisor packed into one array per
     dtype, and the batch's fixed inputs and its carry packed likewise (``jaxfdi.sim.lanes.pack``):
     called once per tick, a program's host-side cost grows with its number of arguments."""
-    fixed_layout, carry_layout = packing(shapes.tree[0]), packing(shapes.tree[1:])
     full = n_steps // period * period  # samples up to the last tick
     rest = n_steps - full
 
@@ -148,9 +154,7 @@ def programs(
         tips; the carry and the buffers, in the lane layout."""
         arm, params, sup = unpack(const, const_layout)
         lane_scen, batched, targets = unpack(packed, fixed_layout)
-        model = step_consts(params.observer.model)
-        lane_consts = (batched[0], batched[1], model, batched[2], params.generator.consts(params.observer.model, model, params.dt))
-        return (arm, params, sup), (lane_scen, lane_consts, targets), unpack(carry, carry_layout)
+        return (arm, params, sup), (lane_scen, lane_consts(params, batched), from_lanes(targets)), unpack(carry, carry_layout)
 
     def setup(const, scen):
         arm, params, sup = unpack(const, const_layout)
@@ -196,7 +200,7 @@ def programs(
     def end(const, packed, carry, n, req, ans):
         (arm, params, sup), (lane_scen, _, targets), (state, buf) = unpacked(const, packed, carry)
         state = tick_applied(sup, servo, params, state, req, ans, n[0])
-        metrics = jax.vmap(finish, in_axes=(None, None, 0, 0, 0, None))(arm, params, from_lanes(lane_scen), from_lanes(state), from_lanes(targets), n_steps)
+        metrics = jax.vmap(finish, in_axes=(None, None, 0, 0, 0, None))(arm, params, from_lanes(lane_scen), from_lanes(state), targets, n_steps)
         return metrics, (batch_signals(buf) if record else None)
 
     lanes = lambda layout: tuple(PartitionSpec(None, SCENARIO_AXIS) for _ in layout.dtypes)  # noqa: E731
@@ -212,38 +216,24 @@ def programs(
     )
 
 
-@dataclasses.dataclass(frozen=True)
-class Shapes:
-    """A hashable stand-in for ``lane_carry``'s output structure (its leaves' shapes)."""
-
-    tree: object
-    key: tuple
-
-    def __hash__(self):
-        return hash(self.key)
-
-    def __eq__(self, other):
-        return isinstance(other, Shapes) and self.key == other.key
-
-
 def lane_carry(arm: Arm, params: SimParams, scen: Scenario, n_steps: int, record: bool, features: Features):
     """What the segments read and carry for a local batch, in the lane layout: ``(fixed,
     state, buffers)``, ``fixed = (scenarios, their batched constants, target tips)``, the
     initial carry and, with ``record``, zeroed buffers (N, ..., b) for the recorded signals."""
     consts, targets, state = rollout_setup(arm, params, scen, n_steps, features)
-    lane_scen, lane_consts = lane_inputs(params, scen, consts)
+    lane_scen, batched = to_lanes((scen, consts))
     buf = None
     if record:
-        one = jax.eval_shape(lambda: scan_samples(arm, params, lane_scen, lane_consts, to_lanes(state), 0, 1, n_steps, True, features)[1])
+        one = jax.eval_shape(lambda: scan_samples(arm, params, lane_scen, lane_consts(params, batched), to_lanes(state), 0, 1, n_steps, True, features)[1])
         buf = jax.tree_util.tree_map(lambda x: jnp.zeros((n_steps,) + x.shape[1:], x.dtype), one)
-    return (lane_scen, (lane_consts[0], lane_consts[1], lane_consts[3]), to_lanes(targets)), to_lanes(state), buf
+    return (lane_scen, batched, to_lanes(targets)), to_lanes(state), buf
 
 
-def carry_shapes(arm: Arm, params: SimParams, scen: Scenario, n_steps: int, record: bool, features: Features) -> Shapes:
-    """The structure of ``lane_carry`` for a batch (traced abstractly, not run)."""
-    tree = jax.eval_shape(lambda a, p, s: lane_carry(a, p, s, n_steps, record, features), arm, params, scen)
-    leaves, treedef = jax.tree_util.tree_flatten(tree)
-    return Shapes(tree, (treedef, tuple((x.shape, str(x.dtype)) for x in leaves)))
+def layouts(arm: Arm, params: SimParams, scen: Scenario, n_steps: int, record: bool, features: Features) -> tuple[Packing, Packing]:
+    """The ``Packing`` of ``lane_carry``'s fixed inputs and of its carry and buffers for a
+    batch (traced abstractly, not run): hashable, part of the programs' cache key."""
+    fixed, state, buf = jax.eval_shape(lambda a, p, s: lane_carry(a, p, s, n_steps, record, features), arm, params, scen)
+    return packing(fixed), packing((state, buf))
 
 
 def run_supervised(
@@ -255,9 +245,20 @@ def run_supervised(
     devices = tuple(devices)
     mesh = scenario_mesh(list(devices))
     local_b = int(np.shape(scen.theta_start)[0]) // len(devices)
-    shapes = carry_shapes(arm, params, scen, n_steps, record, features)
     const_layout = packing((arm, params, sup), lanes=False)
-    p = programs(devices, n_steps, record, features, options, sup.period, sup.inline, is_servo(scen.plant), local_b, shapes, const_layout)
+    p = programs(
+        devices,
+        n_steps,
+        record,
+        features,
+        options,
+        sup.period,
+        sup.inline,
+        is_servo(scen.plant),
+        local_b,
+        const_layout,
+        *layouts(arm, params, scen, n_steps, record, features),
+    )
     # placed once: an argument on another sharding would be copied at every call (2 ms each)
     arm, const = jax.device_put((arm, pack((arm, params, sup), const_layout)), NamedSharding(mesh, REP))
     fixed, carry, (req, ans) = p["setup"](const, scen)
