@@ -22,6 +22,38 @@ jax.config.update("jax_numpy_rank_promotion", "raise")
 # patched through ``sys.modules``: an attribute set on the function would change nothing)
 import sys  # noqa: E402
 
+import pytest  # noqa: E402
+
 import jaxfdi.cli  # noqa: E402, F401
 
 sys.modules["jaxfdi.cli.main"].enable_compilation_cache = lambda *args, **kwargs: None
+
+
+# A test worker killed by a native abort is replaced by pytest-xdist, which puts the unfinished
+# tests of its file back in the queue (loadfile scheduling): the crashed test runs again on the
+# new worker. XLA's CPU compiler in jaxlib 0.10.2 aborted a worker about once in six full runs,
+# in a different test each time (tests that pass alone and on every other run); so the first
+# crash of a test is reported as a rerun, not a failure, and named in the summary. A test that
+# crashes twice fails.
+CRASHED: list[str] = []
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_handlecrashitem(crashitem, report, sched):
+    if crashitem in CRASHED:
+        return None
+    CRASHED.append(crashitem)
+    report.outcome = "rerun"
+    report.longrepr = f"{report.longrepr}; it runs once more on the replacement worker (a second crash fails)"
+    return True
+
+
+def pytest_report_teststatus(report):
+    if report.outcome == "rerun":
+        return "rerun", "R", ("RERUN", {"yellow": True})
+    return None
+
+
+def pytest_terminal_summary(terminalreporter):
+    for nodeid in CRASHED:
+        terminalreporter.write_line(f"worker crashed in {nodeid}: run again (see tests/conftest.py)", yellow=True)
