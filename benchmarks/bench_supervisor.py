@@ -3,7 +3,9 @@
 Runs the demo's default batch (4096 scenarios x 3000 steps, all 8 fault matrices) through
 ``simulate`` with the supervisor off, on (the default: the exact solver as a program of its
 own between segments of the scan) and on with ``Supervisor(inline=True)`` (the solver inside
-the scan, one program), and the coupled arm's batch (``plant="rigid"``) with the supervisor
+the scan, one program), on with the gripper position among the outputs (fig. 6; where the
+tree has it, the diagnosis steers the supervisor and the virtual encoders run), and the
+coupled arm's batch (``plant="rigid"``) with the supervisor
 off, streamed metrics, float32. Each figure is the best of ``--repeats``
 calls after a first one, whose time (compilation included, in this order) is reported too;
 ``simulate`` includes the exact optimal-error pass. Only public API is used, so
@@ -56,13 +58,16 @@ def main():
     variants = [("supervisor off", None), ("supervisor on", Supervisor())]
     if "inline" in {f.name for f in dataclasses.fields(Supervisor)}:
         variants.append(("supervisor on, inline", Supervisor(inline=True)))
+    gripper = jaxfdi.default_params(outputs=("theta1", "theta2", "theta3", "gripper"))
+    variants.append(("supervisor on, X_g", Supervisor()))
     rigid = jaxfdi.sample_scenarios(args.scenarios, seed=0, plant="rigid")
     variants.append(("coupled arm, supervisor off", None))  # the plain program of the coupled arm, for comparison
     res = dict(cpu=cpu_name(), scenarios=args.scenarios, steps=args.steps, runs={})
     print(f"{args.scenarios} scenarios x {args.steps} steps, float32, metrics streamed, {res['cpu']}")
     for label, sup in variants:
         batch = rigid if label.startswith("coupled") else sc
-        first, best, m = timed(lambda sup=sup, batch=batch: jaxfdi.simulate(batch, n_steps=args.steps, supervisor=sup), args.repeats)
+        params = gripper if label.endswith("X_g") else None
+        first, best, m = timed(lambda sup=sup, batch=batch, p=params: jaxfdi.simulate(batch, params=p, n_steps=args.steps, supervisor=sup), args.repeats)
 
         row = dict(first_call_s=first, seconds=best, steps_per_s=n / best)
         if sup is not None:

@@ -71,3 +71,30 @@ def test_summary_rows_and_the_confusion_matrix_count_by_hand():
     lines = {line.split()[0]: line.split() for line in text.splitlines()[2:]}
     assert list(lines) == ["none", "A1", "A2", "E3"] and lines["A1"][-1] == "50.0%" and lines["A2"][-1] == "100.0%"
     assert "G" not in text.splitlines()[0].split()  # a class that never occurs is left out
+
+
+def test_kind_rows_count_by_hand():
+    from types import SimpleNamespace
+
+    from jaxfdi import report
+
+    inf, nan = np.inf, np.nan
+    kinds = np.array(["encoder", "encoder", "clearing", "none"])
+    m = SimpleNamespace(
+        final_tip_error=np.array([2e-4, 3e-3, 1e-4, 5e-5]),
+        excess_error=np.array([2e-4, 3e-3, 1e-4, 5e-5]),
+        diagnosis_time=np.array([0.52, 0.61, 0.9, inf]),
+        diagnosis_correct=np.array([1, 0, 1, 1], bool),
+        replanned=np.array([0, 1, 1, 0], bool),
+        encoder_replaced=np.array([[0, 1, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0]], bool),
+        releases=np.array([0, 0, 1, 0]),
+        alarm_unreachable=np.zeros(4, bool),
+    )
+    rows = {r["kind"]: r for r in report.outcome_by_kind(m, kinds, np.array([0.5, 0.6, 0.6, inf]))}
+    assert list(rows) == ["encoder", "clearing", "none"]  # in order of appearance
+    enc = rows["encoder"]
+    assert (enc["n"], enc["diagnosis_ok"], enc["locked"], enc["replaced"], enc["target_ok"]) == (2, 0.5, 0.5, 0.5, 0.5)
+    assert np.isclose(enc["decided_ms"], 15.0)  # median of 20 and 10 ms
+    assert rows["clearing"]["released"] == 1.0 and np.isclose(rows["clearing"]["decided_ms"], 300.0)
+    assert np.isnan(rows["none"]["decided_ms"]) and nan != rows["none"]["error_p50_mm"]
+    assert "fault kind" in report.format_table(list(rows.values()), report.KIND_COLUMNS)

@@ -166,6 +166,13 @@ def check_memory(what: str, needed: float, advice: str, share: float = 0.8) -> N
         raise ValueError(f"{what} needs about {needed / 2**30:.3g} GiB, more than this machine's {total / 2**30:.3g} GiB allows; {advice}")
 
 
+def check_choice(name: str, value, allowed: tuple) -> str:
+    """One of the names ``allowed``."""
+    if not isinstance(value, str) or value not in allowed:
+        raise ValueError(f"{name} must be one of {', '.join(repr(a) for a in allowed)}, got {value!r}")
+    return value
+
+
 def check_names(name: str, given, known: tuple, what: str) -> tuple:
     """A non-empty set of names among ``known`` (a list or a comma-separated string), as a tuple
     in ``known``'s order (so equal sets compare equal); ``what`` names one item in the message."""

@@ -212,3 +212,58 @@ def format_confusion(metrics, n_joints: int, drop_empty: bool = True) -> str:
         n = counts[i].sum()
         lines.append(names[i].ljust(17) + "".join(str(counts[i, j]).rjust(width + 1) for j in keep) + f"{counts[i, i] / n:10.1%}")
     return "\n".join(lines)
+
+
+def outcome_by_kind(metrics, kinds, onset, tol: float = 1e-3) -> list[dict]:
+    """The closed loop's table: one row per fault kind (``jaxfdi.sim.scenarios.mixed_faults``)
+    of a supervised batch, over all its runs.
+
+    ``kinds`` (B,) the kind of each run, ``onset`` (B,) s its fault's start (``inf``:
+    none). Rows: ``kind``, ``n``, ``diagnosis_ok`` (share with ``diagnosis_correct``),
+    ``decided_ms`` (median onset to diagnosis, where decided), ``locked`` (share re-planned),
+    ``replaced`` (an encoder replaced by its virtual encoder), ``released`` (a lock released),
+    ``alarm`` (the alarm "can't reach" raised), ``target_ok`` (final error at most ``tol`` m),
+    ``best_ok`` (at most ``tol`` above the optimal error, the best reachable point),
+    ``error_p50_mm`` and ``error_p95_mm`` (final error)."""
+    m = {k: np.asarray(v) for k, v in vars(metrics).items()}
+    kinds, onset = np.asarray(kinds), np.asarray(onset, np.float64)
+    rows = []
+    for kind in dict.fromkeys(kinds):  # in order of appearance
+        sel = kinds == kind
+        err = m["final_tip_error"][sel]
+        when, start = m["diagnosis_time"][sel], onset[sel]
+        both = np.isfinite(when) & np.isfinite(start)
+        decided = when[both] - start[both]
+        rows.append(
+            dict(
+                kind=str(kind),
+                n=int(sel.sum()),
+                diagnosis_ok=float(m["diagnosis_correct"][sel].mean()),
+                decided_ms=float(np.median(decided) * 1e3) if decided.size else float("nan"),
+                locked=float(m["replanned"][sel].mean()),
+                replaced=float(m["encoder_replaced"][sel].any(-1).mean()),
+                released=float((m["releases"][sel] > 0).mean()),
+                alarm=float(m["alarm_unreachable"][sel].mean()),
+                target_ok=float(np.mean(err <= tol)),
+                best_ok=float(np.mean(m["excess_error"][sel] <= tol)),
+                error_p50_mm=float(np.percentile(err, 50) * 1e3),
+                error_p95_mm=float(np.percentile(err, 95) * 1e3),
+            )
+        )
+    return rows
+
+
+KIND_COLUMNS = (
+    ("kind", "fault kind", "{}"),
+    ("n", "n", "{:d}"),
+    ("diagnosis_ok", "diagnosed", "{:.1%}"),
+    ("decided_ms", "decided ms", "{:.0f}"),
+    ("locked", "re-planned", "{:.1%}"),
+    ("replaced", "enc. repl.", "{:.1%}"),
+    ("released", "released", "{:.1%}"),
+    ("alarm", "alarm", "{:.1%}"),
+    ("target_ok", "<=1mm target", "{:.1%}"),
+    ("best_ok", "<=1mm best", "{:.1%}"),
+    ("error_p50_mm", "p50 mm", "{:.2f}"),
+    ("error_p95_mm", "p95 mm", "{:.2f}"),
+)

@@ -22,6 +22,7 @@ STREAMS = (
     "evaluation_fault_free",  # held-out fault-free batch
     "compare_sensor",  # compare: the sensor-fault runs of the held-out batch
     "com_mismatch",  # sample_scenarios: the coupled arms' centres of mass
+    "mixed_faults",  # mixed_faults: the sensor biases' signs, sizes and directions
 )
 
 

@@ -45,3 +45,20 @@ def test_forward_kinematics_and_jacobian():
 def test_bad_arm(kwargs, match):
     with pytest.raises(ValueError, match=match):
         jaxfdi.Arm(**kwargs)
+
+
+def test_turns_onto_recovers_one_wrong_joint_angle():
+    """Where only joint i's reading is off by delta, the turn at joint i that brings T(reading)
+    onto the true tip is delta (the virtual encoder's correction), for every i."""
+    from jaxfdi.core.arm import turns_onto
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        theta = rng.uniform(-1.5, 1.5, 3)
+        tip = np.asarray(jaxfdi.forward_kinematics(ARM, theta))
+        for i in range(3):
+            delta = rng.uniform(-0.3, 0.3)
+            reading = theta.copy()
+            reading[i] -= delta
+            turns = np.asarray(turns_onto(jaxfdi.joint_positions(ARM, reading), tip))
+            np.testing.assert_allclose(turns[i], delta, atol=1e-10)  # polynomial_atan2: 1e-11

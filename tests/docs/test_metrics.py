@@ -74,6 +74,10 @@ def one_run(fault, onset_step: int, alarm_step, n_steps: int = 100) -> Metrics:
         optimal_error=jnp.asarray(0.0),
         onset_time=onset_step * params.dt,
         motion=zeros + 0.1,
+        replaced=jnp.zeros(n_joints, bool),
+        replace_time=jnp.asarray(jnp.nan),
+        releases=jnp.asarray(0),
+        release_time=jnp.asarray(jnp.nan),
     )
     return Metrics.combine(fdi, sup)
 

@@ -27,7 +27,8 @@ def test_program_without_noise_equals_the_noisy_program_at_zero_noise():
     devices = tuple(jax.local_devices())
     args = (jaxfdi.Arm(), PARAMS, dataclasses.replace(sc, seed=np.asarray(sc.seed, np.uint32)), Supervisor())
     assert np.any(np.isfinite(np.asarray(fast.alarm_time)))  # alarms fired: the comparison sees them
-    for features, rtol in ((Features(noise=True), 1e-13), (Features(noise=True, timing=True, sensors=True, partial=True), 1e-13)):
+    # (the supervisor's probe of locked joints is on by default: in both programs)
+    for features, rtol in ((Features(noise=True, probe=True), 1e-13), (Features(noise=True, timing=True, sensors=True, partial=True, probe=True), 1e-13)):
         ref, signals = run_supervised(*jaxfdi.sim.cast_floats(args, jnp.float64), 1500, True, devices, features, ())
         ref = jaxfdi.with_optimal_error(ref, sc)
         for name in ("alarm_time", "final_theta", "k_hat", "signature_peak", "noise_peak", "theta0_hat", "joint_motion", "final_tip_error", "diagnosis"):

@@ -17,14 +17,14 @@ from jaxfdi.sim.supervisor import SupervisorOutcome
 
 def test_metrics_is_made_of_the_two_outcomes():
     names = [f.name for part in (FdiOutcome, SupervisorOutcome) for f in dataclasses.fields(part)]
-    assert [f.name for f in dataclasses.fields(Metrics)] == names and len(names) == 36
+    assert [f.name for f in dataclasses.fields(Metrics)] == names and len(names) == 40
     fdi = FdiOutcome(**{f.name: np.full(2, i) for i, f in enumerate(dataclasses.fields(FdiOutcome))})
     sup = SupervisorOutcome(**{f.name: np.full(2, -i) for i, f in enumerate(dataclasses.fields(SupervisorOutcome))})
     m = Metrics.combine(fdi, sup)
     assert m.detected[0] == fdi.detected[0] and m.final_tip_error[0] == sup.final_tip_error[0]
     assert jax.tree_util.tree_all(jax.tree_util.tree_map(np.array_equal, m.fdi, fdi))
     assert jax.tree_util.tree_all(jax.tree_util.tree_map(np.array_equal, m.supervision, sup))
-    assert len(jax.tree_util.tree_leaves(m)) == 36 and Metrics.__doc__ and jaxfdi.Metrics is Metrics
+    assert len(jax.tree_util.tree_leaves(m)) == 40 and Metrics.__doc__ and jaxfdi.Metrics is Metrics
 
 
 def test_metrics_is_the_fdi_outcome_and_the_supervisor_outcome():

@@ -43,3 +43,26 @@ def test_sample_scenarios_cycles_the_fault_matrices_and_keeps_its_ranges():
     assert np.all((frac >= 0.2 - 1e-12) & (frac <= 0.4 + 1e-12))
     faults = [[1, 0, 0], [0, 0, 1]]
     np.testing.assert_array_equal(np.asarray(jaxfdi.sample_scenarios(5, seed=0, faults=faults).fault), np.asarray(faults)[np.arange(5) % 2])
+
+
+def test_mixed_faults_builds_each_kind_and_its_start():
+    from jaxfdi.sim.scenarios import MIXED_KINDS, first_fault_time, mixed_faults
+
+    sc, kinds = mixed_faults(6, seed=3)
+    assert list(dict.fromkeys(kinds)) == list(MIXED_KINDS) and len(kinds) == 6 * len(MIXED_KINDS)
+    fault, bias, clear = np.asarray(sc.fault), np.asarray(sc.sensor.bias), np.asarray(sc.clear)
+    stagger, gripper = np.asarray(sc.stagger), np.asarray(sc.sensor.gripper_bias)
+    by = lambda k: kinds == k  # noqa: E731
+    assert np.all(fault[by("actuator")].sum(-1) == 1) and np.all(np.isinf(clear[by("actuator")]))
+    assert np.all(fault[by("clearing")].sum(-1) == 1) and np.all(np.isfinite(clear[by("clearing")]).sum(-1) == 1)
+    assert np.all(fault[by("double")].sum(-1) == 2) and np.all(np.sort(stagger[by("double")], -1)[:, -2:] == [0.0, 0.4])
+    assert np.all(np.abs(bias[by("encoder")]).sum(-1) == 0.02) and np.all(fault[by("encoder")] == 0)
+    size = np.linalg.norm(gripper[by("gripper")], axis=-1)
+    assert np.all((size >= 0.01) & (size <= 0.03))
+    assert np.all(fault[by("none")] == 0) and np.all(bias[by("none")] == 0) and np.all(gripper[by("none")] == 0)
+    start = first_fault_time(sc)
+    assert np.all(np.isinf(start[by("none")])) and np.all(np.isfinite(start[~by("none")]))
+    np.testing.assert_array_equal(start[by("encoder")], np.asarray(sc.sensor.onset)[by("encoder")].min(-1))
+    np.testing.assert_allclose(clear[by("clearing")].min(-1) - start[by("clearing")], 0.3)
+    with pytest.raises(ValueError, match="kinds"):
+        mixed_faults(2, kinds=("actuator", "cosmic ray"))

@@ -95,7 +95,7 @@ def test_one_slot_per_tick_still_serves_every_isolated_scenario():
 
 def test_replan_starts_on_a_supervisor_tick():
     sc = dataclasses.replace(hand_batch(), encoder_noise=np.zeros(4))
-    sup = jaxfdi.Supervisor(period=20)
+    sup = jaxfdi.Supervisor(period=20, probe=0.0)  # no probe: the held set point is constant
     m, tr = jaxfdi.simulate(jax_take(sc, [0]), n_steps=2000, record=True, dtype=jnp.float64, supervisor=sup)
     v = np.asarray(tr.setpoint)[0]
     alarm_step = int(round(float(m.alarm_time[0, 2]) / 1e-3))

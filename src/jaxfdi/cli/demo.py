@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from pathlib import Path
 
@@ -14,11 +15,12 @@ from jaxfdi import io, report
 from jaxfdi.batching import take_rows
 from jaxfdi.cli.progress import Bar
 from jaxfdi.core.arm import Arm, forward_kinematics
+from jaxfdi.core.diagnosis import output_names
 from jaxfdi.core.faults import Lock, all_fault_matrices, fault_code, fault_label
 from jaxfdi.sim.devices import backends_started, configure_cpu
 from jaxfdi.sim.params import default_params
 from jaxfdi.sim.run import run_chunked, simulate
-from jaxfdi.sim.scenarios import sample_scenarios
+from jaxfdi.sim.scenarios import first_fault_time, mixed_faults, sample_scenarios
 from jaxfdi.viz.demo import plot_cases, plot_delay_histograms, plot_tip_paths
 
 DEMO_FILES = ("summary.txt", "summary.json", "metrics.npz", "metrics_supervised.npz", "cases.png", "delay_histograms.png", "tip_paths.png")
@@ -43,7 +45,10 @@ def register(sub) -> None:
     p.add_argument("--chunks", type=int, default=4, help="chunks the batch is run in, for progress (default 4)")
     p.add_argument("--params", type=Path, default=None, help="gains/thresholds file from `jaxfdi tune` (default: built-in defaults)")
     p.add_argument("--no-plots", action="store_true", help="skip the plots")
-    p.add_argument("--no-supervisor", action="store_true", help="FDI only: skip the fault-tolerant supervisor run")
+    p.add_argument("--no-supervisor", action="store_true", help="FDI only: skip the fault-tolerant supervisor runs")
+    p.add_argument(
+        "--no-mixed", action="store_true", help="skip the mixed-fault table (actuator, encoder, gripper, clearing jam, double; gripper among the outputs)"
+    )
     p.add_argument("--force", action="store_true", help="overwrite the results of an earlier demo in --out")
     p.set_defaults(func=run)
 
@@ -88,6 +93,8 @@ def run(args: argparse.Namespace) -> int:
         io.save_npz(out / "metrics_supervised.npz", fault=scen.fault, onset=scen.onset, **io.metrics_arrays(sup_metrics))
         summary.update(supervisor=outcome, supervisor_totals=totals)
         written.append("metrics_supervised.npz")
+        if not args.no_mixed:
+            summary["mixed"] = mixed_section(args, params, say)
     summary["seconds"] = time.perf_counter() - t0
     io.save_json(out / "summary.json", summary)
     io.save_text(out / "summary.txt", say.text())
@@ -139,6 +146,22 @@ def supervised_section(args, scen, params, metrics, horizon_notes: bool, say) ->
         + (f", then {rate:.3g} scenario-steps/s" if np.isfinite(rate) else "")
     )
     return sup_metrics, outcome, totals
+
+
+def mixed_section(args, params, say) -> list[dict]:
+    """The closed loop: a ``mixed_faults`` batch (1/64 of the scenarios per kind, at least 8)
+    supervised with the gripper among the outputs, so that the diagnosis steers the
+    supervisor; returns the table's rows (``report.outcome_by_kind``)."""
+    per_kind = max(8, args.scenarios // 64)
+    scen, kinds = mixed_faults(per_kind, seed=args.seed + 1, mismatch=args.mismatch, encoder_noise=args.encoder_noise)
+    n_joints = np.shape(scen.fault)[-1]
+    params = dataclasses.replace(params, diagnosis=dataclasses.replace(params.diagnosis, outputs=output_names(n_joints)))
+    with Bar("mixed faults", "scen") as bar:
+        m, first, _ = run_chunked(scen, 1, progress=bar, params=params, n_steps=args.steps, supervisor=True)
+    rows = report.outcome_by_kind(m, kinds, first_fault_time(scen))
+    say(f"\nMixed faults, gripper among the outputs: the diagnosis steers the supervisor ({per_kind} runs per kind; compile and run {first:.1f} s):")
+    say(report.format_table(rows, report.KIND_COLUMNS))
+    return rows
 
 
 def plots(args, scen, params, metrics, sup_metrics, out: Path) -> list[str]:

@@ -114,8 +114,49 @@ def jacobian(arm: Arm, theta: jax.Array) -> jax.Array:
     return tip_and_jacobian(arm, theta)[1]
 
 
+def turns_onto(points: jax.Array, target: jax.Array) -> jax.Array:
+    """The angle (J,) in rad each joint alone would have to turn by to bring the tip onto
+    ``target`` (2,) m, from the arm's ``joint_positions`` ``points`` (J + 1, 2) m: the
+    signed angle at joint ``i`` from ``T - p_i`` to ``target - p_i``. Exact where only that
+    joint's angle is wrong (a faulty encoder ``i`` under a healthy gripper sensor: the
+    reading plus this angle is the true one); noise in ``target`` of ``sigma`` m gives about
+    ``sigma / |T - p_i|`` rad."""
+    a = points[-1:, :] - points[:-1, :]  # (J, 2): tip - joint i
+    d = target[None, :] - points[:-1, :]
+    return polynomial_atan2(a[:, 0] * d[:, 1] - a[:, 1] * d[:, 0], a[:, 0] * d[:, 0] + a[:, 1] * d[:, 1])
+
+
+TAN_PI_8 = 0.41421356237309503
+
+
+def polynomial_atan2(y, x):
+    """``atan2(y, x)`` in rad by a polynomial: within 1e-11 rad of the exact one in float64,
+    3e-7 rad in float32 (its rounding). XLA's CPU ``atan2`` is a scalar library call per number, which inside the
+    simulator's step cost more than the rest of the virtual encoders (docs/performance.md); here
+    the ratio of the smaller to the larger of ``|x|, |y|`` is reduced below ``tan(pi/8)``
+    (``atan a = pi/4 + atan((a - 1)/(a + 1))``) and the odd Taylor series to ``t^23`` does the
+    rest in fused multiply-adds."""
+    ay, ax = jnp.abs(y), jnp.abs(x)
+    hi, lo = jnp.maximum(ay, ax), jnp.minimum(ay, ax)
+    a = lo / jnp.where(hi > 0, hi, 1.0)
+    big = a > TAN_PI_8
+    t = jnp.where(big, (a - 1.0) / (a + 1.0), a)
+    t2 = t * t
+    series = 0.0
+    for k in range(23, 1, -2):  # 1/23 - ... : Horner from the highest odd power down
+        series = t2 * ((-1.0) ** ((k - 1) // 2) / k + series)
+    r = t * (1.0 + series) + jnp.where(big, np.pi / 4, 0.0)
+    r = jnp.where(ay > ax, np.pi / 2 - r, r)
+    r = jnp.where(x < 0, np.pi - r, r)
+    return jnp.where(y < 0, -r, r)
+
+
 def tip_and_jacobian(arm: Arm, theta: jax.Array):
     """``(T (..., 2), dT/dtheta (..., 2, J))`` from one set of joint positions."""
-    points = joint_positions(arm, theta)
+    return tip_and_jacobian_of(joint_positions(arm, theta))
+
+
+def tip_and_jacobian_of(points: jax.Array):
+    """``tip_and_jacobian`` from the ``joint_positions`` ``points`` (..., J + 1, 2) m."""
     lever = points[..., -1:, :] - points[..., :-1, :]  # (..., J, 2): tip - joint i
     return points[..., -1, :], jnp.stack([-lever[..., 1], lever[..., 0]], axis=-2)

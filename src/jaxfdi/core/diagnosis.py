@@ -75,6 +75,12 @@ class DiagnosisSettings:
       fit_margin: () > 0, how much better the best hypothesis must fit than the runner-up: the
         difference of their residual sums of squares over the window, in units of the best fit's
         residual variance per number (a likelihood-ratio margin; 25 is about 5 sigma).
+      virtual_time: () s, time constant of the low-pass filter of the virtual encoders (with
+        the supervisor on and ``X_g`` in the outputs): the correction that turns a reading
+        into the angle ``X_g`` implies (``jaxfdi.core.arm.turns_onto``) is filtered before the
+        loop may use it in place of an encoder diagnosed faulty. Longer: less gripper noise in
+        the loop, a slower start on a fresh bias; 50 ms divides a 1 mm gripper noise's effect
+        by about 7 at 1 ms samples.
     """
 
     gripper_threshold: jax.Array = param(
@@ -94,6 +100,13 @@ class DiagnosisSettings:
         unit="residual variances",
         doc="how much better the best diagnosis hypothesis must fit than the runner-up",
         default_factory=lambda: np.float64(25.0),
+    )
+    virtual_time: jax.Array = param(
+        lo=0.0,
+        lo_open=True,
+        unit="s",
+        doc="time constant of the virtual encoders' filter (supervisor on, gripper in the outputs)",
+        default_factory=lambda: np.float64(0.05),
     )
     outputs: tuple | None = dataclasses.field(default=None, metadata=dict(static=True))
 

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxfdi.core.arm import Arm, forward_kinematics, tip_and_jacobian
+from jaxfdi.core.arm import Arm, forward_kinematics, joint_positions, tip_and_jacobian_of, turns_onto
 from jaxfdi.core.control import pi_control
 from jaxfdi.core.detection import DetectorState, detector_init, detector_update, summarize
 from jaxfdi.core.diagnosis import GripperState, diagnose, gripper_init, gripper_update, measured_joints, true_class, uses_gripper
@@ -45,6 +45,10 @@ class Features(NamedTuple):
     layout: the program's ``jaxfdi.fusion.Layout`` (kernel boundaries, the coupled arm's RK4
       stages written out, the emitters): ``simulate`` passes ``fusion.SIMULATOR`` by default,
       the tuner ``fusion.PLAIN``.
+    accommodate: the supervisor acts on the diagnosis (supervisor on, ``X_g`` in the outputs):
+      the virtual encoders are estimated and may stand in for a reading in the loop.
+    probe: the supervisor probes its locked joints (``Supervisor.probe`` > 0): the probe's
+      sine is in their set points and their readings' swing since the lock is streamed.
     """
 
     noise: bool = True
@@ -52,6 +56,8 @@ class Features(NamedTuple):
     sensors: bool = False
     partial: bool = False
     layout: Layout = DIRECT
+    accommodate: bool = False
+    probe: bool = False
 
 
 @jax.tree_util.register_dataclass
@@ -87,19 +93,29 @@ class SimState:
     sensor_step: jax.Array | None = None  # (J,) first sample of each encoder fault (sensors)
     gripper: GripperState | None = None  # the gripper residual (X_g in the outputs)
     sticking: tuple | None = None  # (partial) previous increment and command, and the sums of sticking_estimate
+    # accommodate: the filtered correction (J,) rad from each reading to the angle X_g implies
+    # (the virtual encoders), which encoders the loop has replaced by it (J,) and since when ()
+    virtual: jax.Array | None = None
+    replaced: jax.Array | None = None
+    replace_step: jax.Array | None = None
+    # probe: the lowest and highest reading (J,) each since the plan was made, the joints whose
+    # lock was released (J,) and the first release ()
+    swing: tuple | None = None
+    released: jax.Array | None = None
+    release_step: jax.Array | None = None
 
 
-def sample_inputs(params: SimParams, scenario: Scenario, key, theta, n, plan: Plan, noise: bool = True, held=None):
+def sample_inputs(params: SimParams, scenario: Scenario, key, theta, n, plan: Plan, noise: bool = True, held=None, probe: bool = False):
     """Encoder reading ``y_n`` and set point ``v_n`` of sample ``n`` for true angles ``theta (J,)``
     (or a batch in the lane layout, (J, B)) and the move ``plan`` being followed. ``noise``
     (static) False: no noise is drawn (the batch has none), ``y_n = theta``, the same numbers as
     zero noise. ``held (J,)`` (sensor faults on): the angles stuck encoders show; the reading
-    then carries the sensor faults."""
+    then carries the sensor faults. ``probe`` (static): the plan's probe is in the set point."""
     dtype = theta.dtype
     t = jnp.asarray(n).astype(dtype) * params.dt
     clean = theta if held is None else encoder_reading(scenario.sensor, t, theta, held)
     y = clean + scenario.encoder_noise * normals(key, n, 0, theta.shape[0], dtype) if noise else clean
-    v = setpoint(plan, t, joints_first=theta.ndim > 1)
+    v = setpoint(plan, t, joints_first=theta.ndim > 1, probe=probe)
     return y, v
 
 
@@ -111,6 +127,13 @@ def joint_output(state: SimState):
 def reading(state: SimState):
     """The encoder reading ``y_n`` (J,) of a carry: the true angle when it is not carried."""
     return joint_output(state) if state.y is None else state.y
+
+
+def loop_reading(state: SimState):
+    """The angles (J,) the PI loop acts on: the readings, with the virtual encoder in place of
+    each reading the supervisor replaced. The FDI structure keeps the readings themselves."""
+    y = reading(state)
+    return y if state.replaced is None else jnp.where(state.replaced, y + state.virtual, y)
 
 
 def init_state(params: SimParams, scenario: Scenario, key, n_steps: int, features: Features = Features()) -> SimState:
@@ -126,7 +149,7 @@ def init_state(params: SimParams, scenario: Scenario, key, n_steps: int, feature
     plan = initial_plan(scenario)
     never = jnp.full(n_joints, n_steps, jnp.int32)
     held = theta if features.sensors else None
-    y, v = sample_inputs(params, scenario, key, theta, 0, plan, features.noise, held)
+    y, v = sample_inputs(params, scenario, key, theta, 0, plan, features.noise, held, features.probe)
     return SimState(
         x=x,
         z=zeros,
@@ -149,6 +172,12 @@ def init_state(params: SimParams, scenario: Scenario, key, n_steps: int, feature
         sensor_step=jnp.where(scenario.sensor.onset <= 0, 0, never) if features.sensors else None,
         gripper=gripper_init(n_joints, n_steps, theta.dtype) if uses_gripper(params.diagnosis) else None,
         sticking=(zeros,) * 7 if features.partial else None,
+        virtual=zeros if features.accommodate else None,
+        replaced=jnp.zeros(n_joints, bool) if features.accommodate else None,
+        replace_step=jnp.asarray(n_steps, jnp.int32) if features.accommodate else None,
+        swing=(y, y) if features.probe else None,
+        released=jnp.zeros(n_joints, bool) if features.probe else None,
+        release_step=jnp.asarray(n_steps, jnp.int32) if features.probe else None,
     )
 
 
@@ -180,7 +209,7 @@ class GeneratorStage(NamedTuple):
 def control(c: Sample, state: SimState):
     """The PI command ``u_n`` (V) and the next controller integral (eq. 2)."""
     dt = c.params.dt
-    return c.boundary(lambda v_, y_, z_: pi_control(c.lp.controller, v_ - y_, z_, dt), state.v, reading(state), state.z)
+    return c.boundary(lambda v_, y_, z_: pi_control(c.lp.controller, v_ - y_, z_, dt), state.v, loop_reading(state), state.z)
 
 
 def generator_stage(c: Sample) -> GeneratorStage:
@@ -262,17 +291,26 @@ def twin_stage(c: Sample, g: GeneratorStage, state: SimState, theta, u, x_c1, ge
 
 
 def gripper_stage(c: Sample, state: SimState, arm: Arm, theta, y_fdi):
-    """The gripper residual ``r_g = X_g - T(y)`` and its detector (fig. 6), when it is in the outputs."""
+    """The gripper residual ``r_g = X_g - T(y)`` and its detector (fig. 6), when it is in the
+    outputs: ``(gripper state, virtual)``, ``virtual`` the virtual encoders' filtered
+    corrections (``Features.accommodate``, else None): each joint's ``turns_onto`` the
+    measured gripper, low-passed with ``DiagnosisSettings.virtual_time``."""
     if state.gripper is None:
-        return None
+        return None, None
     params, n, n_steps, features = c.params, c.n, c.n_steps, c.features
 
     def one(scen, key_, theta_, y_, g):
-        tip, jac = tip_and_jacobian(arm, y_)  # one set of cos/sin for T(y) and its Jacobian
-        residual = gripper_measurement(arm, scen, key_, theta_, c.t, n, features) - tip
-        return gripper_update(params.diagnosis, params.detector.hold, g, residual, jac, n, n_steps)
+        points = joint_positions(arm, y_)  # one set of cos/sin for T(y), its Jacobian and the turns
+        tip, jac = tip_and_jacobian_of(points)
+        measured = gripper_measurement(arm, scen, key_, theta_, c.t, n, features)
+        g = gripper_update(params.diagnosis, params.detector.hold, g, measured - tip, jac, n, n_steps)
+        return (g, turns_onto(points, measured)) if features.accommodate else (g, None)
 
-    return c.per_scenario(one, c.scenario, c.consts[0], theta, y_fdi, state.gripper)
+    g, turns = c.per_scenario(one, c.scenario, c.consts[0], theta, y_fdi, state.gripper)
+    if turns is None:
+        return g, None
+    alpha = jnp.minimum(params.dt / params.diagnosis.virtual_time, 1.0).astype(turns.dtype)
+    return g, state.virtual + alpha * (turns - state.virtual)
 
 
 def sample_context(params: SimParams, scenario: Scenario, consts, n, n_steps: int, features: Features, lanes: bool, dtype) -> Sample:
@@ -323,12 +361,13 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
         clean_stat = clean_stat - g.margin(gen_clean)
     driven = scheduled & (jnp.abs(u) >= params.detector.drive_level)
     healthy = ~faulty_now if features.timing or features.sensors else (~scheduled) | (scenario.fault == 0)
-    y_next, v_next = sample_inputs(params, scenario, consts[0], theta_next, n + 1, state.plan, features.noise, held)
+    y_next, v_next = sample_inputs(params, scenario, consts[0], theta_next, n + 1, state.plan, features.noise, held, features.probe)
     sticking = state.sticking
     if sticking is not None:
         use = driven & (n > state.onset_step)
         sticking = sticking_update(columns(consts[2]) if lanes else consts[2], sticking, g.fdi_angles(y_next, gen) - y_fdi, u, use)
     offset = params.generator.offset_estimate  # eq. 9's k_hat applies
+    gripper, virtual = gripper_stage(c, state, arm, theta, y_fdi)
     next_state = SimState(
         x=x,
         z=z,
@@ -349,8 +388,14 @@ def step(params: SimParams, scenario: Scenario, consts, state: SimState, n, n_st
         theta_r=None if state.theta_r is None else theta_next,
         held=held,
         sensor_step=sensor_step,
-        gripper=gripper_stage(c, state, arm, theta, y_fdi),
+        gripper=gripper,
         sticking=sticking,
+        virtual=virtual,
+        replaced=state.replaced,
+        replace_step=state.replace_step,
+        swing=None if state.swing is None else (jnp.minimum(state.swing[0], y_next), jnp.maximum(state.swing[1], y_next)),
+        released=state.released,
+        release_step=state.release_step,
     )
     signals = dict(
         setpoint=state.v, theta=theta, measured=reading(state), theta_model=g.angle(state.gen), u=u, x_c1=x_c1, stat=det.stat, alarm=det.alarm_step <= n
@@ -464,6 +509,14 @@ def rollout(arm: Arm, params: SimParams, scenarios: Scenario, n_steps: int, reco
     return metrics, (batch_signals(signals) if record else None)
 
 
+def step_time(step, dt, n_steps: int, dtype):
+    """The time in s of a sample counter ``step`` (), nan where it is ``n_steps`` (never) or not
+    streamed (None)."""
+    if step is None:
+        return jnp.asarray(jnp.nan, dtype)
+    return jnp.where(step < n_steps, step.astype(dtype) * dt, jnp.nan)
+
+
 def finish(arm: Arm, params: SimParams, scenario: Scenario, final: SimState, target, n_steps: int) -> Metrics:
     """Metrics of one scenario from its final carry (the optimal error is filled in later by
     ``with_optimal_error``: it needs the exact kinematics, which take long to compile)."""
@@ -509,5 +562,9 @@ def finish(arm: Arm, params: SimParams, scenario: Scenario, final: SimState, tar
         optimal_error=jnp.asarray(jnp.nan, dtype),
         onset_time=jnp.min(final.onset_step).astype(dtype) * params.dt,
         motion=final.motion,
+        replaced=jnp.zeros(final_theta.shape, bool) if final.replaced is None else final.replaced,
+        replace_time=step_time(final.replace_step, params.dt, n_steps, dtype),
+        releases=jnp.asarray(0, jnp.int32) if final.released is None else jnp.sum(final.released).astype(jnp.int32),
+        release_time=step_time(final.release_step, params.dt, n_steps, dtype),
     )
     return Metrics.combine(fdi, supervision)

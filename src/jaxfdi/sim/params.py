@@ -72,6 +72,7 @@ def default_params(
     window: int = 100,
     wait: int = 250,
     fit_margin: float = 25.0,
+    virtual_time: float = 0.05,
     generator="observer",
 ) -> SimParams:
     """The default parameters; every argument can be overridden.
@@ -98,8 +99,8 @@ def default_params(
     ``outputs`` are the measured outputs the FDI structure uses: ``None`` (every encoder, fig.
     2) or names among ``theta1 ... thetaJ`` and ``gripper`` (fig. 6); the gripper residual's
     ``gripper_threshold`` (m; 4 mm covers the default sensor noise, 1 mm gripper and 0.2 mrad
-    encoders, with ``hold``), the diagnosis ``window`` and ``wait`` (samples) and ``fit_margin``
-    are described in ``jaxfdi.core.diagnosis``.
+    encoders, with ``hold``), the diagnosis ``window`` and ``wait`` (samples), ``fit_margin`` and
+    the virtual encoders' ``virtual_time`` (s) are described in ``jaxfdi.core.diagnosis``.
 
     ``generator`` is the residual generator the detector acts on: a name of
     ``jaxfdi.residuals.generator_names()`` (``"observer"``, the paper's, by default) with its
@@ -137,6 +138,7 @@ def default_params(
             window=np.int32(check_positive_int("window (samples)", window)),
             wait=np.int32(check_count("wait (samples)", wait)),
             fit_margin=np.float64(as_float_array("fit_margin", fit_margin, ())),
+            virtual_time=np.float64(as_float_array("virtual_time", virtual_time, ())),
             outputs=check_outputs("outputs", outputs, n),
         ),
         generator=default_generator(gen_name, n) if isinstance(generator, str) else generator,

@@ -15,6 +15,7 @@ import numpy as np
 
 from jaxfdi._validation import (
     as_float_array,
+    check_choice,
     check_dtype,
     check_memory,
     check_nonnegative_int,
@@ -37,7 +38,7 @@ from jaxfdi.sim.loop import Features, rollout
 from jaxfdi.sim.params import SimParams, check_params, default_params
 from jaxfdi.sim.records import Metrics, Scenario, Trajectory, check_faults
 from jaxfdi.sim.segments import optimal_errors, optimal_rows, run_supervised
-from jaxfdi.sim.supervisor import Supervisor, n_slots
+from jaxfdi.sim.supervisor import AMBIGUOUS, Supervisor, n_slots
 
 _tips = jax.jit(forward_kinematics)  # the targets of the optimal-error pass, one small program
 
@@ -256,6 +257,9 @@ def run_batch(
         metrics, signals = compiled_runner(devices, n_steps, record, features, options)(arm, params, scen)
     else:
         sup = cast_floats(supervisor, dtype)
+        # the virtual encoders; the probe of locked joints (none while "stop" holds the arm still)
+        probe = bool(np.any(np.asarray(supervisor.probe) > 0)) and supervisor.ambiguous != "stop"
+        features = features._replace(accommodate=uses_gripper(params.diagnosis), probe=probe)
         metrics, signals = run_supervised(arm, params, scen, sup, n_steps, record, devices, features, options)
     trim = lambda x: x[:size]  # noqa: E731
     metrics, signals = jax.tree_util.tree_map(trim, metrics), (jax.tree_util.tree_map(trim, signals) if record else None)
@@ -313,10 +317,13 @@ def simulate(
         check_positive("supervisor.speed", np.asarray(supervisor.speed))
         check_positive("supervisor.min_duration", np.asarray(supervisor.min_duration))
         check_positive("supervisor.rigid_min_duration", np.asarray(supervisor.rigid_min_duration))
+        check_range("supervisor.probe", as_float_array("supervisor.probe", supervisor.probe, ()), 0.0, None, unit="rad")
+        check_positive("supervisor.probe_period", np.asarray(supervisor.probe_period))
         check_positive_int("supervisor.period", supervisor.period)
         check_nonnegative_int("supervisor.slots", supervisor.slots)
         if not isinstance(supervisor.inline, bool):
             raise ValueError(f"supervisor.inline must be True or False, got {supervisor.inline!r}")
+        check_choice("supervisor.ambiguous", supervisor.ambiguous, AMBIGUOUS)
     metrics, signals = run_batch(arm, params, scen, n_steps, record, dtype, supervisor=supervisor, layout=check_layout(layout))
     if not batch:
         metrics = jax.tree_util.tree_map(lambda x: x[0], metrics)

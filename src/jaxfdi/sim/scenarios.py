@@ -463,3 +463,87 @@ def sensor_cases(
         gripper_bias=size[:, None] * np.stack([np.cos(angle), np.sin(angle)], -1),
         gripper_onset=np.where(grip, onset, np.inf),
     )
+
+
+MIXED_KINDS = ("actuator", "encoder", "gripper", "clearing", "double", "none")
+
+
+def mixed_faults(
+    n_per_kind: int,
+    *,
+    seed: int = 0,
+    kinds: Sequence[str] = MIXED_KINDS,
+    encoder_bias: float = 0.02,
+    gripper_bias_range: Range = (0.01, 0.03),
+    clear_after: float = 0.3,
+    stagger: float = 0.4,
+    **sampler,
+) -> tuple[Scenario, np.ndarray]:
+    """A batch of ``n_per_kind`` runs of each fault kind of ``kinds`` (``MIXED_KINDS``), in
+    that order, for the closed loop's checks: the moves, onsets, mismatch and noise of
+    ``sample_scenarios(**sampler)`` and, by kind,
+
+    * ``actuator``: one joint blocked (``k = 1``) for good, the joints in turn;
+    * ``encoder``: a bias step of ``encoder_bias`` rad (random sign) on one encoder in turn;
+    * ``gripper``: a gripper-sensor bias of ``U(gripper_bias_range)`` m in a random direction;
+    * ``clearing``: one joint blocked, the jam clearing ``clear_after`` s after its start;
+    * ``double``: two joints blocked (the pairs in turn), the second ``stagger`` s after the first;
+    * ``none``: fault-free.
+
+    Each fault starts at the row's onset. Returns ``(scenarios, kind of each row (B,) str)``."""
+    n_per_kind = check_positive_int("n_per_kind", n_per_kind)
+    unknown = [k for k in kinds if k not in MIXED_KINDS]
+    if unknown or not kinds:
+        raise ValueError(f"kinds must name some of {', '.join(MIXED_KINDS)}, got {list(kinds)!r}")
+    check_positive("clear_after (s)", clear_after)
+    check_range("stagger", as_float_array("stagger", stagger, ()), 0.0, None, unit="s")
+    n = n_per_kind * len(kinds)
+    base = sample_scenarios(n, seed=seed, faults=[[0] * (sampler.get("arm") or Arm()).n_joints], **sampler)
+    n_joints = np.shape(base.theta_start)[-1]
+    rng = np.random.default_rng(stream(seed, "mixed_faults"))
+    kind = np.repeat(np.asarray(kinds), n_per_kind)
+    i = np.arange(n) % n_per_kind
+    joint = i % n_joints
+    onset = np.asarray(base.onset, np.float64)
+    one = np.arange(n_joints) == joint[:, None]
+    pairs = [(a, b) for a in range(n_joints) for b in range(a + 1, n_joints)]
+    first, second = np.asarray(pairs)[i % len(pairs)].T
+    two = (np.arange(n_joints) == first[:, None]) | (np.arange(n_joints) == second[:, None])
+    blocked = np.where((kind == "actuator")[:, None] | (kind == "clearing")[:, None], one, False) | np.where((kind == "double")[:, None], two, False)
+    enc = (kind == "encoder")[:, None] & one
+    angle = rng.uniform(0.0, 2 * np.pi, n)
+    size = np.where(kind == "gripper", rng.uniform(*gripper_bias_range, n), 0.0)
+    sign = np.where(rng.random(n) < 0.5, -1.0, 1.0)
+    late = (kind == "double")[:, None] & (np.arange(n_joints) == second[:, None])
+    actuator_onset = np.where(blocked.any(-1), onset, np.inf)
+    scen = make_scenarios(
+        np.asarray(base.theta_start),
+        np.asarray(base.theta_goal),
+        move_start=np.asarray(base.move_start),
+        move_duration=np.asarray(base.move_duration),
+        fault=blocked.astype(np.float64),
+        onset=actuator_onset,
+        stagger=np.where(late, stagger, 0.0),
+        clear=np.where((kind == "clearing")[:, None] & one, onset[:, None] + clear_after, np.inf),
+        plant=base.plant,
+        encoder_noise=np.asarray(base.encoder_noise),
+        gripper_noise=np.asarray(base.gripper_noise),
+        seed=np.asarray(base.seed),
+        encoder_bias=np.where(enc, sign[:, None] * encoder_bias, 0.0),
+        encoder_onset=np.where(enc, onset[:, None], np.inf),
+        gripper_bias=size[:, None] * np.stack([np.cos(angle), np.sin(angle)], -1),
+        gripper_onset=np.where(kind == "gripper", onset, np.inf),
+    )
+    return scen, kind
+
+
+def first_fault_time(scen: Scenario) -> np.ndarray:
+    """The start (B,) in s of each row's first fault, actuator (``onset + stagger`` of a joint
+    with ``k > 0``), encoder or gripper sensor; ``inf`` for a fault-free row."""
+    a = lambda x: np.asarray(x, np.float64)  # noqa: E731
+    sf = scen.sensor
+    actuator = np.where(a(scen.fault) > 0, a(scen.onset)[..., None] + a(scen.stagger), np.inf).min(-1)
+    active = (a(sf.bias) != 0) | (a(sf.drift) != 0) | np.asarray(sf.stuck, bool)
+    encoder = np.where(active, a(sf.onset), np.inf).min(-1)
+    gripper = np.where(np.any(a(sf.gripper_bias) != 0, -1), a(sf.gripper_onset), np.inf)
+    return np.minimum(np.minimum(actuator, encoder), gripper)

@@ -35,13 +35,14 @@ import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 
 from jaxfdi.core.arm import Arm
+from jaxfdi.core.diagnosis import diagnose
 from jaxfdi.plants import is_servo
 from jaxfdi.sim.devices import SCENARIO_AXIS, scenario_mesh
 from jaxfdi.sim.lanes import Packing, from_lanes, pack, packing, to_lanes, unpack
-from jaxfdi.sim.loop import Features, SimState, batch_signals, finish, lane_consts, reading, rollout_setup, scan_samples
+from jaxfdi.sim.loop import Features, SimState, batch_signals, finish, lane_consts, loop_reading, reading, rollout_setup, scan_samples
 from jaxfdi.sim.params import SimParams
 from jaxfdi.sim.records import Scenario
-from jaxfdi.sim.supervisor import Answers, Requests, Supervisor, answer, apply_answers, for_plant, n_slots, requests, setpoint
+from jaxfdi.sim.supervisor import Answers, Requests, Supervisor, accommodation, answer, apply_answers, for_plant, n_slots, requests, setpoint
 
 ROWS = PartitionSpec(SCENARIO_AXIS)
 REP = PartitionSpec()
@@ -58,25 +59,56 @@ def tick_applied(sup: Supervisor, servo: bool, params: SimParams, state: SimStat
     """The carry (lane layout) at sample ``n``, the one after a tick, with the tick's answers
     in: the new plans, their set points from sample ``n`` on, and no integral wind-up of a
     joint held at its stop (its integrator zeroed once; its set point stays at the estimated
-    blocking angle)."""
+    blocking angle, plus the probe); with the probe on, the readings' swing starts afresh."""
 
     def apply(state):
         plan, v, z = from_lanes((state.plan, state.v, state.z))
         t = jnp.asarray(n).astype(z.dtype) * params.dt
         plans, done = apply_answers(for_plant(sup, servo), plan, req, ans, t)
-        v_next = jax.vmap(setpoint, in_axes=(0, None))(plans, t)
+        v_next = jax.vmap(functools.partial(setpoint, probe=state.swing is not None), in_axes=(0, None))(plans, t)
         z = jnp.where(done[:, None] & plans.mask, 0.0, z)
         plan, v, z = to_lanes((plans, jnp.where(done[:, None], v_next, v), z))
-        return dataclasses.replace(state, plan=plan, v=v, z=z)
+        state = dataclasses.replace(state, plan=plan, v=v, z=z)
+        if state.swing is None:
+            return state
+        y = reading(state)
+        return dataclasses.replace(state, swing=tuple(jnp.where(done[None, :], y, x) for x in state.swing))
 
     return jax.lax.cond(jnp.any(req.rows >= 0), apply, lambda s: s, state)
 
 
-def tick_requests(arm: Arm, sup: Supervisor, state: SimState, targets, n_steps: int) -> Requests:
-    """The re-plans a tick asks for (``requests``) from a carry in the lane layout and the
-    target tips (b, 2) m."""
-    plan_mask, alarm_step, theta0_hat, y = from_lanes((state.plan.mask, state.det.alarm_step, state.det.theta0_hat, reading(state)))
-    return requests(arm, sup, plan_mask, alarm_step < n_steps, theta0_hat, y, targets)
+def tick_requests(arm: Arm, params: SimParams, sup: Supervisor, state: SimState, targets, n, n_steps: int) -> tuple[SimState, Requests]:
+    """A tick at sample ``n`` (samples before it done) on a carry in the lane layout, with the
+    target tips (b, 2) m: the supervisor's policy (``accommodation``) on the diagnosis so far,
+    the encoders it replaces put into the carry, and the re-plans it asks for (``requests``).
+    Without ``X_g`` and with ``Supervisor.ambiguous = "lock"`` the lock is the set of alarmed
+    joints (no diagnosis computed)."""
+    plan_mask, alarm_step, theta0_hat, y = from_lanes((state.plan.mask, state.det.alarm_step, state.det.theta0_hat, loop_reading(state)))
+    alarmed = alarm_step < n_steps
+    gripper = state.gripper is not None
+    no = jnp.zeros_like(alarmed)
+    released = no
+    if state.swing is not None:  # a locked joint that follows its probe is free again
+        lo, hi, probe = from_lanes((state.swing[0], state.swing[1], state.plan.probe))
+        released = from_lanes(state.released)
+        freed = plan_mask & (probe > 0) & (hi - lo > probe)
+        fresh = jnp.any(freed & ~released, -1) & (from_lanes(state.release_step) == n_steps)
+        released = released | freed
+        state = dataclasses.replace(state, released=to_lanes(released), release_step=jnp.where(fresh, n, state.release_step))
+    if not gripper and sup.ambiguous == "lock":
+        return state, requests(arm, sup, plan_mask, alarmed & ~released, theta0_hat, y, targets)
+    code, final, replaced = jnp.zeros(alarmed.shape[:1], jnp.int32), no[:, 0], no
+    if gripper:
+        code, done = jax.vmap(diagnose, in_axes=(None, 0, 0, None))(params.diagnosis, alarm_step, from_lanes(state.gripper), n_steps)
+        final = done < n
+    if state.replaced is not None:
+        replaced = from_lanes(state.replaced)
+    lock, replace = jax.vmap(accommodation, in_axes=(None, 0, 0, 0, 0, 0, 0, None))(sup, code, final, alarmed, plan_mask, replaced, released, gripper)
+    if state.replaced is not None:
+        fresh = jnp.any(replace & ~replaced, -1) & (from_lanes(state.replace_step) == n_steps)
+        state = dataclasses.replace(state, replaced=to_lanes(replaced | replace), replace_step=jnp.where(fresh, n, state.replace_step))
+    # a stopped joint holds where the loop has it, an alarmed one at its estimated blocking angle
+    return state, requests(arm, sup, plan_mask, lock, jnp.where(alarmed, theta0_hat, y), y, targets)
 
 
 def empty_requests(s: int, n_joints: int, dtype) -> tuple[Requests, Answers]:
@@ -181,7 +213,7 @@ def programs(
         def tick(loop):
             state, buf, n, _ = loop
             state, buf = samples(arm, params, lane_scen, lane_consts, state, buf, n[0], period)
-            req = tick_requests(arm, sup, state, targets, n_steps)
+            state, req = tick_requests(arm, params, sup, state, targets, n[0] + period, n_steps)
             if not inline:
                 return state, buf, n + period, req
             state = tick_applied(sup, servo, params, state, req, answer(arm, req), n[0] + period)

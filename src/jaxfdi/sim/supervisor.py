@@ -40,6 +40,13 @@ class Supervisor:
         quintic excites it (tracking errors 0.18 rad at the 90th percentile) and it decays at
         only 2.5-3 /s: still over 1 mm at the tip 1.5 s after the move. At 0.6 s the errors
         are 0.05 rad and the arm is settled (0.15 mrad) at the end of a 3 s horizon.
+      probe: () rad, amplitude of the triangle wave added to a locked joint's set point so that a jam
+        that clears shows (the joint then follows it: its reading swings by more than the
+        amplitude, peak to peak, and the supervisor releases the lock and re-plans with the
+        joint back in use); 0 turns it off (a jammed joint cannot follow: its reading moves
+        by the encoder noise only).
+      probe_period: () s, period of that wave (a triangle: no sine to compute per sample,
+        which on CPU is a library call per number).
       period: static, samples between supervisor ticks (10 = every 10 ms at Ts = 1 ms).
       slots: static, re-plans computed per tick and device (0: automatic, 1/64 of the local
         batch and at least 16); scenarios beyond it wait for the next tick. More slots cost
@@ -51,14 +58,26 @@ class Supervisor:
         such tick costs a return to the host. True: the solver inside the scan, one program
         for the whole horizon: slower to compile, faster per step when many ticks re-plan
         (long sweeps; docs/performance.md has both measured).
+      ambiguous: static, what a diagnosis the outputs cannot settle does (``AMBIGUOUS``):
+        ``"lock"`` (default) holds the joints whose ``x_c1`` alarmed at their estimated
+        blocking angles and re-plans the others, as for an actuator; ``"stop"`` holds every
+        joint where it is and raises the alarm; the arm then holds still (no ``probe``, so
+        no jam is released either). With the encoders alone (fig. 2) every diagnosis is
+        ambiguous (an actuator and an encoder fault look alike there).
     """
 
     speed: jax.Array = 2.5
     min_duration: jax.Array = 0.25
     rigid_min_duration: jax.Array = 0.6
+    probe: jax.Array = 0.01
+    probe_period: jax.Array = 0.5
     period: int = dataclasses.field(default=10, metadata=dict(static=True))
     slots: int = dataclasses.field(default=0, metadata=dict(static=True))
     inline: bool = dataclasses.field(default=False, metadata=dict(static=True))
+    ambiguous: str = dataclasses.field(default="lock", metadata=dict(static=True))
+
+
+AMBIGUOUS = ("lock", "stop")  # the policies of Supervisor.ambiguous
 
 
 @jax.tree_util.register_dataclass
@@ -74,6 +93,9 @@ class Plan:
       mask: (J,) the isolated set the plan was made for (all False: the original plan).
       count: () int, number of re-plans.
       unreachable: () bool, the alarm "can't reach the final position" is raised.
+      probe: (J,) rad, amplitude of the probe on the locked joints (``Supervisor.probe``; 0
+        on the others and in the scenario's own move).
+      probe_rate: () 1/s, its frequency.
     """
 
     coeffs: tuple
@@ -82,6 +104,8 @@ class Plan:
     mask: jax.Array
     count: jax.Array
     unreachable: jax.Array
+    probe: jax.Array
+    probe_rate: jax.Array
 
 
 # ``scenario`` is a ``jaxfdi.sim.records.Scenario``, not imported: records imports this module
@@ -96,6 +120,8 @@ def initial_plan(scenario: Any) -> Plan:
         mask=jnp.zeros(scenario.theta_start.shape, bool),
         count=jnp.asarray(0, jnp.int32),
         unreachable=jnp.asarray(False),
+        probe=zeros,
+        probe_rate=jnp.zeros((), zeros.dtype),
     )
 
 
@@ -107,11 +133,19 @@ def for_plant(sup: Supervisor, servo: bool) -> Supervisor:
     return dataclasses.replace(sup, min_duration=jnp.maximum(sup.min_duration, sup.rigid_min_duration))
 
 
-def setpoint(plan: Plan, t: ArrayLike, derivatives: bool = False, joints_first: bool = False) -> jax.Array | tuple[jax.Array, jax.Array, jax.Array]:
+def setpoint(
+    plan: Plan, t: ArrayLike, derivatives: bool = False, joints_first: bool = False, probe: bool = False
+) -> jax.Array | tuple[jax.Array, jax.Array, jax.Array]:
     """Set points ``v (J,)`` in rad of a plan at time ``t`` s (with ``derivatives``, also
-    their velocity and acceleration); ``joints_first`` for a plan in the lane layout
-    (coefficients (J, B), times (B,))."""
-    return quintic_eval(plan.coeffs, plan.t0, plan.duration, t, derivatives, joints_first)
+    their velocity and acceleration, of the move alone); ``joints_first`` for a plan in the
+    lane layout (coefficients (J, B), times (B,)); ``probe`` (static) adds the locked joints'
+    probe (``Supervisor.probe``, a triangle wave from 0 at the plan's start) to the positions."""
+    out = quintic_eval(plan.coeffs, plan.t0, plan.duration, t, derivatives, joints_first)
+    if not probe or derivatives:
+        return out
+    cycle = plan.probe_rate * (t - plan.t0) + 0.25
+    wave = 1.0 - 4.0 * jnp.abs(cycle - jnp.floor(cycle) - 0.5)  # 0, up to 1, down to -1, ...
+    return out + plan.probe * (wave if joints_first else wave[..., None])
 
 
 def replan_query(arm: Arm, isolated: jax.Array, theta0_hat: jax.Array, y: jax.Array) -> tuple[Lock, jax.Array]:
@@ -143,6 +177,8 @@ def replan_from(sup: Supervisor, plan: Plan, lock: Lock, theta: jax.Array, reach
         mask=isolated,
         count=plan.count + 1,
         unreachable=~reachable,
+        probe=jnp.where(isolated, sup.probe, 0.0).astype(theta.dtype),
+        probe_rate=(1.0 / sup.probe_period).astype(theta.dtype),
     )
 
 
@@ -185,6 +221,39 @@ class Answers:
     theta: jax.Array
     reachable: jax.Array
     distance: jax.Array
+
+
+def accommodation(sup: Supervisor, code, final, alarmed, plan_mask, replaced, released, gripper: bool) -> tuple[jax.Array, jax.Array]:
+    """The supervisor's policy for one scenario at a tick (docs/supervisor.md has its state
+    diagram): ``(lock (J,), replace (J,))``, the joints to hold at their estimated blocking
+    angles (re-planning the others when it changes) and the encoders the loop replaces by
+    their virtual encoders from now on.
+
+    ``code`` () is the diagnosis so far (``jaxfdi.core.diagnosis.diagnose`` on the carry),
+    ``final`` () whether it is decided by now; ``alarmed`` (J,) the joints whose ``x_c1``
+    alarmed, ``plan_mask`` (J,) the lock the plan was made for, ``replaced`` (J,) the
+    encoders already replaced, ``released`` (J,) the joints whose jam cleared (never locked
+    again); ``gripper`` (static) ``X_g`` among the outputs.
+
+    With ``X_g``: nothing is done before the decision (an actuator's joint is blocked anyway
+    for the ``wait``; an encoder's reading would be wrong to lock); actuator ``i``: lock it;
+    encoder ``i``: replace it, keep every joint; gripper sensor: nothing (``X_g`` is not in
+    the loop); ``multiple``: lock the alarmed joints but those whose encoder is replaced;
+    ``ambiguous``: ``Supervisor.ambiguous``. Without ``X_g`` every alarm is ambiguous at once:
+    ``"lock"`` locks the alarmed joints (the paper's steps 1-4)."""
+    n_joints = alarmed.shape[-1]
+    stop = sup.ambiguous == "stop"
+    everything = jnp.ones_like(alarmed)
+    if not gripper:
+        lock = (jnp.any(alarmed) & everything) if stop else alarmed
+        return lock & ~released, jnp.zeros_like(alarmed)
+    j = jnp.arange(n_joints)
+    actuator = (code >= 1) & (code <= n_joints) & (j == code - 1)
+    encoder = (code > n_joints) & (code <= 2 * n_joints) & (j == code - 1 - n_joints)
+    multiple, ambiguous = code == 2 * n_joints + 2, code == 2 * n_joints + 3
+    alarmed = alarmed & ~replaced
+    decided = actuator | (multiple & alarmed) | (ambiguous & (everything if stop else alarmed))
+    return jnp.where(final, decided, plan_mask) & ~released, final & encoder
 
 
 def n_slots(sup: Supervisor, b: int) -> int:
@@ -252,6 +321,11 @@ class SupervisorOutcome:
       alarm_correct: (B,) ``alarm_unreachable == truly_unreachable``.
       recovery_time: (B,) from onset to the end of the last re-planned move, s (nan if none).
       joint_motion: (B, J) total travel of each joint, rad.
+      encoder_replaced: (B, J) the supervisor replaced the joint's encoder in the loop by its
+        virtual encoder (diagnosis ``E_i`` with ``X_g`` in the outputs).
+      replace_time: (B,) time of the first replacement, s (nan if none).
+      releases: (B,) int, joints whose lock the supervisor released (a jam that cleared).
+      release_time: (B,) time of the first release, s (nan if none).
     """
 
     final_theta: jax.Array
@@ -265,6 +339,10 @@ class SupervisorOutcome:
     alarm_correct: jax.Array
     recovery_time: jax.Array
     joint_motion: jax.Array
+    encoder_replaced: jax.Array
+    replace_time: jax.Array
+    releases: jax.Array
+    release_time: jax.Array
 
 
 def outcome(
@@ -276,11 +354,17 @@ def outcome(
     optimal_error: jax.Array,
     onset_time: jax.Array,
     motion: jax.Array,
+    replaced: jax.Array,
+    replace_time: jax.Array,
+    releases: jax.Array,
+    release_time: jax.Array,
     unreachable_tol: float = 1e-4,
 ) -> SupervisorOutcome:
     """One scenario's ``SupervisorOutcome`` from its final plan and pose (unbatched):
     ``final_theta`` (J,) rad, ``final_tip`` and ``goal_tip`` (2,) m, ``optimal_error`` () m,
-    ``onset_time`` () s, ``motion`` (J,) rad of joint travel; ``unreachable_tol`` in m.
+    ``onset_time`` () s, ``motion`` (J,) rad of joint travel, the encoders ``replaced`` (J,)
+    bool and ``replace_time`` () s (nan: none), the ``releases`` () int and ``release_time``
+    () s (nan: none); ``unreachable_tol`` in m.
 
     ``optimal_error`` (m) may be nan: ``with_optimal_error`` fills it in for plain runs.
     """
@@ -300,4 +384,8 @@ def outcome(
         alarm_correct=plan.unreachable == truly_unreachable,
         recovery_time=jnp.where(replanned, plan.t0 + plan.duration - onset_time, nan),
         joint_motion=motion,
+        encoder_replaced=replaced,
+        replace_time=replace_time,
+        releases=releases,
+        release_time=release_time,
     )

@@ -119,3 +119,29 @@ def plot_tip_paths(arm, traj, targets, locks, titles, path) -> Path:
     fig.suptitle("Supervised runs: the tip path and the border of the true fault zone (grey: the reachable set lies inside it)", fontsize=10)
     fig.tight_layout()
     return save_figure(fig, path)
+
+
+def plot_tip_comparison(before, after, targets, titles, path, labels=("before", "after")) -> Path:
+    """Tip paths of the same runs under two supervisors, one panel per run.
+
+    Args:
+      before, after: ``Trajectory`` of C runs each (the same runs).
+      targets: (C, 2) target tips in m; titles: C panel titles; labels: the two curves' names.
+    """
+    n = len(titles)
+    fig, axes = new_figure(1, n, figsize=(4.0 * n, 4.0), squeeze=False)
+    for c, ax in enumerate(axes.flat):
+        for traj, label, colour in ((before, labels[0], "tab:red"), (after, labels[1], "tab:blue")):
+            tip = np.asarray(traj.tip)[c]
+            ax.plot(tip[:, 0], tip[:, 1], color=colour, lw=1.3, label=label)
+            ax.plot(*tip[-1], "s", color=colour, ms=5)
+        ax.plot(*np.asarray(before.tip)[c, 0], "o", color="0.3", ms=5, label="start")
+        ax.plot(*targets[c], "x", color="k", ms=9, mew=2, label="target")
+        ax.set_title(titles[c], fontsize=9)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        if c == 0:
+            ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    return save_figure(fig, path)
