@@ -9,7 +9,10 @@ ambiguous, and the default policy locks the alarmed joint, as every alarm was tr
 the diagnosis steered the supervisor). Prints and writes both tables (``report.outcome_by_kind``)
 and a figure of tip paths under an encoder fault, before and after.
 
-    python experiments/closed_loop.py [--per-kind 256] [--seed 7] [--out experiments/results/closed_loop]
+With ``--plant rigid`` the batch runs on the coupled rigid arm (5 % mismatch of its masses,
+inertias, friction and motors) with its torque residual (``generator="torque"``).
+
+    python experiments/closed_loop.py [--per-kind 256] [--seed 7] [--plant servo|rigid] [--out experiments/results/closed_loop]
 """
 
 from __future__ import annotations
@@ -29,12 +32,13 @@ from jaxfdi.viz.demo import plot_tip_comparison
 OUTPUTS = ("theta1", "theta2", "theta3", "gripper")
 
 
-def tables(per_kind: int, seed: int, n_steps: int = 3000):
+def tables(per_kind: int, seed: int, plant: str = "servo", n_steps: int = 3000):
     """Both runs of the batch: ``(scenarios, kinds, {"gripper": rows, "encoders": rows})``."""
-    sc, kinds = mixed_faults(per_kind, seed=seed)
+    sc, kinds = mixed_faults(per_kind, seed=seed, plant=plant)
     onset = first_fault_time(sc)
+    generator = "torque" if plant == "rigid" else "observer"
     out = {}
-    for name, params in (("gripper", jaxfdi.default_params(outputs=OUTPUTS)), ("encoders", jaxfdi.default_params())):
+    for name, params in (("gripper", jaxfdi.default_params(outputs=OUTPUTS, generator=generator)), ("encoders", jaxfdi.default_params(generator=generator))):
         m = jaxfdi.simulate(sc, params=params, n_steps=n_steps, supervisor=True)
         out[name] = report.outcome_by_kind(m, kinds, onset)
     return sc, kinds, out
@@ -44,19 +48,23 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--per-kind", type=int, default=256, help="runs per fault kind (default 256)")
     ap.add_argument("--seed", type=int, default=7, help="seed of the batch (default 7)")
-    ap.add_argument("--out", type=Path, default=Path("experiments/results/closed_loop"))
+    ap.add_argument("--plant", choices=("servo", "rigid"), default="servo", help="the decoupled servos (default) or the coupled rigid arm")
+    ap.add_argument("--out", type=Path, default=None, help="default experiments/results/closed_loop, or closed_loop_rigid")
     args = ap.parse_args(argv)
+    args.out = args.out or Path("experiments/results/closed_loop" + ("_rigid" if args.plant == "rigid" else ""))
     args.out.mkdir(parents=True, exist_ok=True)
-    sc, kinds, out = tables(args.per_kind, args.seed)
+    sc, kinds, out = tables(args.per_kind, args.seed, args.plant)
     text = []
     for name, title in (
         ("gripper", "gripper among the outputs (fig. 6): the diagnosis steers the supervisor"),
         ("encoders", "encoders alone (fig. 2): every alarm ambiguous, the alarmed joint locked"),
     ):
-        text += [f"{title}; {args.per_kind} runs per kind, seed {args.seed}", report.format_table(out[name], report.KIND_COLUMNS), ""]
+        text += [f"{title}; {args.plant} plant, {args.per_kind} runs per kind, seed {args.seed}", report.format_table(out[name], report.KIND_COLUMNS), ""]
     print("\n".join(text))
     (args.out / "table.txt").write_text("\n".join(text))
-    (args.out / "table.json").write_text(json.dumps(dict(per_kind=args.per_kind, seed=args.seed, **out), indent=1))
+    (args.out / "table.json").write_text(json.dumps(dict(plant=args.plant, per_kind=args.per_kind, seed=args.seed, **out), indent=1))
+    if args.plant == "rigid":
+        return
     # three encoder faults, one per joint: the tip paths with both outputs
     rows = np.flatnonzero(kinds == "encoder")[:3]
     few = jax.tree_util.tree_map(lambda x: np.asarray(x)[rows], sc)

@@ -82,7 +82,14 @@ def test_diagnose_decision_rules():
     assert run(never) == ("none", n)
     assert run([100, n, n]) == ("A1", 110)  # x_c1 alone, r_g silent for wait samples
     assert run([n, 100, n], g=105) == ("E2", 105)  # r_g within the wait
-    assert run([100, 104, n]) == ("multiple", 104)
+    assert run([100, 104, n]) == ("multiple", 114)  # no r_g within COUPLED_GRACE of the second alarm
+    # several x_c1 at once with r_g (an encoder step on the coupled arm): r_g's direction, a
+    # constant offset along J_2 over the window of 20 samples, names the encoder
+    jac = np.array([[-0.5, -0.2, 0.1], [1.0, 0.9, 0.6]])
+    r = -0.02 * jac[:, 1]
+    norm2, dot = np.sum(jac**2, 0), r @ jac
+    step = dict(r_sum=20 * r, rr=20 * r @ r, a00=20 * norm2, b0=20 * dot)
+    assert run([100, 101, 101], g=102, **step) == ("E2", 121)
     assert run([100, n, 500]) == ("multiple", 500)  # a later alarm revises it
     assert run([n, n, 995]) == ("ambiguous", n)  # undecided at the end of the horizon
     # r_g first: the fit sums of a pure gripper bias b = (3, 4) mm over 20 samples, Jacobian
@@ -155,7 +162,8 @@ def test_tuned_gains_with_the_gripper_the_supervisor_and_the_coupled_arm(tmp_pat
     rigid = jaxfdi.sample_scenarios(24, seed=3, plant="rigid", sensor_faults=True, faults=np.zeros((1, 3)))
     mr = jaxfdi.simulate(rigid, params=jaxfdi.default_params(model="rigid", outputs=ALL), n_steps=1500)
     # the parity is kinematic: at the noise level on the fault-free coupled arm, and a gripper bias
-    # is told apart as on the servos (the coupled arm's encoder faults move several x_c1: multiple)
+    # is told apart as on the servos (the coupled arm's encoder faults move several x_c1 at once:
+    # r_g's direction names the encoder)
     truth = np.asarray(mr.true_class)
     assert np.max(np.asarray(mr.gripper_peak)[truth == 0]) < 5e-3
     assert np.all(np.asarray(mr.diagnosis)[truth == code_of("G", 3)] == code_of("G", 3))

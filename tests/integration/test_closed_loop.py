@@ -90,5 +90,9 @@ def test_bad_policy_settings_name_the_field():
     sc = jaxfdi.sample_scenarios(2, seed=0)
     with pytest.raises(ValueError, match="supervisor.ambiguous"):
         jaxfdi.simulate(sc, n_steps=10, supervisor=jaxfdi.Supervisor(ambiguous="wait"))
+    with pytest.raises(ValueError, match="supervisor.probe_period"):
+        jaxfdi.simulate(sc, n_steps=10, supervisor=jaxfdi.Supervisor(probe_period=0.0))
+    with pytest.raises(ValueError, match="supervisor.probe"):
+        jaxfdi.simulate(sc, n_steps=10, supervisor=jaxfdi.Supervisor(probe=-0.01))
     with pytest.raises(ValueError, match="virtual_time"):
         jaxfdi.default_params(outputs=OUTPUTS, virtual_time=0.0)

@@ -48,6 +48,8 @@ BAD = [
     ("[supervisor]\nperiod = 0\n", "supervisor.period must be an integer >= 1"),
     ("[supervisor]\nspeeed = 1\n", "unknown key 'supervisor.speeed'"),
     ("[supervisor]\nrigid_min_duration = 0\n", "supervisor.rigid_min_duration = 0 is outside its allowed range (0, inf) s"),
+    ("[supervisor]\nprobe = -0.01\n", "supervisor.probe = -0.01 is outside its allowed range"),
+    ('[supervisor]\nambiguous = "wait"\n', "supervisor.ambiguous must be one of 'lock', 'stop'"),
     ("[sweep]\nkind = 'zone_area'\n[zone_area]\njoints = [4]\n", "zone_area.joints must be a list of joint numbers in [1, 3]"),
     ("[sweep]\nkind = 'reach_map'\n[reach_map]\nangle = 3.0\n", "reach_map.angle = 3 is outside its allowed range [0, 1.5708]"),
     # the fault model of section 5

@@ -16,6 +16,10 @@ its alarm, give one **diagnosis** per scenario:
   ``d_1 W / d_0 >= MIN_GROWTH``) and gripper bias (``r_g = b``); the best fit wins if its
   residual sum of squares is below the runner-up's by ``fit_margin`` times its own residual
   variance;
+* ``x_c1`` on several joints at once with ``r_g`` (a coupled arm, whose residuals all read one
+  encoder's step as accelerations of the links it couples into): the encoder whose Jacobian
+  column best fits a constant ``r_g`` over ``window`` samples (``r_g = J_j d``), if clearly
+  better than the runner-up, else ``ambiguous``; an actuator fault leaves ``r_g`` at zero;
 * ``x_c1`` on several joints, before the decision or later in the run: ``multiple``;
 * anything the chosen outputs cannot tell apart: ``ambiguous`` (never a confident guess). With
   the encoders alone, an actuator and an encoder fault on the same joint both move only
@@ -211,6 +215,11 @@ def fit_residuals(settings: DiagnosisSettings, state: GripperState):
     return joint, growing, gripper
 
 
+# samples after a second x_c1 alarm in which an r_g alarm makes the alarms one encoder's step on
+# a coupled arm (there the r_g alarm came within 2 samples of the x_c1 alarms)
+COUPLED_GRACE = 10
+
+
 MIN_GROWTH = 0.2  # the smallest growth d_1 W / d_0 of a drifting encoder's fit (W / tau_0 >= 0.4 for the slowest drift sampled)
 
 
@@ -234,9 +243,10 @@ def diagnose(settings: DiagnosisSettings, alarm_step, gripper: GripperState | No
     x_done = jnp.where(ta < n_steps, x_done, never)
     fit_done = jnp.where(g < n_steps, g + settings.window - 1, never)  # past the horizon: undecided
     # the x_c1 branch: a second joint's alarm before its decision makes it multiple, at once
+    # (with X_g, COUPLED_GRACE samples later, for an r_g alarm to come or not)
     second = jnp.min(jnp.where(jnp.arange(n_joints) == first, never, alarm_step))  # the second-earliest alarm
-    several = second <= x_done
-    x_done = jnp.where(several, second, x_done)
+    several = (second <= x_done) & (second < n_steps)
+    x_done = jnp.where(several, second if gripper is None else second + COUPLED_GRACE, x_done)
     if gripper is None:
         x_code = jnp.where(several, multi, amb)
     else:
@@ -244,6 +254,16 @@ def diagnose(settings: DiagnosisSettings, alarm_step, gripper: GripperState | No
         # encoder left out, r_g carries the model's open-loop error and its threshold is loose
         alone = 1 + first if complete else amb
         x_code = jnp.where(several, multi, jnp.where(with_g, 1 + n_joints + first, alone))
+        # several x_c1 with r_g: one encoder's step on a coupled arm, told by r_g's direction
+        # once its window is in (an actuator fault moves no r_g)
+        coupled = several & (g <= second + COUPLED_GRACE)
+        step_ss = gripper.rr - gripper.b0 * gripper.b0 / jnp.where(gripper.a00 > 0, gripper.a00, 1.0)
+        order = jnp.argsort(step_ss)
+        variance = step_ss[order[0]] / (2 * settings.window - 1).astype(step_ss.dtype)
+        clear = step_ss[order[1]] - step_ss[order[0]] > settings.fit_margin * variance
+        told = jnp.where(clear, 1 + n_joints + order[0], amb) if complete else jnp.asarray(amb)
+        x_code = jnp.where(coupled, told, x_code)
+        x_done = jnp.where(coupled, g + settings.window - 1, x_done)
     # the r_g branch: the best-fitting hypothesis, if clearly better than the runner-up
     if gripper is None:
         fit_code = jnp.asarray(amb)

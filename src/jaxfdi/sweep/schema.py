@@ -100,7 +100,7 @@ PLOT_KEYS = {"kind", "x", "y", "group", "facet", "title", "file", "logx", "logy"
 TOP_KEYS = {"sweep", "arm", "scenario", "params", "supervisor", "outputs", "plot", "zone_area", "reach_map"}
 
 
-SUPERVISOR_KEYS = {"speed", "min_duration", "rigid_min_duration", "period", "slots", "inline"}
+SUPERVISOR_KEYS = {"speed", "min_duration", "rigid_min_duration", "probe", "probe_period", "ambiguous", "period", "slots", "inline"}
 
 
 KINDS = ("simulate", "zone_area", "reach_map")

@@ -16,13 +16,14 @@ from pathlib import Path
 import numpy as np
 
 from jaxfdi import io
-from jaxfdi._validation import check_memory, check_positive_int, check_range, check_seed
+from jaxfdi._validation import check_choice, check_memory, check_positive_int, check_range, check_seed
 from jaxfdi.core.arm import Arm
 from jaxfdi.core.plant import DEFAULT_DT
 from jaxfdi.plants import PLANTS
 from jaxfdi.residuals import check_generator_name
 from jaxfdi.sim.params import SimParams, check_outputs, default_params, with_outputs, with_values
 from jaxfdi.sim.run import MAX_STEPS, memory_needed
+from jaxfdi.sim.supervisor import AMBIGUOUS
 from jaxfdi.sweep.columns import SUMMARY_COLUMNS
 from jaxfdi.sweep.factors import check_keys, numbers, parse_factors
 from jaxfdi.sweep.schema import ARM_KEYS, FORMAT, KINDS, OUTPUT_KEYS, PARAM_FACTORS, PLOT_KEYS, SUPERVISOR_KEYS, SWEEP_KEYS, TOP_KEYS
@@ -252,10 +253,18 @@ def _parse_supervisor(sup) -> dict:
     """``[supervisor]``: ``Supervisor`` fields."""
     check_keys("supervisor", sup, SUPERVISOR_KEYS)
     out = {}
-    for k, unit in (("speed", "rad/s"), ("min_duration", "s"), ("rigid_min_duration", "s")):
+    for k, unit, lo_open in (
+        ("speed", "rad/s", True),
+        ("min_duration", "s", True),
+        ("rigid_min_duration", "s", True),
+        ("probe", "rad", False),
+        ("probe_period", "s", True),
+    ):
         if k in sup:
-            check_range(f"supervisor.{k}", numbers(f"supervisor.{k}", sup[k], 1)[0], 0.0, None, lo_open=True, unit=unit)
+            check_range(f"supervisor.{k}", numbers(f"supervisor.{k}", sup[k], 1)[0], 0.0, None, lo_open=lo_open, unit=unit)
             out[k] = float(sup[k])
+    if "ambiguous" in sup:
+        out["ambiguous"] = check_choice("supervisor.ambiguous", sup["ambiguous"], AMBIGUOUS)
     for k, lo in (("period", 1), ("slots", 0)):
         if k in sup:
             v = sup[k]
