@@ -48,7 +48,7 @@ class Features(NamedTuple):
     accommodate: the supervisor acts on the diagnosis (supervisor on, ``X_g`` in the outputs):
       the virtual encoders are estimated and may stand in for a reading in the loop.
     probe: the supervisor probes its locked joints (``Supervisor.probe`` > 0): the probe's
-      sine is in their set points and their readings' swing since the lock is streamed.
+      triangle wave is in their set points and their readings' swing since the lock is streamed.
     """
 
     noise: bool = True
