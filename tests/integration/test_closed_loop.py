@@ -17,7 +17,7 @@ OUTPUTS = ("theta1", "theta2", "theta3", "gripper")
 @pytest.fixture(scope="module")
 def runs():
     # seeds no default or test was tuned or calibrated on
-    sc, kinds = mixed_faults(N_KIND, seed=901, kinds=("actuator", "encoder", "gripper", "clearing"))
+    sc, kinds = mixed_faults(N_KIND, seed=901, kinds=("actuator", "encoder", "stuck", "drift", "gripper", "clearing"))
     free = jaxfdi.sample_scenarios(N_FREE, seed=904, faults=[[0, 0, 0]])
     sc = jax.tree_util.tree_map(lambda a, b: np.concatenate([np.asarray(a), np.asarray(b)]), sc, free)
     kinds = np.concatenate([kinds, np.full(N_FREE, "none")])
@@ -25,10 +25,12 @@ def runs():
     return sc, m, kinds
 
 
-def test_an_encoder_bias_is_worked_around_without_locking_its_joint(runs):
+@pytest.mark.parametrize("kind", ["encoder", "stuck", "drift"])
+def test_a_faulty_encoder_is_worked_around_without_locking_its_joint(runs, kind):
+    """A bias of 0.02 rad, a stuck reading, a drift of 0.05-0.2 rad/s."""
     sc, m, kinds = runs
-    e = kinds == "encoder"
-    faulty = np.asarray(sc.sensor.bias)[e] != 0
+    e = kinds == kind
+    faulty = np.isfinite(np.asarray(sc.sensor.onset))[e]
     err = np.asarray(m.final_tip_error)[e]
     assert np.mean(err < 1e-3) >= 0.95, np.percentile(err, [50, 95])
     assert not np.any(np.asarray(m.replanned)[e])  # no joint locked, no re-plan

@@ -79,12 +79,15 @@ class DiagnosisSettings:
       fit_margin: () > 0, how much better the best hypothesis must fit than the runner-up: the
         difference of their residual sums of squares over the window, in units of the best fit's
         residual variance per number (a likelihood-ratio margin; 25 is about 5 sigma).
-      virtual_time: () s, time constant of the low-pass filter of the virtual encoders (with
-        the supervisor on and ``X_g`` in the outputs): the correction that turns a reading
-        into the angle ``X_g`` implies (``jaxfdi.core.arm.turns_onto``) is filtered before the
-        loop may use it in place of an encoder diagnosed faulty. Longer: less gripper noise in
-        the loop, a slower start on a fresh bias; 50 ms divides a 1 mm gripper noise's effect
-        by about 7 at 1 ms samples.
+      virtual_time: () s, the time scale of the virtual encoders' filter (with the supervisor
+        on and ``X_g`` in the outputs): the correction that turns a reading into the angle
+        ``X_g`` implies (``jaxfdi.core.arm.turns_onto``) is tracked, with its rate, by a
+        critically damped second-order filter of natural frequency ``1 / virtual_time``
+        before the loop may use it in place of an encoder diagnosed faulty. Longer: less
+        gripper noise in the loop, but a stuck encoder puts the whole motion into the
+        correction, and the loop then closes through the filter's lag (50 ms left stuck
+        encoders tens of mm off; 10 ms ends biased, stuck and drifting encoders within 0.5 mm
+        at the 95th percentile on a 360-run check).
     """
 
     gripper_threshold: jax.Array = param(
@@ -110,7 +113,7 @@ class DiagnosisSettings:
         lo_open=True,
         unit="s",
         doc="time constant of the virtual encoders' filter (supervisor on, gripper in the outputs)",
-        default_factory=lambda: np.float64(0.05),
+        default_factory=lambda: np.float64(0.01),
     )
     outputs: tuple | None = dataclasses.field(default=None, metadata=dict(static=True))
 

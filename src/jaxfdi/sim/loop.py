@@ -94,8 +94,9 @@ class SimState:
     gripper: GripperState | None = None  # the gripper residual (X_g in the outputs)
     sticking: tuple | None = None  # (partial) previous increment and command, and the sums of sticking_estimate
     # accommodate: the filtered correction (J,) rad from each reading to the angle X_g implies
-    # (the virtual encoders), which encoders the loop has replaced by it (J,) and since when ()
-    virtual: jax.Array | None = None
+    # and its rate (J,) rad/s (the virtual encoders), which encoders the loop has replaced by
+    # it (J,) and since when ()
+    virtual: tuple | None = None
     replaced: jax.Array | None = None
     replace_step: jax.Array | None = None
     # probe: the lowest and highest reading (J,) each since the plan was made, the joints whose
@@ -133,7 +134,7 @@ def loop_reading(state: SimState):
     """The angles (J,) the PI loop acts on: the readings, with the virtual encoder in place of
     each reading the supervisor replaced. The FDI structure keeps the readings themselves."""
     y = reading(state)
-    return y if state.replaced is None else jnp.where(state.replaced, y + state.virtual, y)
+    return y if state.replaced is None else jnp.where(state.replaced, y + state.virtual[0], y)
 
 
 def init_state(params: SimParams, scenario: Scenario, key, n_steps: int, features: Features = Features()) -> SimState:
@@ -172,7 +173,7 @@ def init_state(params: SimParams, scenario: Scenario, key, n_steps: int, feature
         sensor_step=jnp.where(scenario.sensor.onset <= 0, 0, never) if features.sensors else None,
         gripper=gripper_init(n_joints, n_steps, theta.dtype) if uses_gripper(params.diagnosis) else None,
         sticking=(zeros,) * 7 if features.partial else None,
-        virtual=zeros if features.accommodate else None,
+        virtual=(zeros, zeros) if features.accommodate else None,
         replaced=jnp.zeros(n_joints, bool) if features.accommodate else None,
         replace_step=jnp.asarray(n_steps, jnp.int32) if features.accommodate else None,
         swing=(y, y) if features.probe else None,
@@ -293,8 +294,8 @@ def twin_stage(c: Sample, g: GeneratorStage, state: SimState, theta, u, x_c1, ge
 def gripper_stage(c: Sample, state: SimState, arm: Arm, theta, y_fdi):
     """The gripper residual ``r_g = X_g - T(y)`` and its detector (fig. 6), when it is in the
     outputs: ``(gripper state, virtual)``, ``virtual`` the virtual encoders' filtered
-    corrections (``Features.accommodate``, else None): each joint's ``turns_onto`` the
-    measured gripper, low-passed with ``DiagnosisSettings.virtual_time``."""
+    corrections and their rates, (J,) each (``Features.accommodate``, else None): each
+    joint's ``turns_onto`` the measured gripper, tracked at ``DiagnosisSettings.virtual_time``."""
     if state.gripper is None:
         return None, None
     params, n, n_steps, features = c.params, c.n, c.n_steps, c.features
@@ -309,8 +310,13 @@ def gripper_stage(c: Sample, state: SimState, arm: Arm, theta, y_fdi):
     g, turns = c.per_scenario(one, c.scenario, c.consts[0], theta, y_fdi, state.gripper)
     if turns is None:
         return g, None
-    alpha = jnp.minimum(params.dt / params.diagnosis.virtual_time, 1.0).astype(turns.dtype)
-    return g, state.virtual + alpha * (turns - state.virtual)
+    # a critically damped tracker of the correction and its rate (natural frequency
+    # 1 / virtual_time): no lag behind a drift's ramp, as a plain low-pass would have
+    w = jnp.minimum(params.dt / params.diagnosis.virtual_time, 0.5).astype(turns.dtype)
+    correction, rate = state.virtual
+    predicted = correction + rate * params.dt
+    error = turns - predicted
+    return g, (predicted + 2 * w * error, rate + w * w / params.dt * error)
 
 
 def sample_context(params: SimParams, scenario: Scenario, consts, n, n_steps: int, features: Features, lanes: bool, dtype) -> Sample:

@@ -72,7 +72,7 @@ def default_params(
     window: int = 100,
     wait: int = 250,
     fit_margin: float = 25.0,
-    virtual_time: float = 0.05,
+    virtual_time: float = 0.01,
     generator="observer",
 ) -> SimParams:
     """The default parameters; every argument can be overridden.

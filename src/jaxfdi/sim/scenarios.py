@@ -465,7 +465,7 @@ def sensor_cases(
     )
 
 
-MIXED_KINDS = ("actuator", "encoder", "gripper", "clearing", "double", "none")
+MIXED_KINDS = ("actuator", "encoder", "stuck", "drift", "gripper", "clearing", "double", "none")
 
 
 def mixed_faults(
@@ -474,6 +474,7 @@ def mixed_faults(
     seed: int = 0,
     kinds: Sequence[str] = MIXED_KINDS,
     encoder_bias: float = 0.02,
+    encoder_drift_range: Range = (0.05, 0.2),
     gripper_bias_range: Range = (0.01, 0.03),
     clear_after: float = 0.3,
     stagger: float = 0.4,
@@ -485,6 +486,8 @@ def mixed_faults(
 
     * ``actuator``: one joint blocked (``k = 1``) for good, the joints in turn;
     * ``encoder``: a bias step of ``encoder_bias`` rad (random sign) on one encoder in turn;
+    * ``stuck``: one encoder's reading frozen at its onset, in turn;
+    * ``drift``: one encoder drifting at ``U(encoder_drift_range)`` rad/s (random sign), in turn;
     * ``gripper``: a gripper-sensor bias of ``U(gripper_bias_range)`` m in a random direction;
     * ``clearing``: one joint blocked, the jam clearing ``clear_after`` s after its start;
     * ``double``: two joints blocked (the pairs in turn), the second ``stagger`` s after the first;
@@ -511,6 +514,9 @@ def mixed_faults(
     two = (np.arange(n_joints) == first[:, None]) | (np.arange(n_joints) == second[:, None])
     blocked = np.where((kind == "actuator")[:, None] | (kind == "clearing")[:, None], one, False) | np.where((kind == "double")[:, None], two, False)
     enc = (kind == "encoder")[:, None] & one
+    stuck = (kind == "stuck")[:, None] & one
+    drifting = (kind == "drift")[:, None] & one
+    rate = rng.uniform(*encoder_drift_range, n)
     angle = rng.uniform(0.0, 2 * np.pi, n)
     size = np.where(kind == "gripper", rng.uniform(*gripper_bias_range, n), 0.0)
     sign = np.where(rng.random(n) < 0.5, -1.0, 1.0)
@@ -530,7 +536,9 @@ def mixed_faults(
         gripper_noise=np.asarray(base.gripper_noise),
         seed=np.asarray(base.seed),
         encoder_bias=np.where(enc, sign[:, None] * encoder_bias, 0.0),
-        encoder_onset=np.where(enc, onset[:, None], np.inf),
+        encoder_drift=np.where(drifting, (sign * rate)[:, None], 0.0),
+        encoder_stuck=stuck,
+        encoder_onset=np.where(enc | stuck | drifting, onset[:, None], np.inf),
         gripper_bias=size[:, None] * np.stack([np.cos(angle), np.sin(angle)], -1),
         gripper_onset=np.where(kind == "gripper", onset, np.inf),
     )
