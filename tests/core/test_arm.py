@@ -61,4 +61,4 @@ def test_turns_onto_recovers_one_wrong_joint_angle():
             reading = theta.copy()
             reading[i] -= delta
             turns = np.asarray(turns_onto(jaxfdi.joint_positions(ARM, reading), tip))
-            np.testing.assert_allclose(turns[i], delta, atol=1e-10)  # polynomial_atan2: 1e-11
+            np.testing.assert_allclose(turns[i], delta, atol=1e-12)

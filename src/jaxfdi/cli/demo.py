@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 from pathlib import Path
 
@@ -18,7 +17,7 @@ from jaxfdi.core.arm import Arm, forward_kinematics
 from jaxfdi.core.diagnosis import output_names
 from jaxfdi.core.faults import Lock, all_fault_matrices, fault_code, fault_label
 from jaxfdi.sim.devices import backends_started, configure_cpu
-from jaxfdi.sim.params import default_params
+from jaxfdi.sim.params import default_params, with_outputs
 from jaxfdi.sim.run import run_chunked, simulate
 from jaxfdi.sim.scenarios import first_fault_time, mixed_faults, sample_scenarios
 from jaxfdi.viz.demo import plot_cases, plot_delay_histograms, plot_tip_paths
@@ -155,7 +154,7 @@ def mixed_section(args, params, say) -> list[dict]:
     per_kind = max(8, args.scenarios // 64)
     scen, kinds = mixed_faults(per_kind, seed=args.seed + 1, mismatch=args.mismatch, encoder_noise=args.encoder_noise)
     n_joints = np.shape(scen.fault)[-1]
-    params = dataclasses.replace(params, diagnosis=dataclasses.replace(params.diagnosis, outputs=output_names(n_joints)))
+    params = with_outputs(params, output_names(n_joints))
     with Bar("mixed faults", "scen") as bar:
         m, first, _ = run_chunked(scen, 1, progress=bar, params=params, n_steps=args.steps, supervisor=True)
     rows = report.outcome_by_kind(m, kinds, first_fault_time(scen))

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxfdi import fastmath
 from jaxfdi._validation import as_float_array, check_range, is_concrete, numeric_array
 
 DEFAULT_LENGTHS = (1.0, 0.8, 0.6)
@@ -123,32 +124,9 @@ def turns_onto(points: jax.Array, target: jax.Array) -> jax.Array:
     ``sigma / |T - p_i|`` rad."""
     a = points[-1:, :] - points[:-1, :]  # (J, 2): tip - joint i
     d = target[None, :] - points[:-1, :]
-    return polynomial_atan2(a[:, 0] * d[:, 1] - a[:, 1] * d[:, 0], a[:, 0] * d[:, 0] + a[:, 1] * d[:, 1])
-
-
-TAN_PI_8 = 0.41421356237309503
-
-
-def polynomial_atan2(y, x):
-    """``atan2(y, x)`` in rad by a polynomial: within 1e-11 rad of the exact one in float64,
-    3e-7 rad in float32 (its rounding). XLA's CPU ``atan2`` is a scalar library call per number, which inside the
-    simulator's step cost more than the rest of the virtual encoders (docs/performance.md); here
-    the ratio of the smaller to the larger of ``|x|, |y|`` is reduced below ``tan(pi/8)``
-    (``atan a = pi/4 + atan((a - 1)/(a + 1))``) and the odd Taylor series to ``t^23`` does the
-    rest in fused multiply-adds."""
-    ay, ax = jnp.abs(y), jnp.abs(x)
-    hi, lo = jnp.maximum(ay, ax), jnp.minimum(ay, ax)
-    a = lo / jnp.where(hi > 0, hi, 1.0)
-    big = a > TAN_PI_8
-    t = jnp.where(big, (a - 1.0) / (a + 1.0), a)
-    t2 = t * t
-    series = 0.0
-    for k in range(23, 1, -2):  # 1/23 - ... : Horner from the highest odd power down
-        series = t2 * ((-1.0) ** ((k - 1) // 2) / k + series)
-    r = t * (1.0 + series) + jnp.where(big, np.pi / 4, 0.0)
-    r = jnp.where(ay > ax, np.pi / 2 - r, r)
-    r = jnp.where(x < 0, np.pi - r, r)
-    return jnp.where(y < 0, -r, r)
+    # fastmath: XLA's CPU atan2 is a library call per number, which inside the simulator's step
+    # cost more than the rest of the virtual encoders (docs/performance.md)
+    return fastmath.atan2(a[:, 0] * d[:, 1] - a[:, 1] * d[:, 0], a[:, 0] * d[:, 0] + a[:, 1] * d[:, 1])
 
 
 def tip_and_jacobian(arm: Arm, theta: jax.Array):
