@@ -8,6 +8,7 @@ import pytest
 
 import jaxfdi
 from jaxfdi.dynamics import rigid_arm
+from jaxfdi.kinematics import build_zone_table
 from jaxfdi.sim.supervisor import Supervisor, for_plant
 
 ARM = jaxfdi.Arm()
@@ -45,6 +46,18 @@ def test_reachable_target_is_recovered_with_healthy_joints(runs):
     assert float(m.final_tip_error[0]) < 0.01 * float(plain.final_tip_error[0])
     np.testing.assert_allclose(float(m.final_theta[0, 2]), float(m.theta0_true[0, 2]))  # J3 never moved again
     assert 0.0 < float(m.recovery_time[0]) < 1.5
+
+
+def test_the_stored_zone_table_takes_the_same_decisions(runs):
+    # the paper's step-1 database in place of the exact solver: the same re-plans and alarms,
+    # the reachable target reached, the unreachable one's nearest point within the table's error
+    sc, exact, _ = runs
+    m = jaxfdi.simulate(sc, n_steps=3000, dtype=jnp.float64, supervisor=Supervisor(table=build_zone_table(ARM, 46, 32, dtype=np.float64)))
+    for name in ("replanned", "alarm_unreachable", "isolation_correct", "k_hat"):
+        np.testing.assert_array_equal(np.asarray(getattr(m, name)), np.asarray(getattr(exact, name)), err_msg=name)
+    assert float(m.final_tip_error[0]) < 1e-3
+    assert float(exact.excess_error[1]) <= float(m.excess_error[1]) < 0.01
+    np.testing.assert_array_equal(np.asarray(m.final_tip[2:]), np.asarray(exact.final_tip[2:]))  # no re-plan, same program
 
 
 def test_unreachable_target_raises_alarm_and_goes_to_nearest_point(runs):
@@ -129,6 +142,11 @@ def test_tip_targets_and_bad_input():
         jaxfdi.simulate(hand_batch(), n_steps=10, supervisor=jaxfdi.Supervisor(speed=-1.0))
     with pytest.raises(ValueError, match="supervisor.rigid_min_duration"):
         jaxfdi.simulate(hand_batch(), n_steps=10, supervisor=jaxfdi.Supervisor(rigid_min_duration=0.0))
+    with pytest.raises(ValueError, match="supervisor.table must be a ZoneTable"):
+        jaxfdi.simulate(hand_batch(), n_steps=10, supervisor=jaxfdi.Supervisor(table=np.zeros(3)))
+    small = build_zone_table(ARM, 2, 2)
+    with pytest.raises(ValueError, match="supervisor.table needs the solver program of its own"):
+        jaxfdi.simulate(hand_batch(), n_steps=10, supervisor=jaxfdi.Supervisor(table=small, inline=True))
 
 
 def test_replanned_set_point_is_smooth_and_healthy_joints_raise_no_alarm():

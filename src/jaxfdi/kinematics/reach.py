@@ -17,7 +17,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxfdi._validation import as_float_array, is_concrete
-from jaxfdi.batching import map_chunks
+from jaxfdi.batching import Progress, map_chunks
 from jaxfdi.core.arm import Arm
 from jaxfdi.core.faults import Lock, validate_lock
 from jaxfdi.cores import use_all_cores
@@ -239,21 +239,21 @@ def chunk_rows(size: int) -> int:
     return max(1, int(size)) * jax.local_device_count()
 
 
-def nearest_chunked(arm, mask, theta0, points, current=None, size: int = 4096):
+def nearest_chunked(arm, mask, theta0, points, current=None, size: int = 4096, *, progress: Progress | None = None):
     """``nearest_reachable`` row by row in blocks of ``size`` rows per local device: one
     compiled shape for any number of rows (``is_reachable`` is the same compiled function).
     Uses every core as ``nearest_reachable`` does (``JAXFDI_CPU=keep`` opts out).
 
     Args: mask (M, J) bool, theta0 (M, J) rad, points (M, 2) m, current (M, J) rad or None
-    (the middle of the limits). Returns numpy ``theta (M, J)``, ``reachable (M,)``,
-    ``distance (M,)``."""
+    (the middle of the limits); ``progress`` an optional ``(done, total, info)`` callback.
+    Returns numpy ``theta (M, J)``, ``reachable (M,)``, ``distance (M,)``."""
     rows = chunk_rows(size)  # before any JAX work
     M, J = len(points), np.shape(mask)[-1]
     if current is None:
         current = np.broadcast_to(0.5 * (np.asarray(arm.lower) + np.asarray(arm.upper)), (M, J))
     dt = np.float64 if jax.config.jax_enable_x64 else np.float32
     args = (np.asarray(mask, bool), np.asarray(theta0, dt), np.asarray(points, dt), np.asarray(current, dt))
-    r = map_chunks(lambda a: nearest_reachable(arm, Lock(a[0], a[1]), a[2], a[3]), args, rows)
+    r = map_chunks(lambda a: nearest_reachable(arm, Lock(a[0], a[1]), a[2], a[3]), args, rows, progress=progress)
     return r.theta, r.reachable, r.distance
 
 

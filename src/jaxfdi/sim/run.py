@@ -32,6 +32,7 @@ from jaxfdi.core.diagnosis import uses_gripper
 from jaxfdi.core.sensors import sensor_fault_active
 from jaxfdi.dynamics import check_rigid
 from jaxfdi.fusion import SIMULATOR, Layout, check_layout
+from jaxfdi.kinematics.table import check_zone_table
 from jaxfdi.plants import is_servo, plant_kind, state_order
 from jaxfdi.sim.devices import SCENARIO_AXIS, scan_options, scenario_mesh, shard_scenarios, use_all_cores
 from jaxfdi.sim.loop import Features, rollout
@@ -324,6 +325,10 @@ def simulate(
         if not isinstance(supervisor.inline, bool):
             raise ValueError(f"supervisor.inline must be True or False, got {supervisor.inline!r}")
         check_choice("supervisor.ambiguous", supervisor.ambiguous, AMBIGUOUS)
+        if supervisor.table is not None:
+            check_zone_table("supervisor.table", supervisor.table, arm)
+            if supervisor.inline:
+                raise ValueError("supervisor.table needs the solver program of its own: set supervisor.inline=False")
     metrics, signals = run_batch(arm, params, scen, n_steps, record, dtype, supervisor=supervisor, layout=check_layout(layout))
     if not batch:
         metrics = jax.tree_util.tree_map(lambda x: x[0], metrics)

@@ -120,9 +120,10 @@ def empty_requests(s: int, n_joints: int, dtype) -> tuple[Requests, Answers]:
 
 @functools.cache
 def solver_program(devices: tuple):
-    """The exact solver over ``Requests`` of D * S rows split over ``devices`` (jitted: one
-    compiled program per row count and dtype), giving ``Answers``."""
-    return _sharded(devices, answer, (REP, ROWS), ROWS)
+    """The solver over ``Requests`` of D * S rows split over ``devices`` (jitted: one
+    compiled program per row count, dtype and table shape; ``supervisor.answer``), giving
+    ``Answers``."""
+    return _sharded(devices, answer, (REP, ROWS, REP), ROWS)
 
 
 def optimal_rows(sup: Supervisor, b: int) -> int:
@@ -150,7 +151,7 @@ def optimal_errors(arm: Arm, mask, theta0, target, current, devices: Sequence[ja
             np.concatenate([x[start : start + rows], np.repeat(x[start + rows - 1 : start + rows], size - rows, 0)]) for x in (mask, theta0, target, current)
         ]
         req = Requests(np.zeros(size, np.int32), *block)  # every slot asked: the last row repeated as padding
-        out.append(solve(arm, jax.device_put(req, sharding)).distance[:rows])
+        out.append(solve(arm, jax.device_put(req, sharding), None).distance[:rows])
     return np.concatenate([np.asarray(d) for d in out]) if out else np.zeros(0)
 
 
@@ -277,6 +278,7 @@ def run_supervised(
     devices = tuple(devices)
     mesh = scenario_mesh(list(devices))
     local_b = int(np.shape(scen.theta_start)[0]) // len(devices)
+    table, sup = sup.table, dataclasses.replace(sup, table=None)  # the table goes to the solver alone
     const_layout = packing((arm, params, sup), lanes=False)
     p = programs(
         devices,
@@ -292,7 +294,7 @@ def run_supervised(
         *layouts(arm, params, scen, n_steps, record, features),
     )
     # placed once: an argument on another sharding would be copied at every call (2 ms each)
-    arm, const = jax.device_put((arm, pack((arm, params, sup), const_layout)), NamedSharding(mesh, REP))
+    arm, table, const = jax.device_put((arm, table, pack((arm, params, sup), const_layout)), NamedSharding(mesh, REP))
     fixed, carry, (req, ans) = p["setup"](const, scen)
     nothing = (req, ans)  # a tick that asks nothing (not donated: reused at the end)
     rows = optimal_rows(sup, local_b)
@@ -301,7 +303,7 @@ def run_supervised(
         if rows == len(req.rows) // len(devices)
         else jax.device_put(empty_requests(rows * len(devices), arm.n_joints, req.current.dtype)[0], NamedSharding(mesh, ROWS))
     )
-    warm = threading.Thread(target=lambda: jax.block_until_ready(p["solver"](arm, ask)), daemon=True)
+    warm = threading.Thread(target=lambda: jax.block_until_ready(p["solver"](arm, ask, table)), daemon=True)
     warm.start()  # XLA compiles single-threaded: the solver on the other core meanwhile
     n = jax.device_put(np.zeros(len(devices), np.int32), NamedSharding(mesh, ROWS))  # each device's next sample
     try:
@@ -315,7 +317,7 @@ def run_supervised(
                 if warm is not None:
                     warm.join()
                     warm = None
-                ans = nothing[1] if sup.inline else p["solver"](arm, req)  # inline: answered inside
+                ans = nothing[1] if sup.inline else p["solver"](arm, req, table)  # inline: answered inside
                 seen.append(n)
         if p["tail"] is not None:
             carry, n = p["tail"](const, fixed, carry, n, req, ans)

@@ -20,6 +20,7 @@ from jaxfdi.core.arm import Arm
 from jaxfdi.core.control import quintic_coefficients, quintic_eval
 from jaxfdi.core.faults import Lock
 from jaxfdi.kinematics.reach import nearest_reachable
+from jaxfdi.kinematics.table import ZoneTable, table_nearest
 
 CANT_REACH = "can't reach the final position"
 
@@ -64,6 +65,11 @@ class Supervisor:
         joint where it is and raises the alarm; the arm then holds still (no ``probe``, so
         no jam is released either). With the encoders alone (fig. 2) every diagnosis is
         ambiguous (an actuator and an encoder fault look alike there).
+      table: the paper's stored fault-zone database (step 1) to answer re-plans from, a
+        :class:`~jaxfdi.kinematics.table.ZoneTable` of this arm, or None (default): the exact
+        solver at every re-plan. Locks the table does not hold (two or more joints) go to the
+        exact solver. Not with ``inline`` (the table is an argument of the solver program).
+        docs/kinematics.md has what it costs and saves.
     """
 
     speed: jax.Array = 2.5
@@ -75,6 +81,7 @@ class Supervisor:
     slots: int = dataclasses.field(default=0, metadata=dict(static=True))
     inline: bool = dataclasses.field(default=False, metadata=dict(static=True))
     ambiguous: str = dataclasses.field(default="lock", metadata=dict(static=True))
+    table: ZoneTable | None = None
 
 
 AMBIGUOUS = ("lock", "stop")  # the policies of Supervisor.ambiguous
@@ -274,13 +281,22 @@ def requests(arm: Arm, sup: Supervisor, plan_mask: jax.Array, isolated: jax.Arra
     return Requests(rows=idx, mask=lock.mask, theta0=lock.theta0, target=targets[rows], current=current)
 
 
-def answer(arm: Arm, req: Requests) -> Answers:
-    """The exact nearest solutions for ``Requests`` (S rows); nothing is computed when every
-    slot is empty."""
+def answer(arm: Arm, req: Requests, table: ZoneTable | None = None) -> Answers:
+    """The nearest solutions for ``Requests`` (S rows): exact, or from the stored ``table``
+    where it holds the lock (the exact solver for the rest, run only when a slot needs it);
+    nothing is computed when every slot is empty."""
 
-    def solve(req):
+    def exact(req):
         best = nearest_reachable(arm, Lock(req.mask, req.theta0), req.target, req.current)
         return Answers(best.theta, best.reachable, best.distance)
+
+    def stored(req):
+        best, covered = table_nearest(table, arm, Lock(req.mask, req.theta0), req.target)
+        ans = Answers(best.theta, best.reachable, best.distance)
+        pick = lambda: jax.tree_util.tree_map(lambda a, b: jnp.where(covered.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), ans, exact(req))  # noqa: E731
+        return jax.lax.cond(jnp.any(~covered & (req.rows >= 0)), pick, lambda: ans)
+
+    solve = exact if table is None else stored
 
     def idle(req):
         return Answers(req.current, jnp.ones(req.rows.shape, bool), jnp.zeros(req.rows.shape, req.current.dtype))
