@@ -163,11 +163,11 @@ def table_nearest(table: ZoneTable, arm: Arm, lock: Lock, target: jax.Array, *, 
 
 @functools.partial(jax.jit, static_argnums=(6,))
 def _lookup_jit(table, arm_arrays, blocked, theta0, target, tol, refine):
-    one = functools.partial(lookup_one, table, arm_arrays, tol=tol, refine=refine)
+    one = functools.partial(_lookup_one, table, arm_arrays, tol=tol, refine=refine)
     return jax.vmap(one)(blocked, theta0, target)
 
 
-def lookup_one(table: ZoneTable, arm_arrays: tuple, blocked, theta0, target, *, tol, refine: int) -> tuple[NearestResult, jax.Array]:
+def _lookup_one(table: ZoneTable, arm_arrays: tuple, blocked, theta0, target, *, tol, refine: int) -> tuple[NearestResult, jax.Array]:
     """One query of :func:`table_nearest`, unbatched: ``arm_arrays = (lengths, lo, hi)`` (J,)
     m and rad, ``blocked, theta0 (J,)``, ``target (2,)`` m, ``tol`` m the reachability
     headroom."""
