@@ -53,8 +53,10 @@ def test_the_stored_zone_table_takes_the_same_decisions(runs):
     # the reachable target reached, the unreachable one's nearest point within the table's error
     sc, exact, _ = runs
     m = jaxfdi.simulate(sc, n_steps=3000, dtype=jnp.float64, supervisor=Supervisor(table=build_zone_table(ARM, 46, 32, dtype=np.float64)))
-    for name in ("replanned", "alarm_unreachable", "isolation_correct", "k_hat"):
+    for name in ("replanned", "alarm_unreachable", "isolation_correct"):
         np.testing.assert_array_equal(np.asarray(getattr(m, name)), np.asarray(getattr(exact, name)), err_msg=name)
+    # after a re-plan the paths differ by the answers' rounding: k_hat to float64 rounding
+    np.testing.assert_allclose(np.asarray(m.k_hat), np.asarray(exact.k_hat), rtol=1e-9, atol=1e-12)
     assert float(m.final_tip_error[0]) < 1e-3
     assert float(exact.excess_error[1]) <= float(m.excess_error[1]) < 0.01
     np.testing.assert_array_equal(np.asarray(m.final_tip[2:]), np.asarray(exact.final_tip[2:]))  # no re-plan, same program

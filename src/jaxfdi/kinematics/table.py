@@ -22,7 +22,7 @@ import numpy as np
 
 from jaxfdi._validation import check_positive_int
 from jaxfdi.batching import Progress
-from jaxfdi.core.arm import Arm
+from jaxfdi.core.arm import Arm, forward_kinematics, tip_and_jacobian
 from jaxfdi.core.faults import Lock
 from jaxfdi.kinematics.geometry import NearestResult
 from jaxfdi.kinematics.reach import nearest_chunked, prepare_query
@@ -69,9 +69,7 @@ def workspace_box(arm: Arm, n: int = 64) -> tuple[np.ndarray, np.ndarray]:
     (the most a grid step of the last joint moves the tip)."""
     axes = [np.linspace(a, b, n) for a, b in zip(np.asarray(arm.lower), np.asarray(arm.upper))]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, arm.n_joints)
-    phi = np.cumsum(grid, -1)
-    lengths = np.asarray(arm.lengths)
-    tip = np.stack([(lengths * np.cos(phi)).sum(-1), (lengths * np.sin(phi)).sum(-1)], -1)
+    tip = np.asarray(forward_kinematics(arm, grid), float)
     margin = 2 * arm.reach / n
     return tip.min(0) - margin, tip.max(0) + margin
 
@@ -182,10 +180,11 @@ def _lookup_one(table: ZoneTable, arm_arrays: tuple, blocked, theta0, target, *,
     ix, iy = (jnp.clip(jnp.floor((target[i] - origin[i]) / cell[i]), 0, N - 1).astype(jnp.int32) for i in (0, 1))
     theta = jnp.where(blocked, theta0, table.theta[k, g, iy, ix].astype(dt))
     damping = DAMPING * jnp.sum(lengths) ** 2
-    point, jac = _tip_and_jacobian(lengths, theta)
+    traced = Arm(lengths, lo, hi)  # traced arrays: checked on the concrete arm in prepare_query
+    point, jac = tip_and_jacobian(traced, theta)
     for _ in range(refine):
         trial = _gauss_newton(jac, theta, point, blocked, target, lo, hi, damping)
-        p, j = _tip_and_jacobian(lengths, trial)
+        p, j = tip_and_jacobian(traced, trial)
         # kept only where it comes closer: an unreachable target's stored answer is already
         # near its optimum, and a step towards the target would slide along the border
         better = jnp.sum((p - target) ** 2) < jnp.sum((point - target) ** 2)
@@ -195,18 +194,9 @@ def _lookup_one(table: ZoneTable, arm_arrays: tuple, blocked, theta0, target, *,
     return NearestResult(point, theta, distance, reachable), covered
 
 
-def _tip_and_jacobian(lengths, theta):
-    """Tip ``(x, y)`` m and the Jacobian's rows ``(dx/dtheta, dy/dtheta)`` (J,) each."""
-    phi = jnp.cumsum(theta)
-    sx, sy = lengths * jnp.cos(phi), lengths * jnp.sin(phi)
-    # joint i moves everything beyond it: the tail sums of the link vectors
-    tx, ty = jnp.cumsum(sx[::-1])[::-1], jnp.cumsum(sy[::-1])[::-1]
-    return jnp.stack([tx[0], ty[0]]), jnp.stack([-ty, tx])
-
-
 def _gauss_newton(jac, theta, tip, blocked, target, lo, hi, damping):
     """One damped least-squares step of the free joints from ``theta`` (tip ``tip``, Jacobian
-    rows ``jac``) towards ``target``, clipped to the limits; the 2 x 2 normal matrix inverted
+    ``jac`` (2, J)) towards ``target``, clipped to the limits; the 2 x 2 normal matrix inverted
     in closed form (element-wise, no matrix call)."""
     jx, jy = jac
     jx, jy = jnp.where(blocked, 0.0, jx), jnp.where(blocked, 0.0, jy)
