@@ -26,24 +26,39 @@ half at re-plan speeds, ``tuning.fault_free_runs``), each from its own seed:
 - held-out: ``HELD_FAULTY`` faulty and ``HELD_FREE`` fault-free runs like the calibration's,
   used for nothing else: the table, plain FDI and with the supervisor.
 
-Equal budget. A budget is a number of objective evaluations on the tuning batch (each simulates
-its ``(TUNE_FAULTY + TUNE_FREE) x TUNE_STEPS`` scenario-steps). A gradient evaluation costs more than a
-forward one: it is charged the measured wall-clock ratio of ``value_and_grad`` to ``value`` on
-this machine, so Adam gets ``budget / ratio`` steps. Methods: Adam (optax) from the defaults;
-random search, uniform in a box of +-``BOX`` around the defaults in the tuner's unconstrained
-coordinates (``tuning.to_log``); a grid over one shared offset per parameter group (every joint
-moved together; ``n`` points per axis, the largest ``n^groups`` within the budget: with the
-8 groups of study "24" both budgets allow one point per axis, so its grid is the defaults); CMA-ES
-(``cmaes``) from the defaults with step ``0.5`` inside the box; Optuna's TPE sampler in the box.
-Each method's best evaluated point on the tuning objective is its result. Two budgets, 10
-evaluations and ten times that.
+Two protocols for the fault-free runs that set the objective's thresholds. "one pool": every
+evaluation on the tuning batch's own ``TUNE_FREE`` runs (a deterministic objective; the second
+study's protocol, where every tuner cut the margins those 256 runs did not need and lost to the
+defaults on held-out runs). "fresh": evaluation ``i`` on the ``i``-th fresh pool of
+``TUNE_FREE`` runs joined by an active set, each joint's ``ACTIVE_PER_JOINT`` hardest runs seen
+so far (``FreshPools``; the same stream of pools for every method): a margin cut where one pool
+saw no tail event meets one in the next, and the runs that did stay in the max.
+
+Equal budget. A budget is a number of forward objective evaluations on the tuning batch (each
+simulates its ``(TUNE_FAULTY + TUNE_FREE) x TUNE_STEPS`` scenario-steps). Any other evaluation
+is charged its measured wall-clock ratio to that one on this machine (``measure_cost``: a
+gradient step, or a fresh-pool evaluation, which runs the pool and the active set forward and
+then the faulty runs with the pool's tail runs), so Adam gets ``budget / ratio`` steps. Methods:
+Adam (optax) from the defaults, cosine-decayed step 0.1; random search, uniform in a box of
++-``BOX`` around the defaults in the tuner's unconstrained coordinates (``tuning.to_log``); a
+grid over one shared offset per parameter group (every joint moved together; ``n`` points per
+axis, the largest ``n^groups`` within the budget: with the 8 groups of study "24" both budgets
+allow one point per axis, so its grid is the defaults); CMA-ES (``cmaes``) from the defaults
+with step ``0.5`` inside the box; Optuna's TPE sampler in the box, the defaults its first
+trial. On one pool each method's result is its best evaluated point. On fresh pools values of
+different pools do not compare: Adam's result is its last point, a derivative-free method's its
+best value; both then spend one evaluation on their result's value on the tuning objective.
+Two budgets, 10 evaluations and ten times that; the derivative-free methods on fresh pools at
+the large one only.
 
 Outputs in ``experiments/results/coupled_tuning/``: ``defaults.json`` (the calibrated defaults'
 row: the start every method shares; ``--defaults-only`` writes it alone), ``gap.json`` (each joint's
 largest healthy peak of the objective's fault-free pool against the calibration's, for the
 defaults and the shipped result; ``--gap-only``), ``results.json`` (every row, the budgets,
-the cost ratio, seconds, the CPU), ``table.md``, ``tuned_params.json`` (the gradient result of
-study "24" at the large budget, calibrated: ``jaxfdi.io.load_params``). ``--quick`` runs every
+seconds, the CPU; per row the method's values in order), ``table.md``, ``checks.json`` (``checks``: the CMA-ES control on fresh pools and a
+second fault-free batch for the shipped result's false alarms; ``--checks-only``),
+``tuned_params.json`` (the result of Adam on fresh
+pools, study "24", the large budget, calibrated: ``jaxfdi.io.load_params``). ``--quick`` runs every
 step at a tiny size (the test suite's check that the path works; its numbers mean nothing).
 """
 
@@ -51,6 +66,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import platform
 import time
 from pathlib import Path
@@ -71,7 +87,7 @@ from jaxfdi.tuning.baselines import hard_statistics
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "experiments" / "results" / "coupled_tuning"
 BATCH = dict(plant="rigid", mismatch=0.05, com_mismatch=0.05, encoder_noise=2e-4, min_move=0.3, onset_range=(0.1, 0.8))
-SEEDS = dict(tune=101, calibration=202, heldout=303, random=404, cmaes=505, tpe=606)
+SEEDS = dict(tune=101, calibration=202, heldout=303, random=404, cmaes=505, tpe=606, second=707)
 FA_TARGET = 5e-4  # false alarms per fault-free run in the objective's Gumbel thresholds
 BOX = 1.5  # half-width of the search box in unconstrained coordinates (log: a factor e^1.5 = 4.5)
 TEMPERATURE = 0.02  # V of x_c1, scaled by tuning.residual_scale
@@ -85,6 +101,7 @@ SIZES = dict(
         CAL_RUNS=8192,
         HELD_FAULTY=2100,
         HELD_FREE=2048,
+        SECOND_FREE=8192,
         STEPS=3000,
         MOVES=(1.0, 2.0),
         BUDGETS=(10, 100),
@@ -98,6 +115,7 @@ SIZES = dict(
         CAL_RUNS=8,
         HELD_FAULTY=8,
         HELD_FREE=8,
+        SECOND_FREE=8,
         STEPS=400,
         MOVES=(0.2, 0.3),
         BUDGETS=(2,),
@@ -122,19 +140,29 @@ def lanes_ready(sc):
 
 @dataclasses.dataclass
 class Problem:
-    """The tuning objective of one study in the tuner's unconstrained coordinates ``x`` (flat)."""
+    """The tuning objective of one study in the tuner's unconstrained coordinates ``x`` (flat),
+    and the compiled pieces the methods evaluate it with (``make_problem``)."""
 
     base: jaxfdi.SimParams
     trainable: tuple
     x0: np.ndarray
     unravel: object
-    value: object  # x -> objective (ms)
-    value_and_grad: object
-    cost_ratio: float = 1.0  # measured seconds of value_and_grad / value
+    value: object  # x -> objective (ms) on the objective's own pool: one forward pass
+    peaks: object  # (x, pool) -> healthy window peaks (R, J) of a prepared fault-free pool
+    value_tail: object  # (x, tail rows) -> objective, forward
+    grad_tail: object  # (x, tail rows) -> (objective, gradient)
+    free: object  # the objective's fault-free pool, prepared and spread
+    fresh: object  # i -> the i-th fresh fault-free pool, prepared
+    cost: dict = dataclasses.field(default_factory=dict)  # protocol -> measured seconds per evaluation / value's
 
     def evaluate(self, x) -> float:
         v = float(self.value(jnp.asarray(x, jnp.float32)))
         return v if np.isfinite(v) else float("inf")
+
+    def tail(self, x, pool):
+        """Each joint's 2 runs of largest healthy peak in ``pool`` at ``x`` (``tuning.tail_runs``):
+        the runs that carry the ``"max"`` rule's value and gradient."""
+        return spread(rows_of(pool, tuning.tail_runs(self.peaks(x, pool), 2)))
 
 
 def spread(sc):
@@ -157,12 +185,21 @@ def rows_of(sc, idx):
     return jax.tree_util.tree_map(lambda a: a[idx] if np.ndim(a) and np.shape(a)[0] == n else a, sc)
 
 
-def make_problem(base, trainable, faulty, free, n_steps: int) -> Problem:
-    """The objective: ``tuning.objective`` with the ``"max"`` threshold rule on the fault-free
-    pool. A value is one forward pass over the faulty runs and the pool (the simulator's layout);
-    a gradient first finds the pool's tail runs forward (``tuning.tail_runs``, each joint's 2
-    largest peaks) and then differentiates through the faulty runs and those alone: the same
-    value, and the exact gradient of the max, at the cost of ``TUNE_FAULTY + 2 J`` runs."""
+def concat(a, b):
+    """Two prepared scenario batches as one (rows of ``a``, then ``b``)."""
+    n_a, n_b = a.theta_start.shape[0], b.theta_start.shape[0]
+    return jax.tree_util.tree_map(
+        lambda u, v: jnp.concatenate([jnp.asarray(u), jnp.asarray(v)], 0) if np.ndim(u) and np.shape(u)[0] == n_a and np.shape(v)[0] == n_b else u, a, b
+    )
+
+
+def make_problem(base, trainable, faulty, free, n_steps: int, fresh) -> Problem:
+    """The objective: ``tuning.objective`` with the ``"max"`` threshold rule on a fault-free
+    pool. A value on the objective's own pool ``free`` is one forward pass over the faulty runs
+    and the pool (the simulator's layout). Any pool's value or gradient first finds its tail
+    runs forward (``Problem.tail``) and then simulates, or differentiates through, the faulty
+    runs and those alone: the same value, and the exact gradient of the max, at the cost of
+    ``TUNE_FAULTY + 2 J`` runs. ``fresh(i)`` draws the ``i``-th fresh pool (``FreshPools``)."""
     lp0 = {k: v for k, v in tuning.to_log(base).items() if k in trainable}
     x0, unravel = ravel_pytree({k: np.asarray(v, np.float64) for k, v in lp0.items()})
     base32 = cast_floats(base, jnp.float32)
@@ -176,112 +213,191 @@ def make_problem(base, trainable, faulty, free, n_steps: int) -> Problem:
     def f(x, free_, features):
         return tuning.objective(log_params(x), base32, faulty, free_, settings, n_steps, hold, 64, "max", features)[0]
 
-    value = jax.jit(lambda x: f(x, free, tuning.FORWARD), compiler_options=options(tuning.FORWARD))
-    vg = jax.jit(jax.value_and_grad(lambda x, tail: f(x, tail, tuning.GRADIENT)), compiler_options=options(tuning.GRADIENT))
+    def peaks(x, pool):
+        return tuning.window_peaks(tuning.from_log(base32, log_params(x)), pool, n_steps)
 
-    def value_and_grad(x):
-        peaks = tuning.window_peaks(tuning.from_log(base32, log_params(x)), free, n_steps)
-        return vg(x, spread(rows_of(free, tuning.tail_runs(peaks, 2))))
+    return Problem(
+        base,
+        trainable,
+        np.asarray(x0),
+        unravel,
+        value=jax.jit(lambda x: f(x, free, tuning.FORWARD), compiler_options=options(tuning.FORWARD)),
+        peaks=peaks,
+        value_tail=jax.jit(lambda x, tail: f(x, tail, tuning.FORWARD), compiler_options=options(tuning.FORWARD)),
+        grad_tail=jax.jit(jax.value_and_grad(lambda x, tail: f(x, tail, tuning.GRADIENT)), compiler_options=options(tuning.GRADIENT)),
+        free=free,
+        fresh=functools.cache(lambda i: lanes_ready(fresh(i))),  # every fresh-pool method meets the same stream of pools
+    )
 
-    return Problem(base, trainable, np.asarray(x0), unravel, value, value_and_grad)
+
+ACTIVE_PER_JOINT = 22  # fault-free runs a fresh-pool method keeps per joint: the hardest it has seen
 
 
-def measure_cost(problem: Problem, repeats: int = 3) -> float:
-    """Wall-clock ratio of a gradient evaluation to a forward one (both compiled first)."""
+class FreshPools:
+    """The fault-free pools of a fresh-pool method: evaluation ``i`` sets the thresholds by the
+    ``"max"`` rule on the ``i``-th fresh pool of ``TUNE_FREE`` runs (the objective's own pool at
+    ``i = 0``) joined by the active set, each joint's ``ACTIVE_PER_JOINT`` hardest runs seen so
+    far (at the points evaluated). Over ``n`` evaluations a method meets ``n x TUNE_FREE``
+    distinct fault-free runs instead of one pool's: a margin cut where one pool saw no tail
+    event meets one in the next pool, and the runs that did stay in the max."""
+
+    def __init__(self, problem: Problem):
+        self.problem, self.i = problem, 0
+        n_joints = problem.free.theta_start.shape[-1]
+        self.active = rows_of(problem.free, np.arange(ACTIVE_PER_JOINT * n_joints))  # step 0: the pool's own rows, no change to its max
+
+    def tail(self, x, same_pool: bool = False):
+        """The tail runs at ``x`` on the next pool (``same_pool``: the last one again, joined by
+        the active set as it is now); the active set moved on."""
+        p = self.problem
+        i = self.i - 1 if same_pool and self.i else self.i
+        pool = spread(concat(p.free if i == 0 else p.fresh(i), self.active))
+        peaks = p.peaks(x, pool)
+        self.active, self.i = rows_of(pool, tuning.tail_runs(peaks, ACTIVE_PER_JOINT)), i + 1
+        return spread(rows_of(pool, tuning.tail_runs(peaks, 2)))
+
+    def evaluate(self, x, same_pool: bool = False) -> float:
+        x = jnp.asarray(x, jnp.float32)
+        v = float(self.problem.value_tail(x, self.tail(x, same_pool)))
+        return v if np.isfinite(v) else float("inf")
+
+
+def measure_cost(problem: Problem, repeats: int = 3) -> dict:
+    """Wall-clock seconds of one evaluation of each protocol over a forward evaluation of the
+    objective (every program compiled first; a fresh pool's drawing on the host is not
+    simulated work and is left out: evaluation 0 uses the objective's own pool)."""
     x = jnp.asarray(problem.x0, jnp.float32)
-    jax.block_until_ready(problem.value(x))
-    jax.block_until_ready(problem.value_and_grad(x))
+    protocols = dict(
+        value=lambda: problem.value(x),
+        gradient_one_pool=lambda: problem.grad_tail(x, problem.tail(x, problem.free)),
+        gradient_fresh=lambda: problem.grad_tail(x, FreshPools(problem).tail(x)),
+        forward_fresh=lambda: problem.value_tail(x, FreshPools(problem).tail(x)),
+    )
     times = {}
-    for name, fn in (("value", problem.value), ("grad", problem.value_and_grad)):
+    for name, fn in protocols.items():
+        jax.block_until_ready(fn())
         t0 = time.perf_counter()
         for _ in range(repeats):
-            jax.block_until_ready(fn(x))
+            jax.block_until_ready(fn())
         times[name] = (time.perf_counter() - t0) / repeats
-    return times["grad"] / times["value"]
+    return {name: t / times["value"] for name, t in times.items() if name != "value"}
 
 
-def run_gradient(problem: Problem, budget: int) -> dict:
-    """Adam from the defaults, ``budget / cost_ratio`` steps (cosine-decayed step 0.1)."""
-    steps = max(1, int(budget / problem.cost_ratio))
+def run_gradient(problem: Problem, budget: int, fresh: bool) -> dict:
+    """Adam from the defaults, ``budget / cost`` steps (cosine-decayed step 0.1).
+
+    ``fresh``: each step's thresholds come from ``FreshPools``, and the result is the last point
+    (the values of different pools do not compare), with its value on the objective (one more
+    forward evaluation). Else every step differentiates the objective itself, and the result is
+    the best point visited."""
+    cost = problem.cost["gradient_fresh" if fresh else "gradient_one_pool"]
+    steps = max(1, int((budget - fresh) / cost))
     opt = optax.adam(optax.cosine_decay_schedule(0.1, steps, alpha=0.1))
     x = jnp.asarray(problem.x0, jnp.float32)
     state = opt.init(x)
     best, history = (float("inf"), problem.x0), []
+    pools = FreshPools(problem) if fresh else None
     for _ in range(steps):
-        v, g = problem.value_and_grad(x)
+        v, g = problem.grad_tail(x, pools.tail(x) if fresh else problem.tail(x, problem.free))
         v = float(v)
         history.append(v)
-        if np.isfinite(v) and v < best[0]:
+        if not fresh and np.isfinite(v) and v < best[0]:
             best = (v, np.asarray(x))
         if not np.all(np.isfinite(np.asarray(g))):
             break
         updates, state = opt.update(g, state)
         x = optax.apply_updates(x, updates)
-    return dict(x=best[1], value=best[0], evaluations=len(history), history=history)
+    if fresh:
+        best = (problem.evaluate(x), np.asarray(x))
+    return dict(x=best[1], value=best[0], evaluations=len(history), budget_spent=len(history) * cost + fresh, history=history)
 
 
-def run_points(problem: Problem, points) -> dict:
+def run_points(evaluate, x0, points) -> dict:
     """Evaluates ``points`` in order; the best one."""
-    best, history = (float("inf"), problem.x0), []
+    best, history = (float("inf"), x0), []
     for x in points:
-        v = problem.evaluate(x)
+        v = evaluate(x)
         history.append(v)
         if v < best[0]:
             best = (v, np.asarray(x))
     return dict(x=best[1], value=best[0], evaluations=len(history), history=history)
 
 
-def random_points(problem: Problem, budget: int, seed: int):
+def random_points(x0, n: int, seed: int):
     rng = np.random.default_rng(seed)
-    return [problem.x0 + rng.uniform(-BOX, BOX, problem.x0.shape) for _ in range(budget)]
+    return [x0 + rng.uniform(-BOX, BOX, x0.shape) for _ in range(n)]
 
 
-def grid_points(problem: Problem, budget: int) -> list:
+def grid_points(problem: Problem, n_evals: int) -> list:
     """One shared offset per parameter group (every joint of the group moved together)."""
     groups = len(problem.trainable)
-    n = max(1, int(np.floor(budget ** (1.0 / groups) + 1e-9)))
+    n = max(1, int(np.floor(n_evals ** (1.0 / groups) + 1e-9)))
     axis = np.linspace(-BOX, BOX, n) if n > 1 else np.zeros(1)
     sizes = [np.size(problem.unravel(problem.x0)[k]) for k in problem.trainable]
     mesh = np.stack(np.meshgrid(*([axis] * groups), indexing="ij"), -1).reshape(-1, groups)
     return [problem.x0 + np.repeat(offset, sizes) for offset in mesh]
 
 
-def run_cmaes(problem: Problem, budget: int, seed: int) -> dict:
+def run_cmaes(evaluate, x0, n: int, seed: int) -> dict:
     from cmaes import CMA
 
-    bounds = np.stack([problem.x0 - BOX, problem.x0 + BOX], -1)
-    es = CMA(mean=problem.x0.astype(np.float64), sigma=0.5, bounds=bounds, seed=seed)
-    best, history = (float("inf"), problem.x0), []
-    while len(history) < budget:
+    bounds = np.stack([x0 - BOX, x0 + BOX], -1)
+    es = CMA(mean=x0.astype(np.float64), sigma=0.5, bounds=bounds, seed=seed)
+    best, history = (float("inf"), x0), []
+    while len(history) < n:
         told = []
         for _ in range(es.population_size):
             x = es.ask()
-            v = problem.evaluate(x) if len(history) < budget else float("inf")
+            v = evaluate(x) if len(history) < n else float("inf")
             history.append(v)
             if v < best[0]:
                 best = (v, np.asarray(x))
             told.append((x, v if np.isfinite(v) else 1e9))
         es.tell(told)
-    return dict(x=best[1], value=best[0], evaluations=min(len(history), budget), history=history[:budget])
+    return dict(x=best[1], value=best[0], evaluations=min(len(history), n), history=history[:n])
 
 
-def run_tpe(problem: Problem, budget: int, seed: int) -> dict:
+def run_cmaes_generations(problem: Problem, budget: int, seed: int) -> dict:
+    """CMA-ES on fresh pools the way its ranking needs them: one fresh pool per generation, every
+    candidate of a generation on it, the result the distribution's final mean (its value on the
+    objective: one more evaluation). The control run of ``--checks``: does the fresh-pool
+    protocol alone, without a gradient, reach what Adam on fresh pools does?"""
+    from cmaes import CMA
+
+    cost = problem.cost["forward_fresh"]
+    n = max(1, int((budget - 1) / cost))
+    pools = FreshPools(problem)
+    es = CMA(mean=problem.x0.astype(np.float64), sigma=0.5, bounds=np.stack([problem.x0 - BOX, problem.x0 + BOX], -1), seed=seed)
+    history = []
+    while len(history) < n:
+        told = []
+        for k in range(es.population_size):
+            x = es.ask()
+            v = pools.evaluate(x, same_pool=k > 0) if len(history) < n else float("inf")
+            history.append(v)
+            told.append((x, v if np.isfinite(v) else 1e9))
+        es.tell(told)
+    x = np.asarray(es.mean)
+    return dict(x=x, value=problem.evaluate(x), evaluations=min(len(history), n), budget_spent=min(len(history), n) * cost + 1, history=history[:n])
+
+
+def run_tpe(evaluate, x0, n: int, seed: int) -> dict:
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(sampler=optuna.samplers.TPESampler(seed=seed))
-    lo, hi = problem.x0 - BOX, problem.x0 + BOX
+    lo, hi = x0 - BOX, x0 + BOX
     history = []
 
     def objective(trial):
-        x = np.array([trial.suggest_float(f"x{i}", lo[i], hi[i]) for i in range(problem.x0.size)])
-        v = problem.evaluate(x)
+        x = np.array([trial.suggest_float(f"x{i}", lo[i], hi[i]) for i in range(x0.size)])
+        v = evaluate(x)
         history.append(v)
         return v if np.isfinite(v) else 1e9
 
-    study.enqueue_trial({f"x{i}": float(v) for i, v in enumerate(problem.x0)})  # the defaults first, as the others start there
-    study.optimize(objective, n_trials=budget)
-    x = np.array([study.best_params[f"x{i}"] for i in range(problem.x0.size)])
+    study.enqueue_trial({f"x{i}": float(v) for i, v in enumerate(x0)})  # the defaults first, as the others start there
+    study.optimize(objective, n_trials=n)
+    x = np.array([study.best_params[f"x{i}"] for i in range(x0.size)])
     return dict(x=x, value=float(study.best_value), evaluations=len(history), history=history)
 
 
@@ -323,14 +439,28 @@ def paired(delays: np.ndarray, ref: np.ndarray) -> dict:
     return dict(mean_ms=float(np.mean(d)), ci95_ms=[float(np.mean(d)) - half, float(np.mean(d)) + half])
 
 
-METHODS = ("gradient", "random", "grid", "cmaes", "tpe")
+# (method, protocol): "fresh" evaluates on ``FreshPools``, "one pool" on the objective's own pool
+METHODS = (
+    ("gradient", "fresh"),
+    ("gradient", "one pool"),
+    ("random", "one pool"),
+    ("grid", "one pool"),
+    ("cmaes", "one pool"),
+    ("tpe", "one pool"),
+    ("random", "fresh"),
+    ("cmaes", "fresh"),
+    ("tpe", "fresh"),
+)
+REFERENCE = ("gradient", "fresh")  # the method every paired difference is taken against
 
 # the statistics of a row beside hard_statistics' (docs/metrics.md, "The coupled-arm tuning study")
 ROW_COLUMNS = (
+    "protocol",
     "objective_ms",
     "evaluations",
     "budget_spent",
     "scenario_steps",
+    "history",
     "isolated_all",
     "supervised_false_alarm_rate",
     "supervised_excess_le_1mm",
@@ -339,42 +469,70 @@ ROW_COLUMNS = (
 )
 
 
-def run_method(name: str, problem: Problem, budget: int) -> dict:
+def run_method(name: str, protocol: str, problem: Problem, budget: int) -> dict:
+    """One method at ``budget`` evaluations' worth of simulated work (``Problem.cost``). A
+    derivative-free method on fresh pools spends one evaluation on its result's value on the
+    objective (its own values come from different pools), as the gradient on fresh pools does."""
+    fresh = protocol == "fresh"
     if name == "gradient":
-        return run_gradient(problem, budget)
+        return run_gradient(problem, budget, fresh)
+    cost = problem.cost["forward_fresh"] if fresh else 1.0
+    n = max(1, int((budget - fresh) / cost))
+    evaluate = FreshPools(problem).evaluate if fresh else problem.evaluate
+    seed = SEEDS.get(name, 0)
     if name == "random":
-        return run_points(problem, random_points(problem, budget, SEEDS["random"]))
-    if name == "grid":
-        return run_points(problem, grid_points(problem, budget))
-    if name == "cmaes":
-        return run_cmaes(problem, budget, SEEDS["cmaes"])
-    return run_tpe(problem, budget, SEEDS["tpe"])
+        res = run_points(evaluate, problem.x0, random_points(problem.x0, n, seed))
+    elif name == "grid":
+        res = run_points(evaluate, problem.x0, grid_points(problem, n))
+    elif name == "cmaes":
+        res = run_cmaes(evaluate, problem.x0, n, seed)
+    else:
+        res = run_tpe(evaluate, problem.x0, n, seed)
+    if fresh:
+        res["value"] = problem.evaluate(res["x"])
+    return res | dict(budget_spent=res["evaluations"] * cost + fresh)
+
+
+def study_problem(label: str, size: dict, data: dict, base) -> Problem:
+    """Study ``label``'s ``Problem``, its evaluation costs measured; fresh pool ``i`` drawn like
+    the tuning batch's fault-free runs from its own seed."""
+
+    def fresh(i):
+        return batch(0, size["TUNE_FREE"], stream_seed(SEEDS["tune"], "evaluation_fault_free", i), size["TUNE_MOVES"])[1]
+
+    problem = make_problem(base, STUDIES[label], *data["tune"], size["TUNE_STEPS"], fresh)
+    problem.cost = measure_cost(problem)
+    return problem
 
 
 def study(label: str, size: dict, data: dict, base) -> list:
     """Every method at both budgets on study ``label``: rows with the held-out statistics."""
-    problem = make_problem(base, STUDIES[label], *data["tune"], size["TUNE_STEPS"])
-    problem.cost_ratio = measure_cost(problem)
-    print(f"study {label}: {problem.x0.size} numbers, a gradient evaluation costs {problem.cost_ratio:.2f} forward ones", flush=True)
+    problem = study_problem(label, size, data, base)
+    print(
+        f"study {label}: {problem.x0.size} numbers, evaluation cost in forward ones: " + ", ".join(f"{k} {v:.2f}" for k, v in problem.cost.items()), flush=True
+    )
     rows = []
     for budget in size["BUDGETS"]:
-        for name in METHODS:
+        for name, protocol in METHODS:
+            if protocol == "fresh" and name != REFERENCE[0] and budget != max(size["BUDGETS"]):
+                continue
             t0 = time.perf_counter()
-            res = run_method(name, problem, budget)
+            res = run_method(name, protocol, problem, budget)
             seconds = time.perf_counter() - t0
             params = calibrated(tuned_params(problem, res["x"], base.detector.threshold), data["calibration"], size["STEPS"])
             ev = held_out(params, *data["heldout"], size["STEPS"])
-            spent = res["evaluations"] * (problem.cost_ratio if name == "gradient" else 1.0)
             rows.append(
                 dict(
                     study=label,
                     budget=budget,
                     method=name,
+                    protocol=protocol,
                     objective_ms=res["value"],
                     evaluations=res["evaluations"],
-                    budget_spent=spent,
-                    scenario_steps=spent * (size["TUNE_FAULTY"] + size["TUNE_FREE"]) * size["TUNE_STEPS"],
+                    budget_spent=res["budget_spent"],
+                    scenario_steps=res["budget_spent"] * (size["TUNE_FAULTY"] + size["TUNE_FREE"]) * size["TUNE_STEPS"],
                     seconds=seconds,
+                    history=res["history"],
                     params=jaxfdi.io.params_to_dict(params),
                     sim_params=params,
                     stats=ev["stats"],
@@ -383,12 +541,12 @@ def study(label: str, size: dict, data: dict, base) -> list:
             )
             s = ev["stats"]
             print(
-                f"  budget {budget:4d} {name:8s}: objective {res['value']:8.2f} ms, held-out isolated {s['isolated_all']:.4f}, "
+                f"  budget {budget:4d} {name:8s} {protocol:8s}: objective {res['value']:8.2f} ms, held-out isolated {s['isolated_all']:.4f}, "
                 f"delay {s['isolation_delay_mean_ms']:.1f} / {s['isolation_delay_p95_ms']:.1f} ms, FA {s['false_alarms_fault_free']}/{s['n_fault_free']} ({seconds:.0f} s)",
                 flush=True,
             )
     for budget in size["BUDGETS"]:
-        ref = next(r for r in rows if r["budget"] == budget and r["method"] == "gradient")
+        ref = next(r for r in rows if r["budget"] == budget and (r["method"], r["protocol"]) == REFERENCE)
         for r in rows:
             if r["budget"] == budget:
                 r["paired_vs_gradient"] = paired(r["delays"], ref["delays"])
@@ -396,19 +554,19 @@ def study(label: str, size: dict, data: dict, base) -> list:
 
 
 def table(rows: list, start: dict | None = None) -> str:
-    head = "| study | budget | method | objective (ms) | held-out isolated | delay mean / p95 (ms) | false alarms (fault-free) | minus gradient, 95 % CI (ms) | seconds |"
-    lines = [head, "|" + "---|" * 9]
+    head = "| study | budget | method | fault-free pools | objective (ms) | held-out isolated | delay mean / p95 (ms) | false alarms (fault-free) | minus gradient, 95 % CI (ms) | seconds |"
+    lines = [head, "|" + "---|" * 10]
     if start is not None:
         s = start["stats"]
         lines.append(
-            f"| - | 0 | defaults | - | {100 * s['isolated_all']:.2f} % | {s['isolation_delay_mean_ms']:.1f} / {s['isolation_delay_p95_ms']:.1f} | "
+            f"| - | 0 | defaults | - | - | {100 * s['isolated_all']:.2f} % | {s['isolation_delay_mean_ms']:.1f} / {s['isolation_delay_p95_ms']:.1f} | "
             f"{s['false_alarms_fault_free']} / {s['n_fault_free']} | - | - |"
         )
     for r in rows:
         s, p = r["stats"], r["paired_vs_gradient"]
-        ci = "-" if r["method"] == "gradient" else f"{p['mean_ms']:+.2f} [{p['ci95_ms'][0]:+.2f}, {p['ci95_ms'][1]:+.2f}]"
+        ci = "-" if (r["method"], r["protocol"]) == REFERENCE else f"{p['mean_ms']:+.2f} [{p['ci95_ms'][0]:+.2f}, {p['ci95_ms'][1]:+.2f}]"
         lines.append(
-            f"| {r['study']} | {r['budget']} | {r['method']} | {r['objective_ms']:.2f} | {100 * s['isolated_all']:.2f} % | "
+            f"| {r['study']} | {r['budget']} | {r['method']} | {r['protocol']} | {r['objective_ms']:.2f} | {100 * s['isolated_all']:.2f} % | "
             f"{s['isolation_delay_mean_ms']:.1f} / {s['isolation_delay_p95_ms']:.1f} | {s['false_alarms_fault_free']} / {s['n_fault_free']} | {ci} | {r['seconds']:.0f} |"
         )
     return "\n".join(lines) + "\n"
@@ -439,12 +597,64 @@ def threshold_gap(size: dict, data: dict, params_by_name: dict) -> dict:
     return out
 
 
+def checks(size: dict, data: dict, base, shipped) -> dict:
+    """Two checks of the shipped result (``checks.json``; ``--checks-only`` runs them alone):
+
+    - ``control``: CMA-ES on fresh pools the way its ranking needs them
+      (``run_cmaes_generations``), study "24", the large budget, judged like every row and
+      paired against the shipped result: whether the fresh pools alone, without a gradient,
+      get there;
+    - ``second_fault_free``: the false alarms of the shipped params and of the calibrated
+      defaults on a second batch of ``SECOND_FREE`` fault-free runs (its own seed, used for
+      nothing else): 2048 held-out runs resolve a rate of 1/1000 only to about +-70 %."""
+    problem = study_problem("24", size, data, base)
+    t0 = time.perf_counter()
+    res = run_cmaes_generations(problem, max(size["BUDGETS"]), SEEDS["cmaes"])
+    seconds = time.perf_counter() - t0
+    params = calibrated(tuned_params(problem, res["x"], base.detector.threshold), data["calibration"], size["STEPS"])
+    ev, ref = held_out(params, *data["heldout"], size["STEPS"]), held_out(shipped, *data["heldout"], size["STEPS"])
+    control = dict(
+        study="24",
+        budget=max(size["BUDGETS"]),
+        method="cmaes",
+        protocol="fresh per generation",
+        objective_ms=res["value"],
+        evaluations=res["evaluations"],
+        budget_spent=res["budget_spent"],
+        seconds=seconds,
+        history=res["history"],
+        params=jaxfdi.io.params_to_dict(params),
+        stats=ev["stats"],
+        paired_vs_gradient=paired(ev["delays"], ref["delays"]),
+    )
+    second = batch(0, size["SECOND_FREE"], SEEDS["second"], size["MOVES"])[1]
+    fa = {}
+    for name, prm in (("shipped", shipped), ("defaults", calibrated(base, data["calibration"], size["STEPS"]))):
+        alarms = np.asarray(jax.device_get(jaxfdi.simulate(second, params=prm, n_steps=size["STEPS"]).false_alarm))
+        fa[name] = dict(false_alarms=int(alarms.sum()), runs=int(alarms.size), rate=float(alarms.mean()))
+    return dict(cost=problem.cost, control=control, second_fault_free=fa)
+
+
+def report_checks(c: dict) -> dict:
+    """Prints the checks' figures; returns them."""
+    s, p = c["control"]["stats"], c["control"]["paired_vs_gradient"]
+    print(
+        f"control (cmaes, fresh pool per generation): delay {s['isolation_delay_mean_ms']:.1f} / {s['isolation_delay_p95_ms']:.1f} ms, "
+        f"FA {s['false_alarms_fault_free']}/{s['n_fault_free']}, minus gradient {p['mean_ms']:+.2f} [{p['ci95_ms'][0]:+.2f}, {p['ci95_ms'][1]:+.2f}] ms",
+        flush=True,
+    )
+    for name, f in c["second_fault_free"].items():
+        print(f"second fault-free batch, {name}: {f['false_alarms']} / {f['runs']} false alarms", flush=True)
+    return c
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default=str(OUT), help="results folder")
     ap.add_argument("--quick", action="store_true", help="every step at a tiny size (a check that the path runs)")
     ap.add_argument("--defaults-only", action="store_true", help="only the calibrated defaults' row (defaults.json)")
     ap.add_argument("--gap-only", action="store_true", help="only the threshold gap of the defaults and tuned_params.json (gap.json)")
+    ap.add_argument("--checks-only", action="store_true", help="only the checks of tuned_params.json (checks.json)")
     args = ap.parse_args(argv)
     jaxfdi.configure_cpu()  # one JAX device per core (before JAX starts): every program uses them all
     size = SIZES["quick" if args.quick else "full"]
@@ -461,6 +671,9 @@ def main(argv=None) -> int:
         tuned = jaxfdi.io.load_params(out / "tuned_params.json")
         jaxfdi.io.save_json(out / "gap.json", threshold_gap(size, data, dict(defaults=base, tuned=tuned)))
         return 0
+    if args.checks_only:
+        jaxfdi.io.save_json(out / "checks.json", report_checks(checks(size, data, base, jaxfdi.io.load_params(out / "tuned_params.json"))))
+        return 0
     start = defaults_row(size, data, base)
     jaxfdi.io.save_json(out / "defaults.json", start)
     s = start["stats"]
@@ -471,9 +684,12 @@ def main(argv=None) -> int:
     if args.defaults_only:
         return 0
     rows = [r for label in size["STUDIES"] for r in study(label, size, data, base)]
-    best = next(r for r in rows if r["study"] == "24" and r["budget"] == max(size["BUDGETS"]) and r["method"] == "gradient")
-    jaxfdi.io.save_params(out / "tuned_params.json", best["sim_params"], source="experiments/coupled_tuning.py: study 24, gradient, large budget, calibrated")
+    best = next(r for r in rows if r["study"] == "24" and r["budget"] == max(size["BUDGETS"]) and (r["method"], r["protocol"]) == REFERENCE)
+    jaxfdi.io.save_params(
+        out / "tuned_params.json", best["sim_params"], source="experiments/coupled_tuning.py: study 24, gradient on fresh pools, large budget, calibrated"
+    )
     jaxfdi.io.save_json(out / "gap.json", threshold_gap(size, data, dict(defaults=base, tuned=best["sim_params"])))
+    jaxfdi.io.save_json(out / "checks.json", report_checks(checks(size, data, base, best["sim_params"])))
     for r in rows:
         r.pop("delays"), r.pop("sim_params")
     result = dict(cpu=platform.processor() or platform.machine(), sizes=size, batch=BATCH, seeds=SEEDS, fa_target=FA_TARGET, box=BOX, rows=rows)
