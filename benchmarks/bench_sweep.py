@@ -11,7 +11,11 @@ simulation time of the same chunks (same compiled shape, no generation, no I/O):
     data), from timers inside the run (generation, columns, atomic chunk writes, merge);
     robust to other load on the machine;
   * overhead against the separately timed pure simulation (sensitive to other load);
-  * scenarios/s and scenario-steps/s.
+  * scenarios/s and scenario-steps/s;
+  * the soak figures: the process's resident memory after every chunk (flat memory: the
+    growth from chunk 10 to the last), its peak, the output folder's disk use after the chunks
+    and after the merge, and the SHA-256 of every merged result file (``results.npz``,
+    ``cells.npz``, ``cells.csv``), so a re-run can be compared file by file.
 
 Writes benchmarks/results/sweep.json.
 
@@ -21,7 +25,9 @@ Writes benchmarks/results/sweep.json.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
+import resource
 import shutil
 import time
 import tomllib
@@ -50,6 +56,28 @@ def pure_chunk_time(spec, repeats=3):
     return min(times), times
 
 
+def rss_mb() -> float:
+    """This process's resident memory now (MB; Linux ``/proc``)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    raise RuntimeError("no VmRSS in /proc/self/status")
+
+
+def disk_mb(folder: Path) -> float:
+    return sum(f.stat().st_size for f in folder.rglob("*") if f.is_file()) / 2**20
+
+
+class MemoryTrace:
+    """A sweep progress callback recording the resident memory after every chunk."""
+
+    def __init__(self):
+        self.rss = []
+
+    def __call__(self, done, total, info):
+        self.rss.append(rss_mb())
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenarios", type=int, default=1_000_000)
@@ -71,8 +99,13 @@ def main():
     )
     before, tb = pure_chunk_time(spec)
     print(f"pure simulate per chunk (before): {before:.3f} s  {tb}")
-    t = sw.run_sweep(spec, args.out, progress=None)
+    trace = MemoryTrace()
+    t = sw.run_sweep(spec, args.out, progress=trace)
+    disk_chunks = disk_mb(args.out)
     m = sw.merge(spec, args.out)
+    disk_total = disk_mb(args.out)
+    sha = {f.name: hashlib.sha256(f.read_bytes()).hexdigest() for f in sorted(args.out.iterdir()) if f.name in ("results.npz", "cells.npz", "cells.csv")}
+    first = min(10, len(trace.rss)) - 1  # chunk 10 (or the first, for small runs)
     after, ta = pure_chunk_time(spec)
     print(f"pure simulate per chunk (after): {after:.3f} s  {ta}")
     per_chunk = min(before, after)
@@ -102,6 +135,13 @@ def main():
         scenarios_per_s=spec.n_scenarios / t["wall_s"],
         scenario_steps_per_s=spec.n_scenarios * spec.steps / t["wall_s"],
         pure_scenario_steps_per_s=spec.chunk_size * spec.steps / per_chunk,
+        rss_mb_per_chunk=[round(r, 1) for r in trace.rss],
+        rss_growth_mb_chunk10_to_last=trace.rss[-1] - trace.rss[first],
+        rss_max_over_chunks_mb=max(trace.rss),
+        peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        disk_mb_chunks=disk_chunks,
+        disk_mb_with_merge=disk_total,
+        sha256=sha,
     )
     print(json.dumps(res, indent=2))
     out = ROOT / "benchmarks" / "results" / ("sweep.json" if args.scenarios == 1_000_000 else f"sweep_{spec.n_scenarios}.json")
