@@ -51,6 +51,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
+import importlib.metadata
 import platform
 import sys
 import time
@@ -449,6 +450,7 @@ def main(argv=None) -> int:
         seconds[f"replay and diagnose {name}"] = time.perf_counter() - t0
     result = dict(
         cpu=platform.processor() or platform.machine(),
+        mujoco=importlib.metadata.version("mujoco"),
         quick=bool(args.quick),
         sizes={k: list(v) if isinstance(v, tuple) else v for k, v in size.items()},
         seeds=SEEDS,

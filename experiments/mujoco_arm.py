@@ -172,7 +172,10 @@ def mass_matrix(model: mujoco.MjModel, theta) -> np.ndarray:
     data.qpos[:] = theta
     mujoco.mj_forward(model, data)
     full = np.zeros((model.nv, model.nv))
-    mujoco.mj_fullM(model, full, data.qM)
+    if hasattr(data, "qM"):  # MuJoCo 3.3 takes the packed matrix, 3.17 the MjData
+        mujoco.mj_fullM(model, full, data.qM)
+    else:
+        mujoco.mj_fullM(model, data, full)
     return full
 
 

@@ -74,3 +74,24 @@ def test_bad_input_is_an_error_line_and_exit_2(logs, tmp_path, capsys):
         assert main(["replay", *argv]) == 2, argv
         err = capsys.readouterr().err
         assert err.startswith("error: ") and msg in err and "Traceback" not in err, err
+
+
+def test_calibrate_sets_the_thresholds_on_fault_free_logs_first(logs, tmp_path, capsys):
+    folder, _ = logs
+    out = tmp_path / "out"
+    assert main(["replay", str(folder), "--calibrate", str(folder / "run1.csv"), "--json", "--out", str(out)]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    # its own calibration log is quiet, the block still alarms (one log is no calibration for the
+    # other's healthy joints: its largest peaks are one run's)
+    assert rows[1]["isolated"] == [] and 2 in rows[0]["isolated"]
+    saved = io.load_params(out / "params.json")
+    expected = data.calibrate_on_recordings(data.load_recordings([folder / "run1.csv"], dt=0.001), jaxfdi.default_params())
+    np.testing.assert_array_equal(saved.detector.threshold, expected.detector.threshold)
+    assert not np.allclose(saved.detector.threshold, jaxfdi.default_params().detector.threshold)
+    assert json.loads((out / "replay.json").read_text())["calibrated_on"] == [str(folder / "run1.csv")]
+    assert main(["replay", str(folder / "run1.csv"), "--calibrate", str(folder / "run1.csv")]) == 0
+    assert "from 1 fault-free path(s)" in capsys.readouterr().out
+    # a log labelled faulty is no calibration log
+    assert main(["replay", str(folder), "--calibrate", str(folder / "run0.csv")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "faulty" in err and "Traceback" not in err

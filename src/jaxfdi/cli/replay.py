@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxfdi import io
-from jaxfdi.data import load_recordings, replay
+from jaxfdi.data import calibrate_on_recordings, load_recordings, replay
 from jaxfdi.sim.devices import backends_started, configure_cpu
 from jaxfdi.sim.params import default_params
 from jaxfdi.viz.figures import save_figure
@@ -26,12 +26,22 @@ def register(sub) -> None:
             "their commands and encoder readings sample by sample through the params' residual generator and detector "
             "(jaxfdi.data.replay) and prints per recording the first alarm, the isolated joints, each joint's alarm time "
             "and blocking angle, and, where the recording has fault labels, each faulty joint's first faulty sample and "
-            "the delay. With --out, replay.json and one figure per recording of its residuals, statistics, thresholds "
-            "and alarms."
+            "the delay. With --calibrate, the thresholds first set on fault-free recordings (each joint's largest "
+            "healthy window peak, jaxfdi.data.calibrate_on_recordings). With --out, replay.json, one figure per "
+            "recording of its residuals, statistics, thresholds and alarms, and with --calibrate the calibrated params "
+            "as params.json."
         ),
     )
     p.add_argument("logs", nargs="+", metavar="LOGS", help="recordings: files, bag folders or folders of them (docs/recordings.md)")
     p.add_argument("--params", default=None, metavar="FILE", help="params file, e.g. from jaxfdi identify or tune (default: the built-in defaults)")
+    p.add_argument(
+        "--calibrate",
+        nargs="+",
+        default=None,
+        metavar="FREE",
+        help="fault-free recordings (files or folders) to set the thresholds on before the replay; a recording "
+        "labelled faulty is refused; about 3000 for 1e-3 false alarms per recording (docs/recordings.md)",
+    )
     p.add_argument("--json", action="store_true", help="print the results as JSON instead of the table")
     p.add_argument("--out", default=None, metavar="DIR", help="folder for replay.json and a figure per recording (default: none)")
     p.set_defaults(func=run)
@@ -103,6 +113,8 @@ def run(args: argparse.Namespace) -> int:
         configure_cpu()
     params = io.load_params(args.params) if args.params else default_params()
     folder = io.writable_folder(args.out, "--out") if args.out else None  # before the replay, not after it
+    if args.calibrate:
+        params = calibrate_on_recordings(load_recordings(args.calibrate, dt=float(params.dt)), params)
     rec = load_recordings(args.logs, dt=float(params.dt))
     out = replay(rec, params)
     rows = results(rec, out)
@@ -112,10 +124,18 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"jaxfdi replay: {len(rows)} recording(s), the {params.generator.name} residual generator"
             + (f" of {args.params}" if args.params else " (defaults)")
+            + (
+                f", thresholds {np.array2string(np.asarray(params.detector.threshold), precision=4)} from {len(args.calibrate)} fault-free path(s)"
+                if args.calibrate
+                else ""
+            )
         )
         print(table(rows))
     if folder is not None:
-        written = [io.save_json(folder / "replay.json", dict(params=args.params, recordings=rows))] + figures(rec, out, params, folder)
+        written = [io.save_json(folder / "replay.json", dict(params=args.params, calibrated_on=args.calibrate, recordings=rows))]
+        if args.calibrate:
+            written.append(io.save_params(folder / "params.json", params, source="jaxfdi replay --calibrate " + " ".join(args.calibrate)))
+        written += figures(rec, out, params, folder)
         if not args.json:
             print("written: " + ", ".join(str(w) for w in written))
     return 0
