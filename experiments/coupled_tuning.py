@@ -305,7 +305,9 @@ def run_gradient(problem: Problem, budget: int, fresh: bool) -> dict:
             best = (v, np.asarray(x))
         if not np.all(np.isfinite(np.asarray(g))):
             break
-        updates, state = opt.update(g, state)
+        # the gradient comes back replicated over the devices: through the host, x stays on the
+        # default device as at the start, so no program compiles again for another placement
+        updates, state = opt.update(jnp.asarray(np.asarray(g)), state)
         x = optax.apply_updates(x, updates)
     if fresh:
         best = (problem.evaluate(x), np.asarray(x))
@@ -505,8 +507,9 @@ def study_problem(label: str, size: dict, data: dict, base) -> Problem:
     return problem
 
 
-def study(label: str, size: dict, data: dict, base) -> list:
-    """Every method at both budgets on study ``label``: rows with the held-out statistics."""
+def study(label: str, size: dict, data: dict, base) -> tuple[list, Problem]:
+    """Every method at both budgets on study ``label``: rows with the held-out statistics, and the
+    study's ``Problem`` (its compiled programs, for ``checks``)."""
     problem = study_problem(label, size, data, base)
     print(
         f"study {label}: {problem.x0.size} numbers, evaluation cost in forward ones: " + ", ".join(f"{k} {v:.2f}" for k, v in problem.cost.items()), flush=True
@@ -550,7 +553,7 @@ def study(label: str, size: dict, data: dict, base) -> list:
         for r in rows:
             if r["budget"] == budget:
                 r["paired_vs_gradient"] = paired(r["delays"], ref["delays"])
-    return rows
+    return rows, problem
 
 
 def table(rows: list, start: dict | None = None) -> str:
@@ -597,7 +600,7 @@ def threshold_gap(size: dict, data: dict, params_by_name: dict) -> dict:
     return out
 
 
-def checks(size: dict, data: dict, base, shipped) -> dict:
+def checks(size: dict, data: dict, base, shipped, problem: Problem | None = None) -> dict:
     """Two checks of the shipped result (``checks.json``; ``--checks-only`` runs them alone):
 
     - ``control``: CMA-ES on fresh pools the way its ranking needs them
@@ -606,8 +609,10 @@ def checks(size: dict, data: dict, base, shipped) -> dict:
       get there;
     - ``second_fault_free``: the false alarms of the shipped params and of the calibrated
       defaults on a second batch of ``SECOND_FREE`` fault-free runs (its own seed, used for
-      nothing else): 2048 held-out runs resolve a rate of 1/1000 only to about +-70 %."""
-    problem = study_problem("24", size, data, base)
+      nothing else): 2048 held-out runs resolve a rate of 1/1000 only to about +-70 %.
+
+    ``problem``: study "24"'s, when the study ran in this process (else built here)."""
+    problem = study_problem("24", size, data, base) if problem is None else problem
     t0 = time.perf_counter()
     res = run_cmaes_generations(problem, max(size["BUDGETS"]), SEEDS["cmaes"])
     seconds = time.perf_counter() - t0
@@ -683,13 +688,14 @@ def main(argv=None) -> int:
     )
     if args.defaults_only:
         return 0
-    rows = [r for label in size["STUDIES"] for r in study(label, size, data, base)]
+    studies = {label: study(label, size, data, base) for label in size["STUDIES"]}
+    rows = [r for label in size["STUDIES"] for r in studies[label][0]]
     best = next(r for r in rows if r["study"] == "24" and r["budget"] == max(size["BUDGETS"]) and (r["method"], r["protocol"]) == REFERENCE)
     jaxfdi.io.save_params(
         out / "tuned_params.json", best["sim_params"], source="experiments/coupled_tuning.py: study 24, gradient on fresh pools, large budget, calibrated"
     )
     jaxfdi.io.save_json(out / "gap.json", threshold_gap(size, data, dict(defaults=base, tuned=best["sim_params"])))
-    jaxfdi.io.save_json(out / "checks.json", report_checks(checks(size, data, base, best["sim_params"])))
+    jaxfdi.io.save_json(out / "checks.json", report_checks(checks(size, data, base, best["sim_params"], studies["24"][1])))
     for r in rows:
         r.pop("delays"), r.pop("sim_params")
     result = dict(cpu=platform.processor() or platform.machine(), sizes=size, batch=BATCH, seeds=SEEDS, fa_target=FA_TARGET, box=BOX, rows=rows)

@@ -421,7 +421,18 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default=str(OUT), help="results folder")
     ap.add_argument("--quick", action="store_true", help="every stage at a tiny size (a check that the path runs)")
+    ap.add_argument(
+        "--gains",
+        default=None,
+        metavar="FILE",
+        help="a params file of the torque residual (e.g. experiments/results/coupled_tuning/tuned_params.json) whose "
+        "generator numbers and command gain replace the defaults'; the model stays the identified one, the thresholds "
+        "are calibrated on the recordings",
+    )
     args = ap.parse_args(argv)
+    gains = jaxfdi.io.load_params(args.gains) if args.gains else None
+    if gains is not None and gains.generator.name != "torque":
+        raise SystemExit(f"error: --gains {args.gains}: a params file of the torque residual, got generator {gains.generator.name!r}")
     jaxfdi.configure_cpu()
     jax.config.update("jax_enable_x64", True)  # the identification in float64; the replay stays float32
     size = SIZES["quick" if args.quick else "full"]
@@ -438,6 +449,8 @@ def main(argv=None) -> int:
     print(f"identified: torque validation error {np.round(ident['torques']['validation_error_pct'], 2)} %", flush=True)
 
     base = jaxfdi.default_params(generator="torque", model=arm, outputs=OUTPUTS)
+    if gains is not None:  # tuned numbers on the identified model
+        base = dataclasses.replace(base, generator=gains.generator, detector=dataclasses.replace(base.detector, effort_gain=gains.detector.effort_gain))
     t0 = time.perf_counter()
     params = data.calibrate_on_recordings(recs["calibration"], base, chunk=size["chunk"])
     seconds["calibrate"] = time.perf_counter() - t0
@@ -451,6 +464,7 @@ def main(argv=None) -> int:
     result = dict(
         cpu=platform.processor() or platform.machine(),
         mujoco=importlib.metadata.version("mujoco"),
+        gains=args.gains,
         quick=bool(args.quick),
         sizes={k: list(v) if isinstance(v, tuple) else v for k, v in size.items()},
         seeds=SEEDS,

@@ -10,6 +10,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
+import numpy as np
 import pytest
 
 import jaxfdi
@@ -17,12 +19,14 @@ import jaxfdi
 pytest.importorskip("mujoco")
 
 ROOT = Path(__file__).resolve().parents[2]
+GAINS = ROOT / "experiments" / "results" / "coupled_tuning" / "tuned_params.json"
 
 
 def test_the_identify_and_detect_study_runs_at_a_tiny_size(tmp_path):
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "experiments" / "identify_and_detect.py"), "--quick", "--out", str(tmp_path)],
+        # with the coupled study's tuned numbers on the identified model (the defaults' path differs only there)
+        [sys.executable, str(ROOT / "experiments" / "identify_and_detect.py"), "--quick", "--out", str(tmp_path), "--gains", str(GAINS)],
         capture_output=True,
         text=True,
         env=env,
@@ -53,7 +57,11 @@ def test_the_identify_and_detect_study_runs_at_a_tiny_size(tmp_path):
     assert sum(b["n"] for b in blocked["by_setpoint_speed"]) == 3
     assert set(result["met"]) == set(result["targets"])
     params = jaxfdi.io.load_params(tmp_path / "params.json")  # the identified model, the calibrated thresholds
-    assert isinstance(params.generator, jaxfdi.residuals.TorqueSettings)
+    assert isinstance(params.generator, jaxfdi.residuals.TorqueSettings) and result["gains"] == str(GAINS)
+    tuned = jaxfdi.io.load_params(GAINS)
+    for ours, theirs in zip(jax.tree_util.tree_leaves(params.generator), jax.tree_util.tree_leaves(tuned.generator), strict=True):
+        np.testing.assert_array_equal(ours, theirs)
+    np.testing.assert_array_equal(params.detector.effort_gain, tuned.detector.effort_gain)
     assert params.detector.threshold.tolist() == thresholds
     assert all(math.isfinite(v) and v >= 0 for v in result["seconds"].values())
     table = (tmp_path / "table.md").read_text()
