@@ -340,7 +340,10 @@ def grid_points(problem: Problem, n_evals: int) -> list:
     return [problem.x0 + np.repeat(offset, sizes) for offset in mesh]
 
 
-def run_cmaes(evaluate, x0, n: int, seed: int) -> dict:
+def run_cmaes(evaluate, x0, n: int, seed: int, per_generation: bool = False) -> dict:
+    """CMA-ES from ``x0`` for ``n`` evaluations; the best point, and ``mean``, the distribution's
+    final mean. ``per_generation``: ``evaluate(x, same_pool)`` is told whether ``x`` is not the
+    first candidate of its generation (``FreshPools.evaluate``: one pool per generation)."""
     from cmaes import CMA
 
     bounds = np.stack([x0 - BOX, x0 + BOX], -1)
@@ -348,15 +351,15 @@ def run_cmaes(evaluate, x0, n: int, seed: int) -> dict:
     best, history = (float("inf"), x0), []
     while len(history) < n:
         told = []
-        for _ in range(es.population_size):
+        for k in range(es.population_size):
             x = es.ask()
-            v = evaluate(x) if len(history) < n else float("inf")
+            v = (evaluate(x, k > 0) if per_generation else evaluate(x)) if len(history) < n else float("inf")
             history.append(v)
             if v < best[0]:
                 best = (v, np.asarray(x))
             told.append((x, v if np.isfinite(v) else 1e9))
         es.tell(told)
-    return dict(x=best[1], value=best[0], evaluations=min(len(history), n), history=history[:n])
+    return dict(x=best[1], value=best[0], evaluations=min(len(history), n), history=history[:n], mean=np.asarray(es.mean))
 
 
 def run_cmaes_generations(problem: Problem, budget: int, seed: int) -> dict:
@@ -364,23 +367,10 @@ def run_cmaes_generations(problem: Problem, budget: int, seed: int) -> dict:
     candidate of a generation on it, the result the distribution's final mean (its value on the
     objective: one more evaluation). The control run of ``--checks``: does the fresh-pool
     protocol alone, without a gradient, reach what Adam on fresh pools does?"""
-    from cmaes import CMA
-
     cost = problem.cost["forward_fresh"]
-    n = max(1, int((budget - 1) / cost))
-    pools = FreshPools(problem)
-    es = CMA(mean=problem.x0.astype(np.float64), sigma=0.5, bounds=np.stack([problem.x0 - BOX, problem.x0 + BOX], -1), seed=seed)
-    history = []
-    while len(history) < n:
-        told = []
-        for k in range(es.population_size):
-            x = es.ask()
-            v = pools.evaluate(x, same_pool=k > 0) if len(history) < n else float("inf")
-            history.append(v)
-            told.append((x, v if np.isfinite(v) else 1e9))
-        es.tell(told)
-    x = np.asarray(es.mean)
-    return dict(x=x, value=problem.evaluate(x), evaluations=min(len(history), n), budget_spent=min(len(history), n) * cost + 1, history=history[:n])
+    res = run_cmaes(FreshPools(problem).evaluate, problem.x0, max(1, int((budget - 1) / cost)), seed, per_generation=True)
+    x = res["mean"]
+    return dict(x=x, value=problem.evaluate(x), evaluations=res["evaluations"], budget_spent=res["evaluations"] * cost + 1, history=res["history"])
 
 
 def run_tpe(evaluate, x0, n: int, seed: int) -> dict:
