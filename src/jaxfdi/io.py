@@ -95,6 +95,47 @@ def sha256(path) -> str:
     return h.hexdigest()
 
 
+def arrays_digest(arrays: dict) -> str:
+    """sha256 over the names, dtypes, shapes and bytes of ``arrays`` in name order (the checksum
+    a checkpoint or step file carries inside itself)."""
+    h = hashlib.sha256()
+    for k in sorted(arrays):
+        a = np.ascontiguousarray(arrays[k])
+        h.update(f"{k}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def differences(old, new, where: str = "") -> list[str]:
+    """The leaves where two JSON trees (a run's identity) differ, as ``name: old -> new``."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        return [d for k in sorted(set(old) | set(new)) for d in differences(old.get(k), new.get(k), f"{where}.{k}" if where else k)]
+    return [] if old == new else [f"{where}: {json.dumps(old)} -> {json.dumps(new)}"]
+
+
+def shown_differences(old, new, limit: int = 6) -> str:
+    """``differences(old, new)`` joined for a message, the first ``limit`` of them."""
+    diff = differences(old, new)
+    return "; ".join(diff[:limit]) + (f"; and {len(diff) - limit} more" if len(diff) > limit else "")
+
+
+def save_checked_npz(path, **arrays) -> Path:
+    """``save_npz`` with the arrays' ``arrays_digest`` inside the file (``checksum``)."""
+    return save_npz(path, **arrays, checksum=np.asarray(arrays_digest(arrays)))
+
+
+def load_checked_npz(path, what: str, needs: str, remedy: str) -> dict:
+    """The arrays of a ``save_checked_npz`` file, verified: a damaged file, or one without
+    ``checksum`` and ``needs`` (a foreign file), is a ``ValueError`` naming ``what`` and
+    ``path`` and ending in ``remedy``."""
+    arrays = load_npz(path, what)
+    if "checksum" not in arrays or needs not in arrays:
+        raise ValueError(f"{what} {path} is not a jaxfdi {what}; {remedy}")
+    if str(arrays.pop("checksum")) != arrays_digest(arrays):
+        raise ValueError(f"{what} {path} is damaged (checksum mismatch); {remedy}")
+    return arrays
+
+
 def load_npz(path, what: str) -> dict:
     """The arrays of an ``.npz`` written by ``save_npz`` (no pickles); a truncated or foreign
     file is a ``ValueError`` naming it."""

@@ -40,6 +40,7 @@ LAYERS = {
     "sweep": 7,
     "sensitivity": 7,
     "identify": 7,  # the nominal model fitted to recordings
+    "steps": 7,  # resumable multi-step runs (the experiments)
     "__init__": 8,  # the public namespace: everything but viz and cli
     "viz": 9,
     "cli": 10,

@@ -5,6 +5,8 @@ reported with the file and folder named, and the last good checkpoint survives t
 
 import errno
 import json
+import os
+import socket
 
 import jax
 import numpy as np
@@ -13,7 +15,8 @@ import pytest
 
 import jaxfdi
 from jaxfdi import io, tuning
-from jaxfdi.tuning.checkpoint import TrainState, arrays_digest, differences, restore_optimiser
+from jaxfdi.io import arrays_digest, differences
+from jaxfdi.tuning.checkpoint import TrainState, restore_optimiser
 
 # 4 iterations with a re-calibration at 0 and 2 (its threshold scale is part of the state)
 RUN = dict(
@@ -87,6 +90,27 @@ def test_another_run_an_earlier_file_and_a_damaged_file_are_refused(straight, tm
     ckpt.write_bytes(stamp[:200])
     with pytest.raises(ValueError, match=r"tuning checkpoint .*run.npz is damaged or not a jaxfdi result file"):
         tuning.tune(**RUN, checkpoint=ckpt, resume=True)
+
+
+def test_a_second_run_on_the_same_checkpoint_is_refused_while_the_first_holds_it(straight, tmp_path):
+    ckpt = tmp_path / "run.npz"
+    progress, stop = stop_after(1)
+    with pytest.raises(tuning.TuneStopped):
+        tuning.tune(**RUN, checkpoint=ckpt, progress=progress, stop=stop)
+    stamp = ckpt.read_bytes()
+    calls = []
+
+    def second_run(*args):  # a second resume started while the first is in its loop
+        calls.append(args)
+        with pytest.raises(ValueError, match=rf"another run \(process {os.getpid()} on .*\) is writing into {tmp_path}; wait for it"):
+            tuning.tune(**RUN, checkpoint=ckpt, resume=True)
+        assert ckpt.exists()
+
+    assert_same_run(tuning.tune(**RUN, checkpoint=ckpt, resume=True, progress=second_run), straight)
+    assert calls and not (tmp_path / ".run.npz.lock").exists()  # released at the end
+    (tmp_path / ".run.npz.lock").write_text("999999999 " + socket.gethostname() + "\n")  # a killed run's lock
+    ckpt.write_bytes(stamp)
+    assert_same_run(tuning.tune(**RUN, checkpoint=ckpt, resume=True), straight)  # taken over
 
 
 def test_a_full_disk_stops_the_run_naming_the_folder_and_it_resumes_once_space_is_back(straight, tmp_path, monkeypatch):

@@ -3,6 +3,7 @@ atomically written file that carries its checksum and the identity of the run it
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -76,16 +77,6 @@ def identity_hash(identity: dict) -> str:
     return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()
 
 
-def arrays_digest(arrays: dict) -> str:
-    """sha256 over the names, dtypes, shapes and bytes of ``arrays`` in name order."""
-    h = hashlib.sha256()
-    for k in sorted(arrays):
-        a = np.ascontiguousarray(arrays[k])
-        h.update(f"{k}|{a.dtype.str}|{a.shape}|".encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
-
-
 def save_checkpoint(path, state: TrainState, identity: dict) -> Path:
     """Writes ``state`` atomically (a reader sees the previous checkpoint or this one)."""
     meta = dict(
@@ -106,33 +97,19 @@ def save_checkpoint(path, state: TrainState, identity: dict) -> Path:
         **{f"log_{k}": np.asarray(v) for k, v in state.log_params.items()},
         **{f"opt_{i:04d}": np.asarray(v) for i, v in enumerate(state.opt_leaves)},
     }
-    return io.save_npz(path, **arrays, checksum=np.asarray(arrays_digest(arrays)))
-
-
-def differences(old: dict, new: dict, where: str = "") -> list[str]:
-    """The leaves where two identities differ, as ``name: old -> new``."""
-    if isinstance(old, dict) and isinstance(new, dict):
-        return [d for k in sorted(set(old) | set(new)) for d in differences(old.get(k), new.get(k), f"{where}.{k}" if where else k)]
-    return [] if old == new else [f"{where}: {json.dumps(old)} -> {json.dumps(new)}"]
+    return io.save_checked_npz(path, **arrays)
 
 
 def load_checkpoint(path, identity: dict) -> TrainState:
     """The state in ``path``, verified: its checksum, and that it belongs to the run of
     ``identity`` (``ValueError`` naming the file, and the differing settings of another run)."""
-    arrays = io.load_npz(path, "tuning checkpoint")
-    if "checksum" not in arrays or "meta" not in arrays:
-        raise ValueError(f"tuning checkpoint {path} is not a jaxfdi tuning checkpoint ({FORMAT})")
-    digest = str(arrays.pop("checksum"))
-    if digest != arrays_digest(arrays):
-        raise ValueError(f"tuning checkpoint {path} is damaged (checksum mismatch); remove it to start over")
+    arrays = io.load_checked_npz(path, "tuning checkpoint", "meta", "remove it to start over")
     meta = json.loads(str(arrays["meta"]))
     if meta.get("format") != FORMAT:
         raise ValueError(f"tuning checkpoint {path} has format {meta.get('format')!r}, not {FORMAT!r}")
     if meta["identity_hash"] != identity_hash(identity):
-        diff = differences(meta["identity"], identity)
-        shown = "; ".join(diff[:6]) + (f"; and {len(diff) - 6} more" if len(diff) > 6 else "")
         raise ValueError(
-            f"tuning checkpoint {path} belongs to another tuning run ({shown}); resume with the settings it was written with, or remove it to start over"
+            f"tuning checkpoint {path} belongs to another tuning run ({io.shown_differences(meta['identity'], identity)}); resume with the settings it was written with, or remove it to start over"
         )
     return TrainState(
         next_iteration=int(meta["next_iteration"]),
@@ -191,6 +168,18 @@ def open_checkpoint(path, every: int, resume: bool, identity: dict) -> tuple[Che
         raise ValueError(f"the tuning checkpoint {path} exists (an earlier run's); resume it, or remove it to start over")
     state = load_checkpoint(path, identity) if resume and path.exists() else None
     return Checkpoints(path, every, identity), state
+
+
+def checkpoint_lock(path):
+    """A context that holds ``path``'s lock file (``.NAME.lock`` beside it, ``io.FolderLock``)
+    while a run writes the checkpoint: a second run resuming the same checkpoint at the same
+    time is refused with a ``ValueError`` naming the process that holds it; a killed run's lock
+    is taken over. ``None`` (no checkpoint): nothing to hold."""
+    if path is None:
+        return contextlib.nullcontext()
+    path = Path(path)
+    io.writable_folder(path.parent, "the folder of the tuning checkpoint")
+    return io.FolderLock(path.with_name(f".{path.name}.lock"))
 
 
 def stoppable(progress: Progress | None, stop, iterations: int, checkpoint) -> Progress | None:

@@ -23,7 +23,7 @@ from jaxfdi.sim.params import SimParams, default_params
 from jaxfdi.sim.run import MAX_STEPS, cast_floats, prepare_batch
 from jaxfdi.sim.scenarios import sample_scenarios
 from jaxfdi.tuning.calibrate import calibrate_thresholds, fault_free_runs
-from jaxfdi.tuning.checkpoint import Checkpoints, TrainState, TuneStopped, open_checkpoint, restore_optimiser, run_identity, stoppable
+from jaxfdi.tuning.checkpoint import Checkpoints, TrainState, TuneStopped, checkpoint_lock, open_checkpoint, restore_optimiser, run_identity, stoppable
 from jaxfdi.tuning.params import all_trainable, check_trainable, current_values, natural, residual_scale, to_log, with_tuned
 from jaxfdi.tuning.stability import loop_radii
 from jaxfdi.tuning.surrogate import SurrogateSettings, check_false_alarm_rate, make_settings, min_calibration_runs, objective
@@ -368,7 +368,8 @@ def tune(
         calibration_progress: the same for the chunks of the final calibration.
       checkpoint: a file (``.npz``) that holds the loop's whole state (``tuning.checkpoint``),
         written atomically every ``checkpoint_every`` iterations, on a stop and when the loop
-        ends; a file already there is refused unless ``resume``. None: no checkpoint.
+        ends; a file already there is refused unless ``resume``, and so is a second run on the
+        same file while one holds its lock (``.NAME.lock`` beside it). None: no checkpoint.
       resume: continue from ``checkpoint`` (when it exists; else start afresh). A checkpoint
         of another run (config, start, arm or dtype differ) is refused with a ``ValueError``
         that names the differences. The resumed run ends with the parameters of a run never
@@ -406,29 +407,30 @@ def tune(
     )
     if observer:
         check_start(base, settings)
-    checkpoints, state = open_checkpoint(checkpoint, checkpoint_every, resume, run_identity(config, base, arm, dtype))
-    start = time.perf_counter()
-    history, last = train(base, config, settings, arm, dtype, progress, resume_from=state, checkpoints=checkpoints, stop=stop)
-    final = pick_final(base, history, last, settings.radius)
-    tuned = {k: v for k, v in final.items() if k != "threshold"}
-    params = with_tuned(base, tuned, final["threshold"])
-    calibration = None
-    if config.calibration_runs:
-        calibration = calibrate_thresholds(
-            params,
-            false_alarm_rate=config.false_alarm_rate,
-            n_runs=config.calibration_runs,
-            n_steps=config.n_steps,
-            seed=stream_seed(config.seed, "tune_calibration"),
-            arm=arm,
-            mismatch=config.mismatch,
-            encoder_noise=config.encoder_noise,
-            dtype=dtype,
-            progress=stoppable(calibration_progress, stop, len(history), checkpoint),
-            plant=config.plant,
-        )
-        calibration["gumbel_threshold"] = np.asarray(final["threshold"], np.float64)
-        params = with_tuned(base, tuned, calibration["threshold"])
+    with checkpoint_lock(checkpoint):  # one run at a time writes a checkpoint
+        checkpoints, state = open_checkpoint(checkpoint, checkpoint_every, resume, run_identity(config, base, arm, dtype))
+        start = time.perf_counter()
+        history, last = train(base, config, settings, arm, dtype, progress, resume_from=state, checkpoints=checkpoints, stop=stop)
+        final = pick_final(base, history, last, settings.radius)
+        tuned = {k: v for k, v in final.items() if k != "threshold"}
+        params = with_tuned(base, tuned, final["threshold"])
+        calibration = None
+        if config.calibration_runs:
+            calibration = calibrate_thresholds(
+                params,
+                false_alarm_rate=config.false_alarm_rate,
+                n_runs=config.calibration_runs,
+                n_steps=config.n_steps,
+                seed=stream_seed(config.seed, "tune_calibration"),
+                arm=arm,
+                mismatch=config.mismatch,
+                encoder_noise=config.encoder_noise,
+                dtype=dtype,
+                progress=stoppable(calibration_progress, stop, len(history), checkpoint),
+                plant=config.plant,
+            )
+            calibration["gumbel_threshold"] = np.asarray(final["threshold"], np.float64)
+            params = with_tuned(base, tuned, calibration["threshold"])
     steps = history[-1]["scenario_steps"] + config.calibration_runs * config.n_steps
     return TuneResult(
         params=params,
