@@ -96,6 +96,7 @@ nav:
       - jaxfdi.tuning: reference/tuning.md
       - jaxfdi.sweep: reference/sweep.md
       - jaxfdi.plants: reference/plants.md
+      - jaxfdi.steps: reference/steps.md
       - jaxfdi.io: reference/io.md
       - jaxfdi.data: reference/data.md
       - jaxfdi.report: reference/report.md

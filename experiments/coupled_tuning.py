@@ -68,6 +68,7 @@ import argparse
 import dataclasses
 import functools
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -79,6 +80,7 @@ from jax.flatten_util import ravel_pytree
 
 import jaxfdi
 from jaxfdi import tuning
+from jaxfdi.cli.stopping import run_steps
 from jaxfdi.seeds import stream_seed
 from jaxfdi.sim.devices import scan_options, scenario_mesh, shard_scenarios
 from jaxfdi.sim.run import cast_floats
@@ -485,22 +487,25 @@ def run_method(name: str, protocol: str, problem: Problem, budget: int) -> dict:
     return res | dict(budget_spent=res["evaluations"] * cost + fresh)
 
 
-def study_problem(label: str, size: dict, data: dict, base) -> Problem:
-    """Study ``label``'s ``Problem``, its evaluation costs measured; fresh pool ``i`` drawn like
-    the tuning batch's fault-free runs from its own seed."""
+def study_problem(label: str, size: dict, data: dict, base, steps=None) -> Problem:
+    """Study ``label``'s ``Problem``, its evaluation costs measured (``steps``: kept as the step
+    ``cost_LABEL``, so a resumed run gives its remaining methods the budgets of the run it
+    continues); fresh pool ``i`` drawn like the tuning batch's fault-free runs from its own seed."""
 
     def fresh(i):
         return batch(0, size["TUNE_FREE"], stream_seed(SEEDS["tune"], "evaluation_fault_free", i), size["TUNE_MOVES"])[1]
 
     problem = make_problem(base, STUDIES[label], *data["tune"], size["TUNE_STEPS"], fresh)
-    problem.cost = measure_cost(problem)
+    problem.cost = measure_cost(problem) if steps is None else steps(f"cost_{label}", lambda: measure_cost(problem))
     return problem
 
 
-def study(label: str, size: dict, data: dict, base) -> tuple[list, Problem]:
+def study(label: str, size: dict, data: dict, base, steps) -> tuple[list, Problem]:
     """Every method at both budgets on study ``label``: rows with the held-out statistics, and the
-    study's ``Problem`` (its compiled programs, for ``checks``)."""
-    problem = study_problem(label, size, data, base)
+    study's ``Problem`` (its compiled programs, for ``checks``). Each row is a step of ``steps``
+    (``jaxfdi.steps.StepStore``): the method's run, its calibrated thresholds and its held-out
+    statistics, kept as soon as it is finished."""
+    problem = study_problem(label, size, data, base, steps)
     print(
         f"study {label}: {problem.x0.size} numbers, evaluation cost in forward ones: " + ", ".join(f"{k} {v:.2f}" for k, v in problem.cost.items()), flush=True
     )
@@ -509,11 +514,17 @@ def study(label: str, size: dict, data: dict, base) -> tuple[list, Problem]:
         for name, protocol in METHODS:
             if protocol == "fresh" and name != REFERENCE[0] and budget != max(size["BUDGETS"]):
                 continue
-            t0 = time.perf_counter()
-            res = run_method(name, protocol, problem, budget)
-            seconds = time.perf_counter() - t0
-            params = calibrated(tuned_params(problem, res["x"], base.detector.threshold), data["calibration"], size["STEPS"])
-            ev = held_out(params, *data["heldout"], size["STEPS"])
+
+            def row(name=name, protocol=protocol, budget=budget):
+                t0 = time.perf_counter()
+                res = run_method(name, protocol, problem, budget)
+                seconds = time.perf_counter() - t0
+                params = calibrated(tuned_params(problem, res["x"], base.detector.threshold), data["calibration"], size["STEPS"])
+                return dict(res=res, seconds=seconds, threshold=np.asarray(params.detector.threshold), **held_out(params, *data["heldout"], size["STEPS"]))
+
+            kept = steps(f"row_{label}_{budget}_{name}_{protocol.replace(' ', '_')}", row)
+            res, seconds, ev = kept["res"], kept["seconds"], kept
+            params = tuning.with_threshold(tuned_params(problem, res["x"], base.detector.threshold), kept["threshold"])
             rows.append(
                 dict(
                     study=label,
@@ -650,18 +661,26 @@ def main(argv=None) -> int:
     ap.add_argument("--defaults-only", action="store_true", help="only the calibrated defaults' row (defaults.json)")
     ap.add_argument("--gap-only", action="store_true", help="only the threshold gap of the defaults and tuned_params.json (gap.json)")
     ap.add_argument("--checks-only", action="store_true", help="only the checks of tuned_params.json (checks.json)")
+    ap.add_argument("--resume", action="store_true", help="continue a stopped or killed run from the steps it finished (DIR/steps)")
     args = ap.parse_args(argv)
     jaxfdi.configure_cpu()  # one JAX device per core (before JAX starts): every program uses them all
+    jaxfdi.enable_compilation_cache()  # a resumed or repeated run reads its programs back
     size = SIZES["quick" if args.quick else "full"]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     base = jaxfdi.default_params(generator="torque")
-    data = dict(
-        tune=batch(size["TUNE_FAULTY"], size["TUNE_FREE"], SEEDS["tune"], size["TUNE_MOVES"]),
-        calibration=batch(0, size["CAL_RUNS"], SEEDS["calibration"], size["MOVES"])[1],
-        heldout=batch(size["HELD_FAULTY"], size["HELD_FREE"], SEEDS["heldout"], size["MOVES"]),
-    )
+    data = {}  # the batches, drawn once the run's steps folder is accepted (a refusal is quick)
+
+    def draw():
+        data.update(
+            tune=batch(size["TUNE_FAULTY"], size["TUNE_FREE"], SEEDS["tune"], size["TUNE_MOVES"]),
+            calibration=batch(0, size["CAL_RUNS"], SEEDS["calibration"], size["MOVES"])[1],
+            heldout=batch(size["HELD_FAULTY"], size["HELD_FREE"], SEEDS["heldout"], size["MOVES"]),
+        )
+
+    if args.gap_only or args.checks_only or args.defaults_only:
+        draw()
     if args.gap_only:
         tuned = jaxfdi.io.load_params(out / "tuned_params.json")
         jaxfdi.io.save_json(out / "gap.json", threshold_gap(size, data, dict(defaults=base, tuned=tuned)))
@@ -669,32 +688,61 @@ def main(argv=None) -> int:
     if args.checks_only:
         jaxfdi.io.save_json(out / "checks.json", report_checks(checks(size, data, base, jaxfdi.io.load_params(out / "tuned_params.json"))))
         return 0
-    start = defaults_row(size, data, base)
-    jaxfdi.io.save_json(out / "defaults.json", start)
+    if args.defaults_only:
+        start = defaults_row(size, data, base)
+        jaxfdi.io.save_json(out / "defaults.json", start)
+        print_defaults(start)
+        return 0
+
+    def run(steps):
+        draw()
+        start = steps("defaults", lambda: defaults_row(size, data, base))
+        jaxfdi.io.save_json(out / "defaults.json", start)
+        print_defaults(start)
+        studies = {label: study(label, size, data, base, steps) for label in size["STUDIES"]}
+        rows = [r for label in size["STUDIES"] for r in studies[label][0]]
+        best = next(r for r in rows if r["study"] == "24" and r["budget"] == max(size["BUDGETS"]) and (r["method"], r["protocol"]) == REFERENCE)
+        jaxfdi.io.save_params(
+            out / "tuned_params.json", best["sim_params"], source="experiments/coupled_tuning.py: study 24, gradient on fresh pools, large budget, calibrated"
+        )
+        jaxfdi.io.save_json(out / "gap.json", steps("gap", lambda: threshold_gap(size, data, dict(defaults=base, tuned=best["sim_params"]))))
+        jaxfdi.io.save_json(out / "checks.json", report_checks(steps("checks", lambda: checks(size, data, base, best["sim_params"], studies["24"][1]))))
+        for r in rows:
+            r.pop("delays"), r.pop("sim_params")
+        result = dict(cpu=platform.processor() or platform.machine(), sizes=size, batch=BATCH, seeds=SEEDS, fa_target=FA_TARGET, box=BOX, rows=rows)
+        result["seconds"] = time.perf_counter() - t0
+        jaxfdi.io.save_json(out / "results.json", result)
+        jaxfdi.io.save_text(out / "table.md", table(rows, start))
+        print(table(rows, start))
+        print(f"done in {result['seconds']:.0f} s; {out}")
+
+    return run_steps(run, out / "steps", identity(size), args.resume, sys.argv[1:] if argv is None else argv, "experiments/coupled_tuning.py")
+
+
+def identity(size: dict) -> dict:
+    """What fixes the study's results, for its steps folder: a resumed run with other settings,
+    another JAX or another device count is refused (``jaxfdi.steps``)."""
+    return dict(
+        sizes=size,
+        batch=BATCH,
+        seeds=SEEDS,
+        fa_target=FA_TARGET,
+        box=BOX,
+        temperature=TEMPERATURE,
+        studies=STUDIES,
+        active_per_joint=ACTIVE_PER_JOINT,
+        methods=METHODS,
+        jax=jax.__version__,
+        devices=len(jax.local_devices()),
+    )
+
+
+def print_defaults(start: dict) -> None:
     s = start["stats"]
     print(
         f"defaults: held-out isolated {s['isolated_all']:.4f}, delay {s['isolation_delay_mean_ms']:.1f} / {s['isolation_delay_p95_ms']:.1f} ms, FA {s['false_alarms_fault_free']}/{s['n_fault_free']}",
         flush=True,
     )
-    if args.defaults_only:
-        return 0
-    studies = {label: study(label, size, data, base) for label in size["STUDIES"]}
-    rows = [r for label in size["STUDIES"] for r in studies[label][0]]
-    best = next(r for r in rows if r["study"] == "24" and r["budget"] == max(size["BUDGETS"]) and (r["method"], r["protocol"]) == REFERENCE)
-    jaxfdi.io.save_params(
-        out / "tuned_params.json", best["sim_params"], source="experiments/coupled_tuning.py: study 24, gradient on fresh pools, large budget, calibrated"
-    )
-    jaxfdi.io.save_json(out / "gap.json", threshold_gap(size, data, dict(defaults=base, tuned=best["sim_params"])))
-    jaxfdi.io.save_json(out / "checks.json", report_checks(checks(size, data, base, best["sim_params"], studies["24"][1])))
-    for r in rows:
-        r.pop("delays"), r.pop("sim_params")
-    result = dict(cpu=platform.processor() or platform.machine(), sizes=size, batch=BATCH, seeds=SEEDS, fa_target=FA_TARGET, box=BOX, rows=rows)
-    result["seconds"] = time.perf_counter() - t0
-    jaxfdi.io.save_json(out / "results.json", result)
-    jaxfdi.io.save_text(out / "table.md", table(rows, start))
-    print(table(rows, start))
-    print(f"done in {result['seconds']:.0f} s; {out}")
-    return 0
 
 
 if __name__ == "__main__":

@@ -47,23 +47,29 @@ Outputs in ``experiments/results/gain_tuning/``: ``results.json`` (everything: b
 scenario-steps and seconds per method, rows, calibrations, CPU), ``table.txt``,
 ``paired.json``, ``tuned_params.json`` (study B's tuned set, calibrated h;
 ``jaxfdi demo --params``), ``tuning.png``. ``memory.json`` (another benchmark) is left alone.
-Intermediate results are cached in ``--cache`` so an interrupted run resumes.
+Each finished piece (a tuning run, a search, a calibration) is kept in ``OUT/steps``: a run stopped
+(Ctrl-C, SIGTERM: exit 130 / 143 after the current piece) or killed continues with ``--resume``
+and ends with the results of a run never stopped (``jaxfdi.steps``).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
+import sys
 import time
 from pathlib import Path
 
+import jax
+
 import jaxfdi
+from jaxfdi.cli.stopping import run_steps
 from jaxfdi.sim.devices import cpu_name
 
 OUT = Path(__file__).resolve().parent / "results" / "gain_tuning"
 HELDOUT_SEED = 424242
 CAL_SEED = 1
+CHECKPOINT_EVERY = 10  # iterations between checkpoints of a gradient run
 SEARCH_SEED = 777
 START = dict(k_r=100.0, k_i=600.0)
 RANGES = dict(k_r=(5.0, 2000.0), ratio=(2.0, 40.0), threshold=(0.03, 1.0))
@@ -88,6 +94,12 @@ def concat(a, b):
     import numpy as np
 
     return jax.tree_util.tree_map(lambda x, y: np.concatenate([np.asarray(x), np.asarray(y)]), a, b)
+
+
+def best_or_start(r: dict, base):
+    """A search's best parameters, or the start ``base`` when no candidate passed (every one
+    raised a false alarm on the search batch: its score is inf, and the row says so)."""
+    return base if r["params"] is None else r["params"]
 
 
 def search_batch(n: int, steps_dt: float):
@@ -146,18 +158,6 @@ def from_dict(base, d: dict):
     from jaxfdi import tuning
 
     return tuning.with_gains(base, d["k_r"], d["k_i"], d["threshold"], d["effort_gain"])
-
-
-def cached(path: Path, fn):
-    """``fn()`` (a JSON-ready dict), stored at ``path``; read back when it exists."""
-    from jaxfdi import io
-
-    if path.exists():
-        print(f"reusing {path}")
-        return json.loads(path.read_text())
-    res = fn()
-    io.save_json(path, res)
-    return res
 
 
 def evaluate(sets: dict, faulty, free, steps: int):
@@ -314,7 +314,7 @@ def plot(path: Path, studies: dict, delays: dict) -> None:
     plt.close(fig)
 
 
-def main() -> None:
+def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--iterations", type=int, default=400)
     ap.add_argument("--false-alarm-rate", type=float, default=2.5e-4)
@@ -322,31 +322,47 @@ def main() -> None:
     ap.add_argument("--search-batch", type=int, default=1024)
     ap.add_argument("--heldout", type=int, default=4096)
     ap.add_argument("--calibration-runs", type=int, default=65536)
+    ap.add_argument("--recalibrate-runs", type=int, default=24000, help="fault-free runs of the tuner's re-calibrations (its budget counts them)")
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--studies", default="AB")
     ap.add_argument("--out", type=Path, default=OUT)
-    ap.add_argument("--cache", type=Path, default=Path("/tmp/gt/cache"))
-    a = ap.parse_args()
+    ap.add_argument("--resume", action="store_true", help="continue a stopped or killed run from the steps it finished (OUT/steps)")
+    a = ap.parse_args(argv)
     jaxfdi.configure_cpu()
+    jaxfdi.enable_compilation_cache()  # a resumed or repeated run reads its programs back
+    a.out.mkdir(parents=True, exist_ok=True)
+    identity = dict(
+        options={k: v for k, v in vars(a).items() if k not in ("out", "resume")},
+        start=START,
+        ranges=RANGES,
+        effort_range=EFFORT_RANGE,
+        seeds=dict(heldout=HELDOUT_SEED, calibration=CAL_SEED, search=SEARCH_SEED),
+        jax=jax.__version__,
+        devices=len(jax.local_devices()),
+    )
+    return run_steps(lambda steps: run(a, steps), a.out / "steps", identity, a.resume, sys.argv[1:] if argv is None else argv, "experiments/gain_tuning.py")
+
+
+def run(a, steps) -> None:
+    """The whole study, each long piece a step of ``steps`` (``jaxfdi.steps.StepStore``); the
+    gradient runs keep their iterations in ``OUT/checkpoints`` too, so a stop inside one loses
+    at most ``CHECKPOINT_EVERY`` iterations."""
     import numpy as np
 
     from jaxfdi import io, tuning
 
-    a.cache.mkdir(parents=True, exist_ok=True)
-    a.out.mkdir(parents=True, exist_ok=True)
     default = jaxfdi.default_params()
     base = tuning.with_gains(default, START["k_r"], START["k_i"], default.detector.threshold)
     bound = tuning.default_radius(base)
     start_rho = tuning.loop_radii(base, base.observer.k_r, base.observer.k_i)
     assert np.all(start_rho < bound), (start_rho, bound)
     batch = search_batch(a.search_batch, float(base.dt))
-    tag = f"it{a.iterations}_b{a.batch_size}_s{a.search_batch}_n{a.steps}"
 
     studies = {}
     for key in a.studies:
         spec = STUDIES[key]
 
-        def run_tune(spec=spec):
+        def run_tune(spec=spec, key=key):
             r = tuning.tune(
                 base,
                 iterations=a.iterations,
@@ -356,6 +372,11 @@ def main() -> None:
                 false_alarm_rate=a.false_alarm_rate,
                 trainable=spec["trainable"],
                 calibration_runs=a.calibration_runs,
+                recalibrate_runs=a.recalibrate_runs,
+                checkpoint=a.out / "checkpoints" / f"tune_{key}.npz",
+                checkpoint_every=CHECKPOINT_EVERY,
+                resume=a.resume,
+                stop=steps.stop,
             )
             return dict(
                 params=params_dict(r.params),
@@ -366,7 +387,8 @@ def main() -> None:
                 calibration=r.calibration,
             )
 
-        tuned = cached(a.cache / f"tune_{key}_{tag}.json", run_tune)
+        tuned = steps(f"tune_{key}", run_tune)
+        (a.out / "checkpoints" / f"tune_{key}.npz").unlink(missing_ok=True)  # the step holds the result now
         budget = int(tuned["scenario_steps"])
         n_cand = budget // (a.search_batch * a.steps)
         print(f"study {key}: gradient {len(tuned['history'])} it, {budget:.4g} scenario-steps in {tuned['seconds']:.0f} s -> {n_cand} candidates per baseline")
@@ -377,7 +399,7 @@ def main() -> None:
             cands = FeasibleRandom(base, bound, seed=1 if key == "A" else 2, **RANGES, **extra)
             r = tuning.search(cands, base, batch, n_steps=a.steps, radius=bound, max_evaluated=n_cand)
             return dict(
-                params=params_dict(r["params"]),
+                params=params_dict(best_or_start(r, base)),
                 score=r["score"],
                 evaluated=r["evaluated"],
                 skipped=r["skipped"] + cands.rejected,
@@ -385,7 +407,7 @@ def main() -> None:
                 history=r["history"],
             )
 
-        rnd = cached(a.cache / f"random_{key}_{tag}.json", run_random)
+        rnd = steps(f"random_{key}", run_random)
         n = 2
         while tuning.n_feasible(tuning.grid_candidates(n + 1, **RANGES, **extra), base, bound) <= n_cand:
             n += 1
@@ -395,10 +417,15 @@ def main() -> None:
         def run_grid(cands=cands, key=key, n=n, n_cand=n_cand):
             r = tuning.search(cands, base, batch, n_steps=a.steps, radius=bound, max_evaluated=n_cand)
             return dict(
-                params=params_dict(r["params"]), score=r["score"], evaluated=r["evaluated"], skipped=r["skipped"], seconds=r["seconds"], history=r["history"]
+                params=params_dict(best_or_start(r, base)),
+                score=r["score"],
+                evaluated=r["evaluated"],
+                skipped=r["skipped"],
+                seconds=r["seconds"],
+                history=r["history"],
             )
 
-        grid = cached(a.cache / f"grid_{key}_{tag}.json", run_grid)
+        grid = steps(f"grid_{key}", run_grid)
         dims = 4 if spec["effort"] else 3
         cost = a.search_batch * a.steps
         for d in (rnd, grid):
@@ -422,8 +449,8 @@ def main() -> None:
 
     # equal false-alarm rate: the same calibration for every method's best gains
     sets, calib = {}, {}
-    start_cal = cached(
-        a.cache / f"cal_start_{a.calibration_runs}.json",
+    start_cal = steps(
+        "cal_start",
         lambda: tuning.calibrate_thresholds(base, false_alarm_rate=a.false_alarm_rate, n_runs=a.calibration_runs, n_steps=a.steps, seed=CAL_SEED),
     )
     calib["start"] = start_cal
@@ -432,8 +459,8 @@ def main() -> None:
         for method, label in (("tuned", "tuned (gradient)"), ("random", "random search"), ("grid", "grid search")):
             p = from_dict(base, st[method]["params"])
             sets[f"{key}: {label}, own h"] = p
-            cal = cached(
-                a.cache / f"cal_{key}_{method}_{tag}_{a.calibration_runs}.json",
+            cal = steps(
+                f"cal_{key}_{method}",
                 lambda p=p: tuning.calibrate_thresholds(p, false_alarm_rate=a.false_alarm_rate, n_runs=a.calibration_runs, n_steps=a.steps, seed=CAL_SEED),
             )
             calib[f"{key}: {method}"] = cal
@@ -534,7 +561,8 @@ def main() -> None:
         )
     plot(a.out / "tuning.png", studies, delays)
     print(f"results in {a.out}/")
+    return None
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

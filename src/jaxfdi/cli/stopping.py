@@ -15,6 +15,10 @@ import signal
 import sys
 import threading
 
+from jaxfdi import io
+from jaxfdi.steps import StepsStopped, StepStore
+from jaxfdi.tuning import TuneStopped
+
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 EXIT_STATUS = {signal.SIGINT: 130, signal.SIGTERM: 143}  # 128 + the signal's number, as a shell reports it
 
@@ -101,8 +105,39 @@ class GracefulStop:
                     os._exit(EXIT_STATUS[signum])  # no cleanup needed: every write is atomic
 
 
-def resume_command(argv, flag: str = "--resume") -> str:
-    """The command line ``argv`` (without the program name) as a ``jaxfdi`` command that
+def resume_command(argv, flag: str = "--resume", program: tuple = ("jaxfdi",)) -> str:
+    """The command line ``argv`` (without the program name) as a command of ``program`` that
     resumes: ``flag`` added once."""
     args = [a for a in argv if a != flag]
-    return shlex.join(["jaxfdi", *args, flag])
+    return shlex.join([*program, *args, flag])
+
+
+def run_steps(body, folder, identity: dict, resume: bool, argv, script: str) -> int:
+    """An experiment script's resumable run: ``body(steps)`` with a ``steps.StepStore`` in
+    ``folder`` under ``GracefulStop``. A first SIGINT / SIGTERM finishes the current step (a
+    tuning run inside it: its current iteration, kept in its checkpoint), says how to continue
+    (``python SCRIPT ARGS --resume``) and returns 130 / 143; a second one ends the process at
+    once, every finished step kept. A full disk names the folder and keeps the finished steps.
+    A folder the store refuses (``StepStore``) prints ``error: ...``. Returns the exit status: 0
+    (the run is complete), 130 / 143 (stopped), 2 (refused), 1 (disk full)."""
+    again = resume_command(argv, program=("python", script))
+    with GracefulStop("step") as stop:
+        store = StepStore(folder, identity, resume, stop)
+        try:
+            store.__enter__()
+        except ValueError as exc:  # another run's folder, an earlier run's without --resume, a lock held
+            print(f"error: {exc}", file=sys.stderr, flush=True)
+            return 2
+        try:
+            body(store)
+        except (StepsStopped, TuneStopped) as exc:
+            print(f"\nstopped by {stop.name}: {exc}; continue with: {again}", flush=True)
+            return stop.exit_status
+        except OSError as exc:
+            if exc.errno not in io.DISK_FULL:
+                raise
+            print(f"error: {exc.strerror} ({exc.filename}); the finished steps in {folder} are kept: free space, then {again}", file=sys.stderr, flush=True)
+            return 1
+        finally:
+            store.__exit__(None, None, None)
+    return 0

@@ -1,0 +1,64 @@
+"""experiments/gain_tuning.py end to end at a tiny size: the gradient, random and grid studies,
+the shared calibration and the held-out table run, and a run stopped by SIGTERM keeps its
+finished steps, exits 143, says how to continue and, resumed, reads them back instead of
+running them again. Its numbers at this size mean nothing; the full study's are in docs/tuning.md."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+SCRIPT = str(ROOT / "experiments" / "gain_tuning.py")
+TINY = [
+    "--iterations",
+    "2",
+    "--batch-size",
+    "8",
+    "--search-batch",
+    "8",
+    "--heldout",
+    "8",
+    "--calibration-runs",
+    "64",
+    "--recalibrate-runs",
+    "64",
+    "--false-alarm-rate",
+    "0.1",
+    "--steps",
+    "300",
+    "--studies",
+    "A",
+]
+
+
+def test_the_gain_tuning_study_stops_between_steps_and_resumes(tmp_path):
+    env = dict(os.environ, JAX_PLATFORMS="cpu", JAXFDI_CACHE=str(tmp_path / "xla"))
+    cmd = [sys.executable, SCRIPT, *TINY, "--out", str(tmp_path / "out")]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    out, deadline = "", time.monotonic() + 600
+    while "study A: gradient" not in out and time.monotonic() < deadline:  # the tuning step is kept
+        line = proc.stdout.readline()
+        assert line, proc.stderr.read()[-3000:]
+        out += line
+    proc.send_signal(signal.SIGTERM)
+    rest, err = proc.communicate(timeout=600)
+    assert proc.returncode == 143, err[-3000:]
+    assert "SIGTERM: stopping after the current step" in err
+    assert f"continue with: python experiments/gain_tuning.py {' '.join(TINY)} --out {tmp_path / 'out'} --resume" in out + rest
+    steps = tmp_path / "out" / "steps"
+    first = {p.name: p.read_bytes() for p in steps.glob("*.npz")}
+    assert "tune_A.npz" in first and "cal_A_grid.npz" not in first and not (tmp_path / "out" / "results.json").exists()
+    assert not (tmp_path / "out" / "checkpoints" / "tune_A.npz").exists()  # the finished step holds the tuning run
+    done = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, env=env, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert {n: (steps / n).read_bytes() for n in first} == first  # read back, not run again
+    assert {p.stem for p in steps.glob("*.npz")} == {"tune_A", "random_A", "grid_A", "cal_start", "cal_A_tuned", "cal_A_random", "cal_A_grid"}
+    result = json.loads((tmp_path / "out" / "results.json").read_text())
+    tuned = result["studies"]["A"]["tuned"]
+    assert tuned["iterations"] == 2 and tuned["scenario_steps"] > 0 and result["studies"]["A"]["candidates_per_baseline"] >= 1
+    assert set(result["rows"]) >= {"A: tuned (gradient), calibrated h", "A: random search, calibrated h", "A: grid search, calibrated h"}
+    assert set(json.loads((tmp_path / "out" / "paired.json").read_text())) == {"A"}
