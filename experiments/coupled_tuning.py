@@ -111,7 +111,7 @@ SIZES = dict(
     ),
     quick=dict(  # one shape for every batch and horizon: each program compiles once
         TUNE_FAULTY=8,
-        TUNE_FREE=8,
+        TUNE_FREE=6,  # the tail's size (2 runs per joint): the value on the pool and on a tail share a program
         TUNE_STEPS=400,
         TUNE_MOVES=(0.2, 0.3),
         CAL_RUNS=8,
@@ -218,14 +218,17 @@ def make_problem(base, trainable, faulty, free, n_steps: int, fresh) -> Problem:
     def peaks(x, pool):
         return tuning.window_peaks(tuning.from_log(base32, log_params(x)), pool, n_steps)
 
+    # the value on the objective's own pool is the same program with the whole pool as its
+    # "tail" (the max of all its runs): one compile where the pool has the tail's size
+    value_tail = jax.jit(lambda x, tail: f(x, tail, tuning.FORWARD), compiler_options=options(tuning.FORWARD))
     return Problem(
         base,
         trainable,
         np.asarray(x0),
         unravel,
-        value=jax.jit(lambda x: f(x, free, tuning.FORWARD), compiler_options=options(tuning.FORWARD)),
+        value=lambda x: value_tail(x, free),
         peaks=peaks,
-        value_tail=jax.jit(lambda x, tail: f(x, tail, tuning.FORWARD), compiler_options=options(tuning.FORWARD)),
+        value_tail=value_tail,
         grad_tail=jax.jit(jax.value_and_grad(lambda x, tail: f(x, tail, tuning.GRADIENT)), compiler_options=options(tuning.GRADIENT)),
         free=free,
         fresh=functools.cache(lambda i: lanes_ready(fresh(i))),  # every fresh-pool method meets the same stream of pools
@@ -667,7 +670,6 @@ def main(argv=None) -> int:
     jaxfdi.enable_compilation_cache()  # a resumed or repeated run reads its programs back
     size = SIZES["quick" if args.quick else "full"]
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     base = jaxfdi.default_params(generator="torque")
     data = {}  # the batches, drawn once the run's steps folder is accepted (a refusal is quick)

@@ -330,7 +330,6 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     jaxfdi.configure_cpu()
     jaxfdi.enable_compilation_cache()  # a resumed or repeated run reads its programs back
-    a.out.mkdir(parents=True, exist_ok=True)
     identity = dict(
         options={k: v for k, v in vars(a).items() if k not in ("out", "resume")},
         start=START,

@@ -31,7 +31,7 @@ class StepsStopped(Exception):
 
 def pack(obj, arrays: dict):
     """``obj`` with every numpy array moved into ``arrays`` (replaced by ``{"__array__": key}``);
-    floats stay Python floats, whose JSON text reads back to the same bits (NaN included)."""
+    floats stay Python floats, whose JSON text reads back to the same bits (a NaN as a NaN)."""
     if isinstance(obj, dict):
         if "__array__" in obj:
             raise ValueError("a step result may not hold the key '__array__'")

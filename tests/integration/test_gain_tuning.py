@@ -1,7 +1,7 @@
 """experiments/gain_tuning.py end to end at a tiny size: the gradient, random and grid studies,
 the shared calibration and the held-out table run, and a run stopped by SIGTERM keeps its
 finished steps, exits 143, says how to continue and, resumed, reads them back instead of
-running them again. Its numbers at this size mean nothing; the full study's are in docs/tuning.md."""
+running them again; a folder that cannot be written is refused before any work. Its numbers at this size mean nothing; the full study's are in docs/tuning.md."""
 
 import json
 import os
@@ -37,6 +37,9 @@ TINY = [
 
 def test_the_gain_tuning_study_stops_between_steps_and_resumes(tmp_path):
     env = dict(os.environ, JAX_PLATFORMS="cpu", JAXFDI_CACHE=str(tmp_path / "xla"))
+    (tmp_path / "a_file").write_text("")
+    refused = subprocess.run([sys.executable, SCRIPT, *TINY, "--out", str(tmp_path / "a_file" / "out")], capture_output=True, text=True, env=env, timeout=300)
+    assert refused.returncode == 2 and "error: the steps folder" in refused.stderr and "is not writable" in refused.stderr  # before any work
     cmd = [sys.executable, SCRIPT, *TINY, "--out", str(tmp_path / "out")]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     out, deadline = "", time.monotonic() + 600

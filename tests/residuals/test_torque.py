@@ -105,18 +105,20 @@ def test_gradient_of_the_coupled_arm_objective_matches_central_differences():
     prep = lambda sc: jaxfdi.sim.prepare_batch(jaxfdi.Arm(), base, sc, 350, jnp.float64)[1]  # noqa: E731
     sett = jaxfdi.sim.cast_floats(tuning.make_settings(base, temperature=0.05 * tuning.residual_scale(base)), jnp.float64)
     # the study's objective: thresholds at each joint's largest fault-free peak (the "max" rule)
-    fn = jax.jit(lambda lp: tuning.objective(lp, base, prep(faulty), prep(free), sett, 350, int(base.detector.hold), 50, "max")[0])
+    # one program: its value part gives the differences (a second, forward-only program would
+    # double the compile, the largest part of this test)
+    fn = jax.jit(jax.value_and_grad(lambda lp: tuning.objective(lp, base, prep(faulty), prep(free), sett, 350, int(base.detector.hold), 50, "max")[0]))
     lp = tuning.to_log(base)
     assert len(lp) == 8 and sum(np.size(v) for v in lp.values()) == 24
-    grad = jax.jit(jax.grad(fn))(lp)
+    value, grad = fn(lp)
     checked = 0
     for k in ("k_o", "smoothing", "gravity_margin", "acc_margin", "effort_gain"):
         for j in range(3):
             eps = 1e-5
             d = np.zeros(3)
             d[j] = eps
-            fd = (float(fn({**lp, k: lp[k] + d})) - float(fn({**lp, k: lp[k] - d}))) / (2 * eps)
+            fd = (float(fn({**lp, k: lp[k] + d})[0]) - float(fn({**lp, k: lp[k] - d})[0])) / (2 * eps)
             g = float(np.asarray(grad[k])[j])
-            assert g == pytest.approx(fd, rel=1e-4, abs=1e-6 * max(1.0, abs(float(fn(lp))))), (k, j, g, fd)
+            assert g == pytest.approx(fd, rel=1e-4, abs=1e-6 * max(1.0, abs(float(value)))), (k, j, g, fd)
             checked += abs(fd) > 1e-3
     assert checked >= 4  # the objective does depend on these numbers
