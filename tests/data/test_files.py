@@ -113,3 +113,17 @@ def csv_columns_of(tmp_path):
     cols = csv_columns(path)
     assert from_columns(cols, "one").dt == pytest.approx(1e-3)
     return cols
+
+
+def test_the_fast_csv_path_gives_the_bits_of_the_careful_one(tmp_path):
+    # plain numbers (exponents, 17 digits) go through numpy.loadtxt, quoted ones through the csv
+    # module: the same float64 bits either way, those of the numbers written
+    rng = np.random.default_rng(3)
+    values = rng.standard_normal((50, 3)) * 10.0 ** rng.integers(-8, 8, (50, 3))
+    plain = "t,u1,y1\n" + "\n".join(",".join(repr(float(v)) for v in row) for row in values) + "\n"
+    quoted = "t,u1,y1\n" + "\n".join(",".join(f'"{float(v)!r}"' for v in row) for row in values) + "\n"
+    (tmp_path / "plain.csv").write_text(plain)
+    (tmp_path / "quoted.csv").write_text(quoted)
+    a, b = csv_columns(tmp_path / "plain.csv"), csv_columns(tmp_path / "quoted.csv")
+    for j, name in enumerate(("t", "u1", "y1")):
+        assert a[name].tobytes() == b[name].tobytes() == values[:, j].tobytes()

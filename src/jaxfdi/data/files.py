@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import io
+import warnings
 import zipfile
 from pathlib import Path
 
@@ -47,8 +48,11 @@ def csv_columns(path) -> dict:
     first = next((i for i, line in enumerate(lines) if line.strip() and not line.lstrip().startswith("#")), None)
     if first is None:
         raise ValueError(f"{path}: only comments, no header row")
+    header = [name.strip() for name in next(csv.reader([lines[first]]))]
+    values = plain_numbers(lines[first + 1 :], len(header))
+    if values is not None:
+        return {name: values[:, j] for j, name in enumerate(header)}
     rows = [(first + 1 + i, r) for i, r in enumerate(csv.reader(io.StringIO("\n".join(lines[first:])))) if r]
-    header = [name.strip() for name in rows[0][1]]
     body = rows[1:]
     if not body:
         raise ValueError(f"{path}: a header row and no samples")
@@ -67,6 +71,20 @@ def csv_columns(path) -> dict:
                     raise ValueError(f"{path}: line {line}, column {header[j]!r}: {cell!r} is not a number") from None
         raise  # pragma: no cover - numpy and float() disagree
     return {name: values[:, j] for j, name in enumerate(header)}
+
+
+def plain_numbers(lines: list[str], n_fields: int) -> np.ndarray | None:
+    """The rows of a CSV body of plain numbers as an ``(N, n_fields)`` float64 array, parsed in
+    C by ``numpy.loadtxt`` (3-4x faster than the csv module and numpy's string conversion, to
+    the same bits); None for anything else (quoted fields, a short row, a non-number, no rows):
+    the careful path then reads it, or names what is wrong."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "input contained no data": None below
+            values = np.loadtxt(io.StringIO("\n".join(lines)), delimiter=",", dtype=np.float64, ndmin=2, comments=None)
+    except ValueError:
+        return None
+    return values if values.shape[0] and values.shape[1] == n_fields else None
 
 
 def npz_columns(path) -> dict:
