@@ -135,6 +135,16 @@ def batch(n_faulty: int, n_free: int, seed: int, duration) -> tuple:
     return faulty, free
 
 
+def batches(size: dict) -> dict:
+    """The study's batches: ``tune`` (faulty, fault-free), ``calibration`` (fault-free),
+    ``heldout`` (faulty, fault-free), each from its own seed."""
+    return dict(
+        tune=batch(size["TUNE_FAULTY"], size["TUNE_FREE"], SEEDS["tune"], size["TUNE_MOVES"]),
+        calibration=batch(0, size["CAL_RUNS"], SEEDS["calibration"], size["MOVES"])[1],
+        heldout=batch(size["HELD_FAULTY"], size["HELD_FREE"], SEEDS["heldout"], size["MOVES"]),
+    )
+
+
 def lanes_ready(sc):
     """A scenario batch as the objective takes it: float32, uint32 seeds."""
     return jaxfdi.sim.prepare_batch(jaxfdi.Arm(), jaxfdi.default_params(generator="torque"), sc, 10, jnp.float32)[1]
@@ -672,17 +682,8 @@ def main(argv=None) -> int:
     out = Path(args.out)
     t0 = time.perf_counter()
     base = jaxfdi.default_params(generator="torque")
-    data = {}  # the batches, drawn once the run's steps folder is accepted (a refusal is quick)
-
-    def draw():
-        data.update(
-            tune=batch(size["TUNE_FAULTY"], size["TUNE_FREE"], SEEDS["tune"], size["TUNE_MOVES"]),
-            calibration=batch(0, size["CAL_RUNS"], SEEDS["calibration"], size["MOVES"])[1],
-            heldout=batch(size["HELD_FAULTY"], size["HELD_FREE"], SEEDS["heldout"], size["MOVES"]),
-        )
-
     if args.gap_only or args.checks_only or args.defaults_only:
-        draw()
+        data = batches(size)
     if args.gap_only:
         tuned = jaxfdi.io.load_params(out / "tuned_params.json")
         jaxfdi.io.save_json(out / "gap.json", threshold_gap(size, data, dict(defaults=base, tuned=tuned)))
@@ -697,7 +698,7 @@ def main(argv=None) -> int:
         return 0
 
     def run(steps):
-        draw()
+        data = batches(size)  # drawn once the steps folder is accepted: a refusal is quick
         start = steps("defaults", lambda: defaults_row(size, data, base))
         jaxfdi.io.save_json(out / "defaults.json", start)
         print_defaults(start)

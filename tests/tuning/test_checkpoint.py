@@ -47,6 +47,15 @@ def stop_after(n):
     return (lambda d, t, i: seen.append(d)), (lambda: len(seen) >= n)
 
 
+def stopped_once(tmp_path):
+    """A checkpoint ``tmp_path/run.npz`` of a run stopped after its first iteration, and its bytes."""
+    ckpt = tmp_path / "run.npz"
+    progress, stop = stop_after(1)
+    with pytest.raises(tuning.TuneStopped):
+        tuning.tune(**RUN, checkpoint=ckpt, progress=progress, stop=stop)
+    return ckpt, ckpt.read_bytes()
+
+
 @pytest.mark.parametrize("k", [1, 2, 3])
 def test_a_stopped_run_resumes_to_the_same_parameters_bitwise(straight, tmp_path, k):
     ckpt = tmp_path / "run.npz"
@@ -70,11 +79,7 @@ def test_a_finished_loop_resumes_to_the_calibration_only(straight, tmp_path):
 
 
 def test_another_run_an_earlier_file_and_a_damaged_file_are_refused(straight, tmp_path):
-    ckpt = tmp_path / "run.npz"
-    progress, stop = stop_after(1)
-    with pytest.raises(tuning.TuneStopped):
-        tuning.tune(**RUN, checkpoint=ckpt, progress=progress, stop=stop)
-    stamp = ckpt.read_bytes()
+    ckpt, stamp = stopped_once(tmp_path)
     with pytest.raises(ValueError, match=r"run.npz exists \(an earlier run's\); resume it, or remove it"):
         tuning.tune(**RUN, checkpoint=ckpt)
     with pytest.raises(ValueError, match=r"belongs to another tuning run \(config.iterations: 4 -> 5; config.seed: 0 -> 3\)"):
@@ -93,11 +98,7 @@ def test_another_run_an_earlier_file_and_a_damaged_file_are_refused(straight, tm
 
 
 def test_a_second_run_on_the_same_checkpoint_is_refused_while_the_first_holds_it(straight, tmp_path):
-    ckpt = tmp_path / "run.npz"
-    progress, stop = stop_after(1)
-    with pytest.raises(tuning.TuneStopped):
-        tuning.tune(**RUN, checkpoint=ckpt, progress=progress, stop=stop)
-    stamp = ckpt.read_bytes()
+    ckpt, stamp = stopped_once(tmp_path)
     calls = []
 
     def second_run(*args):  # a second resume started while the first is in its loop
