@@ -36,3 +36,21 @@ def assert_fields_close(a, b, *, rows=None, exact: bool = False, skip=()) -> Non
         finite = x[np.isfinite(x)]
         scale = float(np.max(np.abs(finite))) if finite.size else 1.0
         np.testing.assert_allclose(x, y, rtol=tol, atol=tol * max(scale, 1e-30), err_msg=f.name)
+
+
+def signal_after_line(cmd: list, marker: str, signum, env: dict, timeout: float = 300) -> tuple:
+    """Runs ``cmd``, sends it ``signum`` once a line of its stdout holds ``marker`` and waits
+    for it to end: ``(return code, stdout, stderr)``. A process that ends before printing
+    ``marker`` fails the test with its stderr."""
+    import subprocess
+    import time
+
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    out, deadline = "", time.monotonic() + timeout
+    while marker not in out and time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        assert line, proc.stderr.read()[-3000:]
+        out += line
+    proc.send_signal(signum)
+    rest, err = proc.communicate(timeout=timeout)
+    return proc.returncode, out + rest, err

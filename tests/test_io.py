@@ -54,3 +54,13 @@ def test_params_files_carry_the_generator(tmp_path, name):
     jaxfdi.io.save_json(tmp_path / "bad.json", data)
     with pytest.raises(ValueError, match="'generator' needs fields"):
         jaxfdi.io.load_params(tmp_path / "bad.json")
+
+
+def test_params_from_a_dict_equal_the_file_and_name_their_source():
+    data = dict(format=io.PARAMS_FORMAT, params=io.params_to_dict(PARAMS))
+    back = io.params_from_dict(json.loads(json.dumps(data)), "step tune_parity")  # through JSON, as a step keeps it
+    for a, b in zip(jax.tree_util.tree_leaves(PARAMS), jax.tree_util.tree_leaves(back), strict=True):
+        np.testing.assert_array_equal(a, b)
+    data["params"]["dt"] = -1.0
+    with pytest.raises(ValueError, match=r"params file step tune_parity: params.dt \(sample time\) must be a finite number > 0"):
+        io.params_from_dict(data, "step tune_parity")

@@ -283,9 +283,13 @@ def save_params(path, params, **extra) -> Path:
 
 def load_params(path):
     """Reads ``SimParams`` written by ``save_params``; a missing or unknown field is an error."""
-
     path = Path(path)
-    data = read_json(path, "params file")
+    return params_from_dict(read_json(path, "params file"), path)
+
+
+def params_from_dict(data, path="params") -> SimParams:
+    """``SimParams`` from the content of a params file (``dict(format=..., params=...)``, as
+    ``save_params`` writes it); ``path`` names it in the errors."""
     if not isinstance(data, dict) or data.get("format") not in (PARAMS_FORMAT, "jaxfdi-params-1"):
         raise ValueError(f"{path} is not a jaxfdi params file (format '{PARAMS_FORMAT}')")
     if not isinstance(data.get("params"), dict):

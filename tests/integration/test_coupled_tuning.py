@@ -11,10 +11,10 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
+from helpers import signal_after_line
 
 import jaxfdi
 
@@ -89,17 +89,8 @@ def test_a_stopped_study_resumes_to_the_results_of_the_run_never_stopped(study):
         and "holds 10 finished steps of this run; resume them, or remove the folder" in refused.stderr
     )
     # SIGINT once the finished steps are read: the run stops before its next unfinished step
-    proc = subprocess.Popen([*cmd, "--resume"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    out = ""
-    deadline = time.monotonic() + 300
-    while "study 24:" not in out and time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        assert line, proc.stderr.read()[-3000:]
-        out += line
-    proc.send_signal(signal.SIGINT)
-    rest, err = proc.communicate(timeout=300)
-    out += rest
-    assert proc.returncode == 130, err[-3000:]
+    status, out, err = signal_after_line([*cmd, "--resume"], "study 24:", signal.SIGINT, env)
+    assert status == 130, err[-3000:]
     assert "SIGINT: stopping after the current step" in err
     assert f"continue with: python experiments/coupled_tuning.py --quick --out {b} --resume" in out
     assert not (b / "results.json").exists() and not (b / "steps" / "checks.npz").exists()

@@ -8,8 +8,9 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
+
+from helpers import signal_after_line
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = str(ROOT / "experiments" / "gain_tuning.py")
@@ -41,17 +42,10 @@ def test_the_gain_tuning_study_stops_between_steps_and_resumes(tmp_path):
     refused = subprocess.run([sys.executable, SCRIPT, *TINY, "--out", str(tmp_path / "a_file" / "out")], capture_output=True, text=True, env=env, timeout=300)
     assert refused.returncode == 2 and "error: the steps folder" in refused.stderr and "is not writable" in refused.stderr  # before any work
     cmd = [sys.executable, SCRIPT, *TINY, "--out", str(tmp_path / "out")]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    out, deadline = "", time.monotonic() + 600
-    while "study A: gradient" not in out and time.monotonic() < deadline:  # the tuning step is kept
-        line = proc.stdout.readline()
-        assert line, proc.stderr.read()[-3000:]
-        out += line
-    proc.send_signal(signal.SIGTERM)
-    rest, err = proc.communicate(timeout=600)
-    assert proc.returncode == 143, err[-3000:]
+    status, out, err = signal_after_line(cmd, "study A: gradient", signal.SIGTERM, env, timeout=600)  # the tuning step is kept
+    assert status == 143, err[-3000:]
     assert "SIGTERM: stopping after the current step" in err
-    assert f"continue with: python experiments/gain_tuning.py {' '.join(TINY)} --out {tmp_path / 'out'} --resume" in out + rest
+    assert f"continue with: python experiments/gain_tuning.py {' '.join(TINY)} --out {tmp_path / 'out'} --resume" in out
     steps = tmp_path / "out" / "steps"
     first = {p.name: p.read_bytes() for p in steps.glob("*.npz")}
     assert "tune_A.npz" in first and "cal_A_grid.npz" not in first and not (tmp_path / "out" / "results.json").exists()

@@ -26,3 +26,13 @@ def test_one_curve_per_candidate_with_the_given_thresholds_marked():
     assert lines[1].get_color() == lines[0].get_color()
     assert [t.get_text() for t in ax.get_legend().get_texts()] == ["observer", "parity"]
     assert ax.get_xscale() == ax.get_yscale() == "log" and ax.get_title() == "t" and "40 runs" in ax.get_xlabel()
+
+
+def test_a_zero_delay_keeps_a_linear_delay_axis_and_the_figure_draws(tmp_path):
+    # a tiny batch whose faults all lie past its horizon: every mean delay 0, which a log axis refuses
+    result = dict(config=dict(n_fault_free=8), candidates=dict(parity=dict(curve=dict(factor=[0.5, 1.0], false_alarm_rate=[0.0, 0.0], delay_ms=[0.0, 0.0]))))
+    fig = comparison_figure(result)
+    (ax,) = fig.axes
+    assert ax.get_yscale() == "linear" and ax.get_xscale() == "log"
+    fig.savefig(tmp_path / "c.png")  # drawing is where a log axis of zeros fails
+    assert (tmp_path / "c.png").stat().st_size > 0
