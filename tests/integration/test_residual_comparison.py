@@ -13,9 +13,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from helpers import signal_after_line
 
 ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "experiments"))
+import residual_comparison  # noqa: E402
+
 SCRIPT = str(ROOT / "experiments" / "residual_comparison.py")
 # 8 + 8 runs of 0.2 s, calibrations resolving 5 % false alarms, 1 s of tuning
 TINY = (
@@ -33,11 +37,12 @@ def without_times(obj):
     return obj
 
 
-def test_the_residual_comparison_runs_stops_between_steps_and_resumes_to_the_same_results(tmp_path):
+def test_the_residual_comparison_runs_stops_between_steps_and_resumes_to_the_same_results(tmp_path, capsys):
     env = dict(os.environ, JAX_PLATFORMS="cpu", JAXFDI_CACHE=str(tmp_path / "xla"))
     a, b = tmp_path / "a", tmp_path / "b"
-    bad = subprocess.run([sys.executable, SCRIPT, *TINY, "--calibration-runs", "50", "--out", str(a)], capture_output=True, text=True, env=env, timeout=300)
-    assert bad.returncode == 2 and "--calibration-runs must be at least 59 for a false-alarm rate of 0.05, got 50" in bad.stderr and not a.exists()
+    with pytest.raises(SystemExit) as bad:  # checked before JAX is set up: in this process
+        residual_comparison.main([*TINY, "--calibration-runs", "50", "--out", str(a)])
+    assert bad.value.code == 2 and "--calibration-runs must be at least 59 for a false-alarm rate of 0.05, got 50" in capsys.readouterr().err and not a.exists()
     first = subprocess.run([sys.executable, SCRIPT, *TINY, "--out", str(a)], capture_output=True, text=True, env=env, timeout=600)
     assert first.returncode == 0, first.stderr[-3000:]
     kept = sorted(p.name for p in (a / "steps").iterdir())
