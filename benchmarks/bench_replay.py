@@ -10,7 +10,9 @@ tiled to the count. Measured side by side in one process, every program compiled
 of 3:
 
 - ``replay``: the padded batch through the generator and the detector sample by sample
-  (float32, the default); recordings/s and samples/s; its first call (compilation included);
+  (float32, the default), split over the devices (one per core); recordings/s and samples/s;
+  its first call (compilation included); and the same program on one device
+  (``replay_arrays`` on unsharded arrays: replay before it split the batch), with the ratio;
 - ``simulate`` of the same number of runs and samples (the plant, controller and the same FDI
   structure, no recording): what a replay costs against simulating the runs;
 - loading: ``load_recordings`` of 100 of the runs written as CSV files (parsing, the time grid,
@@ -44,10 +46,12 @@ def best_of(fn, repeats: int = 3) -> float:
 
 def measure(generator: str, plant: str, n_rec: int, n_steps: int) -> dict:
     import jax
+    import jax.numpy as jnp
     import numpy as np
 
     import jaxfdi
     from jaxfdi import data, io
+    from jaxfdi.sim.run import cast_floats
 
     params = jaxfdi.default_params(generator=generator)
     distinct = min(DISTINCT, n_rec)
@@ -59,6 +63,11 @@ def measure(generator: str, plant: str, n_rec: int, n_steps: int) -> dict:
     jax.block_until_ready(data.replay(batch, params).alarm_time)
     first = time.perf_counter() - t0
     replay_s = best_of(lambda: jax.block_until_ready(data.replay(batch, params).alarm_time))
+    # the same program on one device (what replay did before it split the batch): replay_arrays on unsharded arrays
+    one = (np.asarray(batch.y, np.float32), np.asarray(batch.u, np.float32), np.asarray(batch.mask), np.asarray(batch.y[:, 0], np.float32))
+    p32 = cast_floats(params, jnp.float32)
+    jax.block_until_ready(data.replay_arrays(p32, *one).alarm_time)
+    one_device_s = best_of(lambda: jax.block_until_ready(data.replay_arrays(p32, *one).alarm_time))
     tiled = jax.tree_util.tree_map(lambda a: np.asarray(a)[np.arange(n_rec) % distinct] if np.ndim(a) and np.shape(a)[0] == distinct else a, sc)
     jax.block_until_ready(jaxfdi.simulate(tiled, params=params, n_steps=n_steps).alarm_time)
     simulate_s = best_of(lambda: jax.block_until_ready(jaxfdi.simulate(tiled, params=params, n_steps=n_steps).alarm_time))
@@ -73,6 +82,10 @@ def measure(generator: str, plant: str, n_rec: int, n_steps: int) -> dict:
         replay_s=replay_s,
         replay_first_call_s=first,
         recordings_per_s=n_rec / replay_s,
+        devices=len(jax.local_devices()),
+        one_device_s=one_device_s,
+        one_device_recordings_per_s=n_rec / one_device_s,
+        speedup_vs_one_device=one_device_s / replay_s,
         samples_per_s=samples / replay_s,
         simulate_s=simulate_s,
         replay_vs_simulate=simulate_s / replay_s,
@@ -102,7 +115,8 @@ def main(argv=None) -> dict:
     for r in result["runs"]:
         print(
             f"{r['generator']:8s} ({r['plant']}): replay {r['replay_s']:.3f} s = {r['recordings_per_s']:.0f} recordings/s "
-            f"({r['samples_per_s']:.3g} samples/s; first call {r['replay_first_call_s']:.1f} s), simulate {r['simulate_s']:.3f} s "
+            f"({r['samples_per_s']:.3g} samples/s; first call {r['replay_first_call_s']:.1f} s; on one of the {r['devices']} devices "
+            f"{r['one_device_recordings_per_s']:.0f} recordings/s, {r['speedup_vs_one_device']:.2f}x), simulate {r['simulate_s']:.3f} s "
             f"({r['replay_vs_simulate']:.2f}x the replay's time); CSV load {r['csv_recordings_per_s']:.0f} recordings/s"
         )
     result["load_average_after"] = os.getloadavg()

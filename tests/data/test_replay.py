@@ -97,3 +97,46 @@ def test_replay_refuses_what_it_cannot_run(simulated):
         replay(rec, params, theta0=[0.0, 0.1])
     with pytest.raises(ValueError, match="dtype must be float32 or float64"):
         replay(rec, params, dtype=jnp.int32)
+
+
+REPLAY_SCRIPT = """
+import json, sys
+import numpy as np
+import jax, jaxfdi
+from jaxfdi.data import load_recordings, replay
+params = jaxfdi.default_params()
+out = replay(load_recordings(sys.argv[1], dt=float(params.dt)), params)
+np.savez(sys.argv[2], residual=np.asarray(out.residual), alarm_time=np.asarray(out.alarm_time), isolated=np.asarray(out.isolated))
+print(json.dumps(dict(devices=len(jax.devices()), used=len(out.residual.sharding.device_set))))
+"""
+
+
+def test_replay_uses_every_core_without_being_asked_with_the_same_alarms(simulated, tmp_path):
+    import json
+    import os
+    import subprocess
+    import sys
+
+    params, _, traj = simulated
+    if params.generator.name != "observer":
+        pytest.skip("the split over devices does not depend on the generator: one is enough")
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    for rec in from_trajectory(traj, SCENARIOS):
+        io.save_csv(logs / f"run{rec.source[-2]}.csv", recording_columns(rec))
+    here = replay(load_recordings(logs, dt=float(params.dt)), params)  # float32, one device (the suite's)
+    drop = ("XLA_FLAGS", "JAXFDI_KEEP_XLA_FLAGS", "JAXFDI_CPU")
+    env = {k: v for k, v in os.environ.items() if k not in drop} | {"JAX_PLATFORMS": "cpu"}
+    cores = len(os.sched_getaffinity(0))
+    # as a user runs it (one device per core, 3 recordings padded to a multiple), and 4 devices (one recording short)
+    for n, flags in ((cores, {}), (4, {"XLA_FLAGS": "--xla_force_host_platform_device_count=4"})):
+        proc = subprocess.run(
+            [sys.executable, "-c", REPLAY_SCRIPT, str(logs), str(tmp_path / "out.npz")], capture_output=True, text=True, env=env | flags, timeout=120
+        )
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        assert json.loads(proc.stdout.strip().splitlines()[-1]) == dict(devices=n, used=n)
+        with np.load(tmp_path / "out.npz") as got:
+            assert got["residual"].shape == (3, N_STEPS, 3)
+            np.testing.assert_array_equal(got["alarm_time"], np.asarray(here.alarm_time))
+            np.testing.assert_array_equal(got["isolated"], np.asarray(here.isolated))
+            np.testing.assert_allclose(got["residual"], np.asarray(here.residual), rtol=1e-4, atol=1e-6)  # float32 rounding

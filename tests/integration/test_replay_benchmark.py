@@ -24,3 +24,4 @@ def test_the_replay_benchmark_runs_at_a_tiny_size(tmp_path):
     for r in result["runs"]:
         assert r["replay_s"] > 0 and r["simulate_s"] > 0 and r["csv_load_s"] > 0
         assert r["recordings_per_s"] == 8 / r["replay_s"] and r["samples_per_s"] == 8 * 500 / r["replay_s"]
+        assert r["devices"] == len(os.sched_getaffinity(0)) and r["speedup_vs_one_device"] == r["one_device_s"] / r["replay_s"]

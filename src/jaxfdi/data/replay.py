@@ -14,11 +14,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxfdi._validation import as_float_array, check_dtype
+from jaxfdi.batching import pad_batch
 from jaxfdi.core.detection import detector_init, detector_update
 from jaxfdi.core.diagnosis import measured_joints
 from jaxfdi.data.recording import UNIFORM, Recording, pad_recordings
 from jaxfdi.fusion import DIRECT, Layout
 from jaxfdi.plants import step_consts
+from jaxfdi.sim.devices import scenario_mesh, shard_scenarios, use_all_cores
 from jaxfdi.sim.params import SimParams, check_params, default_params
 from jaxfdi.sim.run import cast_floats
 
@@ -105,7 +107,13 @@ def replay(recordings, params: SimParams | None = None, *, theta0=None, dtype=jn
       layout: the program's static ``jaxfdi.fusion.Layout``.
     Returns:
       ``Replay`` with a leading axis ``B`` for a batch or a list, none for one recording.
+
+    On CPU it uses every core as ``simulate`` does (one device per core; ``JAXFDI_CPU=keep``
+    opts out): a batch is split over the local devices, padded to a multiple of their count
+    and the padding dropped again, so the alarms and their times do not depend on the device
+    count (float32 residuals to the last bits: XLA vectorises other row counts differently).
     """
+    use_all_cores()
     params = default_params() if params is None else params
     check_params(params)
     single = isinstance(recordings, Recording) and np.ndim(recordings.t) == 1
@@ -124,6 +132,14 @@ def replay(recordings, params: SimParams | None = None, *, theta0=None, dtype=jn
     if theta0 is not None and np.shape(theta0) not in ((n_joints,), y[:, 0].shape):
         raise ValueError(f"theta0 must have shape ({n_joints},) or ({y.shape[0]}, {n_joints}) rad, got {np.shape(theta0)}")
     start = y[:, 0] if theta0 is None else np.broadcast_to(as_float_array("theta0", theta0), y[:, 0].shape)
-    cast = lambda x: jnp.asarray(x, dtype)  # noqa: E731
-    out = replay_arrays(cast_floats(params, dtype), cast(y), cast(rec.u), jnp.asarray(rec.mask, bool), cast(start), layout=layout)
+    np_dtype = np.dtype(dtype)
+    arrays = (y.astype(np_dtype), np.asarray(rec.u, np_dtype), np.asarray(rec.mask, bool), np.asarray(start, np_dtype))
+    devices = jax.local_devices()
+    size = len(y)
+    if len(devices) > 1 and size > 1:  # rows of the batch over the devices (padding repeats the last recording)
+        arrays, size = pad_batch(arrays, len(devices))
+        arrays = shard_scenarios(arrays, scenario_mesh(devices))
+    out = replay_arrays(cast_floats(params, dtype), *arrays, layout=layout)
+    if len(out.mask) > size:
+        out = jax.tree_util.tree_map(lambda x: x[:size], out)
     return jax.tree_util.tree_map(lambda x: x[0], out) if single else out
