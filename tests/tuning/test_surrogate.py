@@ -92,6 +92,40 @@ def test_gradients_match_central_differences(term, rule):
     assert nonzero >= 3
 
 
+def test_the_series_terms_are_the_streamed_rollout():
+    # the objective keeps each run's window minima and sums them once the thresholds are known;
+    # the calibration streams the same sums: the same terms (float64 rounding)
+    p = cast_floats(POINT, jnp.float64)
+    run = jax.jit(jax.vmap(tuning.surrogate_rollout, in_axes=(None, 0, None, None, None, None)), static_argnums=(3, 4, 5))
+    streamed = jax.device_get(run(p, BATCH, 0.05, N_STEPS, HOLD, 50))
+    series = jax.jit(tuning.batched_series, static_argnums=(2, 3, 4))(p, BATCH, N_STEPS, HOLD, 50)
+    assert series.w.shape == (12, N_STEPS, 3)
+    terms = jax.device_get(tuning.series_terms(p, BATCH.fault, series, p.detector.threshold, 0.05, N_STEPS))
+    np.testing.assert_array_equal(terms.run_mask, streamed.run_mask)
+    assert terms.run_mask.sum() >= 5
+    np.testing.assert_allclose(terms.run_delay, streamed.run_delay, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(terms.peak, streamed.peak, rtol=1e-12)
+
+
+def test_one_scan_over_both_batches_is_two_scans(monkeypatch):
+    # batches that cannot be joined (other fields) run in two scans: the same value and gradient
+    sett = settings(0.05)
+    base = cast_floats(POINT, jnp.float64)
+    lp = tuning.to_log(base)
+
+    def value_and_grad():
+        f = jax.jit(jax.value_and_grad(lambda lp: tuning.objective(lp, base, FAULTY, FREE, sett, N_STEPS, HOLD, 50)[0]))
+        return jax.device_get(f(lp))
+
+    assert tuning.surrogate.joinable(FREE, FAULTY)
+    v_one, g_one = value_and_grad()
+    monkeypatch.setattr(tuning.surrogate, "joinable", lambda a, b: False)
+    v_two, g_two = value_and_grad()
+    assert float(v_one) == pytest.approx(float(v_two), rel=1e-12) and float(v_one) > 1.0
+    for k in g_one:
+        np.testing.assert_allclose(g_one[k], g_two[k], rtol=1e-10, atol=1e-14)
+
+
 def test_thresholds_are_the_gumbel_tail_of_the_fault_free_peaks():
     sett = settings(0.02)
     t = terms_of_log(tuning.to_log(cast_floats(POINT, jnp.float64)), cast_floats(POINT, jnp.float64), sett)

@@ -1,5 +1,12 @@
-"""The smooth surrogate of the hard FDI rule: sigmoid alarms streamed in one checkpointed
-scan per scenario, Gumbel thresholds for a false-alarm rate, and the objective.
+"""The smooth surrogate of the hard FDI rule: sigmoid alarms over a checkpointed scan per
+scenario, Gumbel thresholds for a false-alarm rate, and the objective.
+
+The objective's thresholds come from its fault-free runs and are applied to its faulty runs;
+the detection statistic does not depend on them, so both batches run in one scan that keeps
+each sample's window minimum (``surrogate_series``), and the sigmoid alarms are summed after
+it (``series_terms``): one copy of the step to trace and compile instead of two (half the
+compile time of the gradient program, docs/performance.md). The calibration, which needs only
+the fault-free peaks of many runs, streams them (``surrogate_rollout``).
 """
 
 from __future__ import annotations
@@ -17,7 +24,7 @@ from jaxfdi.fusion import PLAIN, SIMULATOR
 from jaxfdi.sim.loop import Features, init_state, rollout_consts, step
 from jaxfdi.sim.params import SimParams
 from jaxfdi.sim.records import Scenario
-from jaxfdi.tuning.params import from_log, with_threshold
+from jaxfdi.tuning.params import from_log
 from jaxfdi.tuning.stability import default_radius, stability_margins
 
 # the gradient program: noisy scenarios, no kernel boundaries (they only add compile time there)
@@ -133,6 +140,33 @@ class SurrogateTerms:
     peak: jax.Array
 
 
+def window_minimum(window, s, hold: int):
+    """The window minimum ``w (J,)`` of the statistic ``s (J,)`` and the previous ``hold - 1``
+    samples ``window (hold - 1, J)`` (zeros before the first ones), and the next window."""
+    if hold <= 1:
+        return s, window
+    return jnp.minimum(s, jnp.min(window, 0)), jnp.concatenate([window[1:], s[None]], 0)
+
+
+def checkpointed_scan(one, carry, n_steps: int, block: int):
+    """``lax.scan(one, carry, None, length=n_steps)`` in checkpointed blocks of ``block``
+    samples (the reverse pass keeps one carry per block and recomputes the block): the final
+    carry and the stacked outputs (or None where ``one`` outputs None)."""
+
+    def run(c, length):
+        return jax.lax.scan(one, c, None, length=length)
+
+    block = min(block, n_steps)
+    n_blocks, rest = divmod(n_steps, block)
+    inner = jax.checkpoint(functools.partial(run, length=block), prevent_cse=False)
+    carry, ys = jax.lax.scan(lambda c, _: inner(c), carry, None, length=n_blocks)
+    ys = jax.tree_util.tree_map(lambda y: y.reshape((n_blocks * block,) + y.shape[2:]), ys)
+    if rest:
+        carry, tail = jax.checkpoint(functools.partial(run, length=rest), prevent_cse=False)(carry)
+        ys = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b], 0), ys, tail)
+    return carry, ys
+
+
 def surrogate_rollout(params: SimParams, scenario: Scenario, temperature, n_steps: int, hold: int, block: int, features: Features = GRADIENT) -> SurrogateTerms:
     """One (unbatched) scenario through ``jaxfdi.sim.loop.step``, accumulating the surrogate.
 
@@ -155,9 +189,7 @@ def surrogate_rollout(params: SimParams, scenario: Scenario, temperature, n_step
     def one(carry, _):
         state, acc, n = carry
         state, sig = step(params, scenario, consts, state, n, n_steps, features)
-        s = sig["stat"]
-        win = acc["window"]
-        w = jnp.minimum(s, jnp.min(win, 0)) if hold > 1 else s
+        w, window = window_minimum(acc["window"], sig["stat"], hold)
         z = (w - h) / temperature
         active = n.astype(dtype) * params.dt >= consts[3]  # each joint's fault start
         faulty = active & (scenario.fault > 0)
@@ -165,35 +197,82 @@ def surrogate_rollout(params: SimParams, scenario: Scenario, temperature, n_step
         # P(every faulty joint has alarmed) = prod (1 - S_j); -expm1 keeps 1 - S exact near S = 1
         all_alarmed = jnp.prod(jnp.where(faulty, -jnp.expm1(log_surv), 1.0))
         acc = dict(
-            window=jnp.concatenate([win[1:], s[None]], 0) if hold > 1 else win,
+            window=window,
             log_surv=log_surv,
             run_delay=acc["run_delay"] + jnp.where(jnp.any(faulty), 1.0 - all_alarmed, 0.0),
             peak=jnp.maximum(acc["peak"], jnp.where(faulty, 0.0, w)),
         )
         return (state, acc, n + 1), None
 
-    def run(carry, length):
-        return jax.lax.scan(one, carry, None, length=length)[0]
-
-    block = min(block, n_steps)
-    n_blocks, rest = divmod(n_steps, block)
-    inner = jax.checkpoint(functools.partial(run, length=block), prevent_cse=False)
-    carry = (state, acc, jnp.asarray(0, jnp.int32))
-    carry = jax.lax.scan(lambda c, _: (inner(c), None), carry, None, length=n_blocks)[0]
-    if rest:
-        carry = jax.checkpoint(functools.partial(run, length=rest), prevent_cse=False)(carry)
-    final, acc, _ = carry
+    (final, acc, _), _ = checkpointed_scan(one, (state, acc, jnp.asarray(0, jnp.int32)), n_steps, block)
     faulty = scenario.fault > 0
     run_mask = jnp.any(faulty & (final.onset_step < n_steps)) & jnp.all(excitation(params.detector, final.signature) | ~faulty)
     return SurrogateTerms(run_delay=jnp.where(run_mask, acc["run_delay"], 0.0), run_mask=run_mask, peak=acc["peak"])
 
 
-def batched_surrogate(
-    params: SimParams, scenarios: Scenario, temperature, n_steps: int, hold: int, block: int, features: Features = GRADIENT
-) -> SurrogateTerms:
-    """``surrogate_rollout`` over a (B, ...) batch of scenarios (terms with a leading B axis)."""
-    one = functools.partial(surrogate_rollout, features=features)
-    return jax.vmap(one, in_axes=(None, 0, None, None, None, None))(params, scenarios, temperature, n_steps, hold, block)
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class SurrogateSeries:
+    """What the surrogate needs of one run before the thresholds are known (leading axis B
+    when batched): ``w`` (N, J) the window minimum of the statistic per sample, V; ``start``
+    (J,) each joint's fault start, s; ``onset_step`` () the run's first faulty sample
+    (``N``: none); ``signature`` (J,) the fault signature peak, V (``Metrics.signature_peak``)."""
+
+    w: jax.Array
+    start: jax.Array
+    onset_step: jax.Array
+    signature: jax.Array
+
+
+def surrogate_series(params: SimParams, scenario: Scenario, n_steps: int, hold: int, block: int, features: Features = GRADIENT) -> SurrogateSeries:
+    """One (unbatched) scenario through ``jaxfdi.sim.loop.step``, keeping the window minimum of
+    every sample (``surrogate_rollout``'s accumulators are then ``series_terms`` of it, for
+    thresholds found after the run). The statistic does not depend on the thresholds, so runs
+    whose thresholds come from other runs of the same batch are simulated together."""
+    consts = rollout_consts(params, scenario)
+    state = init_state(params, scenario, consts[0], n_steps, features)
+    n_joints = scenario.theta_start.shape[-1]
+    window = jnp.zeros((max(hold - 1, 0), n_joints), scenario.theta_start.dtype)
+
+    def one(carry, _):
+        state, window, n = carry
+        state, sig = step(params, scenario, consts, state, n, n_steps, features)
+        w, window = window_minimum(window, sig["stat"], hold)
+        return (state, window, n + 1), w
+
+    (final, _, _), w = checkpointed_scan(one, (state, window, jnp.asarray(0, jnp.int32)), n_steps, block)
+    return SurrogateSeries(w=w, start=consts[3], onset_step=final.onset_step, signature=final.signature)
+
+
+def series_terms(params: SimParams, fault, series: SurrogateSeries, threshold, temperature, n_steps: int) -> SurrogateTerms:
+    """``surrogate_rollout``'s terms of a (B, ...) batch from its ``series`` (``surrogate_series``)
+    at thresholds ``threshold (J,)`` V: the same sums, over the samples at once. ``fault`` (B, J)
+    the runs' fault matrices."""
+    n = jnp.arange(n_steps, dtype=jnp.int32).astype(series.w.dtype)[None, :, None]
+    faulty_joint = fault > 0  # (B, J)
+    faulty = (n * params.dt >= series.start[:, None, :]) & faulty_joint[:, None, :]  # (B, N, J)
+    h = jnp.asarray(threshold)[None, :]  # (1, J)
+    z = (series.w - h[:, None, :]) / temperature
+    log_surv = jnp.cumsum(jnp.where(faulty, -jax.nn.softplus(z), 0.0), axis=1)
+    # P(every faulty joint has alarmed) = prod (1 - S_j); -expm1 keeps 1 - S exact near S = 1
+    all_alarmed = jnp.prod(jnp.where(faulty, -jnp.expm1(log_surv), 1.0), -1)
+    run_delay = jnp.sum(jnp.where(jnp.any(faulty, -1), 1.0 - all_alarmed, 0.0), -1)
+    peak = jnp.maximum(jnp.max(jnp.where(faulty, 0.0, series.w), 1), 0.0)
+    excited = series.signature > h  # ``excitation`` at these thresholds
+    run_mask = jnp.any(faulty_joint, -1) & (series.onset_step < n_steps) & jnp.all(excited | ~faulty_joint, -1)
+    return SurrogateTerms(run_delay=jnp.where(run_mask, run_delay, 0.0), run_mask=run_mask, peak=peak)
+
+
+def batched_series(params: SimParams, scenarios: Scenario, n_steps: int, hold: int, block: int, features: Features = GRADIENT) -> SurrogateSeries:
+    """``surrogate_series`` over a (B, ...) batch of scenarios."""
+    return jax.vmap(lambda sc: surrogate_series(params, sc, n_steps, hold, block, features))(scenarios)
+
+
+def joinable(a: Scenario, b: Scenario) -> bool:
+    """Whether two scenario batches have the same fields, each batched, of the same row shapes."""
+    la, ta = jax.tree_util.tree_flatten(a)
+    lb, tb = jax.tree_util.tree_flatten(b)
+    return ta == tb and all(np.ndim(x) >= 1 and np.ndim(y) >= 1 and np.shape(x)[1:] == np.shape(y)[1:] and x.dtype == y.dtype for x, y in zip(la, lb))
 
 
 # how the objective sets each joint's threshold from the fault-free runs' healthy peaks (R, J)
@@ -235,10 +314,18 @@ def objective_terms(
     ``fa_faulty`` () the fraction of faulty runs with a healthy joint or a pre-onset sample
     over ``h`` (hard count, a diagnostic: no gradient).
     """
-    free = batched_surrogate(params, fault_free, settings.temperature, n_steps, hold, block, features)
-    base = tail_threshold(free.peak, settings.tail_z) if check_rule(rule) == "gumbel" else jnp.max(free.peak, 0)
+    check_rule(rule)
+    n_free = fault_free.theta_start.shape[0]
+    if joinable(fault_free, faulty):  # one scan over both batches: one copy of the step to trace and compile
+        both = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b], 0), fault_free, faulty)
+        series = batched_series(params, both, n_steps, hold, block, features)
+        free_s, faulty_s = (jax.tree_util.tree_map(lambda x, sl=sl: x[sl], series) for sl in (slice(None, n_free), slice(n_free, None)))
+    else:
+        free_s, faulty_s = (batched_series(params, sc, n_steps, hold, block, features) for sc in (fault_free, faulty))
+    free = series_terms(params, fault_free.fault, free_s, params.detector.threshold, settings.temperature, n_steps)
+    base = tail_threshold(free.peak, settings.tail_z) if rule == "gumbel" else jnp.max(free.peak, 0)
     h = base * settings.threshold_scale
-    terms = batched_surrogate(with_threshold(params, h), faulty, settings.temperature, n_steps, hold, block, features)
+    terms = series_terms(params, faulty.fault, faulty_s, h, settings.temperature, n_steps)
     count = jnp.maximum(jnp.sum(terms.run_mask), 1)
     delay_ms = jnp.sum(terms.run_delay) / count * params.dt * 1e3
     stab = stability_penalty(params, settings)
