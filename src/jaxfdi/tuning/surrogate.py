@@ -258,7 +258,7 @@ def series_terms(params: SimParams, fault, series: SurrogateSeries, threshold, t
     all_alarmed = jnp.prod(jnp.where(faulty, -jnp.expm1(log_surv), 1.0), -1)
     run_delay = jnp.sum(jnp.where(jnp.any(faulty, -1), 1.0 - all_alarmed, 0.0), -1)
     peak = jnp.maximum(jnp.max(jnp.where(faulty, 0.0, series.w), 1), 0.0)
-    excited = series.signature > h  # ``excitation`` at these thresholds
+    excited = excitation(dataclasses.replace(params.detector, threshold=h), series.signature)
     run_mask = jnp.any(faulty_joint, -1) & (series.onset_step < n_steps) & jnp.all(excited | ~faulty_joint, -1)
     return SurrogateTerms(run_delay=jnp.where(run_mask, run_delay, 0.0), run_mask=run_mask, peak=peak)
 
