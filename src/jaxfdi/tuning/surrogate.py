@@ -244,23 +244,33 @@ def surrogate_series(params: SimParams, scenario: Scenario, n_steps: int, hold: 
     return SurrogateSeries(w=w, start=consts[3], onset_step=final.onset_step, signature=final.signature)
 
 
+def faulty_samples(params: SimParams, fault, series: SurrogateSeries) -> jax.Array:
+    """(B, N, J) bool: joint ``j`` of run ``b`` is faulty at sample ``n`` (its fault has
+    started); ``fault`` (B, J) the runs' fault matrices."""
+    n = jnp.arange(series.w.shape[1], dtype=jnp.int32).astype(series.w.dtype)[None, :, None]
+    return (n * params.dt >= series.start[:, None, :]) & (fault > 0)[:, None, :]
+
+
+def healthy_peaks(series: SurrogateSeries, faulty) -> jax.Array:
+    """(B, J) the largest window minimum while each joint was healthy (at least 0), V."""
+    return jnp.maximum(jnp.max(jnp.where(faulty, 0.0, series.w), 1), 0.0)
+
+
 def series_terms(params: SimParams, fault, series: SurrogateSeries, threshold, temperature, n_steps: int) -> SurrogateTerms:
     """``surrogate_rollout``'s terms of a (B, ...) batch from its ``series`` (``surrogate_series``)
     at thresholds ``threshold (J,)`` V: the same sums, over the samples at once. ``fault`` (B, J)
     the runs' fault matrices."""
-    n = jnp.arange(n_steps, dtype=jnp.int32).astype(series.w.dtype)[None, :, None]
     faulty_joint = fault > 0  # (B, J)
-    faulty = (n * params.dt >= series.start[:, None, :]) & faulty_joint[:, None, :]  # (B, N, J)
+    faulty = faulty_samples(params, fault, series)  # (B, N, J)
     h = jnp.asarray(threshold)[None, :]  # (1, J)
     z = (series.w - h[:, None, :]) / temperature
     log_surv = jnp.cumsum(jnp.where(faulty, -jax.nn.softplus(z), 0.0), axis=1)
     # P(every faulty joint has alarmed) = prod (1 - S_j); -expm1 keeps 1 - S exact near S = 1
     all_alarmed = jnp.prod(jnp.where(faulty, -jnp.expm1(log_surv), 1.0), -1)
     run_delay = jnp.sum(jnp.where(jnp.any(faulty, -1), 1.0 - all_alarmed, 0.0), -1)
-    peak = jnp.maximum(jnp.max(jnp.where(faulty, 0.0, series.w), 1), 0.0)
     excited = excitation(dataclasses.replace(params.detector, threshold=h), series.signature)
     run_mask = jnp.any(faulty_joint, -1) & (series.onset_step < n_steps) & jnp.all(excited | ~faulty_joint, -1)
-    return SurrogateTerms(run_delay=jnp.where(run_mask, run_delay, 0.0), run_mask=run_mask, peak=peak)
+    return SurrogateTerms(run_delay=jnp.where(run_mask, run_delay, 0.0), run_mask=run_mask, peak=healthy_peaks(series, faulty))
 
 
 def batched_series(params: SimParams, scenarios: Scenario, n_steps: int, hold: int, block: int, features: Features = GRADIENT) -> SurrogateSeries:
@@ -322,8 +332,8 @@ def objective_terms(
         free_s, faulty_s = (jax.tree_util.tree_map(lambda x, sl=sl: x[sl], series) for sl in (slice(None, n_free), slice(n_free, None)))
     else:
         free_s, faulty_s = (batched_series(params, sc, n_steps, hold, block, features) for sc in (fault_free, faulty))
-    free = series_terms(params, fault_free.fault, free_s, params.detector.threshold, settings.temperature, n_steps)
-    base = tail_threshold(free.peak, settings.tail_z) if rule == "gumbel" else jnp.max(free.peak, 0)
+    free_peak = healthy_peaks(free_s, faulty_samples(params, fault_free.fault, free_s))  # the thresholds need only these
+    base = tail_threshold(free_peak, settings.tail_z) if rule == "gumbel" else jnp.max(free_peak, 0)
     h = base * settings.threshold_scale
     terms = series_terms(params, faulty.fault, faulty_s, h, settings.temperature, n_steps)
     count = jnp.maximum(jnp.sum(terms.run_mask), 1)
@@ -331,7 +341,7 @@ def objective_terms(
     stab = stability_penalty(params, settings)
     total = delay_ms + settings.stability_weight * stab
     fa_faulty = jnp.mean(jnp.any(terms.peak > jax.lax.stop_gradient(h)[None, :], -1).astype(delay_ms.dtype))
-    peak_max = jnp.maximum(jnp.max(terms.peak), jnp.max(free.peak))
+    peak_max = jnp.maximum(jnp.max(terms.peak), jnp.max(free_peak))
     return dict(objective=total, delay_ms=delay_ms, stability=stab, threshold=h, peak_max=peak_max, fa_faulty=fa_faulty)
 
 
