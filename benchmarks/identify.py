@@ -9,18 +9,21 @@ of model evaluations, in one run (issue 31).
    - ``scipy.optimize.least_squares`` (trf) on the same residuals, the Jacobian by jax forward
      mode (``P`` evaluations: one tangent per parameter),
    - CMA-ES (``cmaes``; one evaluation per candidate),
+   - jaxfdi's Levenberg-Marquardt (the same residuals' Jacobian by forward mode, ``P + 1``
+     evaluations; a trial point one),
    at the budget ``B`` = the evaluations L-BFGS spent to converge, and CMA-ES also at ``10 B``
    (``--cmaes-factor``).
 2. Rigid arm: torque recordings of jaxfdi's coupled arm (``--rigid-recordings`` of 2.5 s, one
    more held out), the loss of ``jaxfdi.identify.fit_rigid`` in its 18 mechanical parameters,
-   L-BFGS against CMA-ES at the same ``B`` (and ``10 B``).
+   L-BFGS and Levenberg-Marquardt against CMA-ES at the same ``B`` (and ``10 B``).
 
 Per method: the largest relative error of ``tau``, ``K`` (servo), the validation RMS error
 (servo: rad, the held-out recording in windows; rigid: torque RMS error over torque RMS), the
-evaluations spent and the wall clock of a warm run (compiled first); the speed-up of L-BFGS
-to the validation error CMA-ES reached at ``B`` (L-BFGS's time to it: the shortest of runs with
-doubling budgets that gets there, CMA-ES's: its own run); and the time CMA-ES at ``10 B`` takes
-to come within 1 % of L-BFGS's validation error, over L-BFGS's time (inf: never).
+evaluations spent and the wall clock of a warm run (compiled first); per gradient method the
+speed-up to the validation error CMA-ES reached at ``B`` (the gradient fit's time to it: the
+shortest of runs with doubling budgets that gets there, CMA-ES's: its own run); and the time
+CMA-ES at ``10 B`` takes to come within 1 % of L-BFGS's converged validation error, over the
+gradient fit's time to the same error (its shortest run that gets there; inf: never).
 
     python benchmarks/identify.py [--quick] [--out FILE]
 
@@ -71,7 +74,7 @@ def servo_problem(n: int, seconds: float) -> dict:
     train, val = S.servo_data(take(rec, range(n)), 250, jnp.float64), S.servo_data(take(rec, [n]), 250, jnp.float64)
     z0 = jnp.asarray(np.log(np.r_[jaxfdi.core.plant.DEFAULT_TAU, jaxfdi.core.plant.DEFAULT_GAIN]))
     train["scale"] = S.servo_loss(z0, train)
-    return dict(train=train, val=val, z0=z0, loss=S.servo_loss)
+    return dict(train=train, val=val, z0=z0, loss=S.servo_loss, residuals=S.servo_residuals)
 
 
 def servo_scores(z, problem) -> dict:
@@ -93,7 +96,8 @@ def rigid_problem(n: int, steps: int = 2500) -> dict:
     window = window_samples(DEFAULT_SMOOTHING, 1e-3, 3)
     train, val = (R.motion(take(rec, idx), "tau", window, 3, jnp.float64) for idx in (range(n), [n]))
     train["template"] = val["template"] = jax.tree_util.tree_map(jnp.asarray, rigid_arm())
-    return dict(train=train, val=val, z0=jnp.asarray(R.encode(rigid_arm(), R.MECHANICS)), loss=R.loss_of(R.MECHANICS, False))
+    loss, residuals = R.loss_of(R.MECHANICS, False)
+    return dict(train=train, val=val, z0=jnp.asarray(R.encode(rigid_arm(), R.MECHANICS)), loss=loss, residuals=residuals)
 
 
 def rigid_scores(z, problem) -> dict:
@@ -101,11 +105,12 @@ def rigid_scores(z, problem) -> dict:
     return dict(validation=R.prediction_errors(arm, problem["val"], False)[2])
 
 
-def gradient_fit(problem, budget: int) -> tuple:
-    """jaxfdi's L-BFGS at ``budget``: (x, evals, warm seconds)."""
-    minimize(problem["loss"], problem["z0"], problem["train"], max_evals=min(budget, 8))  # compiled
+def gradient_fit(problem, budget: int, method: str = "lbfgs") -> tuple:
+    """jaxfdi's gradient fit (``method``) at ``budget``: (x, evals, warm seconds)."""
+    kw = dict(method=method, residuals=problem["residuals"])
+    minimize(problem["loss"], problem["z0"], problem["train"], max_evals=min(budget, 40), **kw)  # compiled
     t0 = time.perf_counter()
-    best = minimize(problem["loss"], problem["z0"], problem["train"], max_evals=budget, tol=1e-12)
+    best = minimize(problem["loss"], problem["z0"], problem["train"], max_evals=budget, tol=1e-12, **kw)
     return best.x, best.evals, time.perf_counter() - t0
 
 
@@ -171,12 +176,12 @@ def least_squares_fit(problem, budget: int) -> tuple:
     return count["x"], count["evals"], time.perf_counter() - t0
 
 
-def time_to(problem, scores, target: float, budget: int) -> float:
-    """Warm wall clock of the shortest L-BFGS run (budgets 4, 8, 16, ...) whose validation error
-    is at most ``target``; inf if none up to ``budget``."""
+def time_to(problem, scores, target: float, budget: int, method: str) -> float:
+    """Warm wall clock of the shortest gradient run (``method``; budgets 4, 8, 16, ...) whose
+    validation error is at most ``target``; inf if none up to ``budget``."""
     b = 4
     while b <= 2 * budget:
-        x, _, seconds = gradient_fit(problem, b)
+        x, _, seconds = gradient_fit(problem, b, method)
         if scores(x, problem)["validation"] <= target:
             return seconds
         b *= 2
@@ -194,31 +199,43 @@ def first_reaching(trace, problem, scores, target: float) -> float:
     return float("inf")
 
 
+GRADIENT = {"lbfgs": "L-BFGS", "levenberg_marquardt": "Levenberg-Marquardt"}
+
+
 def compare(name: str, problem, scores, least_squares: bool, factor: int = 10) -> dict:
-    """Every method on one problem; the budget is what L-BFGS spends to converge."""
-    x, budget, seconds = gradient_fit(problem, 4000)
-    out = {"lbfgs": dict(scores(x, problem), evals=budget, seconds=seconds)}
+    """Every method on one problem; the budget is what L-BFGS spends to converge. The target
+    error is L-BFGS's converged validation error + 1 %: each method's time to it is the gradient
+    fits' shortest run that reaches it, CMA-ES's (at ``factor`` x the budget) its trace's."""
+    out = {}
+    for method in GRADIENT:
+        x, evals, seconds = gradient_fit(problem, 4000, method)
+        out[method] = dict(scores(x, problem), evals=evals, seconds=seconds)
+    budget = out["lbfgs"]["evals"]
     if least_squares:
         x, evals, seconds = least_squares_fit(problem, budget)
         out["least_squares"] = dict(scores(x, problem), evals=evals, seconds=seconds)
     for label, b in (("cmaes", budget), (f"cmaes_{factor}x", factor * budget)):
         x, evals, seconds, trace = cmaes_fit(problem, b)
         out[label] = dict(scores(x, problem), evals=evals, seconds=seconds)
-    # the gradient to CMA-ES's error at the equal budget; CMA-ES (more budget) to the gradient's
-    out["lbfgs_speedup_to_cmaes_error"] = out["cmaes"]["seconds"] / time_to(problem, scores, out["cmaes"]["validation"], budget)
-    reach = first_reaching(trace, problem, scores, 1.01 * out["lbfgs"]["validation"])
-    out[f"cmaes_{factor}x_seconds_to_lbfgs_error"] = reach
-    out["cmaes_time_ratio_to_lbfgs_error"] = reach / out["lbfgs"]["seconds"]
-    out["budget"] = budget
+    target = 1.01 * out["lbfgs"]["validation"]
+    reach = first_reaching(trace, problem, scores, target)
+    out["target_validation"], out[f"cmaes_{factor}x_seconds_to_target"], out["budget"] = target, reach, budget
+    lines = []
+    for method, label in GRADIENT.items():
+        # the gradient fit to CMA-ES's error at the equal budget; both to the common target
+        out[f"{method}_speedup_to_cmaes_error"] = out["cmaes"]["seconds"] / time_to(problem, scores, out["cmaes"]["validation"], 4000, method)
+        out[f"{method}_seconds_to_target"] = time_to(problem, scores, target, 4000, method)
+        out[f"cmaes_time_ratio_to_{method}"] = reach / out[f"{method}_seconds_to_target"]
+        lines.append(f"  {name:5s} {label} reaches the validation error of CMA-ES at L-BFGS's budget {out[f'{method}_speedup_to_cmaes_error']:.3g}x faster")
+        lines.append(
+            f"  {name:5s} to the target (L-BFGS's validation + 1 %): {label} {out[f'{method}_seconds_to_target']:.3g} s, "
+            f"CMA-ES with {factor}x the budget {reach:.3g} s: {out[f'cmaes_time_ratio_to_{method}']:.3g}x"
+        )
     for label, r in out.items():
         if isinstance(r, dict):
             extra = f", parameters within {100 * r['parameter_error']:.3g} %" if "parameter_error" in r else ""
-            print(f"  {name:5s} {label:13s} validation {r['validation']:.4g}{extra}; {r['evals']} evaluations, {r['seconds']:.3g} s", flush=True)
-    print(f"  {name:5s} L-BFGS reaches the validation error of CMA-ES at the same budget {out['lbfgs_speedup_to_cmaes_error']:.3g}x faster", flush=True)
-    print(
-        f"  {name:5s} CMA-ES with {factor}x the budget reaches L-BFGS's (+1 %) in {reach:.3g} s: {out['cmaes_time_ratio_to_lbfgs_error']:.3g}x L-BFGS's time",
-        flush=True,
-    )
+            print(f"  {name:5s} {label:19s} validation {r['validation']:.4g}{extra}; {r['evals']} evaluations, {r['seconds']:.3g} s", flush=True)
+    print("\n".join(lines), flush=True)
     return out
 
 

@@ -64,6 +64,14 @@ def test_torques_predicted_within_two_percent_and_the_base_parameters_identified
     assert set(fit.as_dict()["arm"]) == set(R.MECHANICS)
 
 
+def test_levenberg_marquardt_reaches_the_same_fit_in_fewer_evaluations(runs):
+    lbfgs, lm = (R.fit_rigid(runs[1], validation=[5], method=m) for m in ("lbfgs", "levenberg_marquardt"))
+    assert lm.minimum.converged and lm.minimum.evals < lbfgs.minimum.evals / 2, (lm.minimum.evals, lbfgs.minimum.evals)
+    # the same minimum of the same loss: the predictions agree to well inside the 2 % claim
+    np.testing.assert_allclose(lm.validation_error, lbfgs.validation_error, rtol=0.02)
+    assert lm.base.rank == lbfgs.base.rank == 14
+
+
 def test_voltages_predicted_within_two_percent_with_the_scale_named(runs):
     fit = R.fit_rigid(runs[0], validation=[5])
     assert fit.signal == "u" and fit.fields == R.MECHANICS + R.MOTOR

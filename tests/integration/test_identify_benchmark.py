@@ -21,13 +21,21 @@ def test_the_identification_benchmark_runs_at_a_tiny_size(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(out.read_text())
     assert result["quick"] and result["cpu"] and "load_average" in result
-    for plant, methods in (("servo", ("lbfgs", "least_squares", "cmaes", "cmaes_2x")), ("rigid", ("lbfgs", "cmaes", "cmaes_2x"))):
+    for plant, methods in (
+        ("servo", ("lbfgs", "levenberg_marquardt", "least_squares", "cmaes", "cmaes_2x")),
+        ("rigid", ("lbfgs", "levenberg_marquardt", "cmaes", "cmaes_2x")),
+    ):
         r = result[plant]
         assert set(methods) <= set(r), r
         budget = r["budget"]
         assert 0 < r["lbfgs"]["evals"] == budget and r["cmaes"]["evals"] <= budget and r["cmaes_2x"]["evals"] <= 2 * budget
         assert all(r[m]["seconds"] > 0 and r[m]["validation"] > 0 for m in methods)
-        assert r["lbfgs_speedup_to_cmaes_error"] > 0
+        assert r["levenberg_marquardt"]["evals"] <= 4000 and r["levenberg_marquardt"]["validation"] > 0
+        for m in ("lbfgs", "levenberg_marquardt"):
+            # 0: never reached CMA-ES's error (at this size CMA-ES can overfit less, on rigid)
+            assert r[f"{m}_speedup_to_cmaes_error"] >= 0 and r[f"{m}_seconds_to_target"] > 0
+            reach = r["cmaes_2x_seconds_to_target"]  # null: CMA-ES never reached the target (inf)
+            assert r[f"cmaes_time_ratio_to_{m}"] == (None if reach is None else reach / r[f"{m}_seconds_to_target"])
     servo = result["servo"]
     assert servo["least_squares"]["evals"] <= servo["budget"]
     # at the equal budget the gradient fit is the better one on the servos (parameters and validation)

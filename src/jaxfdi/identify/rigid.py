@@ -79,19 +79,26 @@ def predict(arm: RigidArm, data: dict, voltages: bool):
     return (tau + k_w[None] * w) / k_u[None]
 
 
-def rigid_loss(z, data: dict, fields: tuple, voltages: bool):
-    """Mean over joints of the squared prediction error relative to the joint's mean square
-    signal, over the training samples of ``data`` (``q, v, a, target (n, J)``, ``rms (J,)``)."""
+def rigid_residuals(z, data: dict, fields: tuple, voltages: bool):
+    """The prediction errors (n J,) relative to each joint's RMS signal, over the root of their
+    count, at the training samples of ``data`` (``q, v, a, target (n, J)``, ``rms (J,)``)."""
     arm = decode(z, data["template"], fields)
     err = (predict(arm, data, voltages) - data["target"]) / data["rms"][None]
-    return jnp.mean(err * err)
+    return err.reshape(-1) * jax.lax.rsqrt(jnp.asarray(err.size, err.dtype))
+
+
+def rigid_loss(z, data: dict, fields: tuple, voltages: bool):
+    """Mean over joints of the squared prediction error relative to the joint's mean square
+    signal (the sum of squares of ``rigid_residuals``)."""
+    r = rigid_residuals(z, data, fields, voltages)
+    return jnp.vdot(r, r)
 
 
 @functools.lru_cache(maxsize=16)
 def loss_of(fields: tuple, voltages: bool):
-    """``rigid_loss`` with its static settings, one object per setting (``optimize`` compiles
-    once per loss object)."""
-    return functools.partial(rigid_loss, fields=fields, voltages=voltages)
+    """``(rigid_loss, rigid_residuals)`` with their static settings, one object per setting
+    (``optimize`` compiles once per function object)."""
+    return tuple(functools.partial(f, fields=fields, voltages=voltages) for f in (rigid_loss, rigid_residuals))
 
 
 def motion(rec: Recording, signal: str, window: int, order: int, dtype) -> dict:
@@ -236,10 +243,9 @@ def fit_rigid(
     data = motion(take(rec, train), signal, window, order, dtype)
     start = positive_start(nominal, fields)
     data["template"] = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), start)
-    loss, voltages = loss_of(fields, signal == "u"), signal == "u"
-    best = minimize(
-        loss, jnp.asarray(encode(start, fields), dtype), data, method=method, max_evals=max_evals, tol=tol, learning_rate=learning_rate, progress=progress
-    )
+    (loss, residuals), voltages = loss_of(fields, signal == "u"), signal == "u"
+    z0 = jnp.asarray(encode(start, fields), dtype)
+    best = minimize(loss, z0, data, method=method, residuals=residuals, max_evals=max_evals, tol=tol, learning_rate=learning_rate, progress=progress)
     arm = decode(jnp.asarray(best.x, dtype), data["template"], fields)
     arm = check_rigid(jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), arm))
     errors = lambda d: prediction_errors(arm, d, voltages)  # noqa: E731

@@ -160,13 +160,20 @@ def unpack(z, n_joints: int):
     return jnp.exp(z[:n_joints]), jnp.exp(z[n_joints : 2 * n_joints]), offset
 
 
-def servo_loss(z, data: dict):
-    """The fit's loss: mean squared angle error (``window_residuals``) over the weighted samples
-    of ``data`` (``y, u, weight`` windows, ``dt`` s, ``scale`` the loss at the start)."""
+def servo_residuals(z, data: dict):
+    """The fit's residuals (W H J,): ``window_residuals`` of ``data`` (``y, u, weight`` windows,
+    ``dt`` s) over the root of the weighted sample count times ``scale`` (the loss at the start)."""
     y = data["y"]
     tau, gain, offset = unpack(z, y.shape[-1])
     r = window_residuals(tau, gain, offset, y, data["u"], data["weight"], data["dt"])
-    return jnp.sum(r * r) / jnp.maximum(jnp.sum(data["weight"]), 1.0) / data["scale"]
+    return r.reshape(-1) * jax.lax.rsqrt(jnp.maximum(jnp.sum(data["weight"]), 1.0) * data["scale"])
+
+
+def servo_loss(z, data: dict):
+    """The fit's loss: the mean squared angle error over the weighted samples, relative to the
+    start's (the sum of squares of ``servo_residuals``)."""
+    r = servo_residuals(z, data)
+    return jnp.vdot(r, r)
 
 
 def servo_data(rec: Recording, window: int, dtype) -> dict:
@@ -232,7 +239,8 @@ def fit_servo(
       validation: the recordings held out (``stats.split_recordings``: a fraction, default
         the last quarter, or their indices).
       tau, gain: (J,) the start, s and rad/s/V (default the nominal servos).
-      method: ``"lbfgs"`` or ``"adam"`` (optax); max_evals: model evaluations at most; tol:
+      method: ``"lbfgs"`` or ``"adam"`` (optax), or ``"levenberg_marquardt"`` (the
+        residuals' Jacobian by forward mode; ``identify.minimize``); max_evals: model evaluations at most; tol:
         relative loss decrease that ends the fit; learning_rate: Adam's step (log units).
       dtype: float32 or float64 (default: float64 where jax has it enabled).
       progress: ``progress(evals, max_evals, info)`` after each iteration.
@@ -245,7 +253,9 @@ def fit_servo(
     fit_data = servo_data(take(rec, train), h, dtype)
     z0 = jnp.asarray(np.concatenate([np.log(tau0), np.log(gain0)] + ([np.zeros(n_joints)] if offset else [])), dtype)
     fit_data["scale"] = jnp.maximum(servo_loss(z0, fit_data), jnp.finfo(dtype).tiny)  # the loss starts at 1
-    best = minimize(servo_loss, z0, fit_data, method=method, max_evals=max_evals, tol=tol, learning_rate=learning_rate, progress=progress)
+    best = minimize(
+        servo_loss, z0, fit_data, method=method, residuals=servo_residuals, max_evals=max_evals, tol=tol, learning_rate=learning_rate, progress=progress
+    )
     tau_hat, gain_hat, offset_hat = (np.asarray(v, np.float64) for v in unpack(jnp.asarray(best.x, dtype), n_joints))
     physical = (tau_hat, gain_hat, offset_hat)
     report = servo_uncertainty(physical, fit_data, offset)
