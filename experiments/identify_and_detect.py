@@ -1,7 +1,7 @@
 """The whole real-arm study on MuJoCo recordings: identify the nominal model, calibrate the
 thresholds on fault-free recordings, and detect and isolate blocked joints offline.
 
-    python experiments/identify_and_detect.py [--out DIR] [--quick]
+    python experiments/identify_and_detect.py [--out DIR] [--quick] [--gains FILE] [--smoothing POLE] [--effort-gain A] [--seed-offset K]
 
 The arm is ``experiments/mujoco_arm.py``'s: MuJoCo simulates ``mujoco_arm.true_arm()`` (every
 mechanical and motor field 5-25 % off ``jaxfdi.dynamics.rigid_arm()``'s defaults), driven in
@@ -67,6 +67,7 @@ from jaxfdi.core.arm import joint_positions, tip_and_jacobian_of
 from jaxfdi.core.diagnosis import class_names, code_of, diagnose, gripper_init, gripper_update
 from jaxfdi.dynamics import FIELDS
 from jaxfdi.identify.base import standard_parameters
+from jaxfdi.sim.params import check_params
 from jaxfdi.sim.run import cast_floats
 from jaxfdi.sim.scenarios import mixed_faults
 
@@ -76,6 +77,7 @@ import mujoco_arm  # noqa: E402
 OUT = Path(__file__).resolve().parent / "results" / "identify_and_detect"
 SEEDS = dict(train=310, calibration=311, free=312, blocked=313, bias=314)
 WITHIN = 0.05  # s: isolation within this time of the onset counts
+DT = 1e-3  # s, the recordings' sample time
 SPEED_BINS = (0.0, 0.2, 0.4, 0.8, np.inf)  # rad/s, the blocked joint's set-point speed at the onset
 TARGETS = dict(blocked_isolated_within=0.99, fault_free_quiet=0.999)
 BIAS = 0.02  # rad, the encoder bias step (the smallest of the sampler's range)
@@ -86,23 +88,23 @@ SIZES = dict(
 )
 
 
-def moves(kind: str, n: int, size: dict, faults) -> jaxfdi.Scenario:
-    """``n`` runs of set ``kind``: the sampler's moves (every joint >= 0.3 rad), fault rows
-    ``faults`` in turn; the plant drawn is not used (MuJoCo's arm is the plant)."""
-    return jaxfdi.sample_scenarios(n, seed=SEEDS[kind], plant="rigid", mismatch=0.0, min_move=0.3, duration_range=size["durations"], faults=faults)
+def moves(kind: str, n: int, size: dict, faults, seeds: dict) -> jaxfdi.Scenario:
+    """``n`` runs of set ``kind`` (from ``seeds[kind]``): the sampler's moves (every joint >=
+    0.3 rad), fault rows ``faults`` in turn; the plant drawn is not used (MuJoCo's arm is the plant)."""
+    return jaxfdi.sample_scenarios(n, seed=seeds[kind], plant="rigid", mismatch=0.0, min_move=0.3, duration_range=size["durations"], faults=faults)
 
 
-def record_sets(size: dict) -> tuple[dict, dict]:
+def record_sets(size: dict, seeds: dict) -> tuple[dict, dict]:
     """Every set's scenarios and MuJoCo recordings, and the seconds each took."""
     free = [[0.0, 0.0, 0.0]]
     bias_sc, _ = mixed_faults(
-        3 * size["bias"], seed=SEEDS["bias"], kinds=("encoder",), encoder_bias=BIAS, plant="rigid", mismatch=0.0, min_move=0.3, duration_range=size["durations"]
+        3 * size["bias"], seed=seeds["bias"], kinds=("encoder",), encoder_bias=BIAS, plant="rigid", mismatch=0.0, min_move=0.3, duration_range=size["durations"]
     )
     scenarios = dict(
-        train=moves("train", size["train"], size, free),
-        calibration=moves("calibration", size["calibration"], size, free),
-        free=moves("free", size["free"], size, free),
-        blocked=moves("blocked", 3 * size["blocked"], size, np.eye(3)),
+        train=moves("train", size["train"], size, free, seeds),
+        calibration=moves("calibration", size["calibration"], size, free, seeds),
+        free=moves("free", size["free"], size, free, seeds),
+        blocked=moves("blocked", 3 * size["blocked"], size, np.eye(3), seeds),
         bias=bias_sc,
     )
     arm, recs, seconds = mujoco_arm.true_arm(), {}, {}
@@ -244,7 +246,10 @@ def blocked_stats(res: dict, scenarios, onset: np.ndarray) -> dict:
     delay = right - onset
     alone = res["isolated"][rows, joint] & (res["isolated"].sum(-1) == 1)
     early = np.any(res["alarm_time"] < onset[:, None], -1)
-    ok = alone & (delay <= WITHIN + 1e-9) & ~early
+    # half a sample of slack: the alarm times are float32 (1e-7 s at 2 s), and an alarm at the
+    # 50th sample after the onset is within 50 ms
+    late = delay > WITHIN + 0.5 * DT
+    ok = alone & ~late & ~early
     diag_right = res["diagnosis"] == np.asarray([code_of(f"A{j + 1}", 3) for j in joint])
     speed = setpoint_speed_at_onset(scenarios)
 
@@ -260,7 +265,7 @@ def blocked_stats(res: dict, scenarios, onset: np.ndarray) -> dict:
             delay_ms_median=float(np.median(d)) if d.size else float("nan"),
             delay_ms_p95=float(np.percentile(d, 95)) if d.size else float("nan"),
             delay_ms_max=float(d.max()) if d.size else float("nan"),
-            later_than_within=int((sel & np.isfinite(delay) & (delay > WITHIN + 1e-9)).sum()),
+            later_than_within=int((sel & np.isfinite(delay) & late).sum()),
             diagnosed_actuator=float(diag_right[sel].mean()) if sel.any() else float("nan"),
         )
 
@@ -417,6 +422,16 @@ def table(result: dict) -> str:
     return "\n".join(rows + per_joint + speeds + secs) + "\n"
 
 
+def with_settings(params: jaxfdi.SimParams, smoothing: float | None, effort_gain: float | None) -> jaxfdi.SimParams:
+    """``params`` with the torque residual's ``smoothing`` pole and the threshold's
+    ``effort_gain`` on every joint, where given."""
+    if smoothing is not None:
+        params = dataclasses.replace(params, generator=dataclasses.replace(params.generator, smoothing=jnp.full(3, smoothing, jnp.float32)))
+    if effort_gain is not None:
+        params = dataclasses.replace(params, detector=dataclasses.replace(params.detector, effort_gain=jnp.full(3, effort_gain, jnp.float32)))
+    return params
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default=str(OUT), help="results folder")
@@ -429,17 +444,37 @@ def main(argv=None) -> int:
         "generator numbers and command gain replace the defaults'; the model stays the identified one, the thresholds "
         "are calibrated on the recordings",
     )
+    ap.add_argument(
+        "--smoothing",
+        type=float,
+        default=None,
+        metavar="POLE",
+        help="the torque residual's smoothing pole per sample, in [0, 1), for every joint (default: the generator's or --gains')",
+    )
+    ap.add_argument(
+        "--effort-gain",
+        type=float,
+        default=None,
+        metavar="A",
+        help="the threshold's command gain a (V per V) for every joint (default: the generator's or --gains')",
+    )
+    ap.add_argument("--seed-offset", type=int, default=0, metavar="K", help="every set's seed plus K: a study on fresh recordings (default 0)")
     args = ap.parse_args(argv)
+    seeds = {k: v + args.seed_offset for k, v in SEEDS.items()}
     gains = jaxfdi.io.load_params(args.gains) if args.gains else None
     if gains is not None and gains.generator.name != "torque":
         raise SystemExit(f"error: --gains {args.gains}: a params file of the torque residual, got generator {gains.generator.name!r}")
     jaxfdi.configure_cpu()
     jax.config.update("jax_enable_x64", True)  # the identification in float64; the replay stays float32
+    try:  # before any recording: the ranges every params file is held to
+        check_params(with_settings(jaxfdi.default_params(generator="torque", model=jaxfdi.dynamics.rigid_arm()), args.smoothing, args.effort_gain))
+    except ValueError as e:
+        ap.error(f"--smoothing / --effort-gain: {e}")
     size = SIZES["quick" if args.quick else "full"]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    sets, seconds = record_sets(size)
+    sets, seconds = record_sets(size, seeds)
     seconds = {f"record {k} ({len(sets['recordings'][k])})": v for k, v in seconds.items()}
     recs, scen = sets["recordings"], sets["scenarios"]
 
@@ -451,6 +486,7 @@ def main(argv=None) -> int:
     base = jaxfdi.default_params(generator="torque", model=arm, outputs=OUTPUTS)
     if gains is not None:  # tuned numbers on the identified model
         base = dataclasses.replace(base, generator=gains.generator, detector=dataclasses.replace(base.detector, effort_gain=gains.detector.effort_gain))
+    base = with_settings(base, args.smoothing, args.effort_gain)
     t0 = time.perf_counter()
     params = data.calibrate_on_recordings(recs["calibration"], base, chunk=size["chunk"])
     seconds["calibrate"] = time.perf_counter() - t0
@@ -465,9 +501,11 @@ def main(argv=None) -> int:
         cpu=platform.processor() or platform.machine(),
         mujoco=importlib.metadata.version("mujoco"),
         gains=args.gains,
+        smoothing=np.asarray(base.generator.smoothing).tolist(),
+        effort_gain=np.asarray(base.detector.effort_gain).tolist(),
         quick=bool(args.quick),
         sizes={k: list(v) if isinstance(v, tuple) else v for k, v in size.items()},
-        seeds=SEEDS,
+        seeds=seeds,
         true_arm_factors={k: list(v) for k, v in mujoco_arm.TRUE_FACTORS.items()},
         identification=ident,
         thresholds=dict(

@@ -57,3 +57,47 @@ def pytest_report_teststatus(report):
 def pytest_terminal_summary(terminalreporter):
     for nodeid in CRASHED:
         terminalreporter.write_line(f"worker crashed in {nodeid}: run again (see tests/conftest.py)", yellow=True)
+
+
+# Scheduling over the two workers (``--dist loadgroup --no-loadscope-reorder`` in pyproject.toml).
+# Each test file is one unit of work, so its tests share the compiled programs of its worker, but
+# the documentation test is one unit per document (its blocks share a work folder only within a
+# document). Units are handed out in collection order, so the heaviest go first: xdist's own
+# reordering put the files with few tests last, which are the end-to-end scripts of a minute or
+# two each, and the run ended on one of them with the other worker idle. The weights are the
+# units' seconds in one full run of the suite on the 2-core machine (docs/performance.md); a unit
+# not listed counts as light and keeps its place.
+WEIGHTS = {
+    "tests/integration/test_generators.py": 358,
+    "docs/residuals.md": 174,
+    "tests/kinematics/test_reach.py": 152,
+    "tests/integration/test_coupled_tuning.py": 147,
+    "tests/integration/test_reliability.py": 112,
+    "tests/kinematics/test_arm3.py": 80,
+    "tests/integration/test_residual_comparison.py": 76,
+    "docs/kinematics.md": 75,
+    "tests/sim/test_supervisor.py": 72,
+    "docs/recordings.md": 69,
+    "tests/cli/test_demo.py": 66,
+    "tests/tuning/test_surrogate.py": 63,
+    "tests/core/test_diagnosis.py": 58,
+    "tests/sim/test_segments.py": 53,
+    "docs/tuning.md": 49,
+    "tests/sweep/test_runner.py": 48,
+    "README.md": 47,
+    "docs/section5.md": 45,
+}
+
+
+def work_unit(item) -> str:
+    """The unit ``item`` runs in: its file, or for a documentation block its document."""
+    block = getattr(item, "callspec", None) and item.callspec.params.get("block")
+    return block.doc if item.nodeid.startswith("tests/docs/test_readme.py::") and block is not None else item.nodeid.split("::")[0]
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(work_unit(item)))
+    order = {unit: i for i, unit in enumerate(dict.fromkeys(work_unit(item) for item in items))}
+    items.sort(key=lambda item: (-WEIGHTS.get(work_unit(item), 0), order[work_unit(item)]))
