@@ -64,7 +64,7 @@ def pytest_terminal_summary(terminalreporter):
 # the documentation test is one unit per document (its blocks share a work folder only within a
 # document). Units are handed out in collection order, so the heaviest go first: xdist's own
 # reordering put the files with few tests last, which are the end-to-end scripts of a minute or
-# two each, and the run ended on one of them with the other worker idle. The weights are the
+# two each, where whichever starts last sets the end of the run. The weights are the
 # units' seconds in one full run of the suite on the 2-core machine (docs/performance.md); a unit
 # not listed counts as light and keeps its place.
 WEIGHTS = {
