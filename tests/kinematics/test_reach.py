@@ -131,15 +131,37 @@ def test_nearest_theta_blocked_and_float_mask_and_batching():
     batched = jaxfdi.nearest_reachable(ARM, Lock(masks, theta0), targets)
     floats = jaxfdi.nearest_reachable(ARM, Lock(masks.astype(float), theta0), targets)
     np.testing.assert_allclose(batched.distance, floats.distance, atol=0)
-    for i in range(N):
+    for i in range(N):  # a concrete call solves every target in a block of BLOCK rows: bitwise
         one = jaxfdi.nearest_reachable(ARM, Lock(masks[i], theta0[i]), targets[i])
-        np.testing.assert_allclose(one.distance, batched.distance[i], atol=1e-14)
-        np.testing.assert_allclose(one.theta, batched.theta[i], atol=1e-12)
+        np.testing.assert_array_equal(one.distance, batched.distance[i])
+        np.testing.assert_array_equal(one.theta, batched.theta[i])
     # leading axes broadcast: one lock, (4, 6) targets
     grid = targets.reshape(2, N // 2, 2)
     out = jaxfdi.nearest_reachable(ARM, Lock(masks[0], theta0[0]), grid)
     assert out.point.shape == (2, N // 2, 2) and out.theta.shape == (2, N // 2, 3) and out.distance.shape == (2, N // 2)
     np.testing.assert_allclose(out.distance.reshape(-1), jaxfdi.nearest_reachable(ARM, Lock(masks[0], theta0[0]), targets).distance, atol=1e-14)
+
+
+def test_concrete_batches_are_padded_to_few_bucket_sizes_sharing_programs():
+    from jaxfdi.kinematics.reach import BLOCK, _flat_jit, bucket_rows
+
+    assert [bucket_rows(n) for n in (0, 1, BLOCK, BLOCK + 1, 16 * BLOCK + 1)] == [BLOCK, BLOCK, BLOCK, 2 * BLOCK, 17 * BLOCK]
+    sizes = range(1, 10**6, 997)
+    for n in sizes:
+        for d in (1, 2, 3):
+            rows = bucket_rows(n, d)
+            assert rows % (d * BLOCK) == 0 and n <= rows <= max(n * 17 / 16, d * 16 * BLOCK), (n, d, rows)
+    assert len({bucket_rows(n) for n in sizes}) <= 16 + 16 * 6  # 1 to 16 blocks, then 16 per octave up to 977
+    rng = np.random.default_rng(8)
+    n = 300
+    masks = np.stack([MASKS[c] for c in rng.integers(0, 8, n)])
+    theta0, targets = rng.uniform(LO, HI, (n, 3)), rng.uniform(-1, 2.5, (n, 2))
+    whole = jaxfdi.nearest_reachable(ARM, Lock(masks, theta0), targets)
+    compiled = _flat_jit._cache_size()
+    part = jaxfdi.nearest_reachable(ARM, Lock(masks[:7], theta0[:7]), targets[:7])  # same bucket: no new program
+    assert _flat_jit._cache_size() == compiled
+    for name in ("point", "theta", "distance", "reachable"):  # a target's answer is not the batch's
+        np.testing.assert_array_equal(getattr(part, name), getattr(whole, name)[:7], err_msg=name)
 
 
 def test_traced_lock_inside_jit_vmap_scan_and_float32():

@@ -4,7 +4,9 @@ batch shape, plus fixed-size chunked versions for long lists of points.
 Called with concrete inputs (not under a user's trace) they use every core as ``simulate``
 does: ``jaxfdi.cores.use_all_cores()`` before any JAX work (one device per core unless
 someone chose a layout; ``JAXFDI_CPU=keep`` opts out), and a large batch is split over the
-local devices with the same numbers, bitwise. Under a trace the caller's program decides.
+local devices with the same numbers, bitwise; the batch is padded to one of a few bucket
+sizes, so a new batch size seldom compiles a new program. Under a trace the caller's program
+decides.
 """
 
 from __future__ import annotations
@@ -130,21 +132,41 @@ SPLIT_BLOCKS = 2
 TARGET_AXIS = "target"
 
 
-@functools.partial(jax.jit, static_argnums=(3, 4, 5, 6))
-def _split_jit(arm_arrays, args, dtol, batch, tol, reachable_only, mesh):
-    """:func:`_batched_jit` with the flat targets split over ``mesh`` (``shard_map``).
-
-    The rows are padded (repeating the last one) to whole blocks of BLOCK on every device,
-    so each device solves the blocks the one-device path solves: the same numbers, bitwise.
-    """
-    flat = _flatten(args, batch)
-    size = flat[0].shape[0]
-    per_device = -(-size // (mesh.size * BLOCK)) * BLOCK
-    flat = [jnp.pad(a, ((0, mesh.size * per_device - size), (0, 0)), mode="edge") for a in flat]
+@functools.partial(jax.jit, static_argnums=(3, 4, 5))
+def _flat_jit(arm_arrays, flat, dtol, tol, reachable_only, mesh):
+    """The solver on flat rows ``flat`` (``_solve_flat``) of a bucket size (``bucket_rows``),
+    split over ``mesh`` (``shard_map``) when it is not None: each device solves whole blocks
+    of BLOCK, as the one-device path does, so the numbers are the same, bitwise."""
+    if mesh is None:
+        return _solve_flat(arm_arrays, flat, dtol, tol, reachable_only)
     rows, rep = PartitionSpec(TARGET_AXIS), PartitionSpec()
     local = lambda arrays, d, *f: _solve_flat(arrays, f, d, tol, reachable_only)  # noqa: E731
-    out = jax.shard_map(local, mesh=mesh, in_specs=(rep, rep) + (rows,) * len(flat), out_specs=rows, check_vma=False)(arm_arrays, dtol, *flat)
+    return jax.shard_map(local, mesh=mesh, in_specs=(rep, rep) + (rows,) * len(flat), out_specs=rows, check_vma=False)(arm_arrays, dtol, *flat)
+
+
+@functools.partial(jax.jit, static_argnums=(1, 2))
+def _padded(args, batch, rows):
+    """``args`` (``batch + (k,)``) flattened to ``(rows, k)``, the last row repeated."""
+    return [jnp.pad(a, ((0, rows - a.shape[0]), (0, 0)), mode="edge") for a in _flatten(args, batch)]
+
+
+@functools.partial(jax.jit, static_argnums=(1,))
+def _unpadded(out, batch):
+    """The solver's outputs on padded rows back to ``batch + (...)``."""
+    size = int(np.prod(batch, dtype=np.int64))
     return _unflatten(jax.tree_util.tree_map(lambda x: x[:size], out), batch)
+
+
+def bucket_rows(size: int, n_devices: int = 1) -> int:
+    """Rows a concrete call of ``size`` targets is solved on: whole blocks of ``BLOCK`` per
+    device, their number rounded up to one of 16 steps per octave (at most 1/16 more rows).
+
+    The solver's program is compiled per row count, so any batch of up to ``BLOCK`` targets
+    per device shares one program, and a new batch size rarely compiles a new one; the padding
+    costs at most one block per device below 16 blocks, at most 6 % of the rows above."""
+    blocks = max(1, -(-size // (n_devices * BLOCK)))
+    step = 1 << max(0, blocks.bit_length() - 5)
+    return -(-blocks // step) * step * BLOCK * n_devices
 
 
 @functools.cache
@@ -160,16 +182,19 @@ def split_devices(size: int, devices: tuple | None = None) -> tuple:
     return devices if len(devices) > 1 and size >= SPLIT_BLOCKS * BLOCK * len(devices) else ()
 
 
-def _batched(arm_arrays, args, batch, tol, dtol, reachable_only=False, split=False):
-    # jit here so eager calls do not dispatch hundreds of tiny ops; nested in a user's jit
-    # this is inlined (``split`` is False there: the user's program decides the devices)
-    devices = split_devices(int(np.prod(batch, dtype=np.int64))) if split else ()
-    if devices:
-        mesh = _target_mesh(devices)
+def _batched(arm_arrays, args, batch, tol, dtol, reachable_only=False, concrete=False):
+    size = int(np.prod(batch, dtype=np.int64))
+    if not concrete or size == 0 or (batch == () and arm_arrays[0].shape[0] != 3):
+        # jit here so eager calls do not dispatch hundreds of tiny ops; nested in a user's jit
+        # this is inlined (the user's program decides the shapes and the devices)
+        return _batched_jit(arm_arrays, args, dtol, tuple(batch), float(tol), bool(reachable_only))
+    devices = split_devices(size)
+    mesh = _target_mesh(devices) if devices else None
+    flat = _padded(args, tuple(batch), bucket_rows(size, len(devices) or 1))
+    if mesh is not None:
         # inputs on one device (committed, e.g. a jit's output) would clash with the mesh
-        arm_arrays, args, dtol = jax.device_put((arm_arrays, args, dtol), NamedSharding(mesh, PartitionSpec()))
-        return _split_jit(arm_arrays, args, dtol, tuple(batch), float(tol), bool(reachable_only), mesh)
-    return _batched_jit(arm_arrays, args, dtol, tuple(batch), float(tol), bool(reachable_only))
+        arm_arrays, flat, dtol = jax.device_put((arm_arrays, flat, dtol), NamedSharding(mesh, PartitionSpec()))
+    return _unpadded(_flat_jit(arm_arrays, flat, dtol, float(tol), bool(reachable_only), mesh), tuple(batch))
 
 
 def all_cores(arm: Arm, lock: Lock, target, current=None) -> bool:
@@ -197,10 +222,10 @@ def is_reachable(arm: Arm, lock: Lock, target: jax.Array) -> jax.Array:
 
     Called with concrete inputs it uses every core as :func:`nearest_reachable` does.
     """
-    split = all_cores(arm, lock, target)
+    concrete = all_cores(arm, lock, target)
     arm_arrays, args, batch, tol, dtol = prepare_query(arm, lock, target, None)
     # nearest_reachable's solver, compiled for the flag alone (no selection of the angles)
-    return _batched(arm_arrays, args, batch, tol, dtol, reachable_only=True, split=split)
+    return _batched(arm_arrays, args, batch, tol, dtol, reachable_only=True, concrete=concrete)
 
 
 def nearest_reachable(arm: Arm, lock: Lock, target: jax.Array, current: jax.Array | None = None) -> NearestResult:
@@ -226,10 +251,13 @@ def nearest_reachable(arm: Arm, lock: Lock, target: jax.Array, current: jax.Arra
     :func:`jaxfdi.cores.use_all_cores` first (``JAXFDI_CPU=keep`` opts out) and, with several
     local devices and at least ``SPLIT_BLOCKS * BLOCK`` targets per device, splits the targets
     over the devices: the same numbers, bitwise, and results sharded like ``simulate``'s.
+    The targets are then padded to a bucket size (:func:`bucket_rows`): any batch of up to
+    ``BLOCK`` targets per device runs the same compiled program, a new batch size rarely
+    compiles again, and a target's answer does not depend on the batch it came in (bitwise).
     """
-    split = all_cores(arm, lock, target, current)
+    concrete = all_cores(arm, lock, target, current)
     arm_arrays, args, batch, tol, dtol = prepare_query(arm, lock, target, current)
-    return _batched(arm_arrays, args, batch, tol, dtol, split=split)
+    return _batched(arm_arrays, args, batch, tol, dtol, concrete=concrete)
 
 
 def chunk_rows(size: int) -> int:

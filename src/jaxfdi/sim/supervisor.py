@@ -264,8 +264,10 @@ def accommodation(sup: Supervisor, code, final, alarmed, plan_mask, replaced, re
 
 
 def n_slots(sup: Supervisor, b: int) -> int:
-    """Re-plan slots per tick for a local batch of ``b`` scenarios (``Supervisor.slots``)."""
-    return sup.slots if sup.slots > 0 else min(b, max(16, b // 64))
+    """Re-plan slots per tick for a local batch of ``b`` scenarios (``Supervisor.slots``).
+    A batch of fewer than 16 gets 16 too (empty slots ask nothing): every small batch shares
+    one compiled solver program."""
+    return sup.slots if sup.slots > 0 else max(16, b // 64)
 
 
 def requests(arm: Arm, sup: Supervisor, plan_mask: jax.Array, isolated: jax.Array, theta0_hat: jax.Array, y: jax.Array, targets: jax.Array) -> Requests:
