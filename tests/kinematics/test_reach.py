@@ -143,7 +143,7 @@ def test_nearest_theta_blocked_and_float_mask_and_batching():
 
 
 def test_concrete_batches_are_padded_to_few_bucket_sizes_sharing_programs():
-    from jaxfdi.kinematics.reach import BLOCK, _flat_jit, bucket_rows
+    from jaxfdi.kinematics.reach import BLOCK, bucket_rows
 
     assert [bucket_rows(n) for n in (0, 1, BLOCK, BLOCK + 1, 16 * BLOCK + 1)] == [BLOCK, BLOCK, BLOCK, 2 * BLOCK, 17 * BLOCK]
     sizes = range(1, 10**6, 997)
@@ -157,9 +157,14 @@ def test_concrete_batches_are_padded_to_few_bucket_sizes_sharing_programs():
     masks = np.stack([MASKS[c] for c in rng.integers(0, 8, n)])
     theta0, targets = rng.uniform(LO, HI, (n, 3)), rng.uniform(-1, 2.5, (n, 2))
     whole = jaxfdi.nearest_reachable(ARM, Lock(masks, theta0), targets)
-    compiled = _flat_jit._cache_size()
-    part = jaxfdi.nearest_reachable(ARM, Lock(masks[:7], theta0[:7]), targets[:7])  # same bucket: no new program
-    assert _flat_jit._cache_size() == compiled
+    compiled = []  # the solver's programs compiled by the next call (tiny pad and trim programs aside)
+    listen = lambda event, secs, fun_name="", **kw: compiled.append(fun_name) if event.endswith("backend_compile_duration") else None  # noqa: E731
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        part = jaxfdi.nearest_reachable(ARM, Lock(masks[:7], theta0[:7]), targets[:7])  # the same bucket
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    assert "jit(solve_rows)" not in compiled and "jit(_padded)" in compiled, compiled
     for name in ("point", "theta", "distance", "reachable"):  # a target's answer is not the batch's
         np.testing.assert_array_equal(getattr(part, name), getattr(whole, name)[:7], err_msg=name)
 

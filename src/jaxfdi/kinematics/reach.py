@@ -133,7 +133,7 @@ TARGET_AXIS = "target"
 
 
 @functools.partial(jax.jit, static_argnums=(3, 4, 5))
-def _flat_jit(arm_arrays, flat, dtol, tol, reachable_only, mesh):
+def solve_rows(arm_arrays, flat, dtol, tol, reachable_only, mesh):
     """The solver on flat rows ``flat`` (``_solve_flat``) of a bucket size (``bucket_rows``),
     split over ``mesh`` (``shard_map``) when it is not None: each device solves whole blocks
     of BLOCK, as the one-device path does, so the numbers are the same, bitwise."""
@@ -194,7 +194,7 @@ def _batched(arm_arrays, args, batch, tol, dtol, reachable_only=False, concrete=
     if mesh is not None:
         # inputs on one device (committed, e.g. a jit's output) would clash with the mesh
         arm_arrays, flat, dtol = jax.device_put((arm_arrays, flat, dtol), NamedSharding(mesh, PartitionSpec()))
-    return _unpadded(_flat_jit(arm_arrays, flat, dtol, float(tol), bool(reachable_only), mesh), tuple(batch))
+    return _unpadded(solve_rows(arm_arrays, flat, dtol, float(tol), bool(reachable_only), mesh), tuple(batch))
 
 
 def all_cores(arm: Arm, lock: Lock, target, current=None) -> bool:
