@@ -31,6 +31,13 @@ def test_sweep_help_shows_percent_once():
     assert "i % N" in text and "%%" not in text
 
 
+def test_the_command_line_starts_without_importing_matplotlib_or_scipy_signal():
+    # half a second and most of a second of every command's start (and of every error message):
+    # they are imported by the drawing and the smoothing functions, not by the modules
+    code = "import sys, jaxfdi.cli; print([m for m in ('matplotlib', 'scipy.signal') if m in sys.modules])"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "[]"
+
+
 def test_in_process_commands_leave_the_cache_off_in_the_test_workers(capsys):
     # the command switches XLA's persistent cache on for its process; in the suite's workers
     # that would read programs other processes (other devices and flags) wrote: conftest turns

@@ -24,7 +24,6 @@ through the same kernel (``matched_velocity``).
 from __future__ import annotations
 
 import numpy as np
-import scipy.signal
 
 from jaxfdi._validation import check_positive, check_positive_int
 
@@ -54,6 +53,8 @@ def derivatives(x: np.ndarray, mask: np.ndarray, dt: float, window: int, order: 
     order = check_positive_int("order (of the local polynomial)", order)
     if window % 2 == 0 or window <= order:
         raise ValueError(f"window must be an odd number of samples above the order {order}, got {window}")
+    import scipy.signal  # noqa: PLC0415 (most of a second to import: the command line's start would pay it)
+
     x = np.asarray(x, np.float64)
     out = [np.zeros_like(x) for _ in range(3)]
     valid = np.zeros(mask.shape, bool)
@@ -72,6 +73,8 @@ def acceleration_kernel(window: int, order: int, dt: float) -> np.ndarray:
     """``(window - 1,)``: the weights of the samples ``n - h .. n + h - 1`` (``h = window // 2``)
     of a signal held over each sample that the Savitzky-Golay acceleration at ``n`` averages
     (module docstring); they sum to 1."""
+    import scipy.signal  # noqa: PLC0415 (as above)
+
     h2 = scipy.signal.savgol_coeffs(window, order, deriv=2, delta=dt, use="dot")
     g = np.cumsum(np.cumsum(h2 * dt * dt))[:-2]  # the last two vanish (h2 annihilates lines)
     return 0.5 * (np.concatenate([g, [0.0]]) + np.concatenate([[0.0], g]))

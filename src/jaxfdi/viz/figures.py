@@ -6,13 +6,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from matplotlib.figure import Figure
-
 JOINT_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")
 
 
 def new_figure(nrows: int = 1, ncols: int = 1, **subplots_kw):
     """``(figure, axes)`` like ``pyplot.subplots`` (``figsize`` goes to the figure)."""
+    from matplotlib.figure import Figure  # noqa: PLC0415 (half a second to import: drawing pays it, not the command line's start)
+
     fig = Figure(figsize=subplots_kw.pop("figsize", None))
     return fig, fig.subplots(nrows, ncols, **subplots_kw)
 

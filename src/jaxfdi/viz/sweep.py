@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from matplotlib.colors import ListedColormap
 
 from jaxfdi.sweep import RECOVER_TOL, SweepSpec, factor_rule
 from jaxfdi.viz.figures import new_figure, save_figure
@@ -206,6 +205,7 @@ def plot_zone_areas(table, free, p, out) -> Path:
 
 
 def plot_reach_map(spec, m, p, out) -> Path:
+    from matplotlib.colors import ListedColormap  # noqa: PLC0415 (imported by drawing: jaxfdi.viz.figures)
 
     fig, axes = new_figure(1, 2, figsize=(11.0, 4.6))
     ext = (m["x"][0], m["x"][-1], m["y"][0], m["y"][-1])

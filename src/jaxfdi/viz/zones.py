@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-from matplotlib.colors import to_rgba
 
 from jaxfdi.kinematics.reach import is_reachable
 from jaxfdi.kinematics.zones import border_arc_indices, border_samples
@@ -23,6 +22,8 @@ def plot_zone(arm, lock, ax=None, color="tab:blue", label=None, grid: int = 240,
     r = arm.reach
     x0, x1, y0, y1 = extent if extent is not None else (-0.6 * r, 1.05 * r, -0.6 * r, 1.05 * r)
     if fill:
+        from matplotlib.colors import to_rgba  # noqa: PLC0415 (imported by drawing: jaxfdi.viz.figures)
+
         xs = np.linspace(x0, x1, grid)
         ys = np.linspace(y0, y1, grid)
         X, Y = np.meshgrid(xs, ys)
