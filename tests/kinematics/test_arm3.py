@@ -10,6 +10,7 @@ import pytest
 
 import jaxfdi
 from jaxfdi import Arm, Lock
+from jaxfdi.kinematics.arm3_ik import COMPACT_MIN
 from jaxfdi.kinematics.enumeration import nearest_enumerated
 from jaxfdi.kinematics.reach import prepare_query
 from kinematics.cases import ARM, HI, LO, N, fk_np
@@ -47,13 +48,17 @@ ARMS_3 = {
 }
 
 
+TRACED = jax.jit(jaxfdi.nearest_reachable)  # one program for every arm (its arrays traced)
+
+
 @pytest.mark.parametrize("faults, n", [("mixed", 600), ("free", 300), ("mixed", N)])
 def test_three_joint_solver_matches_the_enumeration(faults, n):
     """nearest_reachable's element-wise 3-joint solver against the generic enumeration of
     every candidate family and IK sub-problem (enumeration.nearest_enumerated, one target per vmap
     lane): same distances, flags and (up to ties and singular configurations) angles. 600
     mixed targets take the path where the fault-free ones are gathered apart, 300 fault-free
-    ones the path where every lane is solved, N the small-batch path."""
+    ones the path where every lane is solved (both in a block of 1024, the bucket of a concrete
+    call), N under ``jax.jit`` (no bucket) the small-batch path."""
     rng = np.random.default_rng(31 + n)
     for name, arm in ARMS_3.items():
         lo, hi = np.asarray(arm.lower), np.asarray(arm.upper)
@@ -63,7 +68,7 @@ def test_three_joint_solver_matches_the_enumeration(faults, n):
         current = rng.uniform(lo, hi, (n, 3))
         targets = _targets_for(arm, masks, theta0, rng)
         lock = Lock(masks, theta0)
-        fast = jaxfdi.nearest_reachable(arm, lock, targets, current)
+        fast = (TRACED if n < COMPACT_MIN else jaxfdi.nearest_reachable)(arm, lock, targets, current)
         arm_arrays, args, _, tol, dtol = prepare_query(arm, lock, targets, current)
         ref = _enumerated(arm_arrays, args, float(tol), dtol)
         np.testing.assert_allclose(fast.distance, ref.distance, atol=1e-12, err_msg=name)

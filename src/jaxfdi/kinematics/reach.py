@@ -146,8 +146,12 @@ def solve_rows(arm_arrays, flat, dtol, tol, reachable_only, mesh):
 
 @functools.partial(jax.jit, static_argnums=(1, 2))
 def _padded(args, batch, rows):
-    """``args`` (``batch + (k,)``) flattened to ``(rows, k)``, the last row repeated."""
-    return [jnp.pad(a, ((0, rows - a.shape[0]), (0, 0)), mode="edge") for a in _flatten(args, batch)]
+    """``args = (blocked, theta0, target, ref)`` (``batch + (k,)``) flattened to ``(rows, k)``:
+    the last row repeated with every joint blocked, the cheapest query (the tip is fixed), which
+    leaves the fault-free targets of a block as few as they were (``arm3_ik.compacted``)."""
+    flat = _flatten(args, batch)
+    pad = lambda a: jnp.pad(a, ((0, rows - a.shape[0]), (0, 0)), mode="edge")  # noqa: E731
+    return [jnp.pad(flat[0], ((0, rows - flat[0].shape[0]), (0, 0)), constant_values=True)] + [pad(a) for a in flat[1:]]
 
 
 @functools.partial(jax.jit, static_argnums=(1,))
