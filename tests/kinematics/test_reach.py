@@ -143,10 +143,20 @@ def test_nearest_theta_blocked_and_float_mask_and_batching():
 
 
 def test_concrete_batches_are_padded_to_few_bucket_sizes_sharing_programs():
-    from jaxfdi.kinematics.reach import BLOCK, bucket_rows
+    from jaxfdi.kinematics.arm3_ik import COMPACT_MIN
+    from jaxfdi.kinematics.reach import BLOCK, SMALL_ROWS, bucket_rows
 
-    assert [bucket_rows(n) for n in (0, 1, BLOCK, BLOCK + 1, 16 * BLOCK + 1)] == [BLOCK, BLOCK, BLOCK, 2 * BLOCK, 17 * BLOCK]
-    sizes = range(1, 10**6, 997)
+    assert SMALL_ROWS < COMPACT_MIN <= BLOCK
+    assert [bucket_rows(n) for n in (0, 1, SMALL_ROWS, SMALL_ROWS + 1, BLOCK + 1, 16 * BLOCK + 1)] == [
+        SMALL_ROWS,
+        SMALL_ROWS,
+        SMALL_ROWS,
+        BLOCK,
+        2 * BLOCK,
+        17 * BLOCK,
+    ]
+    assert bucket_rows(1, 2) == 2 * BLOCK  # a split is in whole blocks
+    sizes = range(SMALL_ROWS + 1, 10**6, 997)
     for n in sizes:
         for d in (1, 2, 3):
             rows = bucket_rows(n, d)
@@ -157,16 +167,21 @@ def test_concrete_batches_are_padded_to_few_bucket_sizes_sharing_programs():
     masks = np.stack([MASKS[c] for c in rng.integers(0, 8, n)])
     theta0, targets = rng.uniform(LO, HI, (n, 3)), rng.uniform(-1, 2.5, (n, 2))
     whole = jaxfdi.nearest_reachable(ARM, Lock(masks, theta0), targets)
-    compiled = []  # the solver's programs compiled by the next call (tiny pad and trim programs aside)
+    small = jaxfdi.nearest_reachable(ARM, Lock(masks[:7], theta0[:7]), targets[:7])
+    compiled = []  # the solver's programs compiled by the next calls (tiny pad and trim programs aside)
     listen = lambda event, secs, fun_name="", **kw: compiled.append(fun_name) if event.endswith("backend_compile_duration") else None  # noqa: E731
     jax.monitoring.register_event_duration_secs_listener(listen)
-    try:
-        part = jaxfdi.nearest_reachable(ARM, Lock(masks[:7], theta0[:7]), targets[:7])  # the same bucket
+    try:  # other sizes in the same buckets
+        part = jaxfdi.nearest_reachable(ARM, Lock(masks[:250], theta0[:250]), targets[:250])
+        one = jaxfdi.nearest_reachable(ARM, Lock(masks[3], theta0[3]), targets[3])
     finally:
         jax.monitoring.unregister_event_duration_listener(listen)
     assert "jit(solve_rows)" not in compiled and "jit(_padded)" in compiled, compiled
     for name in ("point", "theta", "distance", "reachable"):  # a target's answer is not the batch's
-        np.testing.assert_array_equal(getattr(part, name), getattr(whole, name)[:7], err_msg=name)
+        got = getattr(whole, name)
+        np.testing.assert_array_equal(getattr(part, name), got[:250], err_msg=name)
+        np.testing.assert_array_equal(getattr(small, name), got[:7], err_msg=name)  # the small program
+        np.testing.assert_array_equal(getattr(one, name), got[3], err_msg=name)
 
 
 def test_traced_lock_inside_jit_vmap_scan_and_float32():

@@ -74,6 +74,8 @@ def prepare_query(arm: Arm, lock: Lock, target, current):
 # stay in a core's cache (smaller ones pay XLA's per-kernel overhead more often; the
 # measurement behind the size is in docs/performance.md)
 BLOCK = 1024
+# a small concrete batch's rows (``bucket_rows``): below arm3_ik.COMPACT_MIN, so the smaller program
+SMALL_ROWS = 128
 
 
 def _solve3(arm_arrays, b, t0, p, r, tol, dtol, reachable_only):
@@ -162,12 +164,18 @@ def _unpadded(out, batch):
 
 
 def bucket_rows(size: int, n_devices: int = 1) -> int:
-    """Rows a concrete call of ``size`` targets is solved on: whole blocks of ``BLOCK`` per
-    device, their number rounded up to one of 16 steps per octave (at most 1/16 more rows).
+    """Rows a concrete call of ``size`` targets is solved on: ``SMALL_ROWS`` for a small batch
+    on one device, else whole blocks of ``BLOCK`` per device, their number rounded up to one of
+    16 steps per octave (at most 1/16 more rows).
 
-    The solver's program is compiled per row count, so any batch of up to ``BLOCK`` targets
-    per device shares one program, and a new batch size rarely compiles a new one; the padding
-    costs at most one block per device below 16 blocks, at most 6 % of the rows above."""
+    The solver's program is compiled per row count, so every batch of up to ``SMALL_ROWS``
+    targets shares one program, every batch of up to ``BLOCK`` per device another, and a new
+    batch size rarely compiles a new one; the padding costs at most one block per device below
+    16 blocks, at most 6 % of the rows above. The small program is about half the compile of a
+    block's: its blocks are below ``COMPACT_MIN``, where the fault-free targets are not gathered
+    apart (``arm3_ik.compacted``)."""
+    if n_devices == 1 and size <= SMALL_ROWS:
+        return SMALL_ROWS
     blocks = max(1, -(-size // (n_devices * BLOCK)))
     step = 1 << max(0, blocks.bit_length() - 5)
     return -(-blocks // step) * step * BLOCK * n_devices
@@ -255,9 +263,10 @@ def nearest_reachable(arm: Arm, lock: Lock, target: jax.Array, current: jax.Arra
     :func:`jaxfdi.cores.use_all_cores` first (``JAXFDI_CPU=keep`` opts out) and, with several
     local devices and at least ``SPLIT_BLOCKS * BLOCK`` targets per device, splits the targets
     over the devices: the same numbers, bitwise, and results sharded like ``simulate``'s.
-    The targets are then padded to a bucket size (:func:`bucket_rows`): any batch of up to
-    ``BLOCK`` targets per device runs the same compiled program, a new batch size rarely
-    compiles again, and a target's answer does not depend on the batch it came in (bitwise).
+    The targets are then padded to a bucket size (:func:`bucket_rows`): every batch of up to
+    ``SMALL_ROWS`` targets runs one compiled program, every batch of up to ``BLOCK`` per device
+    another, a new batch size rarely compiles again, and a target's answer does not depend on
+    the batch it came in (bitwise).
     """
     concrete = all_cores(arm, lock, target, current)
     arm_arrays, args, batch, tol, dtol = prepare_query(arm, lock, target, current)
