@@ -152,8 +152,8 @@ def _padded(args, batch, rows):
     the last row repeated with every joint blocked, the cheapest query (the tip is fixed), which
     leaves the fault-free targets of a block as few as they were (``arm3_ik.compacted``)."""
     flat = _flatten(args, batch)
-    pad = lambda a: jnp.pad(a, ((0, rows - a.shape[0]), (0, 0)), mode="edge")  # noqa: E731
-    return [jnp.pad(flat[0], ((0, rows - flat[0].shape[0]), (0, 0)), constant_values=True)] + [pad(a) for a in flat[1:]]
+    widths = ((0, rows - flat[0].shape[0]), (0, 0))
+    return [jnp.pad(flat[0], widths, constant_values=True)] + [jnp.pad(a, widths, mode="edge") for a in flat[1:]]
 
 
 @functools.partial(jax.jit, static_argnums=(1,))
