@@ -131,7 +131,7 @@ def test_nearest_theta_blocked_and_float_mask_and_batching():
     batched = jaxfdi.nearest_reachable(ARM, Lock(masks, theta0), targets)
     floats = jaxfdi.nearest_reachable(ARM, Lock(masks.astype(float), theta0), targets)
     np.testing.assert_allclose(batched.distance, floats.distance, atol=0)
-    for i in range(N):  # a concrete call solves every target in a block of BLOCK rows: bitwise
+    for i in range(N):  # one bucket (SMALL_ROWS rows), one program: bitwise
         one = jaxfdi.nearest_reachable(ARM, Lock(masks[i], theta0[i]), targets[i])
         np.testing.assert_array_equal(one.distance, batched.distance[i])
         np.testing.assert_array_equal(one.theta, batched.theta[i])
@@ -178,10 +178,11 @@ def test_concrete_batches_are_padded_to_few_bucket_sizes_sharing_programs():
         jax.monitoring.unregister_event_duration_listener(listen)
     assert "jit(solve_rows)" not in compiled and "jit(_padded)" in compiled, compiled
     for name in ("point", "theta", "distance", "reachable"):  # a target's answer is not the batch's
-        got = getattr(whole, name)
-        np.testing.assert_array_equal(getattr(part, name), got[:250], err_msg=name)
-        np.testing.assert_array_equal(getattr(small, name), got[:7], err_msg=name)  # the small program
-        np.testing.assert_array_equal(getattr(one, name), got[3], err_msg=name)
+        got = np.asarray(getattr(whole, name))
+        np.testing.assert_array_equal(getattr(part, name), got[:250], err_msg=name)  # the same program: bitwise
+        np.testing.assert_array_equal(getattr(one, name), getattr(small, name)[3], err_msg=name)
+        # the small program against the block's: other programs, so to float64 rounding
+        np.testing.assert_allclose(np.asarray(getattr(small, name), float), got[:7].astype(float), rtol=0, atol=1e-12, err_msg=name)
 
 
 def test_traced_lock_inside_jit_vmap_scan_and_float32():

@@ -266,7 +266,7 @@ def nearest_reachable(arm: Arm, lock: Lock, target: jax.Array, current: jax.Arra
     The targets are then padded to a bucket size (:func:`bucket_rows`): every batch of up to
     ``SMALL_ROWS`` targets runs one compiled program, every batch of up to ``BLOCK`` per device
     another, a new batch size rarely compiles again, and a target's answer does not depend on
-    the batch it came in (bitwise).
+    the batch it came in (bitwise within a bucket; across buckets, other programs, to rounding).
     """
     concrete = all_cores(arm, lock, target, current)
     arm_arrays, args, batch, tol, dtol = prepare_query(arm, lock, target, current)
