@@ -12,7 +12,9 @@ import os
 
 import jax
 
-MIN_COMPILE_SECONDS = 1.0  # programs that compile faster are not worth a file
+# every program: the demo's 126 programs that compile in under 1 s (tiny eager ones) cost a
+# warm run 5.5 s of compiling, read back they cost little (docs/performance.md); 0.8 MB more
+MIN_COMPILE_SECONDS = 0.0
 
 
 def cache_dir() -> str:
@@ -21,7 +23,7 @@ def cache_dir() -> str:
 
 
 def enable_compilation_cache(path: str | os.PathLike | None = None) -> str | None:
-    """Keeps every program that takes at least ``MIN_COMPILE_SECONDS`` to compile in ``path``
+    """Keeps every program that takes at least ``MIN_COMPILE_SECONDS`` (0: all) to compile in ``path``
     (default ``cache_dir()``), so a later process skips that compile. Returns the folder, or
     None where it cannot be used (a read-only home, a JAX without the cache): the run goes on
     without it.

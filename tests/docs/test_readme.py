@@ -66,6 +66,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from jaxfdi.compilecache import MIN_COMPILE_SECONDS
+
 ROOT = Path(__file__).resolve().parents[2]
 # the pages of docs/ in the order their blocks run (after README.md); docs/reference/ follows
 PAGES = (
@@ -213,7 +215,7 @@ def environment() -> dict:
     env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env.get("PATH", "")
     cache = env.get("JAXFDI_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "jaxfdi", "xla")
     env.setdefault("JAX_COMPILATION_CACHE_DIR", cache)
-    env.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
+    env.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", str(MIN_COMPILE_SECONDS))
     return env
 
 
