@@ -32,3 +32,84 @@ def test_the_compilation_cache_follows_jaxfdi_cache_and_is_documented(tmp_path):
     assert out == "None"  # cannot be used: the run goes on without it
     readme = (ROOT / "README.md").read_text()
     assert "JAXFDI_CACHE" in readme and "~/.cache/jaxfdi/xla" in readme and "rm -rf ~/.cache/jaxfdi/xla" in readme
+
+
+def test_saved_programs_give_the_numbers_of_the_program_and_a_later_process_does_not_trace_them(tmp_path):
+    # in this process, the saved exports alone (XLA's cache stays off here: tests/conftest.py);
+    # a "later process" is the in-memory programs dropped (their functools caches cleared)
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    import jaxfdi
+    from jaxfdi.compilecache import enable_saved_programs
+    from jaxfdi.kinematics import reach
+    from jaxfdi.sim import segments
+
+    def fresh():
+        segments.programs.cache_clear(), segments.solver_program.cache_clear(), reach.rows_program.cache_clear()
+
+    sc = jaxfdi.sample_scenarios(4, seed=5, faults=jaxfdi.all_fault_matrices(3)[1:], onset_range=(0.05, 0.1), duration_range=(0.1, 0.2))
+    rng = np.random.default_rng(3)
+    lock = jaxfdi.Lock(rng.uniform(size=(40, 3)) < 0.5, rng.uniform(0, 1.5, (40, 3)))
+    targets = rng.uniform(-1.5, 2.5, (40, 2))
+
+    def both():
+        m = jaxfdi.simulate(sc, n_steps=250, dtype=jnp.float64, supervisor=jaxfdi.Supervisor())
+        return m, jaxfdi.nearest_reachable(jaxfdi.Arm(), lock, targets)
+
+    def assert_same(a, b, exact):
+        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+            if exact:
+                np.testing.assert_array_equal(x, y)
+            else:  # another program (the export's wrapper around the same one): float64 rounding
+                np.testing.assert_allclose(np.asarray(x, float), np.asarray(y, float), rtol=1e-12, atol=1e-12, equal_nan=True)
+
+    plain = both()
+    traced = []
+    listen = lambda event, secs, fun_name="", **kw: traced.append(fun_name) if event.endswith("jaxpr_trace_duration") else None  # noqa: E731
+    try:
+        enable_saved_programs(tmp_path)
+        fresh()
+        first = both()  # exported, written, then run from the export
+        files = sorted(p.name for p in tmp_path.iterdir())
+        assert len(files) == 4 + 1 and all(f.endswith(".jaxprog") for f in files), files  # setup, segment, finish, solver; solve_rows
+        assert_same(first, plain, exact=False)
+        fresh()
+        jax.monitoring.register_event_duration_secs_listener(listen)
+        try:
+            again = both()
+        finally:
+            jax.monitoring.unregister_event_duration_listener(listen)
+        assert not {"segment", "setup", "end", "answer", "solve_rows"} & set(traced), traced
+        assert sorted(p.name for p in tmp_path.iterdir()) == files  # read, not written again
+        assert_same(again, first, exact=True)  # the same export: the same program
+        (tmp_path / files[0]).write_bytes(b"not an export")  # unreadable: exported again
+        fresh()
+        assert_same(both(), first, exact=True)
+        assert (tmp_path / files[0]).stat().st_size > 100
+    finally:
+        enable_saved_programs(None)
+        fresh()
+
+
+def test_a_program_jax_cannot_export_runs_as_written_and_saves_nothing(tmp_path):
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxfdi.compilecache import SavedProgram, enable_saved_programs
+
+    def host_sine(x):  # a host callback: jax.export refuses it (no compatibility guarantee)
+        return jax.pure_callback(np.sin, jax.ShapeDtypeStruct(x.shape, x.dtype), x) * 2.0
+
+    program = SavedProgram(host_sine, "test.host_sine")
+    x = jnp.linspace(0.0, 1.0, 5)
+    try:
+        enable_saved_programs(tmp_path)
+        got = program(x)
+        assert list(tmp_path.iterdir()) == []
+        np.testing.assert_allclose(got, 2.0 * np.sin(np.linspace(0.0, 1.0, 5)), rtol=1e-15)
+        np.testing.assert_array_equal(program(x), got)  # the fallback is kept for the signature
+    finally:
+        enable_saved_programs(None)

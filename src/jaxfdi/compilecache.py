@@ -1,16 +1,41 @@
-"""Compiled programs kept on disk between processes (XLA's persistent compilation cache).
+"""Programs kept on disk between processes: XLA's persistent compilation cache, and the
+traced programs (``jax.export``) of the simulator's and the solver's largest programs.
 
 Most of the time to a first result is XLA compiling (docs/performance.md, "Time to a first
 result"); a second process that compiles the same program with the same flags reads it back
 instead. The ``jaxfdi`` command switches this on itself; a script calls
 ``enable_compilation_cache()`` once, before its first JAX call that compiles. Layer 1.
+
+XLA's cache skips a warm process's compile, not JAX's tracing and lowering, which were half
+of a warm ``jaxfdi demo`` (docs/performance.md). A :class:`SavedProgram` wraps one of the
+supervised run's and the solver's large programs: while saving is on
+(:func:`enable_saved_programs`, which ``enable_compilation_cache`` calls), its first call with
+concrete arguments of a new signature exports it (traced and lowered once, as a plain first
+call is) and writes the export to disk; a later process with the same signature reads it back
+and calls it without tracing. Both processes call the exported program, so their numbers come
+from the same program. Under a user's trace, or with saving off, the wrapped function is
+called as it is.
+
+A saved program is keyed by what makes it: its name and static settings (``key``), the
+arguments' tree, shapes, dtypes and shardings, the JAX and jaxlib versions, ``XLA_FLAGS``,
+the devices, and a hash of jaxfdi's own source files, so an edited source never reads an old
+program back.
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import importlib.util
 import os
+import pickle
+import tempfile
+from pathlib import Path
 
 import jax
+import jaxlib
+import numpy as np
+from jax.sharding import NamedSharding, PartitionSpec, SingleDeviceSharding
 
 # every program: the demo's 126 programs that compile in under 1 s (tiny eager ones) cost a
 # warm run 5.5 s of compiling, read back they cost little (docs/performance.md); 0.8 MB more
@@ -38,6 +63,153 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> str | Non
         os.makedirs(folder, exist_ok=True)
         jax.config.update("jax_compilation_cache_dir", folder)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
+        # the exports are written with flatbuffers (jax's serialisation); without it, only XLA's cache
+        enable_saved_programs(os.path.join(folder, "jaxfdi-programs") if importlib.util.find_spec("flatbuffers") else None)
     except (OSError, AttributeError):
         return None
     return folder
+
+
+FORMAT = "jaxfdi-saved-program-1"
+_state = {"folder": None}
+
+
+def enable_saved_programs(folder: str | os.PathLike | None) -> None:
+    """Saves and reads the wrapped programs' exports in ``folder`` (None: off). Like XLA's
+    cache folder, it is trusted: its files are unpickled."""
+    _state["folder"] = None if folder is None else Path(folder)
+
+
+def saved_programs_folder() -> Path | None:
+    """The folder saved programs are kept in, or None when saving is off."""
+    return _state["folder"]
+
+
+@functools.cache
+def source_hash() -> str:
+    """sha256 of jaxfdi's Python sources (their paths and bytes)."""
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for p in sorted(root.rglob("*.py")):
+        h.update(str(p.relative_to(root)).encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+class SavedProgram:
+    """``jax.jit(fn, ...)`` with its exports kept on disk.
+
+    Args:
+      fn:      a function of arrays, not jitted (static settings are in ``fn``).
+      key:     text that names ``fn``'s static settings, unique among the saved programs.
+      mesh:    the mesh of ``fn``'s shardings (its outputs are placed on it), or None.
+      donate:  argument indices donated, as ``jax.jit``'s ``donate_argnums`` of ``fn``.
+      options: XLA compiler options of ``fn`` as ``(name, value)`` pairs.
+    """
+
+    def __init__(self, fn, key: str, mesh=None, donate: tuple = (), options: tuple = ()):
+        self.fn, self.key, self.mesh, self.donate, self.options = fn, key, mesh, tuple(donate), tuple(options)
+        self.jitted = jax.jit(fn, compiler_options=dict(options), donate_argnums=self.donate)
+        self.programs: dict = {}
+
+    def trace(self, *args):
+        """``jax.jit``'s ``trace`` of the program as written (for inspection)."""
+        return self.jitted.trace(*args)
+
+    def lower(self, *args):
+        """``jax.jit``'s ``lower`` of the program as written (for inspection)."""
+        return self.jitted.lower(*args)
+
+    def __call__(self, *args):
+        folder = saved_programs_folder()
+        leaves, in_tree = jax.tree_util.tree_flatten(args)
+        if folder is None or not all(isinstance(x, np.ndarray) or (isinstance(x, jax.Array) and not isinstance(x, jax.core.Tracer)) for x in leaves):
+            return self.jitted(*args)
+        sig = (in_tree, tuple((x.shape, x.dtype, getattr(x, "weak_type", False), self._placement(x)) for x in leaves))
+        program = self.programs.get(sig)
+        if program is None:
+            program = self.programs[sig] = self._load(folder, leaves, in_tree, sig)
+        call, out_tree = program
+        return call(*leaves) if out_tree is None else jax.tree_util.tree_unflatten(out_tree, call(*leaves))
+
+    def _sharding(self, x):
+        """Where ``x`` goes in: a device array stays where it is, a host one (numpy) is
+        replicated on the mesh (or put on the default device)."""
+        if isinstance(x, jax.Array):
+            return x.sharding
+        return NamedSharding(self.mesh, PartitionSpec()) if self.mesh is not None else SingleDeviceSharding(jax.devices()[0])
+
+    def _placement(self, x) -> str:
+        """``x``'s placement as text, the same for equivalent shardings: mesh axes of size 1
+        (a one-device mesh) split nothing, so they are left out of the partition spec."""
+        s = self._sharding(x)
+        if not isinstance(s, NamedSharding):
+            return f"{type(s).__name__}|{sorted(d.id for d in s.device_set)}"
+        sizes = dict(zip(s.mesh.axis_names, s.mesh.devices.shape, strict=True))
+        spec = [tuple(n for n in (e if isinstance(e, tuple) else (e,)) if n is not None and sizes[n] > 1) for e in s.spec]
+        while spec and not spec[-1]:
+            spec.pop()
+        return f"{spec}|{s.mesh.axis_names}|{s.mesh.devices.shape}|{[d.id for d in s.mesh.devices.flat]}"
+
+    def _file(self, folder: Path, sig) -> Path:
+        devices = [(d.id, d.platform, d.device_kind) for d in jax.devices()]
+        text = repr((FORMAT, self.key, str(sig[0]), sig[1], self.options, jax.__version__, jaxlib.__version__, os.environ.get("XLA_FLAGS", ""), devices))
+        return folder / f"{hashlib.sha256((text + source_hash()).encode()).hexdigest()}.jaxprog"
+
+    def _load(self, folder: Path, leaves, in_tree, sig):
+        path = self._file(folder, sig)
+        exported = out_tree = None
+        try:
+            blob = pickle.loads(path.read_bytes())
+            if blob.get("format") == FORMAT:
+                exported, out_tree = jax.export.deserialize(blob["exported"]), blob["out_tree"]
+        except (OSError, pickle.UnpicklingError, EOFError, KeyError, ValueError, TypeError, AttributeError):
+            exported = None  # none yet, or unreadable: export again
+        if exported is None:
+            try:
+                exported, out_tree = self._export(leaves, in_tree)
+                blob = dict(format=FORMAT, key=self.key, signature=repr(sig), exported=exported.serialize(), out_tree=out_tree)
+            except Exception:  # noqa: BLE001 (a program jax cannot export here, e.g. a backend's custom call: run it as it is)
+                return self._direct(in_tree), None
+            _write_atomically(path, pickle.dumps(blob))
+        donate = tuple(i for i, leaf_arg in enumerate(_leaf_args(in_tree)) if leaf_arg in self.donate)
+        kw = {}
+        if self.mesh is not None:
+            kw = dict(in_shardings=tuple(self._sharding(x) for x in leaves), out_shardings=exported.out_shardings_jax(self.mesh))
+        call = jax.jit(exported.call, donate_argnums=donate, compiler_options=dict(self.options), **kw)
+        return call, out_tree
+
+    def _direct(self, in_tree):
+        """The program as written, on the leaves (what ``_load`` falls back to)."""
+        return lambda *xs: self.jitted(*jax.tree_util.tree_unflatten(in_tree, xs))
+
+    def _export(self, leaves, in_tree):
+        trees = []
+
+        def flat(*xs):
+            out = self.fn(*jax.tree_util.tree_unflatten(in_tree, xs))
+            out_leaves, out_tree = jax.tree_util.tree_flatten(out)
+            trees.append(out_tree)
+            return tuple(out_leaves)
+
+        shardings = tuple(self._sharding(x) for x in leaves)
+        specs = [jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s, weak_type=getattr(x, "weak_type", False)) for x, s in zip(leaves, shardings, strict=True)]
+        exported = jax.export.export(jax.jit(flat, in_shardings=shardings))(*specs)
+        return exported, trees[-1]
+
+
+def _leaf_args(in_tree) -> list[int]:
+    """For each leaf of ``args`` (flattened as a tuple), the index of its argument."""
+    children = in_tree.children()
+    return [i for i, c in enumerate(children) for _ in range(c.num_leaves)]
+
+
+def _write_atomically(path: Path, data: bytes) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".", suffix=".tmp")
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except OSError:
+        pass  # a read-only folder: the run goes on, the next process exports again

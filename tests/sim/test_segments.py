@@ -62,11 +62,11 @@ def test_changing_supervisor_numbers_does_not_recompile(both):
     sc, _ = both
     before = segments.programs.cache_info().currsize
     solver = segments.solver_program(tuple(jax.local_devices()))
-    compiled = solver._cache_size()
+    compiled = solver.jitted._cache_size()
     a = jaxfdi.simulate(sc, n_steps=2003, dtype=jnp.float64, supervisor=Supervisor(slots=1, speed=1.5))
     b = jaxfdi.simulate(sc, n_steps=2003, dtype=jnp.float64, supervisor=Supervisor(slots=1))
     assert segments.programs.cache_info().currsize == before
-    assert solver._cache_size() == compiled
+    assert solver.jitted._cache_size() == compiled
     assert not np.allclose(np.asarray(a.recovery_time), np.asarray(b.recovery_time), equal_nan=True)  # the number took effect
 
 

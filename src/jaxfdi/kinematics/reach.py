@@ -20,6 +20,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxfdi._validation import as_float_array, is_concrete
 from jaxfdi.batching import Progress, map_chunks
+from jaxfdi.compilecache import SavedProgram
 from jaxfdi.core.arm import Arm
 from jaxfdi.core.faults import Lock, validate_lock
 from jaxfdi.cores import use_all_cores
@@ -134,16 +135,27 @@ SPLIT_BLOCKS = 2
 TARGET_AXIS = "target"
 
 
-@functools.partial(jax.jit, static_argnums=(3, 4, 5))
 def solve_rows(arm_arrays, flat, dtol, tol, reachable_only, mesh):
     """The solver on flat rows ``flat`` (``_solve_flat``) of a bucket size (``bucket_rows``),
     split over ``mesh`` (``shard_map``) when it is not None: each device solves whole blocks
-    of BLOCK, as the one-device path does, so the numbers are the same, bitwise."""
-    if mesh is None:
-        return _solve_flat(arm_arrays, flat, dtol, tol, reachable_only)
-    rows, rep = PartitionSpec(TARGET_AXIS), PartitionSpec()
-    local = lambda arrays, d, *f: _solve_flat(arrays, f, d, tol, reachable_only)  # noqa: E731
-    return jax.shard_map(local, mesh=mesh, in_specs=(rep, rep) + (rows,) * len(flat), out_specs=rows, check_vma=False)(arm_arrays, dtol, *flat)
+    of BLOCK, as the one-device path does, so the numbers are the same, bitwise. One jitted
+    program per ``(tol, reachable_only, mesh)``, saved between processes (``jaxfdi.saved``)."""
+    return rows_program(float(tol), bool(reachable_only), mesh)(arm_arrays, flat, dtol)
+
+
+@functools.cache
+def rows_program(tol: float, reachable_only: bool, mesh) -> SavedProgram:
+    """``solve_rows``'s jitted program for ``(tol, reachable_only, mesh)``, arguments
+    ``(arm_arrays, flat, dtol)``."""
+
+    def solve_rows(arm_arrays, flat, dtol):
+        if mesh is None:
+            return _solve_flat(arm_arrays, flat, dtol, tol, reachable_only)
+        rows, rep = PartitionSpec(TARGET_AXIS), PartitionSpec()
+        local = lambda arrays, d, *f: _solve_flat(arrays, f, d, tol, reachable_only)  # noqa: E731
+        return jax.shard_map(local, mesh=mesh, in_specs=(rep, rep) + (rows,) * len(flat), out_specs=rows, check_vma=False)(arm_arrays, dtol, *flat)
+
+    return SavedProgram(solve_rows, f"reach.solve_rows{(tol, reachable_only)}", mesh)
 
 
 @functools.partial(jax.jit, static_argnums=(1, 2))

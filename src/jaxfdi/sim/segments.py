@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 
+from jaxfdi.compilecache import SavedProgram
 from jaxfdi.core.arm import Arm
 from jaxfdi.core.diagnosis import diagnose
 from jaxfdi.plants import is_servo
@@ -48,11 +49,11 @@ ROWS = PartitionSpec(SCENARIO_AXIS)
 REP = PartitionSpec()
 
 
-def _sharded(devices: tuple, fn, in_specs: tuple, out_specs, options: tuple = (), donate: tuple = ()):
+def _sharded(devices: tuple, fn, in_specs: tuple, out_specs, options: tuple = (), donate: tuple = (), key: str = ""):
     mesh = scenario_mesh(list(devices))
     # check_vma=False: the carry starts from replicated zeros and becomes per-device data
     body = jax.shard_map(fn, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False)
-    return jax.jit(body, compiler_options=dict(options), donate_argnums=donate)
+    return SavedProgram(body, key, mesh, donate, options)
 
 
 def tick_applied(sup: Supervisor, servo: bool, params: SimParams, state: SimState, req: Requests, ans: Answers, n) -> SimState:
@@ -123,7 +124,7 @@ def solver_program(devices: tuple):
     """The solver over ``Requests`` of D * S rows split over ``devices`` (jitted: one
     compiled program per row count, dtype and table shape; ``supervisor.answer``), giving
     ``Answers``."""
-    return _sharded(devices, answer, (REP, ROWS, REP), ROWS)
+    return _sharded(devices, answer, (REP, ROWS, REP), ROWS, key="segments.solver")
 
 
 def optimal_rows(sup: Supervisor, b: int) -> int:
@@ -142,8 +143,10 @@ def optimal_errors(arm: Arm, mask, theta0, target, current, devices: Sequence[ja
     m, n_joints = np.shape(mask)
     per = slots if m <= max_calls * slots * len(devices) else 1024
     size = per * len(devices)
-    sharding = NamedSharding(scenario_mesh(list(devices)), ROWS)
+    mesh = scenario_mesh(list(devices))
+    sharding = NamedSharding(mesh, ROWS)
     solve = solver_program(devices)
+    arm = jax.device_put(arm, NamedSharding(mesh, REP))  # placed once (and as the saved program's arguments are: jaxfdi.compilecache)
     out = []
     for start in range(0, m, size):
         rows = min(size, m - start)
@@ -239,12 +242,14 @@ def programs(
     lanes = lambda layout: tuple(PartitionSpec(None, SCENARIO_AXIS) for _ in layout.dtypes)  # noqa: E731
     fixed, carry = lanes(fixed_layout), lanes(carry_layout)
     ins = (REP, fixed, carry, ROWS, ROWS, ROWS)
+    # the static settings that make the programs, for their saved exports (jaxfdi.saved)
+    key = repr((n_steps, record, features, period, inline, servo, local_b, const_layout, fixed_layout, carry_layout))
     return dict(
-        setup=_sharded(devices, setup, (REP, ROWS), (fixed, carry, ROWS)),
-        segment=_sharded(devices, segment, ins, (carry, ROWS, ROWS), options, donate=(2,)),
-        tail=_sharded(devices, tail, ins, (carry, ROWS), options, donate=(2,)) if rest else None,
+        setup=_sharded(devices, setup, (REP, ROWS), (fixed, carry, ROWS), key=f"segments.setup{key}"),
+        segment=_sharded(devices, segment, ins, (carry, ROWS, ROWS), options, donate=(2,), key=f"segments.segment{key}"),
+        tail=_sharded(devices, tail, ins, (carry, ROWS), options, donate=(2,), key=f"segments.tail{key}") if rest else None,
         solver=solver_program(devices),
-        finish=_sharded(devices, end, ins, ROWS),
+        finish=_sharded(devices, end, ins, ROWS, key=f"segments.finish{key}"),
         full=full,
     )
 
