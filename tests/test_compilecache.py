@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -55,8 +57,9 @@ def test_saved_programs_give_the_numbers_of_the_program_and_a_later_process_does
     targets = rng.uniform(-1.5, 2.5, (40, 2))
 
     def both():
+        plain = jaxfdi.simulate(sc, n_steps=250, dtype=jnp.float64)
         m = jaxfdi.simulate(sc, n_steps=250, dtype=jnp.float64, supervisor=jaxfdi.Supervisor())
-        return m, jaxfdi.nearest_reachable(jaxfdi.Arm(), lock, targets)
+        return plain, m, jaxfdi.nearest_reachable(jaxfdi.Arm(), lock, targets)
 
     def assert_same(a, b, exact):
         for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
@@ -73,7 +76,7 @@ def test_saved_programs_give_the_numbers_of_the_program_and_a_later_process_does
         fresh()
         first = both()  # exported, written, then run from the export
         files = sorted(p.name for p in tmp_path.iterdir())
-        assert len(files) == 4 + 1 and all(f.endswith(".jaxprog") for f in files), files  # setup, segment, finish, solver; solve_rows
+        assert len(files) == 1 + 4 + 1 and all(f.endswith(".jaxprog") for f in files), files  # the plain run; setup, segment, finish, solver; solve_rows
         assert_same(first, plain, exact=False)
         fresh()
         jax.monitoring.register_event_duration_secs_listener(listen)
@@ -81,7 +84,7 @@ def test_saved_programs_give_the_numbers_of_the_program_and_a_later_process_does
             again = both()
         finally:
             jax.monitoring.unregister_event_duration_listener(listen)
-        assert not {"segment", "setup", "end", "answer", "solve_rows"} & set(traced), traced
+        assert not {"local", "segment", "setup", "end", "answer", "solve_rows"} & set(traced), traced
         assert sorted(p.name for p in tmp_path.iterdir()) == files  # read, not written again
         assert_same(again, first, exact=True)  # the same export: the same program
         (tmp_path / files[0]).write_bytes(b"not an export")  # unreadable: exported again
@@ -107,7 +110,8 @@ def test_a_program_jax_cannot_export_runs_as_written_and_saves_nothing(tmp_path)
     x = jnp.linspace(0.0, 1.0, 5)
     try:
         enable_saved_programs(tmp_path)
-        got = program(x)
+        with pytest.warns(RuntimeWarning, match=r"test.host_sine is not saved between processes \(.*\); it runs as written"):
+            got = program(x)
         assert list(tmp_path.iterdir()) == []
         np.testing.assert_allclose(got, 2.0 * np.sin(np.linspace(0.0, 1.0, 5)), rtol=1e-15)
         np.testing.assert_array_equal(program(x), got)  # the fallback is kept for the signature

@@ -30,6 +30,7 @@ import importlib.util
 import os
 import pickle
 import tempfile
+import warnings
 from pathlib import Path
 
 import jax
@@ -133,9 +134,9 @@ class SavedProgram:
         return call(*leaves) if out_tree is None else jax.tree_util.tree_unflatten(out_tree, call(*leaves))
 
     def _sharding(self, x):
-        """Where ``x`` goes in: a device array stays where it is, a host one (numpy) is
-        replicated on the mesh (or put on the default device)."""
-        if isinstance(x, jax.Array):
+        """Where ``x`` goes in: a committed device array stays where it is; a host one (numpy),
+        or one JAX may move, is replicated on the mesh (or put on the default device)."""
+        if isinstance(x, jax.Array) and (x.committed or self.mesh is None):
             return x.sharding
         return NamedSharding(self.mesh, PartitionSpec()) if self.mesh is not None else SingleDeviceSharding(jax.devices()[0])
 
@@ -169,7 +170,12 @@ class SavedProgram:
             try:
                 exported, out_tree = self._export(leaves, in_tree)
                 blob = dict(format=FORMAT, key=self.key, signature=repr(sig), exported=exported.serialize(), out_tree=out_tree)
-            except Exception:  # noqa: BLE001 (a program jax cannot export here, e.g. a backend's custom call: run it as it is)
+            except Exception as exc:  # noqa: BLE001 (a program jax cannot export here, e.g. a backend's custom call: run it as it is)
+                warnings.warn(
+                    f"jaxfdi: {self.key.partition('(')[0]} is not saved between processes ({type(exc).__name__}: {exc}); it runs as written",
+                    RuntimeWarning,
+                    stacklevel=3,
+                )
                 return self._direct(in_tree), None
             _write_atomically(path, pickle.dumps(blob))
         donate = tuple(i for i, leaf_arg in enumerate(_leaf_args(in_tree)) if leaf_arg in self.donate)

@@ -27,6 +27,7 @@ from jaxfdi._validation import (
     numeric_array,
 )
 from jaxfdi.batching import Progress, map_chunks, n_rows, pad_batch
+from jaxfdi.compilecache import SavedProgram
 from jaxfdi.core.arm import Arm, forward_kinematics
 from jaxfdi.core.diagnosis import uses_gripper
 from jaxfdi.core.sensors import sensor_fault_active
@@ -91,7 +92,8 @@ def compiled_runner(devices: tuple, n_steps: int, record: bool, features: Featur
         return rollout(arm, params, scenarios, n_steps, record, features)
 
     # check_vma=False: the carry starts from replicated zeros and becomes per-device data
-    return jax.jit(jax.shard_map(local, mesh=mesh, in_specs=(rep, rep, spec), out_specs=spec, check_vma=False), compiler_options=dict(options))
+    body = jax.shard_map(local, mesh=mesh, in_specs=(rep, rep, spec), out_specs=spec, check_vma=False)
+    return SavedProgram(body, f"run.compiled_runner{(n_steps, record, features)}", mesh, options=options)
 
 
 MAX_STEPS = 2**31 - 1  # sample counters are int32
