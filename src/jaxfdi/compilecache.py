@@ -13,8 +13,8 @@ supervised run's and the solver's large programs: while saving is on
 concrete arguments of a new signature exports it (traced and lowered once, as a plain first
 call is) and writes the export to disk; a later process with the same signature reads it back
 and calls it without tracing. Both processes call the exported program, so their numbers come
-from the same program. Under a user's trace, or with saving off, the wrapped function is
-called as it is.
+from the same program. Under a user's trace, in a run of several processes (``jax.distributed``)
+or with saving off, the wrapped function is called as it is.
 
 A saved program is keyed by what makes it: its name and static settings (``key``), the
 arguments' tree, shapes, dtypes and shardings, the JAX and jaxlib versions, ``XLA_FLAGS``,
@@ -124,7 +124,12 @@ class SavedProgram:
     def __call__(self, *args):
         folder = saved_programs_folder()
         leaves, in_tree = jax.tree_util.tree_flatten(args)
-        if folder is None or not all(isinstance(x, np.ndarray) or (isinstance(x, jax.Array) and not isinstance(x, jax.core.Tracer)) for x in leaves):
+        # one process: a multi-host run's global arrays are left to jit as they are
+        if (
+            folder is None
+            or jax.process_count() > 1
+            or not all(isinstance(x, np.ndarray) or (isinstance(x, jax.Array) and not isinstance(x, jax.core.Tracer)) for x in leaves)
+        ):
             return self.jitted(*args)
         sig = (in_tree, tuple((x.shape, x.dtype, getattr(x, "weak_type", False), self._placement(x)) for x in leaves))
         program = self.programs.get(sig)
