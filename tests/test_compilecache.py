@@ -117,3 +117,35 @@ def test_a_program_jax_cannot_export_runs_as_written_and_saves_nothing(tmp_path)
         np.testing.assert_array_equal(program(x), got)  # the fallback is kept for the signature
     finally:
         enable_saved_programs(None)
+
+
+def test_a_saved_program_is_another_file_for_other_sources_settings_or_arguments(tmp_path, monkeypatch):
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxfdi import compilecache
+
+    def files():
+        return len(list(tmp_path.iterdir()))
+
+    def run(x):  # a fresh program each time: as a new process, only the files are shared
+        return compilecache.SavedProgram(lambda v: v * 2.0 + 1.0, "test.affine")(x)
+
+    x = jnp.arange(3.0)
+    try:
+        compilecache.enable_saved_programs(tmp_path)
+        np.testing.assert_array_equal(run(x), np.arange(3.0) * 2 + 1)
+        assert files() == 1
+        run(x + 1.0)  # other numbers, the same program
+        assert files() == 1
+        run(jnp.arange(4.0))  # another shape
+        assert files() == 2
+        with jax.numpy_rank_promotion("warn"):  # a setting that changes what is traced (TRACE_CONFIG)
+            run(x)
+        assert files() == 3
+        monkeypatch.setattr(compilecache, "source_hash", lambda: "edited sources")
+        run(x)
+        assert files() == 4
+    finally:
+        compilecache.enable_saved_programs(None)

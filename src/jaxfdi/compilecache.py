@@ -17,9 +17,9 @@ from the same program. Under a user's trace, in a run of several processes (``ja
 or with saving off, the wrapped function is called as it is.
 
 A saved program is keyed by what makes it: its name and static settings (``key``), the
-arguments' tree, shapes, dtypes and shardings, the JAX and jaxlib versions, ``XLA_FLAGS``,
-the devices, and a hash of jaxfdi's own source files, so an edited source never reads an old
-program back.
+arguments' tree, shapes, dtypes and shardings, the JAX and jaxlib versions, the JAX settings
+that change a trace (``TRACE_CONFIG``), ``XLA_FLAGS``, the devices, and a hash of jaxfdi's own
+source files, so an edited source never reads an old program back.
 """
 
 from __future__ import annotations
@@ -72,6 +72,15 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> str | Non
 
 
 FORMAT = "jaxfdi-saved-program-1"
+# JAX settings that change what a function traces to (dtypes, random bits, matmul precision)
+TRACE_CONFIG = (
+    "jax_enable_x64",
+    "jax_default_matmul_precision",
+    "jax_threefry_partitionable",
+    "jax_default_prng_impl",
+    "jax_numpy_dtype_promotion",
+    "jax_numpy_rank_promotion",
+)
 _state = {"folder": None}
 
 
@@ -159,7 +168,10 @@ class SavedProgram:
 
     def _file(self, folder: Path, sig) -> Path:
         devices = [(d.id, d.platform, d.device_kind) for d in jax.devices()]
-        text = repr((FORMAT, self.key, str(sig[0]), sig[1], self.options, jax.__version__, jaxlib.__version__, os.environ.get("XLA_FLAGS", ""), devices))
+        config = [getattr(jax.config, name, None) for name in TRACE_CONFIG]
+        text = repr(
+            (FORMAT, self.key, str(sig[0]), sig[1], self.options, jax.__version__, jaxlib.__version__, os.environ.get("XLA_FLAGS", ""), devices, config)
+        )
         return folder / f"{hashlib.sha256((text + source_hash()).encode()).hexdigest()}.jaxprog"
 
     def _load(self, folder: Path, leaves, in_tree, sig):

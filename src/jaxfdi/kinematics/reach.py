@@ -139,7 +139,7 @@ def solve_rows(arm_arrays, flat, dtol, tol, reachable_only, mesh):
     """The solver on flat rows ``flat`` (``_solve_flat``) of a bucket size (``bucket_rows``),
     split over ``mesh`` (``shard_map``) when it is not None: each device solves whole blocks
     of BLOCK, as the one-device path does, so the numbers are the same, bitwise. One jitted
-    program per ``(tol, reachable_only, mesh)``, saved between processes (``jaxfdi.saved``)."""
+    program per ``(tol, reachable_only, mesh)``, saved between processes (``jaxfdi.compilecache``)."""
     return rows_program(float(tol), bool(reachable_only), mesh)(arm_arrays, flat, dtol)
 
 

@@ -49,7 +49,7 @@ ROWS = PartitionSpec(SCENARIO_AXIS)
 REP = PartitionSpec()
 
 
-def _sharded(devices: tuple, fn, in_specs: tuple, out_specs, options: tuple = (), donate: tuple = (), key: str = ""):
+def _sharded(devices: tuple, fn, in_specs: tuple, out_specs, options: tuple = (), donate: tuple = (), *, key: str):
     mesh = scenario_mesh(list(devices))
     # check_vma=False: the carry starts from replicated zeros and becomes per-device data
     body = jax.shard_map(fn, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False)
@@ -242,7 +242,7 @@ def programs(
     lanes = lambda layout: tuple(PartitionSpec(None, SCENARIO_AXIS) for _ in layout.dtypes)  # noqa: E731
     fixed, carry = lanes(fixed_layout), lanes(carry_layout)
     ins = (REP, fixed, carry, ROWS, ROWS, ROWS)
-    # the static settings that make the programs, for their saved exports (jaxfdi.saved)
+    # the static settings that make the programs, for their saved exports (jaxfdi.compilecache)
     key = repr((n_steps, record, features, period, inline, servo, local_b, const_layout, fixed_layout, carry_layout))
     return dict(
         setup=_sharded(devices, setup, (REP, ROWS), (fixed, carry, ROWS), key=f"segments.setup{key}"),
