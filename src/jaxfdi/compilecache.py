@@ -1,5 +1,5 @@
 """Programs kept on disk between processes: XLA's persistent compilation cache, and the
-traced programs (``jax.export``) of the simulator's and the solver's largest programs.
+traced form (``jax.export``) of the simulator's, the solver's and the tuner's largest programs.
 
 Most of the time to a first result is XLA compiling (docs/performance.md, "Time to a first
 result"); a second process that compiles the same program with the same flags reads it back
@@ -8,7 +8,7 @@ instead. The ``jaxfdi`` command switches this on itself; a script calls
 
 XLA's cache skips a warm process's compile, not JAX's tracing and lowering, which were half
 of a warm ``jaxfdi demo`` (docs/performance.md). A :class:`SavedProgram` wraps one of the
-supervised run's and the solver's large programs: while saving is on
+plain and supervised runs', the solvers' and the tuner's large programs: while saving is on
 (:func:`enable_saved_programs`, which ``enable_compilation_cache`` calls), its first call with
 concrete arguments of a new signature exports it (traced and lowered once, as a plain first
 call is) and writes the export to disk; a later process with the same signature reads it back
@@ -106,6 +106,9 @@ def source_hash() -> str:
     return h.hexdigest()
 
 
+HOST = (np.ndarray, np.generic)  # host values a saved program takes (as jit does): numpy arrays and scalars
+
+
 class SavedProgram:
     """``jax.jit(fn, ...)`` with its exports kept on disk.
 
@@ -137,34 +140,21 @@ class SavedProgram:
         if (
             folder is None
             or jax.process_count() > 1
-            or not all(isinstance(x, np.ndarray) or (isinstance(x, jax.Array) and not isinstance(x, jax.core.Tracer)) for x in leaves)
+            or not all(isinstance(x, HOST) or (isinstance(x, jax.Array) and not isinstance(x, jax.core.Tracer)) for x in leaves)
         ):
             return self.jitted(*args)
-        sig = (in_tree, tuple((x.shape, x.dtype, getattr(x, "weak_type", False), self._placement(x)) for x in leaves))
+        mesh = (
+            self.mesh
+            if self.mesh is not None
+            else next((x.sharding.mesh for x in leaves if isinstance(x, jax.Array) and x.committed and isinstance(x.sharding, NamedSharding)), None)
+        )
+        shardings = tuple(_sharding(x, mesh) for x in leaves)
+        sig = (in_tree, tuple((x.shape, x.dtype, getattr(x, "weak_type", False), _placement(s)) for x, s in zip(leaves, shardings, strict=True)))
         program = self.programs.get(sig)
         if program is None:
-            program = self.programs[sig] = self._load(folder, leaves, in_tree, sig)
+            program = self.programs[sig] = self._load(folder, leaves, in_tree, shardings, mesh, sig)
         call, out_tree = program
         return call(*leaves) if out_tree is None else jax.tree_util.tree_unflatten(out_tree, call(*leaves))
-
-    def _sharding(self, x):
-        """Where ``x`` goes in: a committed device array stays where it is; a host one (numpy),
-        or one JAX may move, is replicated on the mesh (or put on the default device)."""
-        if isinstance(x, jax.Array) and (x.committed or self.mesh is None):
-            return x.sharding
-        return NamedSharding(self.mesh, PartitionSpec()) if self.mesh is not None else SingleDeviceSharding(jax.devices()[0])
-
-    def _placement(self, x) -> str:
-        """``x``'s placement as text, the same for equivalent shardings: mesh axes of size 1
-        (a one-device mesh) split nothing, so they are left out of the partition spec."""
-        s = self._sharding(x)
-        if not isinstance(s, NamedSharding):
-            return f"{type(s).__name__}|{sorted(d.id for d in s.device_set)}"
-        sizes = dict(zip(s.mesh.axis_names, s.mesh.devices.shape, strict=True))
-        spec = [tuple(n for n in (e if isinstance(e, tuple) else (e,)) if n is not None and sizes[n] > 1) for e in s.spec]
-        while spec and not spec[-1]:
-            spec.pop()
-        return f"{spec}|{s.mesh.axis_names}|{s.mesh.devices.shape}|{[d.id for d in s.mesh.devices.flat]}"
 
     def _file(self, folder: Path, sig) -> Path:
         devices = [(d.id, d.platform, d.device_kind) for d in jax.devices()]
@@ -174,7 +164,7 @@ class SavedProgram:
         )
         return folder / f"{hashlib.sha256((text + source_hash()).encode()).hexdigest()}.jaxprog"
 
-    def _load(self, folder: Path, leaves, in_tree, sig):
+    def _load(self, folder: Path, leaves, in_tree, shardings, mesh, sig):
         path = self._file(folder, sig)
         exported = out_tree = None
         try:
@@ -185,7 +175,7 @@ class SavedProgram:
             exported = None  # none yet, or unreadable: export again
         if exported is None:
             try:
-                exported, out_tree = self._export(leaves, in_tree)
+                exported, out_tree = self._export(leaves, in_tree, shardings)
                 blob = dict(format=FORMAT, key=self.key, signature=repr(sig), exported=exported.serialize(), out_tree=out_tree)
             except Exception as exc:  # noqa: BLE001 (a program jax cannot export here, e.g. a backend's custom call: run it as it is)
                 warnings.warn(
@@ -196,9 +186,7 @@ class SavedProgram:
                 return self._direct(in_tree), None
             _write_atomically(path, pickle.dumps(blob))
         donate = tuple(i for i, leaf_arg in enumerate(_leaf_args(in_tree)) if leaf_arg in self.donate)
-        kw = {}
-        if self.mesh is not None:
-            kw = dict(in_shardings=tuple(self._sharding(x) for x in leaves), out_shardings=exported.out_shardings_jax(self.mesh))
+        kw = {} if mesh is None else dict(in_shardings=shardings, out_shardings=exported.out_shardings_jax(mesh))
         call = jax.jit(exported.call, donate_argnums=donate, compiler_options=dict(self.options), **kw)
         return call, out_tree
 
@@ -206,7 +194,7 @@ class SavedProgram:
         """The program as written, on the leaves (what ``_load`` falls back to)."""
         return lambda *xs: self.jitted(*jax.tree_util.tree_unflatten(in_tree, xs))
 
-    def _export(self, leaves, in_tree):
+    def _export(self, leaves, in_tree, shardings):
         trees = []
 
         def flat(*xs):
@@ -215,10 +203,29 @@ class SavedProgram:
             trees.append(out_tree)
             return tuple(out_leaves)
 
-        shardings = tuple(self._sharding(x) for x in leaves)
         specs = [jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s, weak_type=getattr(x, "weak_type", False)) for x, s in zip(leaves, shardings, strict=True)]
         exported = jax.export.export(jax.jit(flat, in_shardings=shardings))(*specs)
         return exported, trees[-1]
+
+
+def _sharding(x, mesh):
+    """Where ``x`` goes in: a committed device array stays where it is; a host value, or an
+    array JAX may move, is replicated on ``mesh`` (or put on the default device)."""
+    if isinstance(x, jax.Array) and (x.committed or mesh is None):
+        return x.sharding
+    return NamedSharding(mesh, PartitionSpec()) if mesh is not None else SingleDeviceSharding(jax.devices()[0])
+
+
+def _placement(s) -> str:
+    """A sharding as text, the same for equivalent ones: mesh axes of size 1 (a one-device
+    mesh) split nothing, so they are left out of the partition spec."""
+    if not isinstance(s, NamedSharding):
+        return f"{type(s).__name__}|{sorted(d.id for d in s.device_set)}"
+    sizes = dict(zip(s.mesh.axis_names, s.mesh.devices.shape, strict=True))
+    spec = [tuple(n for n in (e if isinstance(e, tuple) else (e,)) if n is not None and sizes[n] > 1) for e in s.spec]
+    while spec and not spec[-1]:
+        spec.pop()
+    return f"{spec}|{s.mesh.axis_names}|{s.mesh.devices.shape}|{[d.id for d in s.mesh.devices.flat]}"
 
 
 def _leaf_args(in_tree) -> list[int]:

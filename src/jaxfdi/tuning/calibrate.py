@@ -14,6 +14,7 @@ import numpy as np
 
 from jaxfdi._validation import check_positive_int
 from jaxfdi.batching import Progress, map_chunks, n_rows, pad_batch
+from jaxfdi.compilecache import SavedProgram
 from jaxfdi.core.arm import Arm
 from jaxfdi.seeds import stream
 from jaxfdi.sim.devices import scan_options, scenario_mesh, shard_scenarios
@@ -65,7 +66,7 @@ def window_peaks(params: SimParams, scenarios: Scenario, n_steps: int, *, chunk:
 def _peaks_fn(n_steps: int, hold: int, options: tuple):
     one = functools.partial(surrogate_rollout, n_steps=n_steps, hold=hold, block=n_steps, features=FORWARD)
     run = jax.vmap(lambda p, sc: one(p, sc, jnp.asarray(1.0, sc.theta_start.dtype)).peak, in_axes=(None, 0))
-    return jax.jit(run, compiler_options=dict(options))
+    return SavedProgram(run, f"tuning.window_peaks{(n_steps, hold)}", options=options)
 
 
 def calibrate_thresholds(

@@ -4,6 +4,7 @@ iterate and the closing threshold calibration."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 
 import jax
@@ -13,6 +14,7 @@ import optax
 
 from jaxfdi._validation import check_nonnegative_int, check_positive, check_positive_int, check_range, check_seed
 from jaxfdi.batching import Progress
+from jaxfdi.compilecache import SavedProgram
 from jaxfdi.core.arm import Arm
 from jaxfdi.core.faults import all_fault_matrices
 from jaxfdi.core.observer import spectral_radius
@@ -63,6 +65,15 @@ def check_start(params: SimParams, settings: SurrogateSettings) -> None:
 
 def objective_and_grad(base, faulty, fault_free, settings, n_steps, hold, block, log_params):
     return jax.value_and_grad(objective, has_aux=True)(log_params, base, faulty, fault_free, settings, n_steps, hold, block)
+
+
+@functools.cache
+def gradient_program(n_steps: int, hold: int, block: int) -> SavedProgram:
+    """``objective_and_grad`` jitted for a horizon, hold and checkpoint block, arguments
+    ``(base, faulty, fault_free, settings, log_params)``, saved between processes
+    (``jaxfdi.compilecache``): a warm ``jaxfdi tune`` does not trace the gradient again."""
+    fn = lambda base, faulty, free, settings, lp: objective_and_grad(base, faulty, free, settings, n_steps, hold, block, lp)  # noqa: E731
+    return SavedProgram(fn, f"tuning.objective_and_grad{(n_steps, hold, block)}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -274,7 +285,7 @@ def train(
     sample = minibatch_sampler(config, base, arm, dtype)
     schedule = schedules(config)
     hold = int(np.asarray(base.detector.hold))
-    grad_fn = jax.jit(objective_and_grad, static_argnums=(4, 5, 6))
+    grad_fn = gradient_program(config.n_steps, hold, config.block)
     opt, opt_step = optimiser(config)
     base_c = cast_floats(base, dtype)
     trainable = check_trainable(base, config.trainable)
@@ -313,7 +324,7 @@ def train(
         faulty, free = sample(i)
         sim_steps += config.batch_size * config.n_steps
         sett = cast_floats(dataclasses.replace(settings, temperature=np.float64(temp * scale)), dtype)
-        (_, terms), grads = grad_fn(base_c, faulty, free, sett, config.n_steps, hold, config.block, log_params)
+        (_, terms), grads = grad_fn(base_c, faulty, free, sett, log_params)
         log_params, opt_state = opt_step(grads, opt_state, log_params, jnp.asarray(lr_scale, dtype))
         history.append(iteration_record(i, time.perf_counter() - start, temp, config.learning_rate * lr_scale, terms, current, settings, sim_steps))
         report(progress, history[-1], config.iterations)
