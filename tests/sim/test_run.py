@@ -177,9 +177,9 @@ def test_changing_numbers_does_not_recompile():
     devices = tuple(jax.local_devices())
     layout = jaxfdi.fusion.SIMULATOR  # simulate's default: the program of the call above
     fn = compiled_runner(devices, 300, False, Features(noise=True, layout=layout), tuple(sorted(scan_options(devices, layout).items())))
-    size = fn._cache_size()
+    size = fn.jitted._cache_size()
     jaxfdi.simulate(jaxfdi.sample_scenarios(8, seed=9, mismatch=0.1), params=jaxfdi.default_params(k_r=35.0, threshold=0.4, hold=9), n_steps=300)
-    assert fn._cache_size() == size >= 1  # other tests may have compiled other plants at this horizon
+    assert fn.jitted._cache_size() == size >= 1  # other tests may have compiled other plants at this horizon
 
 
 def test_streamed_memory_does_not_grow_with_horizon():
