@@ -37,63 +37,78 @@ def test_the_compilation_cache_follows_jaxfdi_cache_and_is_documented(tmp_path):
 
 
 def test_saved_programs_give_the_numbers_of_the_program_and_a_later_process_does_not_trace_them(tmp_path):
-    # in this process, the saved exports alone (XLA's cache stays off here: tests/conftest.py);
-    # a "later process" is the in-memory programs dropped (their functools caches cleared)
+    # in this process, the plain run's program with the saved exports alone (XLA's cache stays
+    # off here: tests/conftest.py); a "later process" is the in-memory programs dropped
     import jax
     import jax.numpy as jnp
     import numpy as np
 
     import jaxfdi
     from jaxfdi.compilecache import enable_saved_programs
-    from jaxfdi.kinematics import reach
-    from jaxfdi.sim import segments
-
-    def fresh():
-        segments.programs.cache_clear(), segments.solver_program.cache_clear(), reach.rows_program.cache_clear()
+    from jaxfdi.sim import run
 
     sc = jaxfdi.sample_scenarios(4, seed=5, faults=jaxfdi.all_fault_matrices(3)[1:], onset_range=(0.05, 0.1), duration_range=(0.1, 0.2))
-    rng = np.random.default_rng(3)
-    lock = jaxfdi.Lock(rng.uniform(size=(40, 3)) < 0.5, rng.uniform(0, 1.5, (40, 3)))
-    targets = rng.uniform(-1.5, 2.5, (40, 2))
 
-    def both():
-        plain = jaxfdi.simulate(sc, n_steps=250, dtype=jnp.float64)
-        m = jaxfdi.simulate(sc, n_steps=250, dtype=jnp.float64, supervisor=jaxfdi.Supervisor())
-        return plain, m, jaxfdi.nearest_reachable(jaxfdi.Arm(), lock, targets)
+    def simulate():
+        return jax.tree_util.tree_leaves(jaxfdi.simulate(sc, n_steps=250, dtype=jnp.float64))
 
-    def assert_same(a, b, exact):
-        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
-            if exact:
-                np.testing.assert_array_equal(x, y)
-            else:  # another program (the export's wrapper around the same one): float64 rounding
-                np.testing.assert_allclose(np.asarray(x, float), np.asarray(y, float), rtol=1e-12, atol=1e-12, equal_nan=True)
-
-    plain = both()
+    plain = simulate()
     traced = []
     listen = lambda event, secs, fun_name="", **kw: traced.append(fun_name) if event.endswith("jaxpr_trace_duration") else None  # noqa: E731
     try:
         enable_saved_programs(tmp_path)
-        fresh()
-        first = both()  # exported, written, then run from the export
+        run.compiled_runner.cache_clear()
+        first = simulate()  # exported, written, then run from the export
         files = sorted(p.name for p in tmp_path.iterdir())
-        assert len(files) == 1 + 4 + 1 and all(f.endswith(".jaxprog") for f in files), files  # the plain run; setup, segment, finish, solver; solve_rows
-        assert_same(first, plain, exact=False)
-        fresh()
+        assert len(files) == 1 and files[0].endswith(".jaxprog"), files
+        for x, y in zip(first, plain, strict=True):  # the export's wrapper is another program to XLA: float64 rounding
+            np.testing.assert_allclose(np.asarray(x, float), np.asarray(y, float), rtol=1e-12, atol=1e-12, equal_nan=True)
+        run.compiled_runner.cache_clear()
         jax.monitoring.register_event_duration_secs_listener(listen)
         try:
-            again = both()
+            again = simulate()
         finally:
             jax.monitoring.unregister_event_duration_listener(listen)
-        assert not {"local", "segment", "setup", "end", "answer", "solve_rows"} & set(traced), traced
+        assert not {"local", "exported_body"} & set(traced), traced  # neither the program nor an export traced
         assert sorted(p.name for p in tmp_path.iterdir()) == files  # read, not written again
-        assert_same(again, first, exact=True)  # the same export: the same program
+        for x, y in zip(again, first, strict=True):  # the same export: the same program
+            np.testing.assert_array_equal(x, y)
         (tmp_path / files[0]).write_bytes(b"not an export")  # unreadable: exported again
-        fresh()
-        assert_same(both(), first, exact=True)
+        run.compiled_runner.cache_clear()
+        for x, y in zip(simulate(), first, strict=True):
+            np.testing.assert_array_equal(x, y)
         assert (tmp_path / files[0]).stat().st_size > 100
     finally:
         enable_saved_programs(None)
-        fresh()
+        run.compiled_runner.cache_clear()
+
+
+SUPERVISED = """
+import hashlib, sys, jax, numpy as np, jaxfdi
+traced = []
+jax.monitoring.register_event_duration_secs_listener(lambda event, secs, fun_name="", **kw: traced.append(fun_name) if event.endswith("jaxpr_trace_duration") else None)
+jaxfdi.enable_compilation_cache()
+sc = jaxfdi.sample_scenarios(4, seed=5, faults=jaxfdi.all_fault_matrices(3)[1:], onset_range=(0.05, 0.1), duration_range=(0.1, 0.2))
+m = jaxfdi.simulate(sc, n_steps=250, supervisor=jaxfdi.Supervisor())
+rng = np.random.default_rng(3)
+near = jaxfdi.nearest_reachable(jaxfdi.Arm(), jaxfdi.Lock(rng.uniform(size=(40, 3)) < 0.5, rng.uniform(0, 1.5, (40, 3))), rng.uniform(-1.5, 2.5, (40, 2)))
+digest = hashlib.sha256(b"".join(np.asarray(x).tobytes() for x in jax.tree_util.tree_leaves((m, near)))).hexdigest()
+print(digest, traced.count("exported_body"), sorted({"segment", "setup", "end", "answer", "solve_rows"} & set(traced)))
+"""
+
+
+def test_a_later_process_reads_the_supervised_programs_and_the_solver_back(tmp_path):
+    # two processes with one cache folder, as two runs of a script: the second traces none of
+    # the supervised run's programs nor the nearest-point solver, and gives bitwise the first's numbers
+    env = dict(__import__("os").environ, JAXFDI_CACHE=str(tmp_path / "cache"), JAX_PLATFORMS="cpu")
+    outs = [
+        subprocess.run([sys.executable, "-c", SUPERVISED], capture_output=True, text=True, env=env, check=True, timeout=600).stdout.split(None, 1)
+        for _ in range(2)
+    ]
+    saved = sorted((tmp_path / "cache" / "jaxfdi-programs").iterdir())
+    assert len(saved) >= 5, saved  # setup, segment, finish, the tick solver, solve_rows
+    assert outs[0][1] == f"{len(saved)} []\n", outs  # the first exported each (traced as the export, not as itself)
+    assert outs[1] == [outs[0][0], "0 []\n"], outs  # the second traced nothing of them
 
 
 def test_a_program_jax_cannot_export_runs_as_written_and_saves_nothing(tmp_path):

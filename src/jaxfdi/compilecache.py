@@ -197,14 +197,14 @@ class SavedProgram:
     def _export(self, leaves, in_tree, shardings):
         trees = []
 
-        def flat(*xs):
+        def exported_body(*xs):  # its trace is the export's (jax.monitoring names it so)
             out = self.fn(*jax.tree_util.tree_unflatten(in_tree, xs))
             out_leaves, out_tree = jax.tree_util.tree_flatten(out)
             trees.append(out_tree)
             return tuple(out_leaves)
 
         specs = [jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s, weak_type=getattr(x, "weak_type", False)) for x, s in zip(leaves, shardings, strict=True)]
-        exported = jax.export.export(jax.jit(flat, in_shardings=shardings))(*specs)
+        exported = jax.export.export(jax.jit(exported_body, in_shardings=shardings))(*specs)
         return exported, trees[-1]
 
 
