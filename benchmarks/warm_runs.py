@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shutil
 import subprocess
 import sys
@@ -22,21 +21,13 @@ import tempfile
 import time
 from pathlib import Path
 
+from jaxfdi.sim.devices import cpu_name
+
 OUT = Path(__file__).resolve().parent / "results" / "warm_runs.json"
 COMMANDS = {
     "demo": ["demo", "--out", "{out}"],
     "tune": "tune --iterations 8 --batch-size 8 --steps 300 --calibration-runs 600 --false-alarm-rate 0.02 --eval-scenarios 8 --no-progress --out {out}/t.json".split(),
 }
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def timed(command: str, src: str | None, cache: Path, work: Path) -> float:

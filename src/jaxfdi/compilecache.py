@@ -153,8 +153,7 @@ class SavedProgram:
         program = self.programs.get(sig)
         if program is None:
             program = self.programs[sig] = self._load(folder, leaves, in_tree, shardings, mesh, sig)
-        call, out_tree = program
-        return call(*leaves) if out_tree is None else jax.tree_util.tree_unflatten(out_tree, call(*leaves))
+        return program(leaves)
 
     def _file(self, folder: Path, sig) -> Path:
         devices = [(d.id, d.platform, d.device_kind) for d in jax.devices()]
@@ -165,6 +164,8 @@ class SavedProgram:
         return folder / f"{hashlib.sha256((text + source_hash()).encode()).hexdigest()}.jaxprog"
 
     def _load(self, folder: Path, leaves, in_tree, shardings, mesh, sig):
+        """The program of a signature, a function of the argument leaves: the export read back
+        or made and written, else (JAX cannot export it) the program as written."""
         path = self._file(folder, sig)
         exported = out_tree = None
         try:
@@ -183,16 +184,12 @@ class SavedProgram:
                     RuntimeWarning,
                     stacklevel=3,
                 )
-                return self._direct(in_tree), None
+                return lambda xs: self.jitted(*jax.tree_util.tree_unflatten(in_tree, xs))
             _write_atomically(path, pickle.dumps(blob))
         donate = tuple(i for i, leaf_arg in enumerate(_leaf_args(in_tree)) if leaf_arg in self.donate)
         kw = {} if mesh is None else dict(in_shardings=shardings, out_shardings=exported.out_shardings_jax(mesh))
         call = jax.jit(exported.call, donate_argnums=donate, compiler_options=dict(self.options), **kw)
-        return call, out_tree
-
-    def _direct(self, in_tree):
-        """The program as written, on the leaves (what ``_load`` falls back to)."""
-        return lambda *xs: self.jitted(*jax.tree_util.tree_unflatten(in_tree, xs))
+        return lambda xs: jax.tree_util.tree_unflatten(out_tree, call(*xs))
 
     def _export(self, leaves, in_tree, shardings):
         trees = []
@@ -235,11 +232,15 @@ def _leaf_args(in_tree) -> list[int]:
 
 
 def _write_atomically(path: Path, data: bytes) -> None:
+    """``data`` to ``path`` through a temporary file renamed into place (``jaxfdi.io`` writes
+    results the same way, a layer above this one); a folder that cannot be written is skipped."""
+    tmp = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".", suffix=".tmp")
         with os.fdopen(fd, "wb") as f:
             f.write(data)
         os.replace(tmp, path)
-    except OSError:
-        pass  # a read-only folder: the run goes on, the next process exports again
+    except OSError:  # a read-only or full folder: the run goes on, the next process exports again
+        if tmp is not None and os.path.exists(tmp):
+            os.unlink(tmp)
