@@ -12,7 +12,7 @@ import jaxfdi
 from jaxfdi import Arm, Lock
 from jaxfdi.kinematics.arm3_ik import COMPACT_MIN
 from jaxfdi.kinematics.enumeration import nearest_enumerated
-from jaxfdi.kinematics.reach import prepare_query
+from jaxfdi.kinematics.reach import bucket_rows, compacts, prepare_query, rows_program
 from kinematics.cases import ARM, HI, LO, N, fk_np
 
 
@@ -56,9 +56,10 @@ def test_three_joint_solver_matches_the_enumeration(faults, n):
     """nearest_reachable's element-wise 3-joint solver against the generic enumeration of
     every candidate family and IK sub-problem (enumeration.nearest_enumerated, one target per vmap
     lane): same distances, flags and (up to ties and singular configurations) angles. 600
-    mixed targets take the path where the fault-free ones are gathered apart, 300 fault-free
-    ones the path where every lane is solved (both in a block of 1024, the bucket of a concrete
-    call), N under ``jax.jit`` (no bucket) the small-batch path."""
+    mixed and 300 fault-free targets in a block of 1024 (the bucket of a concrete call, where
+    every lane is solved), the 600 also through the program of large calls, which gathers the
+    fault-free ones apart (``reach.compacts``); N under ``jax.jit`` (no bucket) the small-batch
+    path."""
     rng = np.random.default_rng(31 + n)
     for name, arm in ARMS_3.items():
         lo, hi = np.asarray(arm.lower), np.asarray(arm.upper)
@@ -74,6 +75,14 @@ def test_three_joint_solver_matches_the_enumeration(faults, n):
         np.testing.assert_allclose(fast.distance, ref.distance, atol=1e-12, err_msg=name)
         np.testing.assert_array_equal(fast.reachable, ref.reachable, err_msg=name)
         np.testing.assert_array_equal(jaxfdi.is_reachable(arm, lock, targets), fast.reachable, err_msg=name)
+        if faults == "mixed" and n >= COMPACT_MIN:
+            rows = bucket_rows(n)
+            assert not compacts(rows)
+            flat = [np.concatenate([np.asarray(a), np.repeat(np.asarray(a)[-1:], rows - n, 0)]) for a in args]
+            gathered = rows_program(float(tol), False, None, True)(arm_arrays, flat, dtol)
+            np.testing.assert_allclose(np.asarray(gathered.distance)[:n], ref.distance, atol=1e-12, err_msg=name)
+            np.testing.assert_array_equal(np.asarray(gathered.reachable)[:n], ref.reachable, err_msg=name)
+            np.testing.assert_allclose(np.asarray(gathered.distance)[:n], fast.distance, atol=1e-12, err_msg=name)
         theta = np.asarray(fast.theta)
         assert np.all((theta >= lo - 1e-12) & (theta <= hi + 1e-12)), name
         np.testing.assert_array_equal(theta[masks], np.asarray(lock.theta0)[masks], err_msg=name)

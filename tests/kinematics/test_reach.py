@@ -144,7 +144,7 @@ def test_nearest_theta_blocked_and_float_mask_and_batching():
 
 def test_concrete_batches_are_padded_to_few_bucket_sizes_sharing_programs():
     from jaxfdi.kinematics.arm3_ik import COMPACT_MIN
-    from jaxfdi.kinematics.reach import BLOCK, SMALL_ROWS, bucket_rows
+    from jaxfdi.kinematics.reach import BLOCK, COMPACT_BLOCKS, SMALL_ROWS, bucket_rows, compacts
 
     assert SMALL_ROWS < COMPACT_MIN <= BLOCK
     assert [bucket_rows(n) for n in (0, 1, SMALL_ROWS, SMALL_ROWS + 1, BLOCK + 1, 16 * BLOCK + 1)] == [
@@ -162,6 +162,16 @@ def test_concrete_batches_are_padded_to_few_bucket_sizes_sharing_programs():
             rows = bucket_rows(n, d)
             assert rows % (d * BLOCK) == 0 and n <= rows <= max(n * 17 / 16, d * 16 * BLOCK), (n, d, rows)
     assert len({bucket_rows(n) for n in sizes}) <= 16 + 16 * 6  # 1 to 16 blocks, then 16 per octave up to 977
+    # the fault-free targets are gathered apart from COMPACT_BLOCKS blocks per device (a smaller
+    # program below: the demo's border samples, 2 x 3492 targets, compile about half as long)
+    assert [compacts(bucket_rows(n)) for n in (SMALL_ROWS, 3492, (COMPACT_BLOCKS - 1) * BLOCK, COMPACT_BLOCKS * BLOCK, 10**6)] == [
+        False,
+        False,
+        False,
+        True,
+        True,
+    ]
+    assert not compacts(bucket_rows(9000, 2), 2) and compacts(bucket_rows(2 * COMPACT_BLOCKS * BLOCK, 2), 2)
     rng = np.random.default_rng(8)
     n = 300
     masks = np.stack([MASKS[c] for c in rng.integers(0, 8, n)])

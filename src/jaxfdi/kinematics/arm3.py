@@ -286,11 +286,12 @@ def _pair_ik(codes, c_t0, pair, polar_uw, arm, theta0, ref, tol, dtol, one, zero
     return th_pair, hit_pair
 
 
-def _sweep_stage(code0, P, norm_p, arg_p, ref, inv, consts):
+def _sweep_stage(code0, P, norm_p, arg_p, ref, inv, consts, compact: bool):
     """IK, three free joints: joints 2, 3 at each joint-1 sweep sample; in a block of targets
-    only the fault-free ones are solved, gathered into fewer lanes. ``(theta 3-tuple, hit)``."""
+    (with ``compact``) only the fault-free ones are solved, gathered into fewer lanes.
+    ``(theta 3-tuple, hit)``."""
     args = (P[0], P[1], norm_p, arg_p, ref[0], ref[1], ref[2], inv)
-    if P[0].ndim == 1 and P[0].shape[0] >= COMPACT_MIN:
+    if compact and P[0].ndim == 1 and P[0].shape[0] >= COMPACT_MIN:
         return compacted(code0, functools.partial(sweep_ik, consts), args)
     return sweep_ik(consts, *args)
 
@@ -305,6 +306,7 @@ def nearest_arm3(
     ref: jax.Array,
     tol: float,
     dtol: float | jax.Array,
+    compact: bool = True,
 ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """The nearest reachable point for a 3-joint arm, element-wise over any batch shape.
 
@@ -319,6 +321,9 @@ def nearest_arm3(
       target: (2, ...) in m.
       tol, dtol: angle tolerance (rad) and distance tolerance (m), see
         :func:`~jaxfdi.kinematics.geometry.tolerances`.
+      compact: static; a 1-D batch of at least ``COMPACT_MIN`` solves its fault-free
+        targets gathered apart (``arm3_ik.compacted``): faster to run on mixed batches, but
+        that part compiles twice. False solves every lane (same answers up to rounding).
     Returns:
       ``(point (2, ...) m, theta (3, ...) rad, distance (...) m, reachable (...) bool)``.
     """
@@ -335,7 +340,7 @@ def nearest_arm3(
     cands = _candidates(raw, T, free, tip_d, nrm, wn01, wn02, l, (lo, hi), ref, ctol)
     dmin, th_c = _nearest_candidate(cands, ref, dtol_s, P[0].shape, target.dtype)
     th_pair, hit_pair = _pair_ik(codes, c_t0, pair, (ang.uw, nrm.uw), (lo, hi, cis_lo, cis_hi), theta0, ref, tol, dtol_s, one, zero)
-    th_sweep, hit_sweep = _sweep_stage(codes[0], P, nrm.p, ang.p, ref, inv, (lengths, lo, hi, cis_lo, cis_hi, tol, dtol))
+    th_sweep, hit_sweep = _sweep_stage(codes[0], P, nrm.p, ang.p, ref, inv, (lengths, lo, hi, cis_lo, cis_hi, tol, dtol), compact)
     hit_any = hit_pair | (codes[0] & hit_sweep)
     th_ik = tuple(jnp.where(codes[0], a, b) for a, b in zip(th_sweep, th_pair))
     reachable = hit_any | (dmin <= dtol_s)

@@ -79,17 +79,17 @@ BLOCK = 1024
 SMALL_ROWS = 128
 
 
-def _solve3(arm_arrays, b, t0, p, r, tol, dtol, reachable_only):
+def _solve3(arm_arrays, b, t0, p, r, tol, dtol, reachable_only, compact):
     """:func:`nearest_arm3` on joint-major arrays ``b, t0, r (3, ...)``, ``p (2, ...)``."""
-    point, theta, dist, reach = nearest_arm3(*arm_arrays, b, t0, p, r, tol, dtol)
+    point, theta, dist, reach = nearest_arm3(*arm_arrays, b, t0, p, r, tol, dtol, compact)
     return reach if reachable_only else NearestResult(point, theta, dist, reach)
 
 
-def _solve_flat(arm_arrays, flat, dtol, tol, reachable_only):
+def _solve_flat(arm_arrays, flat, dtol, tol, reachable_only, compact=True):
     """The solver on flat target-major arrays ``flat = (blocked, theta0, target, ref)`` of
     shapes ``(size, J), (size, J), (size, 2), (size, J)`` (rad, rad, m, rad): outputs with
     leading axis ``size``. Element-wise per target, so a split of the rows into whole blocks
-    of ``BLOCK`` gives the same numbers."""
+    of ``BLOCK`` gives the same numbers. ``compact``: see :func:`nearest_arm3`."""
     n = arm_arrays[0].shape[0]
     if n != 3:  # the generic enumeration, one target per vmap lane
         out = jax.vmap(lambda b, t0, p, r: nearest_enumerated(*arm_arrays, b, t0, p, r, tol, dtol))(*flat)
@@ -98,12 +98,12 @@ def _solve_flat(arm_arrays, flat, dtol, tol, reachable_only):
     size = flat[0].shape[0]
     cols = [jnp.moveaxis(a, 0, -1) for a in flat]  # (k, size)
     if size <= BLOCK:
-        out = _solve3(arm_arrays, *cols, tol, dtol, reachable_only)
+        out = _solve3(arm_arrays, *cols, tol, dtol, reachable_only, compact)
     else:  # blocks of BLOCK targets in a loop: the working set of one block fits the cache
         n_blocks = -(-size // BLOCK)
         pad = n_blocks * BLOCK - size
         cols = [jnp.pad(c, ((0, 0), (0, pad)), mode="edge").reshape(c.shape[0], n_blocks, BLOCK).swapaxes(0, 1) for c in cols]
-        out = jax.lax.map(lambda x: _solve3(arm_arrays, *x, tol, dtol, reachable_only), tuple(cols))
+        out = jax.lax.map(lambda x: _solve3(arm_arrays, *x, tol, dtol, reachable_only, compact), tuple(cols))
         out = jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, 0, -2).reshape(x.shape[1:-1] + (-1,))[..., :size], out)
     # back to target-major: (size, k)
     return jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, 0, -1) if x.ndim == 2 else x, out)
@@ -135,27 +135,44 @@ SPLIT_BLOCKS = 2
 TARGET_AXIS = "target"
 
 
+# Fewer blocks of BLOCK per device than this and a concrete call solves every lane of its
+# fault-free part instead of gathering the fault-free targets apart (``arm3_ik.compacted``,
+# which compiles that part twice): cold first calls of is_reachable on 3492 mixed-lock targets
+# (4 blocks, one device) 2.9 s against 4.8 s, at 6.4e5 against 7.4e5 targets/s after; on
+# 40000 (2 x 20 blocks, still compacted) 3.5 s against 6.6 s uncompacted, 1.28e6
+# against 2.05e6 targets/s (docs/performance.md).
+COMPACT_BLOCKS = 8
+
+
 def solve_rows(arm_arrays, flat, dtol, tol, reachable_only, mesh):
     """The solver on flat rows ``flat`` (``_solve_flat``) of a bucket size (``bucket_rows``),
     split over ``mesh`` (``shard_map``) when it is not None: each device solves whole blocks
     of BLOCK, as the one-device path does, so the numbers are the same, bitwise. One jitted
-    program per ``(tol, reachable_only, mesh)``, saved between processes (``jaxfdi.compilecache``)."""
-    return rows_program(float(tol), bool(reachable_only), mesh)(arm_arrays, flat, dtol)
+    program per ``(tol, reachable_only, mesh, compact)`` (compact from ``COMPACT_BLOCKS``),
+    saved between processes (``jaxfdi.compilecache``)."""
+    compact = compacts(flat[0].shape[0], 1 if mesh is None else mesh.devices.size)
+    return rows_program(float(tol), bool(reachable_only), mesh, compact)(arm_arrays, flat, dtol)
+
+
+def compacts(rows: int, n_devices: int = 1) -> bool:
+    """Whether a concrete call solved on ``rows`` rows split over ``n_devices`` gathers its
+    fault-free targets apart: from ``COMPACT_BLOCKS`` blocks of ``BLOCK`` per device."""
+    return rows // n_devices >= COMPACT_BLOCKS * BLOCK
 
 
 @functools.cache
-def rows_program(tol: float, reachable_only: bool, mesh) -> SavedProgram:
-    """``solve_rows``'s jitted program for ``(tol, reachable_only, mesh)``, arguments
-    ``(arm_arrays, flat, dtol)``."""
+def rows_program(tol: float, reachable_only: bool, mesh, compact: bool = True) -> SavedProgram:
+    """``solve_rows``'s jitted program for ``(tol, reachable_only, mesh, compact)``,
+    arguments ``(arm_arrays, flat, dtol)``."""
 
     def solve_rows(arm_arrays, flat, dtol):
         if mesh is None:
-            return _solve_flat(arm_arrays, flat, dtol, tol, reachable_only)
+            return _solve_flat(arm_arrays, flat, dtol, tol, reachable_only, compact)
         rows, rep = PartitionSpec(TARGET_AXIS), PartitionSpec()
-        local = lambda arrays, d, *f: _solve_flat(arrays, f, d, tol, reachable_only)  # noqa: E731
+        local = lambda arrays, d, *f: _solve_flat(arrays, f, d, tol, reachable_only, compact)  # noqa: E731
         return jax.shard_map(local, mesh=mesh, in_specs=(rep, rep) + (rows,) * len(flat), out_specs=rows, check_vma=False)(arm_arrays, dtol, *flat)
 
-    return SavedProgram(solve_rows, f"reach.solve_rows{(tol, reachable_only)}", mesh)
+    return SavedProgram(solve_rows, f"reach.solve_rows{(tol, reachable_only, compact)}", mesh)
 
 
 @functools.partial(jax.jit, static_argnums=(1, 2))
