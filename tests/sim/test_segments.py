@@ -70,6 +70,18 @@ def test_changing_supervisor_numbers_does_not_recompile(both):
     assert not np.allclose(np.asarray(a.recovery_time), np.asarray(b.recovery_time), equal_nan=True)  # the number took effect
 
 
+def test_the_optimal_errors_of_any_batch_reuse_the_tick_solver():
+    """The exact optimal-error pass after a supervised run answers every row with the tick
+    solver's program (no 1024-row program to compile) for every batch size and device count:
+    a default supervisor's slots take at most ``MAX_CALLS`` calls."""
+    from jaxfdi.sim.supervisor import n_slots
+
+    for d in (1, 2, 16):
+        calls = [-(-n // (n_slots(Supervisor(), -(-n // d)) * d)) for n in range(1, 40000)]
+        assert max(calls) <= segments.MAX_CALLS, (d, max(calls))
+    assert -(-2000 // n_slots(Supervisor(), 2000)) > 64  # the bound before: 2000 rows compiled a second solver
+
+
 def test_pack_round_trip_and_bad_settings():
     from jaxfdi.sim.lanes import pack, packing, unpack
 

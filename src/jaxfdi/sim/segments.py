@@ -134,11 +134,19 @@ def optimal_rows(sup: Supervisor, b: int) -> int:
     return min(1024, b) if sup.inline else n_slots(sup, b)
 
 
-def optimal_errors(arm: Arm, mask, theta0, target, current, devices: Sequence[jax.Device], slots: int, max_calls: int = 64) -> np.ndarray:
+# A default supervisor's slots (``n_slots``: max(16, b // 64) for a local batch of b) answer
+# every row of any batch in at most 68 calls (the floor of b // 64: 2000 rows, 31 slots, 65
+# calls); a bound of 64 had compiled the 1024-row program for most batches above 1024 rows
+# (2000 scenarios x 300 samples, one device: 13.8 s to a first supervised result against 7.9 s)
+MAX_CALLS = 128
+
+
+def optimal_errors(arm: Arm, mask, theta0, target, current, devices: Sequence[jax.Device], slots: int, max_calls: int = MAX_CALLS) -> np.ndarray:
     """Exact nearest distances (M,) m of ``target`` (M, 2) m for the locks ``mask, theta0``
     (M, J), ties broken near ``current`` (M, J) rad, through ``solver_program`` in blocks of
     ``slots`` rows per device (the supervised run's program, no new compile) or, where that
-    would take more than ``max_calls`` calls, of 1024."""
+    would take more than ``max_calls`` calls (``MAX_CALLS``: never for a default supervisor's
+    slots), of 1024."""
     devices = tuple(devices)
     m, n_joints = np.shape(mask)
     per = slots if m <= max_calls * slots * len(devices) else 1024
