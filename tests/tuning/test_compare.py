@@ -12,7 +12,8 @@ def test_delay_curve_at_the_given_thresholds_is_the_hard_detector():
     # simulator's own isolation and false alarms on the same runs
     from jaxfdi.tuning.compare import CompareConfig, batches, delay_curve, fault_free_peaks
 
-    config = CompareConfig(n_faulty=21, n_fault_free=16, n_sensor=0, n_roc=21, n_steps=1500)
+    # as many fault-free runs as faulty ones: the two plain runs below share one program
+    config = CompareConfig(n_faulty=21, n_fault_free=21, n_sensor=0, n_roc=21, n_steps=1500)
     arm = jaxfdi.Arm()
     data = batches(config, arm)
     for name in ("observer", "imm"):
