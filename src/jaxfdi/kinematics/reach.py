@@ -135,12 +135,9 @@ SPLIT_BLOCKS = 2
 TARGET_AXIS = "target"
 
 
-# Fewer blocks of BLOCK per device than this and a concrete call solves every lane of its
-# fault-free part instead of gathering the fault-free targets apart (``arm3_ik.compacted``,
-# which compiles that part twice): cold first calls of is_reachable on 3492 mixed-lock targets
-# (4 blocks, one device) 2.9 s against 4.8 s, at 6.4e5 against 7.4e5 targets/s after; on
-# 40000 (2 x 20 blocks, still compacted) 3.5 s against 6.6 s uncompacted, 1.28e6
-# against 2.05e6 targets/s (docs/performance.md).
+# Blocks of BLOCK per device from which a concrete call gathers the fault-free targets apart
+# (``arm3_ik.compacted``): faster to run, but that part compiles twice, which a call of a few
+# blocks never earns back (docs/performance.md)
 COMPACT_BLOCKS = 8
 
 
@@ -161,7 +158,7 @@ def compacts(rows: int, n_devices: int = 1) -> bool:
 
 
 @functools.cache
-def rows_program(tol: float, reachable_only: bool, mesh, compact: bool = True) -> SavedProgram:
+def rows_program(tol: float, reachable_only: bool, mesh, compact: bool) -> SavedProgram:
     """``solve_rows``'s jitted program for ``(tol, reachable_only, mesh, compact)``,
     arguments ``(arm_arrays, flat, dtol)``."""
 

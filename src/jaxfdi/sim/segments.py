@@ -134,22 +134,20 @@ def optimal_rows(sup: Supervisor, b: int) -> int:
     return min(1024, b) if sup.inline else n_slots(sup, b)
 
 
-# A default supervisor's slots (``n_slots``: max(16, b // 64) for a local batch of b) answer
-# every row of any batch in at most 68 calls (the floor of b // 64: 2000 rows, 31 slots, 65
-# calls); a bound of 64 had compiled the 1024-row program for most batches above 1024 rows
-# (2000 scenarios x 300 samples, one device: 13.8 s to a first supervised result against 7.9 s)
+# Calls of the tick solver's program the optimal-error pass makes before it compiles a 1024-row
+# one: a default supervisor's slots (``n_slots``, max(16, b // 64)) need up to 68 for any batch,
+# so they always reuse the tick solver (docs/performance.md)
 MAX_CALLS = 128
 
 
-def optimal_errors(arm: Arm, mask, theta0, target, current, devices: Sequence[jax.Device], slots: int, max_calls: int = MAX_CALLS) -> np.ndarray:
+def optimal_errors(arm: Arm, mask, theta0, target, current, devices: Sequence[jax.Device], slots: int) -> np.ndarray:
     """Exact nearest distances (M,) m of ``target`` (M, 2) m for the locks ``mask, theta0``
     (M, J), ties broken near ``current`` (M, J) rad, through ``solver_program`` in blocks of
     ``slots`` rows per device (the supervised run's program, no new compile) or, where that
-    would take more than ``max_calls`` calls (``MAX_CALLS``: never for a default supervisor's
-    slots), of 1024."""
+    would take more than ``MAX_CALLS`` calls (never for a default supervisor's slots), of 1024."""
     devices = tuple(devices)
     m, n_joints = np.shape(mask)
-    per = slots if m <= max_calls * slots * len(devices) else 1024
+    per = slots if m <= MAX_CALLS * slots * len(devices) else 1024
     size = per * len(devices)
     mesh = scenario_mesh(list(devices))
     sharding = NamedSharding(mesh, ROWS)
